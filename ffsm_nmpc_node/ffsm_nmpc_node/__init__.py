@@ -1,0 +1,1 @@
+"""NMPC controller node: QP with velocity dampers, CF detection and reference predictor."""

@@ -1,0 +1,1 @@
+"""FFSM plant simulator node (realtime and lockstep modes)."""

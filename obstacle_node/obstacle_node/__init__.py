@@ -1,0 +1,1 @@
+"""Moving obstacle node: scripted spheres with position, velocity and radius."""
