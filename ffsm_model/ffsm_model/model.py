@@ -31,6 +31,7 @@ Jacobians are constant and ``w x I w = 0`` in the plane, ``c = sum m_i J_v,i^T (
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
@@ -388,20 +389,64 @@ def point_jacobian(model: FfsmModel, q: Any, body: int, local: Any) -> np.ndarra
     return J
 
 
-def _com_jacobians(model: FfsmModel, q: np.ndarray) -> np.ndarray:
-    """CoM Jacobians of the links, (..., n, 2, 3+n)."""
-    _, pts, phi = _chain(model, q)
+@functools.lru_cache(maxsize=64)
+def _tril_mask(n: int) -> np.ndarray:
+    """(n, n) mask, 1 where joint k (column) is at or before link i (row)."""
+    mask = np.tril(np.ones((n, n)))
+    mask.flags.writeable = False
+    return mask
+
+
+def _rigid_terms(model: FfsmModel, q: np.ndarray, qd: np.ndarray | None = None, want_ctx: bool = False):
+    """Shared work of the dynamics: link CoM Jacobians stacked ``(..., 2n, 3+n)`` (rows x_1, y_1,
+    x_2, ...) and, if ``qd`` is given, the CoM accelerations at ``qdd = 0`` stacked ``(..., 2n)``.
+
+    Positions are taken relative to the base CoM (translation invariance); the columns are
+    d/dx0, d/dy0 = identity, d/dpsi0 = perp(c_i - r0), d/dtheta_k = perp(c_i - p_k) for k <= i.
+    """
     n = model.n
-    com = pts[..., :-1, :] + model._a[:, None] * _unit(phi)            # (..., n, 2)
+    psi = q[..., 2]
+    phi = psi[..., None] + np.cumsum(q[..., 3:], axis=-1)               # (..., n)
+    e = np.stack([np.cos(phi), np.sin(phi)], axis=-1)                   # (..., n, 2)
+    cp, sp = np.cos(psi), np.sin(psi)
+    mx, my = model.mount
+    mw = np.stack([cp * mx - sp * my, sp * mx + cp * my], axis=-1)     # (..., 2) joint 1 - r0
+    steps = model._L[:, None] * e                                       # (..., n, 2)
+    cs = np.cumsum(steps, axis=-2)
+    rel_j = mw[..., None, :] + (cs - steps)                             # joints 1..n - r0
+    rel_c = rel_j + model._a[:, None] * e                               # CoMs - r0
+    D = (rel_c[..., :, None, :] - rel_j[..., None, :, :]) * _tril_mask(n)[:, :, None]   # (..., n, n, 2)
     batch = q.shape[:-1]
-    J = np.zeros(batch + (n, 2, model.dof))
+    J = np.zeros(batch + (n, 2, 3 + n))
     J[..., 0, 0] = 1.0
     J[..., 1, 1] = 1.0
-    J[..., :, 2] = _perp(com - q[..., None, 0:2])
-    for i in range(n):
-        d = com[..., i:i + 1, :] - pts[..., :i + 1, :]                 # (..., i+1, 2)
-        J[..., i, :, 3:4 + i] = np.swapaxes(_perp(d), -1, -2)
-    return J
+    J[..., 0, 2] = -rel_c[..., 1]
+    J[..., 1, 2] = rel_c[..., 0]
+    J[..., 0, 3:] = -D[..., 1]
+    J[..., 1, 3:] = D[..., 0]
+    J = J.reshape(batch + (2 * n, 3 + n))
+    if want_ctx:
+        return J, (mw, steps, e)
+    if qd is None:
+        return J, None
+    return J, _bias_acc(model, (mw, steps, e), qd)
+
+
+def _bias_acc(model: FfsmModel, ctx, qd: np.ndarray) -> np.ndarray:
+    """Link CoM accelerations at qdd = 0 (centripetal terms), stacked (..., 2n) [m/s^2]."""
+    mw, steps, e = ctx
+    phid = qd[..., 2:3] + np.cumsum(qd[..., 3:], axis=-1)               # (..., n)
+    w2 = (phid ** 2)[..., None]
+    chain = w2 * steps                                                  # full links
+    acc = -(qd[..., 2] ** 2)[..., None, None] * mw[..., None, :] - (np.cumsum(chain, axis=-2) - chain) \
+        - w2 * model._a[:, None] * e
+    return acc.reshape(acc.shape[:-2] + (2 * model.n,))
+
+
+def _com_jacobians(model: FfsmModel, q: np.ndarray) -> np.ndarray:
+    """CoM Jacobians of the links, (..., n, 2, 3+n)."""
+    J, _ = _rigid_terms(model, q)
+    return J.reshape(q.shape[:-1] + (model.n, 2, model.dof))
 
 
 def _angular_jacobians(model: FfsmModel) -> np.ndarray:
@@ -414,37 +459,39 @@ def _angular_jacobians(model: FfsmModel) -> np.ndarray:
     return Jw
 
 
+@functools.lru_cache(maxsize=64)
+def _constant_inertia(model: FfsmModel) -> np.ndarray:
+    """The configuration-independent part of M: base mass/inertia and link rotational inertia."""
+    Jw = _angular_jacobians(model)
+    C = (Jw.T * model._I) @ Jw
+    C[0, 0] += model.m0
+    C[1, 1] += model.m0
+    C[2, 2] += model.I0
+    C.flags.writeable = False
+    return C
+
+
+def _mass_and_bias(model: FfsmModel, q: np.ndarray, qd: np.ndarray | None):
+    J, acc = _rigid_terms(model, q, qd)
+    mrow = np.repeat(model._m, 2)                                       # (2n,)
+    JtW = np.swapaxes(J, -1, -2) * mrow                                 # (..., 3+n, 2n)
+    M = JtW @ J + _constant_inertia(model)
+    c = None if acc is None else (JtW @ acc[..., None])[..., 0]
+    return M, c
+
+
 # ----------------------------------------------------------------------------------------------
 # Dynamics of the full system (Eq. 1-2)
 # ----------------------------------------------------------------------------------------------
 
 def mass_matrix(model: FfsmModel, q: Any) -> np.ndarray:
-    """Full mass matrix ``M(q)`` of base + arm, ``KE = 1/2 qd^T M qd`` (Eq. 1).
+    """Full mass matrix ``M(q)`` of base + arm, ``KE = 1/2 qd^T M qd`` (Eq. 1):
+    ``M = sum m_i J_v,i^T J_v,i + I_i J_w,i^T J_w,i`` (+ base mass and inertia).
 
     Returns (..., 3+n, 3+n), symmetric positive definite [kg, kg m, kg m^2].
     """
     q = _check_q(model, q)
-    Jv = _com_jacobians(model, q)
-    Jw = _angular_jacobians(model)
-    M = np.einsum('i,...iaj,...iak->...jk', model._m, Jv, Jv)
-    M = M + np.einsum('i,ij,ik->jk', model._I, Jw, Jw)
-    M[..., 0, 0] += model.m0
-    M[..., 1, 1] += model.m0
-    M[..., 2, 2] += model.I0
-    return M
-
-
-def _com_bias_accelerations(model: FfsmModel, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
-    """Link CoM accelerations at qdd = 0 (centripetal terms), (..., n, 2) [m/s^2]."""
-    phi = _link_angles(model, q)
-    phid = qd[..., 2:3] + np.cumsum(qd[..., 3:], axis=-1)              # (..., n)
-    e = _unit(phi)                                                      # (..., n, 2)
-    mount_w = _rot_apply(q[..., 2], np.asarray(model.mount))            # (..., 2)
-    base_term = -(qd[..., 2] ** 2)[..., None] * mount_w                 # (..., 2)
-    chain = -(phid ** 2)[..., None] * model._L[:, None] * e             # (..., n, 2) full links
-    own = -(phid ** 2)[..., None] * model._a[:, None] * e               # (..., n, 2) up to the CoM
-    before = np.cumsum(chain, axis=-2) - chain                          # links j < i
-    return base_term[..., None, :] + before + own
+    return _mass_and_bias(model, q, None)[0]
 
 
 def coriolis_vector(model: FfsmModel, q: Any, qd: Any) -> np.ndarray:
@@ -456,9 +503,8 @@ def coriolis_vector(model: FfsmModel, q: Any, qd: Any) -> np.ndarray:
     """
     q = _check_q(model, q)
     qd = _check_q(model, qd, 'qd')
-    Jv = _com_jacobians(model, q)
-    acc = _com_bias_accelerations(model, q, qd)
-    return np.einsum('i,...iaj,...ia->...j', model._m, Jv, acc)
+    q, qd = np.broadcast_arrays(q, qd)
+    return _mass_and_bias(model, q, qd)[1]
 
 
 def forward_dynamics(model: FfsmModel, q: Any, qd: Any, tau: Any) -> np.ndarray:
@@ -477,10 +523,10 @@ def forward_dynamics(model: FfsmModel, q: Any, qd: Any, tau: Any) -> np.ndarray:
     """
     q = _check_q(model, q)
     qd = _check_q(model, qd, 'qd')
+    q, qd = np.broadcast_arrays(q, qd)
     tau = np.asarray(tau, dtype=float)
-    M = mass_matrix(model, q)
-    rhs = -coriolis_vector(model, q, qd)
-    rhs = rhs + np.concatenate([np.zeros(tau.shape[:-1] + (3,)), tau], axis=-1)
+    M, c = _mass_and_bias(model, q, qd)
+    rhs = np.concatenate([np.zeros(tau.shape[:-1] + (3,)), tau], axis=-1) - c
     return np.linalg.solve(M, rhs[..., None])[..., 0]
 
 
@@ -532,14 +578,16 @@ def reduced_dynamics_terms(model: FfsmModel, theta: Any, theta_dot: Any) -> tupl
     theta_dot = _check_theta(model, theta_dot, 'theta_dot')
     theta, theta_dot = np.broadcast_arrays(theta, theta_dot)
     q = _zero_base(theta)
-    M = mass_matrix(model, q)
+    J, ctx = _rigid_terms(model, q, want_ctx=True)
+    JtW = np.swapaxes(J, -1, -2) * np.repeat(model._m, 2)
+    M = JtW @ J + _constant_inertia(model)
     Hb, Hbm, Hm = M[..., :3, :3], M[..., :3, 3:], M[..., 3:, 3:]
     X = np.linalg.solve(Hb, Hbm)                                       # H_b^-1 H_bm, (..., 3, n)
     H = Hm - np.swapaxes(Hbm, -1, -2) @ X
     H = 0.5 * (H + np.swapaxes(H, -1, -2))
     base_d = -np.einsum('...ij,...j->...i', X, theta_dot)
     qd = np.concatenate([base_d, theta_dot], axis=-1)
-    cf = coriolis_vector(model, q, qd)
+    cf = (JtW @ _bias_acc(model, ctx, qd)[..., None])[..., 0]
     cb, cm = cf[..., :3], cf[..., 3:]
     c = cm - np.einsum('...ji,...j->...i', X, cb)
     return H, c
