@@ -1,0 +1,180 @@
+"""Controller parameters: the ``NMPC_PARAMS`` ParamSpec table and the frozen ``NmpcConfig``.
+
+Pure module (no rclpy). The node declares its ROS parameters from ``NMPC_PARAMS``; scenarios and
+tests build a config with :func:`config_from_dict`. Every invalid value raises
+``ffsm_model.errors.ConfigError`` naming the parameter.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Any, Mapping
+
+from ffsm_graph.paramspec import ParamSpec, validate_params
+from ffsm_model.errors import ConfigError
+
+__all__ = ['NMPC_PARAMS', 'NmpcConfig', 'config_from_dict', 'PREDICTOR_TYPES']
+
+PREDICTOR_TYPES = ('poly', 'circle', 'hold')
+
+_INF = math.inf
+
+NMPC_PARAMS: tuple[ParamSpec, ...] = (
+    # --- horizon and cost (Eq. 10-16)
+    ParamSpec('h', 'float', 0.01, 'control period / prediction step [s]', min=1e-4, max=1.0),
+    ParamSpec('Np', 'int', 20, 'prediction horizon [steps]', min=1, max=200),
+    ParamSpec('Nc', 'int', 5, 'control horizon [steps], inputs held after Nc (<= Np)', min=1, max=200),
+    ParamSpec('Q', 'float', 1.0e6, 'weight on the EE position error, Q(i) of Eq. (10) [1/m^2]',
+              min=0.0, exclusive_min=True),
+    ParamSpec('Q_terminal', 'float', 1.0, 'multiplier of Q at the last horizon step [1]', min=0.0),
+    ParamSpec('T', 'float', 1.0e-2, 'weight on the input increments, T(i) of Eq. (10) [s^4/rad^2]',
+              min=0.0, exclusive_min=True),
+    ParamSpec('relinearize', 'bool', True,
+              'linearise the EE output and the constraint data along the predicted trajectory '
+              '(true) or freeze them at the current state (false, for comparison)'),
+    # --- limits (Eq. 18-20)
+    ParamSpec('tau_max', 'float_list', [10.0], 'joint torque limit |tau_i| <= tau_max_i [N m] '
+              '(one value for all joints or one per joint)', min=0.0, exclusive_min=True, min_len=1),
+    ParamSpec('theta_min', 'float_list', [-_INF], 'lower joint position bound [rad] (-inf: '
+              'continuous joint)', allow_inf=True, min_len=1),
+    ParamSpec('theta_max', 'float_list', [_INF], 'upper joint position bound [rad] (inf: continuous '
+              'joint)', allow_inf=True, min_len=1),
+    ParamSpec('theta_dot_max', 'float_list', [_INF], 'joint rate bound |theta_dot_i| [rad/s]',
+              min=0.0, exclusive_min=True, allow_inf=True, min_len=1),
+    # --- velocity dampers (Eq. 5, 7, 21)
+    ParamSpec('xi', 'float', 0.5, 'velocity-damper convergence gain xi of Eq. (5) [m/s]',
+              min=0.0, exclusive_min=True),
+    ParamSpec('d_if', 'float', 0.3, 'influence distance d_if (minimum activation distance) [m]',
+              min=0.0, exclusive_min=True),
+    ParamSpec('d_sr', 'float', 0.1, 'security distance: damper rows are hard below it [m]',
+              min=0.0, exclusive_min=True),
+    ParamSpec('d_uf', 'float', 0.05, 'unsafe distance that the clearance must never cross [m]',
+              min=0.0, exclusive_min=True),
+    ParamSpec('damper_margin', 'float', 0.01, 'extra clearance the damper keeps above d_uf '
+              '(covers the discretisation between steps) [m]', min=0.0),
+    ParamSpec('brake_accel', 'float', 2.0, 'relative deceleration the arm can safely achieve along '
+              'an obstacle normal, sets the activation distance [m/s^2]', min=0.0, exclusive_min=True),
+    ParamSpec('closing_gain', 'float', 1.5, 'the damper gain is at least closing_gain times the '
+              'obstacle speed [1]', min=1.0),
+    ParamSpec('max_obstacles', 'int', 1, 'obstacles handled per step (fixed QP size; the nearest '
+              'ones are kept)', min=0, max=16),
+    ParamSpec('damper_stride', 'int', 1, 'damper rows at every damper_stride-th horizon step',
+              min=1, max=50),
+    ParamSpec('slack_weight_soft', 'float', 1.0e3, 'penalty on a damper slack between d_sr and d_if '
+              '(linear and quadratic) [s/m, s^2/m^2]', min=0.0, exclusive_min=True),
+    ParamSpec('slack_weight_hard', 'float', 1.0e6, 'penalty on a damper slack below d_sr (exact '
+              'penalty: the row holds whenever it can) [s/m, s^2/m^2]', min=0.0, exclusive_min=True),
+    # --- OSQP
+    ParamSpec('osqp_max_iter', 'int', 200, 'OSQP iteration limit per solve', min=1, max=100000),
+    ParamSpec('osqp_time_limit', 'float', 0.004, 'OSQP wall-time limit per solve [s] (0: none)', min=0.0),
+    ParamSpec('osqp_eps_abs', 'float', 1.0e-6, 'OSQP absolute tolerance', min=0.0, exclusive_min=True),
+    ParamSpec('osqp_eps_rel', 'float', 1.0e-6, 'OSQP relative tolerance', min=0.0, exclusive_min=True),
+    ParamSpec('osqp_rho', 'float', 0.1, 'OSQP initial ADMM step rho', min=0.0, exclusive_min=True),
+    ParamSpec('brake_weight', 'float', 1.0e3, 'weight on joint rates in the brake (safe stop) mode '
+              '[s^2/rad^2]', min=0.0, exclusive_min=True),
+    # --- communication failure (Section 4.3)
+    ParamSpec('cf_timeout', 'float', 0.05, 'CF when the newest reference is older than this [s]',
+              min=0.0, exclusive_min=True),
+    ParamSpec('cf_clear_count', 'int', 3, 'fresh reference messages needed to clear a CF '
+              '(hysteresis)', min=1, max=1000),
+    ParamSpec('predictor', 'str', 'circle', 'reference predictor during CF', choices=PREDICTOR_TYPES),
+    ParamSpec('predictor_K', 'int', 5, 'polynomial degree K of Eq. (23)', min=0, max=12),
+    ParamSpec('predictor_N', 'int', 40, 'samples N of the fit window', min=1, max=10000),
+    ParamSpec('max_prediction_horizon', 'float', 3.0, 'longest CF that is bridged by the predictor; '
+              'beyond it the arm is brought to rest [s]', min=0.0, exclusive_min=True),
+    # --- obstacle tracking
+    ParamSpec('obstacle_timeout', 'float', 0.05, 'obstacle state older than this is extrapolated '
+              'with a growing margin [s]', min=0.0, exclusive_min=True),
+    ParamSpec('obstacle_margin_rate', 'float', 0.2, 'growth rate of the radius of an extrapolated '
+              'obstacle [m/s]', min=0.0),
+)
+
+
+@dataclass(frozen=True)
+class NmpcConfig:
+    """Validated controller parameters (see ``NMPC_PARAMS`` for descriptions and units)."""
+    h: float = 0.01
+    Np: int = 20
+    Nc: int = 5
+    Q: float = 1.0e6
+    Q_terminal: float = 1.0
+    T: float = 1.0e-2
+    relinearize: bool = True
+    tau_max: tuple[float, ...] = (10.0,)
+    theta_min: tuple[float, ...] = (-_INF,)
+    theta_max: tuple[float, ...] = (_INF,)
+    theta_dot_max: tuple[float, ...] = (_INF,)
+    xi: float = 0.5
+    d_if: float = 0.3
+    d_sr: float = 0.1
+    d_uf: float = 0.05
+    damper_margin: float = 0.01
+    brake_accel: float = 2.0
+    closing_gain: float = 1.5
+    max_obstacles: int = 1
+    damper_stride: int = 1
+    slack_weight_soft: float = 1.0e3
+    slack_weight_hard: float = 1.0e6
+    osqp_max_iter: int = 200
+    osqp_time_limit: float = 0.004
+    osqp_eps_abs: float = 1.0e-6
+    osqp_eps_rel: float = 1.0e-6
+    osqp_rho: float = 0.1
+    brake_weight: float = 1.0e3
+    cf_timeout: float = 0.05
+    cf_clear_count: int = 3
+    predictor: str = 'circle'
+    predictor_K: int = 5
+    predictor_N: int = 40
+    max_prediction_horizon: float = 3.0
+    obstacle_timeout: float = 0.05
+    obstacle_margin_rate: float = 0.2
+
+    def __post_init__(self) -> None:
+        raw = {f.name: getattr(self, f.name) for f in fields(self)}
+        for k, v in raw.items():
+            if isinstance(v, tuple):
+                raw[k] = list(v)
+        values = validate_params(NMPC_PARAMS, raw)
+        for k, v in values.items():
+            object.__setattr__(self, k, tuple(v) if isinstance(v, list) else v)
+        if self.Nc > self.Np:
+            raise ConfigError('Nc', f'must be <= Np ({self.Np})', self.Nc)
+        if not self.d_uf < self.d_sr:
+            raise ConfigError('d_sr', f'must be > d_uf ({self.d_uf})', self.d_sr)
+        if not self.d_sr < self.d_if:
+            raise ConfigError('d_if', f'must be > d_sr ({self.d_sr})', self.d_if)
+        if self.predictor_K > self.predictor_N - 1:
+            raise ConfigError('predictor_K', f'must be <= predictor_N - 1 ({self.predictor_N - 1})',
+                              self.predictor_K)
+        if self.max_prediction_horizon < self.cf_timeout:
+            raise ConfigError('max_prediction_horizon', f'must be >= cf_timeout ({self.cf_timeout})',
+                              self.max_prediction_horizon)
+
+    def per_joint(self, name: str, n: int) -> tuple[float, ...]:
+        """A list parameter expanded to ``n`` joints (one value broadcasts); ConfigError otherwise."""
+        v = getattr(self, name)
+        if len(v) == 1:
+            return tuple(v) * n
+        if len(v) != n:
+            raise ConfigError(name, f'needs 1 or {n} values', list(v))
+        return tuple(v)
+
+    def joint_limits(self, n: int):
+        """``(tau_max, theta_min, theta_max, theta_dot_max)`` as (n,) tuples, checked for order."""
+        tmin, tmax = self.per_joint('theta_min', n), self.per_joint('theta_max', n)
+        for i, (lo, hi) in enumerate(zip(tmin, tmax)):
+            if not lo < hi:
+                raise ConfigError(f'theta_max[{i}]', f'must be > theta_min[{i}] ({lo})', hi)
+        return (self.per_joint('tau_max', n), tmin, tmax, self.per_joint('theta_dot_max', n))
+
+
+def config_from_dict(d: Mapping[str, Any] | None = None, prefix: str = '') -> NmpcConfig:
+    """Build a config from a plain dict (missing keys take defaults, unknown keys are rejected)."""
+    values = validate_params(NMPC_PARAMS, dict(d or {}), prefix)
+    try:
+        return NmpcConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
+    except ConfigError as exc:
+        if prefix and not exc.name.startswith(prefix):
+            raise ConfigError(prefix + exc.name, str(exc).split(': ', 1)[1]) from None
+        raise
