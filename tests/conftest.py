@@ -28,7 +28,8 @@ import pytest
 from ffsm_graph import domains, procs
 
 SESSION_KEY = 'FFSM_TEST_SESSION'
-_ROS_ENV = ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_LOCALHOST_ONLY', 'ROS_STATIC_PEERS')
+_ROS_ENV = ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_LOCALHOST_ONLY', 'ROS_STATIC_PEERS',
+            'FASTRTPS_DEFAULT_PROFILES_FILE')
 
 
 def pytest_configure(config):
@@ -45,6 +46,7 @@ def ros_domain():
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ.pop('ROS_LOCALHOST_ONLY', None)
     os.environ.pop('ROS_STATIC_PEERS', None)
+    os.environ.update(domains.dds_env())     # fast re-discovery profile, as in launched graphs
     try:
         yield lease.id
     finally:

@@ -17,13 +17,21 @@ The pool is ``FFSM_DOMAIN_RANGE`` (``lo-hi``, inclusive), default ``20-99``. Fas
 to UDP ports 7400 + 250 d + ..., valid for d <= 232; ids 0 (everyone's default) and the 100-199 range
 (manual experiments) are kept out of the default pool.
 
+Discovery speed (``dds_env``): Fast DDS re-announces a participant every 3 s by default, and a
+participant that starts after another one only matches it at that peer's next announcement, so a
+node joining a running graph waited up to 3 s. Our processes get a Fast DDS default profile with a
+0.5 s announcement period and a 4 s lease (a node killed with SIGKILL leaves the graph within 4 s
+instead of 20 s), unless the user set FASTRTPS_DEFAULT_PROFILES_FILE / FASTDDS_DEFAULT_PROFILES_FILE.
+
 Pure standard library: importable without rclpy.
 """
 from __future__ import annotations
 
 import fcntl
+import hashlib
 import os
 import random
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,7 +39,8 @@ from typing import Callable
 
 from ffsm_model.errors import ConfigError
 
-__all__ = ['DEFAULT_RANGE', 'DomainLease', 'acquire_domain', 'domain_range', 'lock_dir', 'NoFreeDomain']
+__all__ = ['DEFAULT_RANGE', 'DomainLease', 'acquire_domain', 'domain_range', 'lock_dir', 'NoFreeDomain',
+           'dds_env', 'FASTDDS_PROFILE']
 
 DEFAULT_RANGE = (20, 99)
 MAX_DOMAIN_ID = 232
@@ -159,3 +168,40 @@ def acquire_domain(id_range: tuple[int, int] | None = None,
             raise NoFreeDomain(f'no free ROS_DOMAIN_ID in {lo}-{hi} (lock files in {directory}); '
                                'set FFSM_DOMAIN_RANGE or pass a domain explicitly')
         time.sleep(0.2)
+
+
+FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
+<!-- written by ffsm_graph.domains: faster discovery of late joiners, shorter lease of dead participants -->
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <profiles>
+    <participant profile_name="ffsm_default_participant" is_default_profile="true">
+      <rtps>
+        <builtin>
+          <discovery_config>
+            <leaseDuration><sec>4</sec><nanosec>0</nanosec></leaseDuration>
+            <leaseAnnouncement><sec>0</sec><nanosec>500000000</nanosec></leaseAnnouncement>
+          </discovery_config>
+        </builtin>
+      </rtps>
+    </participant>
+  </profiles>
+</dds>
+"""
+_PROFILE_VARS = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
+
+
+def dds_env(environ: dict[str, str] | None = None) -> dict[str, str]:
+    """Environment variables that give a process our Fast DDS discovery profile (see the module
+    docstring); empty if ``environ`` (default os.environ) already names a profile file."""
+    environ = os.environ if environ is None else environ
+    if any(environ.get(k) for k in _PROFILE_VARS):
+        return {}
+    directory = Path(tempfile.gettempdir()) / f'ffsm-{os.getuid()}'
+    directory.mkdir(mode=0o700, exist_ok=True)
+    digest = hashlib.sha256(FASTDDS_PROFILE.encode()).hexdigest()[:12]
+    path = directory / f'fastdds-profile-{digest}.xml'
+    if not path.exists():
+        tmp = directory / f'.{path.name}.{os.getpid()}'
+        tmp.write_text(FASTDDS_PROFILE)
+        os.replace(tmp, path)
+    return {'FASTRTPS_DEFAULT_PROFILES_FILE': str(path)}
