@@ -1,0 +1,142 @@
+"""Obstacle node: /obstacles/states (PointCloud2, one point per obstacle) and /obstacles/markers.
+
+Thin adapter around :class:`obstacle_node.params.ObstacleCore`. Lockstep (``use_sim_time`` true):
+one message per new ``/clock`` value (a repeated stamp re-publishes the same states so a simulator
+that missed them can proceed). Realtime: a wall timer at ``rate_hz``, motion time starting at the
+first tick. ``/diagnostics`` on a wall (steady) timer. Encoding: ``ffsm_graph.convert``.
+"""
+from __future__ import annotations
+
+import sys
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import PointCloud2
+from visualization_msgs.msg import Marker, MarkerArray
+
+from ffsm_graph import topics as T
+from ffsm_graph.convert import ns_to_stamp, obstacles_to_cloud, stamp_to_ns
+from ffsm_graph.rosparams import declare_and_get
+from ffsm_model.errors import ConfigError
+from obstacle_node.params import OBSTACLE_NODE_SPECS, ObstacleCore, obstacle_config
+
+__all__ = ['ObstacleNode', 'main', 'markers']
+
+NODE_NAME = 'obstacle_node'
+
+
+def markers(stamp_ns: int, frame_id: str, states, ids) -> MarkerArray:
+    """One SPHERE per obstacle (scale = diameter), namespace ``obstacles``, marker id = obstacle id."""
+    arr = MarkerArray()
+    for s, i in zip(states, ids):
+        m = Marker()
+        m.header.stamp = ns_to_stamp(stamp_ns)
+        m.header.frame_id = frame_id
+        m.ns = 'obstacles'
+        m.id = int(i)
+        m.type = Marker.SPHERE
+        m.action = Marker.ADD
+        m.pose.position.x = float(s[0])
+        m.pose.position.y = float(s[1])
+        m.pose.orientation.w = 1.0
+        m.scale.x = m.scale.y = m.scale.z = 2.0 * float(s[4])
+        m.color.r, m.color.g, m.color.b, m.color.a = 0.9, 0.3, 0.1, 0.8
+        arr.markers.append(m)
+    return arr
+
+
+class ObstacleNode(Node):
+    """See the module docstring; raises ConfigError for an invalid parameter."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        self.cfg = obstacle_config(declare_and_get(self, OBSTACLE_NODE_SPECS))
+        use_sim_time = bool(self.get_parameter('use_sim_time').value)
+        mode = self.cfg.mode
+        if mode == 'auto':
+            mode = 'lockstep' if use_sim_time else 'realtime'
+        if mode == 'lockstep' and not use_sim_time:
+            raise ConfigError('mode', 'lockstep needs use_sim_time:=true', mode)
+        self.mode = mode
+        self.core = ObstacleCore(self.cfg)
+        self.pub_states = self.create_publisher(PointCloud2, T.TOPIC_OBSTACLES, T.qos(T.QOS_STATE))
+        self.pub_markers = self.create_publisher(MarkerArray, T.TOPIC_OBSTACLE_MARKERS, T.qos(T.QOS_LATEST))
+        self.pub_diag = self.create_publisher(DiagnosticArray, T.TOPIC_DIAGNOSTICS, T.qos(T.QOS_STATE))
+        self._last_clock_ns: int | None = None
+        self._last_msg: PointCloud2 | None = None
+        self.repeats = 0
+        self._epoch_ns: int | None = 0 if mode == 'lockstep' else None
+        if mode == 'lockstep':
+            self.create_subscription(ClockMsg, T.TOPIC_CLOCK, self._on_clock, T.qos(T.QOS_LATEST))
+        else:
+            self.create_timer(1.0 / self.cfg.rate_hz, self._on_timer)
+        self.create_timer(self.cfg.diagnostics_period_s, self._publish_diagnostics,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.get_logger().info(f'{mode}: {len(self.cfg.obstacles)} obstacle(s): '
+                               + ', '.join(f'{o.id} {o.motion.kind} r={o.radius}' for o in self.cfg.obstacles))
+
+    def _on_clock(self, msg: ClockMsg) -> None:
+        t_ns = stamp_to_ns(msg.clock)
+        if t_ns == self._last_clock_ns:
+            self.repeats += 1
+            if self._last_msg is not None:
+                self.pub_states.publish(self._last_msg)
+            return
+        self._last_clock_ns = t_ns
+        self._publish(t_ns, 0)
+
+    def _on_timer(self) -> None:
+        t_ns = self.get_clock().now().nanoseconds
+        if self._epoch_ns is None:
+            self._epoch_ns = t_ns
+        self._publish(t_ns, self._epoch_ns)
+
+    def _publish(self, t_ns: int, epoch_ns: int) -> None:
+        states, ids, markers_due = self.core.tick(t_ns, epoch_ns)
+        msg = obstacles_to_cloud(t_ns, states, ids, self.cfg.frame_id)
+        self._last_msg = msg
+        self.pub_states.publish(msg)
+        if markers_due:
+            self.pub_markers.publish(markers(t_ns, self.cfg.frame_id, states, ids))
+
+    def _publish_diagnostics(self) -> None:
+        st = DiagnosticStatus()
+        st.level = DiagnosticStatus.OK
+        st.name = self.get_name()
+        st.hardware_id = 'obstacle_node'
+        st.message = f'{self.mode}, {len(self.cfg.obstacles)} obstacle(s)'
+        c = dict(self.core.counters)
+        c['repeated_clock'] = self.repeats
+        st.values = [KeyValue(key=k, value=str(v)) for k, v in c.items()]
+        st.values.append(KeyValue(key='mode', value=self.mode))
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        arr.status = [st]
+        self.pub_diag.publish(arr)
+
+
+def main(args=None) -> int:
+    """Console script ``obstacle_node``: 0 on a clean shutdown, 2 on an invalid parameter."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = ObstacleNode()
+        rclpy.spin(node)
+    except ConfigError as exc:
+        rclpy.logging.get_logger(NODE_NAME).error(f'invalid parameter: {exc}')
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

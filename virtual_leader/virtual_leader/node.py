@@ -1,0 +1,149 @@
+"""Virtual leader node: /leader/pose, /leader/preview (withheld during dropouts), /leader/ground_truth.
+
+Thin adapter around :class:`virtual_leader.params.LeaderCore`. Lockstep (``use_sim_time`` true):
+one tick per new ``/clock`` value (deduplicated by stamp; a repeated stamp re-publishes the same
+ground-truth row so a simulator that missed it can proceed). Realtime: a wall timer at ``rate_hz``;
+trajectory time starts at the first tick. ``/diagnostics`` on a wall (steady) timer.
+
+    virtual_leader_node --ros-args -p use_sim_time:=true -p "dropouts_yaml:='{windows: [[5, 7]]}'"
+"""
+from __future__ import annotations
+
+import sys
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Path
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+from std_msgs.msg import Float64MultiArray
+
+from ffsm_graph import topics as T
+from ffsm_graph.convert import make_labelled_row, ns_to_stamp, stamp_to_ns
+from ffsm_graph.rosparams import declare_and_get
+from ffsm_model.errors import ConfigError
+from virtual_leader.params import LEADER_SPECS, LeaderCore, LeaderTick, leader_config
+
+__all__ = ['VirtualLeaderNode', 'main']
+
+NODE_NAME = 'virtual_leader'
+
+
+def _pose(stamp_ns: int, frame_id: str, x: float, y: float) -> PoseStamped:
+    msg = PoseStamped()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.header.frame_id = frame_id
+    msg.pose.position.x = float(x)
+    msg.pose.position.y = float(y)
+    msg.pose.orientation.w = 1.0
+    return msg
+
+
+class VirtualLeaderNode(Node):
+    """See the module docstring; raises ConfigError for an invalid parameter."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        values = declare_and_get(self, LEADER_SPECS)
+        self.cfg = leader_config(values)
+        use_sim_time = bool(self.get_parameter('use_sim_time').value)
+        mode = self.cfg.mode
+        if mode == 'auto':
+            mode = 'lockstep' if use_sim_time else 'realtime'
+        if mode == 'lockstep' and not use_sim_time:
+            raise ConfigError('mode', 'lockstep needs use_sim_time:=true', mode)
+        self.mode = mode
+        self.core = LeaderCore(self.cfg)
+        self.pub_pose = self.create_publisher(PoseStamped, T.TOPIC_LEADER_POSE, T.qos(T.QOS_STATE))
+        self.pub_preview = self.create_publisher(Path, T.TOPIC_LEADER_PREVIEW, T.qos(T.QOS_LATEST))
+        self.pub_truth = self.create_publisher(Float64MultiArray, T.TOPIC_LEADER_TRUTH, T.qos(T.QOS_LOG))
+        self.pub_diag = self.create_publisher(DiagnosticArray, T.TOPIC_DIAGNOSTICS, T.qos(T.QOS_STATE))
+        self._last_clock_ns: int | None = None
+        self._last_truth: Float64MultiArray | None = None
+        self.repeats = 0
+        self._epoch_ns: int | None = 0 if mode == 'lockstep' else None
+        self._counter = 0
+        if mode == 'lockstep':
+            self.create_subscription(ClockMsg, T.TOPIC_CLOCK, self._on_clock, T.qos(T.QOS_LATEST))
+        else:
+            self.create_timer(1.0 / self.cfg.rate_hz, self._on_timer)
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(self.cfg.diagnostics_period_s, self._publish_diagnostics, clock=self._steady)
+        self.get_logger().info(
+            f'{mode}: trajectory {self.cfg.trajectory_dict["type"]}, rate {self.cfg.rate_hz} Hz, preview '
+            f'{self.cfg.preview_n} x {self.cfg.preview_dt} s, dropout windows {self.cfg.dropouts_dict["windows"]}, '
+            f'random {self.cfg.dropouts_dict["random"]["model"]}')
+
+    # ------------------------------------------------------------------ ticks
+    def _on_clock(self, msg: ClockMsg) -> None:
+        t_ns = stamp_to_ns(msg.clock)
+        if t_ns == self._last_clock_ns:
+            self.repeats += 1
+            if self._last_truth is not None:
+                self.pub_truth.publish(self._last_truth)
+            return
+        self._last_clock_ns = t_ns
+        self._publish(self.core.tick(t_ns, 0))
+
+    def _on_timer(self) -> None:
+        t_ns = self.get_clock().now().nanoseconds
+        if self._epoch_ns is None:
+            self._epoch_ns = t_ns
+        self._publish(self.core.tick(t_ns, self._epoch_ns, slot=self._counter))
+        self._counter += 1
+
+    def _publish(self, tick: LeaderTick) -> None:
+        frame = self.cfg.frame_id
+        if tick.publish:
+            self.pub_pose.publish(_pose(tick.t_ns, frame, tick.pose[0], tick.pose[1]))
+            path = Path()
+            path.header.stamp = ns_to_stamp(tick.t_ns)
+            path.header.frame_id = frame
+            path.poses = [_pose(int(s), frame, xy[0], xy[1]) for s, xy in zip(tick.preview_ns, tick.preview)]
+            self.pub_preview.publish(path)
+        truth = make_labelled_row(T.GROUND_TRUTH_FIELDS, tick.truth)
+        self._last_truth = truth
+        self.pub_truth.publish(truth)
+
+    # ------------------------------------------------------------------ diagnostics
+    def _publish_diagnostics(self) -> None:
+        st = DiagnosticStatus()
+        st.level = DiagnosticStatus.OK
+        st.name = self.get_name()
+        st.hardware_id = 'virtual_leader'
+        st.message = f'{self.mode}, trajectory {self.cfg.trajectory_dict["type"]}'
+        c = dict(self.core.counters)
+        c['dropped'] = c['dropped_window'] + c['dropped_random']
+        c['repeated_clock'] = self.repeats
+        st.values = [KeyValue(key=k, value=str(v)) for k, v in c.items()]
+        st.values.append(KeyValue(key='mode', value=self.mode))
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        arr.status = [st]
+        self.pub_diag.publish(arr)
+
+
+def main(args=None) -> int:
+    """Console script ``virtual_leader_node``: 0 on a clean shutdown, 2 on an invalid parameter."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = VirtualLeaderNode()
+        rclpy.spin(node)
+    except ConfigError as exc:
+        rclpy.logging.get_logger(NODE_NAME).error(f'invalid parameter: {exc}')
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
