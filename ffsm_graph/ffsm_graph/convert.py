@@ -165,3 +165,116 @@ def labelled_row(msg: Any) -> dict[str, float]:
     if len(data) - off != len(labels):
         raise InvalidMessage('bad_layout', f'{len(labels)} labels for {len(data) - off} values')
     return dict(zip(labels, (float(v) for v in data[off:])))
+
+
+# -------------------------------------------------------------- robot state (added with ffsm_sim)
+# JointState / Odometry / PoseStamped builders and readers for the simulator's topics
+# (docs/ARCHITECTURE.md): positions in ``world`` [m], angles [rad], Odometry twist in ``base_link``.
+__all__ += ['yaw_to_quaternion', 'quaternion_to_yaw', 'joint_state_msg', 'joint_state_arrays',
+            'odometry_msg', 'odometry_to_base', 'pose_stamped_msg', 'pose_to_xy_yaw']
+
+
+def yaw_to_quaternion(yaw: float) -> tuple[float, float, float, float]:
+    """Rotation about z by ``yaw`` [rad] as ``(x, y, z, w)``."""
+    return 0.0, 0.0, float(np.sin(0.5 * yaw)), float(np.cos(0.5 * yaw))
+
+
+def quaternion_to_yaw(q: Any) -> float:
+    """Yaw [rad] in (-pi, pi] of a ``geometry_msgs/Quaternion`` (any object with x, y, z, w)."""
+    return float(np.arctan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z)))
+
+
+def joint_state_msg(stamp_ns: int, names: Sequence[str], position: Sequence[float] = (),
+                    velocity: Sequence[float] = (), effort: Sequence[float] = (), frame_id: str = ''):
+    """``sensor_msgs/JointState`` (also the torque command: names + effort, stamp = answered state)."""
+    from sensor_msgs.msg import JointState
+    msg = JointState()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.header.frame_id = frame_id
+    msg.name = list(names)
+    msg.position = [float(x) for x in position]
+    msg.velocity = [float(x) for x in velocity]
+    msg.effort = [float(x) for x in effort]
+    return msg
+
+
+def joint_state_arrays(msg: Any, names: Sequence[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Position, velocity, effort (each (n,) or empty) of a JointState in the order of ``names``.
+
+    Raises InvalidMessage ``wrong_length`` (a non-empty array whose length differs from the names),
+    ``unknown_joint`` / ``missing_joint`` (the message's names are not a permutation of ``names``;
+    an empty name list means "in order").
+    """
+    got = list(msg.name)
+    n = len(names)
+    arrays = [np.asarray(list(a), dtype=float) for a in (msg.position, msg.velocity, msg.effort)]
+    count = len(got) if got else n
+    for a in arrays:
+        if len(a) not in (0, count):
+            raise InvalidMessage('wrong_length', f'{len(a)} values for {count} joints')
+    if not got:
+        if any(len(a) not in (0, n) for a in arrays):
+            raise InvalidMessage('wrong_length', f'expected {n} values')
+        return tuple(arrays)  # type: ignore[return-value]
+    index = {nm: i for i, nm in enumerate(got)}
+    for nm in got:
+        if nm not in names:
+            raise InvalidMessage('unknown_joint', f'unknown joint {nm!r}')
+    if len(index) != len(got) or len(got) != n:
+        raise InvalidMessage('missing_joint', f'expected joints {list(names)}, got {got}')
+    order = [index[nm] for nm in names]
+    return tuple(a[order] if len(a) else a for a in arrays)  # type: ignore[return-value]
+
+
+def odometry_msg(stamp_ns: int, pose: Sequence[float], twist_world: Sequence[float],
+                 frame_id: str = WORLD_FRAME, child_frame_id: str = 'base_link'):
+    """``nav_msgs/Odometry`` of the base: ``pose = (x0, y0, psi0)`` in ``frame_id`` [m, rad],
+    ``twist_world = (x0d, y0d, psi0d)`` in world [m/s, rad/s], written in ``child_frame_id``
+    (REP-105: the twist is expressed in the body frame)."""
+    from nav_msgs.msg import Odometry
+    x, y, psi = (float(v) for v in pose)
+    vx, vy, w = (float(v) for v in twist_world)
+    c, s = np.cos(psi), np.sin(psi)
+    msg = Odometry()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.header.frame_id = frame_id
+    msg.child_frame_id = child_frame_id
+    msg.pose.pose.position.x, msg.pose.pose.position.y = x, y
+    o = msg.pose.pose.orientation
+    o.x, o.y, o.z, o.w = yaw_to_quaternion(psi)
+    msg.twist.twist.linear.x = float(c * vx + s * vy)
+    msg.twist.twist.linear.y = float(-s * vx + c * vy)
+    msg.twist.twist.angular.z = w
+    return msg
+
+
+def odometry_to_base(msg: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Inverse of :func:`odometry_msg`: ``(x0, y0, psi0)`` and the twist rotated back to world
+    ``(x0d, y0d, psi0d)``. InvalidMessage ``non_finite`` on NaN/Inf."""
+    p = msg.pose.pose
+    psi = quaternion_to_yaw(p.orientation)
+    t = msg.twist.twist
+    c, s = np.cos(psi), np.sin(psi)
+    vb = (float(t.linear.x), float(t.linear.y))
+    pose = np.array([float(p.position.x), float(p.position.y), psi])
+    twist = np.array([c * vb[0] - s * vb[1], s * vb[0] + c * vb[1], float(t.angular.z)])
+    if not (np.all(np.isfinite(pose)) and np.all(np.isfinite(twist))):
+        raise InvalidMessage('non_finite', 'NaN or Inf in the odometry')
+    return pose, twist
+
+
+def pose_stamped_msg(stamp_ns: int, xy: Sequence[float], yaw: float = 0.0, frame_id: str = WORLD_FRAME):
+    """``geometry_msgs/PoseStamped`` at ``xy`` [m] (z = 0) with heading ``yaw`` [rad]."""
+    from geometry_msgs.msg import PoseStamped
+    msg = PoseStamped()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.header.frame_id = frame_id
+    msg.pose.position.x, msg.pose.position.y = float(xy[0]), float(xy[1])
+    o = msg.pose.orientation
+    o.x, o.y, o.z, o.w = yaw_to_quaternion(yaw)
+    return msg
+
+
+def pose_to_xy_yaw(pose: Any) -> tuple[np.ndarray, float]:
+    """``geometry_msgs/Pose`` -> (xy (2,) [m], yaw [rad])."""
+    return np.array([float(pose.position.x), float(pose.position.y)]), quaternion_to_yaw(pose.orientation)

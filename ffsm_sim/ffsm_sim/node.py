@@ -1,0 +1,341 @@
+"""The simulator node ``ffsm_sim`` (console script ``ffsm_sim_node``): a thin adapter around
+``ffsm_sim.plant.Plant``.
+
+Topics (names and QoS from ``ffsm_graph.topics``, encodings in docs/ARCHITECTURE.md):
+
+- subscribes ``/ffsm/torque_cmd`` (``sensor_msgs/JointState``: names ``joint1..N`` + effort [N m];
+  ``header.stamp`` = stamp of the state the command answers). JointState rather than the ros2_control
+  ``std_msgs/Float64MultiArray``: it carries a header (the stamp is the lockstep handshake and the
+  latency measurement) and joint names (a command cannot be silently applied to the wrong joints);
+  Float64MultiArray has neither.
+- publishes ``/ffsm/joint_states`` (position, velocity, the effort actually applied over the last
+  period), ``/ffsm/base_odom`` (pose in world, twist in base_link), ``/ffsm/ee_pose`` (EE position,
+  tip-link heading), ``/ffsm/markers``, ``/clock`` (lockstep), ``/diagnostics``.
+
+Modes (docs/sim.md has the user's view):
+
+- ``lockstep``: tick k has time ``t_k = k * T`` (integer ns). Publish ``/clock = t_k``; wait for the
+  inputs in ``lockstep_wait_for`` stamped t_k; publish the state stamped t_k; on the command stamped
+  t_k integrate one period (zero-order hold), k += 1. If nothing happens for ``lockstep_resend_s``
+  (wall) tick k is re-published (clock, and the state if it was already out).
+- ``realtime``: a wall-clock timer at T; each tick integrates one period with the newest accepted
+  command and publishes the state stamped with the node clock; a command whose stamp is older than
+  ``command_timeout_s`` gives zero torque (counted as ``zero_torque_timeouts``).
+
+Command checks (``ffsm_sim.params.check_torque_command`` and the stamp checks here): rejected
+(counted ``rejected_<reason>``): non_finite, wrong_length, unknown_joint, missing_joint,
+stale_stamp, future_stamp; clamped (counted ``clamped_beyond_limits``): efforts beyond ``tau_max``.
+In lockstep a command stamped t_k whose *content* is rejected still answers tick k, with zero torque
+(fail safe: the run neither applies a bad torque nor hangs, and stays deterministic). A rejected
+command in realtime is dropped (the previous command keeps holding until its timeout).
+"""
+from __future__ import annotations
+
+import sys
+import time
+from typing import Any
+
+import numpy as np
+
+import rclpy
+from builtin_interfaces.msg import Duration
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Point
+from nav_msgs.msg import Odometry
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.logging import get_logger
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+from geometry_msgs.msg import PoseStamped
+from sensor_msgs.msg import JointState, PointCloud2
+from std_msgs.msg import Float64MultiArray
+from visualization_msgs.msg import Marker, MarkerArray
+
+from ffsm_graph import topics as tp
+from ffsm_graph.convert import (InvalidMessage, joint_state_msg, labelled_row, ns_to_stamp, odometry_msg,
+                                pose_stamped_msg, stamp_to_ns, yaw_to_quaternion)
+from ffsm_graph.rosparams import declare_and_get
+from ffsm_model import model as fm
+from ffsm_model.errors import ConfigError
+from ffsm_sim.params import REJECT_REASONS, SIM_SPECS, SimConfig, check_torque_command, sim_config
+from ffsm_sim.plant import Plant
+
+__all__ = ['SimNode', 'main', 'markers_msg']
+
+NODE_NAME = 'ffsm_sim'
+_WARN_COUNTERS = frozenset(['rejected_' + r for r in REJECT_REASONS] + ['clamped_beyond_limits',
+                                                                        'zero_torque_timeouts'])
+
+
+def markers_msg(model: fm.FfsmModel, q: np.ndarray, stamp_ns: int) -> MarkerArray:
+    """Base (CUBE), links (LINE_STRIP), joints (SPHERE_LIST) and end effector (SPHERE) in world."""
+    stamp = ns_to_stamp(stamp_ns)
+    pts = fm.joint_positions(model, q)
+    out = MarkerArray()
+
+    def marker(mid: int, kind: int, rgba: tuple[float, float, float, float]) -> Marker:
+        m = Marker()
+        m.header.stamp = stamp
+        m.header.frame_id = tp.WORLD_FRAME
+        m.ns = 'ffsm'
+        m.id = mid
+        m.type = kind
+        m.action = Marker.ADD
+        m.pose.orientation.w = 1.0
+        m.color.r, m.color.g, m.color.b, m.color.a = rgba
+        m.lifetime = Duration(sec=0, nanosec=0)
+        return m
+
+    base = marker(0, Marker.CUBE, (0.6, 0.6, 0.7, 0.9))
+    base.pose.position.x, base.pose.position.y = float(q[0]), float(q[1])
+    o = base.pose.orientation
+    o.x, o.y, o.z, o.w = yaw_to_quaternion(float(q[2]))
+    base.scale.x, base.scale.y, base.scale.z = model.base_size[0], model.base_size[1], 0.1
+    links = marker(1, Marker.LINE_STRIP, (0.2, 0.4, 0.9, 1.0))
+    links.scale.x = 0.06
+    links.points = [Point(x=float(p[0]), y=float(p[1]), z=0.0) for p in pts]
+    joints = marker(2, Marker.SPHERE_LIST, (0.1, 0.1, 0.1, 1.0))
+    joints.scale.x = joints.scale.y = joints.scale.z = 0.1
+    joints.points = [Point(x=float(p[0]), y=float(p[1]), z=0.0) for p in pts[:-1]]
+    ee = marker(3, Marker.SPHERE, (0.9, 0.3, 0.1, 1.0))
+    ee.pose.position.x, ee.pose.position.y = float(pts[-1, 0]), float(pts[-1, 1])
+    ee.scale.x = ee.scale.y = ee.scale.z = 0.12
+    out.markers = [base, links, joints, ee]
+    return out
+
+
+class SimNode(Node):
+    """The plant as a ROS node. Raises ``ConfigError`` (naming the parameter) from the constructor."""
+
+    def __init__(self, node_name: str = NODE_NAME, **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        values = declare_and_get(self, SIM_SPECS)
+        self.cfg: SimConfig = sim_config(values)
+        cfg = self.cfg
+        self.model = cfg.model
+        self.joint_names = tp.joint_names(cfg.n)
+        q0 = fm.configuration_at_rest(self.model, cfg.initial_theta, cfg.initial_psi0)
+        self.plant = Plant(self.model, cfg.dt_substep, cfg.substeps, q0)
+        self.applied = np.zeros(cfg.n)                 # torque applied over the last period [N m]
+        self.counters: dict[str, int] = {'commands_accepted': 0, 'clamped_beyond_limits': 0,
+                                         'zero_torque_timeouts': 0, 'lockstep_resends': 0}
+        for r in REJECT_REASONS:
+            self.counters['rejected_' + r] = 0
+        self._reported: dict[str, int] = dict(self.counters)
+        self._level = DiagnosticStatus.OK
+        self._states_published = 0
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+
+        self.pub_js = self.create_publisher(JointState, tp.TOPIC_JOINT_STATES, tp.qos(tp.QOS_STATE))
+        self.pub_odom = self.create_publisher(Odometry, tp.TOPIC_BASE_ODOM, tp.qos(tp.QOS_STATE))
+        self.pub_ee = self.create_publisher(PoseStamped, tp.TOPIC_EE_POSE, tp.qos(tp.QOS_STATE))
+        self.pub_markers = self.create_publisher(MarkerArray, tp.TOPIC_SIM_MARKERS, tp.qos(tp.QOS_LATEST))
+        self.pub_diag = self.create_publisher(DiagnosticArray, tp.TOPIC_DIAGNOSTICS, tp.qos(tp.QOS_STATE))
+        self.create_subscription(JointState, tp.TOPIC_TORQUE_CMD, self._on_command, tp.qos(tp.QOS_STATE))
+        self.create_timer(cfg.diagnostics_period_s, self._publish_diagnostics, clock=self._steady)
+
+        if cfg.mode == 'lockstep':
+            self.pub_clock = self.create_publisher(ClockMsg, tp.TOPIC_CLOCK, tp.qos(tp.QOS_LATEST))
+            self.k = 0
+            self._state_out = False
+            self._waiting: set[str] = set()
+            self._last_progress = time.monotonic()
+            if 'leader' in cfg.lockstep_wait_for:
+                self.create_subscription(Float64MultiArray, tp.TOPIC_LEADER_TRUTH, self._on_leader_truth,
+                                         tp.qos(tp.QOS_LOG))
+            if 'obstacles' in cfg.lockstep_wait_for:
+                self.create_subscription(PointCloud2, tp.TOPIC_OBSTACLES, self._on_obstacles,
+                                         tp.qos(tp.QOS_STATE))
+            self.create_timer(min(0.05, cfg.lockstep_resend_s / 4), self._resend_check, clock=self._steady)
+            self._start_tick()
+        else:
+            self._last_cmd: np.ndarray | None = None
+            self._last_cmd_ns = -1
+            self._last_state_ns = -1
+            self._first = True
+            self.create_timer(cfg.control_period_s, self._realtime_tick, clock=self._steady)
+        self.get_logger().info(
+            f'{cfg.mode} mode, n={cfg.n}, T={cfg.control_period_s} s x {cfg.substeps} RK4 substeps, '
+            f'tau_max={cfg.tau_max.tolist()} N m'
+            + (f', waiting for {list(cfg.lockstep_wait_for)}' if cfg.mode == 'lockstep' else ''))
+
+    # ------------------------------------------------------------------------------- common
+    @property
+    def t_k_ns(self) -> int:
+        return self.k * self.cfg.period_ns
+
+    def _publish_state(self, stamp_ns: int) -> None:
+        q, qd = self.plant.state
+        n = self.cfg.n
+        self.pub_js.publish(joint_state_msg(stamp_ns, self.joint_names, q[3:], qd[3:], self.applied))
+        self.pub_odom.publish(odometry_msg(stamp_ns, q[:3], qd[:3], tp.WORLD_FRAME, tp.BASE_FRAME))
+        ee = fm.end_effector_position(self.model, q)
+        self.pub_ee.publish(pose_stamped_msg(stamp_ns, ee, float(q[2] + np.sum(q[3:3 + n]))))
+        every = self.cfg.markers_every
+        if every and self._states_published % every == 0:
+            self.pub_markers.publish(markers_msg(self.model, q, stamp_ns))
+        self._states_published += 1
+
+    def _count(self, key: str) -> None:
+        self.counters[key] += 1
+        if self._level == DiagnosticStatus.OK and key in _WARN_COUNTERS:
+            self._publish_diagnostics()                  # report at once on the change of level
+
+    def _check(self, msg: JointState):
+        return check_torque_command(msg.name, msg.effort, self.joint_names, self.cfg.tau_max)
+
+    # ----------------------------------------------------------------------------- lockstep
+    def _start_tick(self) -> None:
+        self._waiting = set(self.cfg.lockstep_wait_for)
+        self._state_out = False
+        self._last_progress = time.monotonic()
+        self.pub_clock.publish(ClockMsg(clock=ns_to_stamp(self.t_k_ns)))
+        self._maybe_publish_state()
+
+    def _maybe_publish_state(self) -> None:
+        if not self._waiting and not self._state_out:
+            self._state_out = True
+            self._last_progress = time.monotonic()
+            self._publish_state(self.t_k_ns)
+
+    def _on_leader_truth(self, msg: Float64MultiArray) -> None:
+        try:
+            t_s = labelled_row(msg)['t_s']
+        except (InvalidMessage, KeyError):
+            return
+        if abs(t_s * 1e9 - self.t_k_ns) < 1000.0 and 'leader' in self._waiting:
+            self._waiting.discard('leader')
+            self._maybe_publish_state()
+
+    def _on_obstacles(self, msg: PointCloud2) -> None:
+        if stamp_to_ns(msg.header.stamp) == self.t_k_ns and 'obstacles' in self._waiting:
+            self._waiting.discard('obstacles')
+            self._maybe_publish_state()
+
+    def _resend_check(self) -> None:
+        if time.monotonic() - self._last_progress < self.cfg.lockstep_resend_s:
+            return
+        self._count('lockstep_resends')
+        self._last_progress = time.monotonic()
+        self.pub_clock.publish(ClockMsg(clock=ns_to_stamp(self.t_k_ns)))
+        if self._state_out:
+            self._publish_state(self.t_k_ns)
+
+    def _on_command(self, msg: JointState) -> None:
+        if self.cfg.mode == 'lockstep':
+            self._on_command_lockstep(msg)
+        else:
+            self._on_command_realtime(msg)
+
+    def _on_command_lockstep(self, msg: JointState) -> None:
+        stamp = stamp_to_ns(msg.header.stamp)
+        chk = self._check(msg)
+        current = stamp == self.t_k_ns and self._state_out
+        if not chk.accepted:
+            self._count('rejected_' + chk.reason)
+            if current:                                  # answers tick k: zero torque, fail safe
+                self._advance(np.zeros(self.cfg.n))
+            return
+        if stamp < self.t_k_ns:
+            self._count('rejected_stale_stamp')
+            return
+        if not current:
+            self._count('rejected_future_stamp')
+            return
+        self._count('commands_accepted')
+        if chk.clamped:
+            self._count('clamped_beyond_limits')
+        self._advance(chk.tau)
+
+    def _advance(self, tau: np.ndarray) -> None:
+        self.plant.step(tau)
+        self.applied = np.array(tau, dtype=float)
+        self.k += 1
+        self._start_tick()
+
+    # ----------------------------------------------------------------------------- realtime
+    def _on_command_realtime(self, msg: JointState) -> None:
+        stamp = stamp_to_ns(msg.header.stamp)
+        chk = self._check(msg)
+        if not chk.accepted:
+            self._count('rejected_' + chk.reason)
+            return
+        if stamp <= self._last_cmd_ns:
+            self._count('rejected_stale_stamp')
+            return
+        if stamp > self._last_state_ns:
+            self._count('rejected_future_stamp')
+            return
+        self._count('commands_accepted')
+        if chk.clamped:
+            self._count('clamped_beyond_limits')
+        self._last_cmd, self._last_cmd_ns = chk.tau, stamp
+
+    def _realtime_tick(self) -> None:
+        now_ns = self.get_clock().now().nanoseconds
+        if self._first:
+            self._first = False
+        else:
+            fresh = (self._last_cmd is not None
+                     and now_ns - self._last_cmd_ns <= self.cfg.command_timeout_s * 1e9)
+            if fresh:
+                tau = self._last_cmd
+            else:
+                tau = np.zeros(self.cfg.n)
+                self._count('zero_torque_timeouts')
+            self.plant.step(tau)
+            self.applied = np.array(tau, dtype=float)
+        self._last_state_ns = now_ns
+        self._publish_state(now_ns)
+
+    # -------------------------------------------------------------------------- diagnostics
+    def _publish_diagnostics(self) -> None:
+        q, qd = self.plant.state
+        p = fm.momentum(self.model, q, qd)
+        com = fm.system_com(self.model, q)
+        bad = any(self.counters[k] != self._reported[k] for k in _WARN_COUNTERS)
+        finite = bool(np.all(np.isfinite(q)) and np.all(np.isfinite(qd)))
+        level = DiagnosticStatus.ERROR if not finite else (DiagnosticStatus.WARN if bad else DiagnosticStatus.OK)
+        self._reported = dict(self.counters)
+        self._level = level
+        st = DiagnosticStatus()
+        st.level = level
+        st.name = self.get_name()
+        st.hardware_id = 'ffsm_sim'
+        st.message = ('state not finite' if not finite else
+                      'commands rejected, clamped or timed out since the last report' if bad else 'ok')
+        t_s = (self.t_k_ns if self.cfg.mode == 'lockstep' else self.get_clock().now().nanoseconds) * 1e-9
+        vals = {'mode': self.cfg.mode, 'sim_time_s': f'{t_s:.9f}',
+                'tick': str(self.k if self.cfg.mode == 'lockstep' else self._states_published),
+                'momentum_px': f'{p[0]:.3e}', 'momentum_py': f'{p[1]:.3e}', 'momentum_L': f'{p[2]:.3e}',
+                'com_x_m': f'{com[0]:.3e}', 'com_y_m': f'{com[1]:.3e}'}
+        vals.update({k: str(v) for k, v in self.counters.items()})
+        st.values = [KeyValue(key=k, value=v) for k, v in vals.items()]
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        arr.status = [st]
+        self.pub_diag.publish(arr)
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``ffsm_sim_node``: 0 on a clean stop, 2 on an invalid parameter."""
+    rclpy.init(args=args)
+    try:
+        try:
+            node = SimNode()
+        except ConfigError as exc:
+            get_logger(NODE_NAME).error(f'invalid parameter {exc}')
+            return 2
+        try:
+            rclpy.spin(node)
+        finally:
+            node.destroy_node()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        rclpy.try_shutdown()
+    return 0
+
+if __name__ == '__main__':
+    sys.exit(main())
