@@ -1,0 +1,187 @@
+"""Closed loop without ROS: ``res = controller.step(...); plant.step(res.tau)``.
+
+The harness used by the tests, the evaluation and the benchmarks. It imports the plant
+(``ffsm_sim.plant``) lazily: this module is the harness, not the controller, and the controller
+modules never import the simulator.
+
+A run reproduces what the node graph does at every control tick ``t_k = k h``: the leader
+publishes ``r(t_k)`` and the preview ``r(t_k + i h)``, ``i = 1..Np`` when its link is up; the obstacle
+states are published every tick; the controller's ``ReferenceTracker`` and ``ObstacleTracker`` take
+them in, the controller computes ``tau`` and the plant integrates one period with it (ZOH).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from ffsm_model import model as fm
+from ffsm_model.geometry import polygon_circle_distance, segment_circle_distance
+from ffsm_nmpc_node.config import NmpcConfig
+from ffsm_nmpc_node.mpc import NmpcController
+from ffsm_nmpc_node.obstacles import ObstacleTracker
+from ffsm_nmpc_node.reference import ReferenceTracker
+
+__all__ = ['initial_configuration', 'circle', 'true_clearance', 'ClosedLoopLog', 'run_closed_loop',
+           'second_lap_error', 'LinearObstacle']
+
+PointFn = Callable[[float], np.ndarray]
+
+
+def circle(t: float | np.ndarray) -> np.ndarray:
+    """The paper's reference ``x = cos t, y = sin t`` [m]; t (...) -> (..., 2)."""
+    t = np.asarray(t, float)
+    return np.stack([np.cos(t), np.sin(t)], axis=-1)
+
+
+def initial_configuration(model: fm.FfsmModel, xy, psi0: float = 0.0, elbow: int = 1,
+                          tol: float = 1e-13) -> np.ndarray:
+    """Rest configuration (CoM at the origin) with the end effector at ``xy`` [m].
+
+    Inverse kinematics by Newton's method on ``theta`` (psi0 fixed; the base position follows from
+    the CoM). ``elbow = +1`` starts from ``theta_2 > 0`` (elbow on the left of the base-to-EE line,
+    seen from the base), ``-1`` the mirror solution. Only ``n = 2`` is guaranteed to pick the branch.
+    Raises ValueError if the target is unreachable.
+    """
+    n = model.n
+    theta = np.zeros(n)
+    if n >= 2:
+        theta[0] = -elbow * 1.0
+        theta[1] = elbow * 2.5
+    target = np.asarray(xy, float)
+    for _ in range(100):
+        q = fm.configuration_at_rest(model, theta, psi0)
+        err = target - fm.end_effector_position(model, q)
+        if np.linalg.norm(err) < tol:
+            return q
+        J = fm.generalized_jacobian(model, q, n, model.links[-1].length)
+        # at rest the CoM-relative Jacobian at fixed psi0 equals J_g minus the base rotation part
+        B = fm.base_attitude_rate_map(model, theta)
+        Jpsi = J - np.stack([-(fm.end_effector_position(model, q))[1],
+                             fm.end_effector_position(model, q)[0]])[:, None] * B[None, :]
+        theta = theta + np.linalg.lstsq(Jpsi, err, rcond=None)[0]
+    raise ValueError(f'initial_configuration: target {target} not reached')
+
+
+@dataclass(frozen=True)
+class LinearObstacle:
+    """A disc moving at constant velocity: ``p(t) = p0 + v (t - t0)`` [m], radius [m]."""
+    p0: tuple[float, float]
+    v: tuple[float, float]
+    radius: float
+    t0: float = 0.0
+
+    def state(self, t: float) -> np.ndarray:
+        p = np.asarray(self.p0) + np.asarray(self.v) * (t - self.t0)
+        return np.array([[p[0], p[1], self.v[0], self.v[1], self.radius]])
+
+
+def true_clearance(model: fm.FfsmModel, q: np.ndarray, obstacles: np.ndarray) -> float:
+    """Smallest clearance between the links / base and the obstacle discs [m] (inf if none)."""
+    if obstacles.shape[0] == 0:
+        return math.inf
+    pts = fm.joint_positions(model, q)                             # (n+1, 2)
+    corners = fm.base_corners(model, q)
+    best = math.inf
+    for o in obstacles:
+        _, d = segment_circle_distance(pts[:-1], pts[1:], o[0:2], o[4])
+        _, db = polygon_circle_distance(corners, o[0:2], o[4])
+        best = min(best, float(d.min()), float(db))
+    return best
+
+
+@dataclass
+class ClosedLoopLog:
+    t: np.ndarray           # (K,) [s]
+    ee: np.ndarray          # (K, 2) EE position at t [m]
+    ref: np.ndarray         # (K, 2) true reference r(t) [m]
+    err: np.ndarray         # (K,) |ee - ref| [m]
+    tau: np.ndarray         # (K, n) [N m]
+    status: np.ndarray
+    fallback: np.ndarray
+    clearance: np.ndarray   # (K,) true minimum clearance at t (and the substeps before) [m]
+    lambda_cf: np.ndarray
+    predictor: np.ndarray
+    mode: np.ndarray
+    active_dampers: np.ndarray
+    step_time: np.ndarray   # [s]
+    solve_time: np.ndarray  # [s]
+    iterations: np.ndarray
+    clamped: np.ndarray
+    counters: dict
+    q: np.ndarray           # (K, 3+n)
+
+
+def run_closed_loop(model: fm.FfsmModel, config: NmpcConfig, duration: float,
+                    reference: PointFn = circle, obstacles: Callable[[float], np.ndarray] | None = None,
+                    link_up: Callable[[float], bool] | None = None, q0: np.ndarray | None = None,
+                    substeps: int = 5, check_substeps: bool = False,
+                    controller: NmpcController | None = None) -> ClosedLoopLog:
+    """Run the controller against the RK4 plant for ``duration`` [s].
+
+    Parameters
+    ----------
+    reference : r(t) -> (2,) the leader's trajectory [m].
+    obstacles : t -> (m, 5) true obstacle states, or None.
+    link_up : t -> bool, False during a CF window (no pose / preview published).
+    q0 : initial configuration (at rest); default: IK with the EE on r(0).
+    substeps : plant RK4 substeps per control period.
+    check_substeps : also measure the clearance at every substep.
+    """
+    from ffsm_sim.plant import Plant   # harness only
+
+    c = config
+    h = c.h
+    if q0 is None:
+        q0 = initial_configuration(model, reference(0.0))
+    plant = Plant(model, dt_substep=h / substeps, substeps=substeps, q0=q0)
+    ctrl = controller or NmpcController(model, c)
+    reft = ReferenceTracker(c)
+    obst = ObstacleTracker(c)
+    K = int(round(duration / h))
+    n = model.n
+    rec = {k: [] for k in ('t', 'ee', 'ref', 'tau', 'status', 'fallback', 'clearance', 'lambda_cf',
+                           'predictor', 'mode', 'active_dampers', 'step_time', 'solve_time',
+                           'iterations', 'clamped', 'q')}
+    q, qd = plant.state
+    clear_prev = math.inf
+    for k in range(K):
+        t = k * h
+        if link_up is None or link_up(t):
+            reft.on_pose(t, reference(t))
+            times = t + h * np.arange(1, c.Np + 1)
+            reft.on_preview(times, np.array([reference(s) for s in times]))
+        obs_true = obstacles(t) if obstacles is not None else np.zeros((0, 5))
+        obst.update(t, obs_true)
+        R, lam, info = reft.horizon(t, t + h * np.arange(1, c.Np + 1))
+        mode = 'brake' if info.degraded else 'track'
+        res = ctrl.step(t, q, qd, R, obst.current(t), mode=mode)
+        ee = fm.end_effector_position(model, q)
+        cl = min(true_clearance(model, q, obs_true), clear_prev)
+        rec['t'].append(t); rec['ee'].append(ee); rec['ref'].append(reference(t))
+        rec['tau'].append(res.tau); rec['status'].append(res.status); rec['fallback'].append(res.fallback)
+        rec['clearance'].append(cl); rec['lambda_cf'].append(lam); rec['predictor'].append(info.predictor)
+        rec['mode'].append(res.mode); rec['active_dampers'].append(res.active_dampers)
+        rec['step_time'].append(res.step_time_s); rec['solve_time'].append(res.solve_time_s)
+        rec['iterations'].append(res.iterations); rec['clamped'].append(res.clamped); rec['q'].append(q)
+        if check_substeps and obstacles is not None:
+            clear_prev = math.inf
+            for i in range(substeps):
+                plant.step(res.tau, period=h / substeps)
+                clear_prev = min(clear_prev, true_clearance(model, plant.q, obstacles(t + (i + 1) * h / substeps)))
+            q, qd = plant.state
+        else:
+            q, qd = plant.step(res.tau)
+            clear_prev = math.inf
+    arr = {k: np.asarray(v) for k, v in rec.items()}
+    err = np.linalg.norm(arr['ee'] - arr['ref'], axis=1)
+    return ClosedLoopLog(err=err, counters=dict(ctrl.counters), **arr)
+
+
+def second_lap_error(log: ClosedLoopLog, t_from: float = 2 * math.pi) -> tuple[float, float]:
+    """``(RMS, max)`` EE error for ``t >= t_from`` [m]."""
+    sel = log.t >= t_from - 1e-12
+    e = log.err[sel]
+    return float(np.sqrt(np.mean(e ** 2))), float(e.max())

@@ -1,0 +1,526 @@
+"""The NMPC controller core (Section 4): one QP per control step, solved by OSQP (pure, no rclpy).
+
+    ctrl = NmpcController(model, config)
+    res = ctrl.step(t, q, qd, reference, obstacles)      # reference (Np, 2), obstacles (m, 5)
+    plant.step(res.tau)
+
+Formulation (docs/controller.md has the derivation):
+
+- joint-space model: exact ZOH double integrator (Eq. 11), ``x = [theta, theta_dot]``, ``u =
+  theta_ddot``, condensed over Np with inputs held after Nc (Eq. 12, ``condensed.py``);
+- output: the EE position in ``world``, ``y = R(psi0) g(theta)`` about the fixed system CoM, with
+  the base attitude integrated along the horizon from zero angular momentum (``psi0_dot =
+  a(theta) theta_dot``, trapezoidal rule);
+- real-time iteration: the previous optimal plan, shifted by one step, is the nominal trajectory;
+  the output, its sensitivity (including d psi0 / d x along the horizon), H, c and the damper
+  data are evaluated at every nominal point, the QP of Eq. (17) is solved once for ``dU``;
+- decision vector ``z = [dU (Nc n), s (n_damper_rows)]``; constraints, in this row order:
+  torque ``tau_min <= H_j u_j + c_j <= tau_max`` (j = 0..Np-1), joint-position and joint-rate
+  bounds of the joints that have finite ones (Eq. 20), velocity dampers (Eq. 21) with one slack
+  each, slack >= 0;
+- output torque ``tau = H(x_k) u_k + c(x_k)``, clamped to the limits.
+
+``STATUS_CODES`` / ``FALLBACK_CODES`` / ``PREDICTOR_CODES`` are the integer codes of the
+``status`` / ``fallback`` / ``predictor`` columns of ``/nmpc/step_info``.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from ffsm_model.model import FfsmModel
+from ffsm_nmpc_node.barycentric import BarycentricModel, perp
+from ffsm_nmpc_node.condensed import condense
+from ffsm_nmpc_node.config import NmpcConfig
+from ffsm_nmpc_node.dampers import clearances, rotate
+from ffsm_nmpc_node.predictor import PREDICTOR_CODES
+
+__all__ = ['NmpcController', 'StepResult', 'STATUS_CODES', 'FALLBACK_CODES', 'PREDICTOR_CODES',
+           'MODE_CODES', 'step_info_labels', 'step_info_row']
+
+STATUS_CODES = {
+    'solved': 0,               # OSQP solved to tolerance
+    'solved_inaccurate': 1,    # accepted
+    'max_iter_reached': 2,     # accepted if the iterate is primal feasible to 1e-3, else fallback
+    'time_limit_reached': 3,   # same rule
+    'primal_infeasible': 4,    # fallback (cannot happen by design: every damper row is slacked)
+    'dual_infeasible': 5,      # fallback
+    'non_finite': 6,           # non-finite data or solution: fallback
+    'other_failure': 7,        # any other OSQP status: fallback
+}
+FALLBACK_CODES = {'none': 0, 'shifted_plan': 1, 'zero_accel': 2, 'brake': 3}
+MODE_CODES = {'track': 0, 'brake': 1}
+
+_OSQP_STATUS = {
+    'solved': 'solved', 'solved inaccurate': 'solved_inaccurate',
+    'maximum iterations reached': 'max_iter_reached', 'run time limit reached': 'time_limit_reached',
+    'primal infeasible': 'primal_infeasible', 'primal infeasible inaccurate': 'primal_infeasible',
+    'dual infeasible': 'dual_infeasible', 'dual infeasible inaccurate': 'dual_infeasible',
+}
+_INF = np.inf
+
+
+@dataclass
+class StepResult:
+    """One control step (fields of ``/nmpc/step_info``).
+
+    tau : (n,) commanded torque [N m], finite, within the limits.
+    u : (n,) joint acceleration of the plan at the current step [rad/s^2].
+    status : STATUS_CODES value of the QP; fallback : FALLBACK_CODES value.
+    solve_time_s : OSQP solve (+ update) time [s]; step_time_s : the whole step [s].
+    iterations : OSQP iterations; osqp_status : OSQP's own status_val.
+    active_dampers : damper rows switched on in the QP.
+    min_predicted_clearance : smallest linearised clearance over the horizon [m] (inf: no obstacle).
+    clamped : whether tau had to be clamped; predicted_ee : (Np, 2) [m].
+    mode : MODE_CODES value (``brake`` = safe stop).
+    """
+    tau: np.ndarray
+    u: np.ndarray
+    status: int
+    fallback: int
+    solve_time_s: float
+    iterations: int
+    active_dampers: int
+    min_predicted_clearance: float
+    clamped: bool
+    predicted_ee: np.ndarray
+    osqp_status: int = 0
+    step_time_s: float = 0.0
+    mode: int = 0
+    max_slack: float = 0.0
+
+
+def step_info_labels(n: int) -> list[str]:
+    """Column labels of ``/nmpc/step_info`` (docs/ARCHITECTURE.md)."""
+    return (['t_s', 'solve_ms', 'step_ms', 'iterations', 'osqp_status', 'status', 'fallback',
+             'lambda_cf', 'predictor', 'cond_number', 'active_dampers', 'min_pred_clearance_m',
+             'clamped'] + [f'tau_{i + 1}' for i in range(n)] + [f'u_{i + 1}' for i in range(n)])
+
+
+def step_info_row(t: float, res: StepResult, lambda_cf: float = 0.0,
+                  predictor: int = PREDICTOR_CODES['none'], cond_number: float = math.nan) -> list[float]:
+    """One ``/nmpc/step_info`` row, in the order of :func:`step_info_labels`."""
+    return ([float(t), 1e3 * res.solve_time_s, 1e3 * res.step_time_s, float(res.iterations),
+             float(res.osqp_status), float(res.status), float(res.fallback), float(lambda_cf),
+             float(predictor), float(cond_number), float(res.active_dampers),
+             float(res.min_predicted_clearance), float(res.clamped)]
+            + [float(v) for v in res.tau] + [float(v) for v in res.u])
+
+
+@dataclass
+class _Layout:
+    """Index ranges of the decision vector and of the constraint rows."""
+    n_du: int
+    n_s: int
+    rows_tau: slice
+    rows_bounds: slice
+    rows_damp: slice
+    rows_slack: slice
+    n_rows: int
+    bound_state_idx: np.ndarray      # indices into the stacked state (Np*2n) of bounded entries
+    damp_steps: np.ndarray           # horizon steps j (1..Np) that carry damper rows
+    n_bodies: int
+    n_obs: int
+
+
+class NmpcController:
+    """NMPC with velocity dampers for the planar FFSM (see module docstring).
+
+    Parameters
+    ----------
+    model : FfsmModel     the controller's model (the plant may differ).
+    config : NmpcConfig
+    """
+
+    def __init__(self, model: FfsmModel, config: NmpcConfig | None = None) -> None:
+        self.model = model
+        self.config = c = config or NmpcConfig()
+        self.n = n = model.n
+        self.bm = BarycentricModel(model)
+        tau_max, th_min, th_max, thd_max = c.joint_limits(n)
+        self.tau_max = np.array(tau_max)
+        self.th_min, self.th_max = np.array(th_min), np.array(th_max)
+        self.thd_max = np.array(thd_max)
+        self.cm = condense(n, c.h, c.Np, c.Nc)
+        Np, Nc = c.Np, c.Nc
+        self._Phi, self._Ups, self._Th = self.cm.flat()            # full state (Np*2n, .)
+        self._Psi = self.cm.Psi.reshape(Np * n, Nc * n)             # inputs u_0..u_{Np-1}
+        # bounded state entries (finite bounds only: continuous joints add no rows)
+        lo = np.concatenate([self.th_min, -self.thd_max])
+        hi = np.concatenate([self.th_max, self.thd_max])
+        finite = np.isfinite(lo) | np.isfinite(hi)
+        idx = np.flatnonzero(np.tile(finite, Np))
+        self._bound_lo = np.tile(lo, Np)[idx]
+        self._bound_hi = np.tile(hi, Np)[idx]
+        damp_steps = np.arange(1, Np + 1, c.damper_stride)
+        n_bodies = n + 1
+        n_damp = c.max_obstacles * n_bodies * len(damp_steps)
+        n_du = Nc * n
+        r0 = 0
+        rows_tau = slice(r0, r0 + Np * n); r0 += Np * n
+        rows_bounds = slice(r0, r0 + len(idx)); r0 += len(idx)
+        rows_damp = slice(r0, r0 + n_damp); r0 += n_damp
+        rows_slack = slice(r0, r0 + n_damp); r0 += n_damp
+        self.L = _Layout(n_du, n_damp, rows_tau, rows_bounds, rows_damp, rows_slack, r0, idx,
+                         damp_steps, n_bodies, c.max_obstacles)
+        self._build_patterns()
+        self._setup_solver()
+        self.reset()
+
+    # ------------------------------------------------------------------ setup
+    def _build_patterns(self) -> None:
+        L, c, n = self.L, self.config, self.n
+        nz = L.n_du + L.n_s
+        Amask = np.zeros((L.n_rows, nz), bool)
+        # torque rows: u_j depends on du_i for i <= min(j, Nc-1)
+        Amask[L.rows_tau, :L.n_du] = self._Psi != 0
+        Th = self._Th
+        Amask[L.rows_bounds, :L.n_du] = Th[L.bound_state_idx] != 0
+        # damper rows: the state at step j depends on du_i, i < min(j, Nc); plus the own slack
+        nd = len(L.damp_steps)
+        for k, j in enumerate(L.damp_steps):
+            cols = min(j, c.Nc) * n
+            for r in range(L.n_obs * L.n_bodies):
+                row = L.rows_damp.start + r * nd + k
+                Amask[row, :cols] = True
+        ds = np.arange(L.n_s)
+        Amask[L.rows_damp.start + ds, L.n_du + ds] = True
+        Amask[L.rows_slack.start + ds, L.n_du + ds] = True
+        Pmask = np.zeros((nz, nz), bool)
+        Pmask[:L.n_du, :L.n_du] = np.triu(np.ones((L.n_du, L.n_du), bool))
+        Pmask[L.n_du + ds, L.n_du + ds] = True
+        self._Amask, self._Pmask = Amask, Pmask
+        A = sp.csc_matrix(Amask.astype(float))
+        A.sort_indices()
+        self._A_rows = A.indices.copy()
+        self._A_cols = np.repeat(np.arange(nz), np.diff(A.indptr))
+        P = sp.csc_matrix(Pmask.astype(float))
+        P.sort_indices()
+        self._P_rows = P.indices.copy()
+        self._P_cols = np.repeat(np.arange(nz), np.diff(P.indptr))
+        self._A_pattern, self._P_pattern = A, P
+        # constant parts of the dense A
+        self._A_dense = np.zeros((L.n_rows, nz))
+        self._A_dense[L.rows_bounds, :L.n_du] = Th[L.bound_state_idx]
+        self._A_dense[L.rows_damp.start + ds, L.n_du + ds] = 1.0
+        self._A_dense[L.rows_slack.start + ds, L.n_du + ds] = 1.0
+
+    def _setup_solver(self) -> None:
+        c, L = self.config, self.L
+        nz = L.n_du + L.n_s
+        P = self._P_pattern.copy()
+        P.data = np.where(self._P_rows == self._P_cols, 1.0, 0.0)
+        A = self._A_pattern.copy()
+        A.data = self._A_dense[self._A_rows, self._A_cols] + 0.0
+        l = np.full(L.n_rows, -_INF)
+        u = np.full(L.n_rows, _INF)
+        self._solver = osqp.OSQP()
+        kw: dict[str, Any] = dict(verbose=False, eps_abs=c.osqp_eps_abs, eps_rel=c.osqp_eps_rel,
+                                  max_iter=c.osqp_max_iter, rho=c.osqp_rho, warm_starting=True,
+                                  polishing=False, adaptive_rho=True, check_termination=10)
+        if c.osqp_time_limit > 0:
+            kw['time_limit'] = c.osqp_time_limit
+        self._solver.setup(P=P, q=np.zeros(nz), A=A, l=l, u=u, **kw)
+
+    def reset(self) -> None:
+        """Forget the plan and the counters (a new run)."""
+        L = self.L
+        self._dU = np.zeros(L.n_du)           # plan increments of the last step
+        self._u_prev = np.zeros(self.n)       # u applied at the last step
+        self._plan_valid = False
+        self._plan_U: np.ndarray | None = None
+        self._plan_shift = 0
+        self._safe_steps = 0
+        self._y = None
+        self.counters = {'steps': 0, 'fallback_shifted_plan': 0, 'fallback_zero_accel': 0,
+                         'fallback_brake': 0, 'clamped': 0, 'qp_failed': 0, 'non_finite_input': 0,
+                         'max_iter_accepted': 0}
+        self.last_qp: dict[str, np.ndarray] | None = None
+
+    # ------------------------------------------------------------------ the step
+    def step(self, t: float, q, qd, reference, obstacles=None, mode: str = 'track') -> StepResult:
+        """One control step.
+
+        Parameters
+        ----------
+        t : float [s] time of the state (unused by the math; kept for the record).
+        q, qd : (3+n,) full configuration and velocity [m, rad], [m/s, rad/s].
+        reference : (Np, 2) EE reference r(k+1..k+Np) in ``world`` [m] (ignored in brake mode).
+        obstacles : (m, 5) ``[x, y, vx, vy, radius]`` at time t [m, m/s]; None or empty: none.
+        mode : ``'track'`` or ``'brake'`` (safe stop: drive the joint rates to zero).
+        """
+        t_start = time.perf_counter()
+        c, L, n = self.config, self.L, self.n
+        self.counters['steps'] += 1
+        q = np.asarray(q, float).reshape(-1)
+        qd = np.asarray(qd, float).reshape(-1)
+        R = None if mode == 'brake' else np.asarray(reference, float).reshape(c.Np, 2)
+        obs = np.zeros((0, 5)) if obstacles is None else np.asarray(obstacles, float).reshape(-1, 5)
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd))
+                and (R is None or np.all(np.isfinite(R))) and np.all(np.isfinite(obs))):
+            self.counters['non_finite_input'] += 1
+            return self._fallback(q, qd, t_start, STATUS_CODES['non_finite'], 0, 0)
+        theta, theta_dot, psi = q[3:], qd[3:], q[2]
+        x0 = np.concatenate([theta, theta_dot])
+        # ---- nominal: the shifted plan
+        dU_nom = np.zeros(L.n_du)
+        if self._plan_valid:
+            dU_nom[:-n] = self._dU[n:]
+        u_prev = self._u_prev
+        X = (self._Phi @ x0 + self._Ups @ u_prev + self._Th @ dU_nom).reshape(c.Np, 2 * n)
+        Xall = np.vstack([x0[None, :], X])                        # states 0..Np
+        th_all, thd_all = Xall[:, :n], Xall[:, n:]
+        if not c.relinearize:
+            th_eval, thd_eval = np.broadcast_to(theta, th_all.shape), np.broadcast_to(theta_dot, thd_all.shape)
+        else:
+            th_eval, thd_eval = th_all, thd_all
+        ev = self.bm.evaluate(th_eval, thd_eval, np.zeros(c.Np + 1), dynamics=True, da=True)
+        a, da = ev['a'], ev['da']                                 # (Np+1, n), (Np+1, n, n)
+        # psi along the horizon (trapezoid of psi_dot = a . theta_dot) and its sensitivity
+        rate = np.einsum('ji,ji->j', a, thd_all)                  # (Np+1,)
+        psi_all = psi + np.concatenate([[0.0], np.cumsum(0.5 * c.h * (rate[:-1] + rate[1:]))])
+        if not c.relinearize:
+            psi_all = np.full(c.Np + 1, psi)
+        # r_i = d rate_i / d x_i = [da_i^T theta_dot_i, a_i]   (2n,) for i = 1..Np
+        r_vec = np.concatenate([np.einsum('jim,ji->jm', da[1:], thd_all[1:]), a[1:]], axis=1)
+        jj = np.arange(1, c.Np + 1)
+        wmask = np.where(jj[:, None] > jj[None, :], c.h, np.where(jj[:, None] == jj[None, :], 0.5 * c.h, 0.0))
+        Dpsi = wmask[:, :, None] * r_vec[None, :, :]              # (Np, Np, 2n): d psi_j / d x_i
+        if not c.relinearize:
+            Dpsi = np.zeros_like(Dpsi)
+        # EE at the nominal points, rotated by psi_j; offset = measured base position vs CoM model
+        pts0 = ev['points']                                       # psi0 = 0 frame
+        offset = q[0:2] - rotate(psi, pts0[0, 0])
+        ee = rotate(psi_all[:, None], pts0[:, -1:, :])[:, 0] + offset          # (Np+1, 2)
+        dee = rotate(psi_all[:, None], np.swapaxes(ev['dpoints'][:, -1], -1, -2))   # (Np+1, n, 2)
+        dee = np.swapaxes(dee, -1, -2)                            # (Np+1, 2, n)
+        if not c.relinearize:
+            # frozen Jacobian at the current state: y_j = y_0 + J_g0 (theta_j - theta_0)
+            Jg0 = dee[0] + perp(ee[0] - offset)[:, None] * a[0][None, :]
+            Y_nom = ee[0] + (th_all[1:] - theta) @ Jg0.T
+            Cy = np.zeros((c.Np, 2, c.Np, 2 * n))
+            Cy[jj - 1, :, jj - 1, :n] = Jg0
+        else:
+            Y_nom = ee[1:]
+            Cy = perp(ee[1:] - offset)[:, :, None, None] * Dpsi[:, None, :, :]   # (Np, 2, Np, 2n)
+            Cy[jj - 1, :, jj - 1, :n] += dee[1:]
+        Gy_x = Cy.reshape(2 * c.Np, c.Np * 2 * n)
+        Gy = Gy_x @ self._Th                                       # (2Np, n_du)
+        # ---- cost
+        nz = L.n_du + L.n_s
+        Pd = np.zeros((nz, nz))
+        qv = np.zeros(nz)
+        if mode == 'brake':
+            rows = (np.arange(c.Np)[:, None] * 2 * n + n + np.arange(n)[None, :]).ravel()
+            Td = self._Th[rows]
+            free = (self._Phi @ x0 + self._Ups @ u_prev)[rows]
+            Pd[:L.n_du, :L.n_du] = c.brake_weight * Td.T @ Td + c.T * np.eye(L.n_du)
+            qv[:L.n_du] = c.brake_weight * Td.T @ free
+        else:
+            wq = np.full(c.Np, c.Q)
+            wq[-1] *= c.Q_terminal
+            wq2 = np.repeat(wq, 2)
+            e = (Y_nom - R).ravel() - Gy @ dU_nom
+            GQ = Gy.T * wq2
+            Pd[:L.n_du, :L.n_du] = GQ @ Gy + c.T * np.eye(L.n_du)
+            qv[:L.n_du] = GQ @ e
+        # ---- constraints
+        A = self._A_dense
+        lo = np.full(L.n_rows, -_INF)
+        hi = np.full(L.n_rows, _INF)
+        if c.relinearize:
+            H, cc = ev['H'][:-1], ev['c'][:-1]                    # at states 0..Np-1
+        else:
+            H, cc = np.broadcast_to(ev['H'][0], (c.Np, n, n)), np.broadcast_to(ev['c'][0], (c.Np, n))
+        # tau_j = H_j (u_prev + Psi_j dU) + c_j
+        Psi3 = self._Psi.reshape(c.Np, n, L.n_du)
+        A[L.rows_tau, :L.n_du] = np.einsum('jab,jbk->jak', H, Psi3).reshape(c.Np * n, L.n_du)
+        base_tau = (np.einsum('jab,b->ja', H, u_prev) + cc).ravel()
+        tmax = np.tile(self.tau_max, c.Np)
+        lo[L.rows_tau] = -tmax - base_tau
+        hi[L.rows_tau] = tmax - base_tau
+        if len(L.bound_state_idx):
+            free = (self._Phi @ x0 + self._Ups @ u_prev)[L.bound_state_idx]
+            lo[L.rows_bounds] = self._bound_lo - free
+            hi[L.rows_bounds] = self._bound_hi - free
+        lo[L.rows_slack] = 0.0
+        active, dmin, dlin_fn = self._damper_rows(A, lo, Pd, qv, ev, psi_all, offset, Xall,
+                                                  Dpsi, dU_nom, obs, mode)
+        Pd_list = Pd[self._P_rows, self._P_cols]
+        A_list = A[self._A_rows, self._A_cols]
+        if not (np.all(np.isfinite(Pd_list)) and np.all(np.isfinite(qv)) and np.all(np.isfinite(A_list))):
+            return self._fallback(q, qd, t_start, STATUS_CODES['non_finite'], 0, 0, ev=ev)
+        self.last_qp = {'P': Pd, 'q': qv, 'A': A.copy(), 'l': lo, 'u': hi}
+        # ---- solve
+        t_solve = time.perf_counter()
+        s = self._solver
+        s.update(q=qv, l=lo, u=hi, Px=Pd_list, Ax=A_list)
+        z0 = np.concatenate([dU_nom, np.zeros(L.n_s)])
+        s.warm_start(x=z0)
+        res = s.solve(raise_error=False)
+        solve_time = time.perf_counter() - t_solve
+        status_name = _OSQP_STATUS.get(res.info.status, 'other_failure')
+        status = STATUS_CODES[status_name]
+        z = res.x
+        ok = z is not None and np.all(np.isfinite(z))
+        if ok and status_name in ('max_iter_reached', 'time_limit_reached'):
+            ok = res.info.prim_res <= 1e-3
+            if ok:
+                self.counters['max_iter_accepted'] += 1
+        elif status_name not in ('solved', 'solved_inaccurate'):
+            ok = False
+        if not ok:
+            self.counters['qp_failed'] += 1
+            return self._fallback(q, qd, t_start, status, res.info.iter, res.info.status_val,
+                                  solve_time, ev=ev)
+        dU = z[:L.n_du]
+        u0 = u_prev + dU[:n]
+        tau = ev['H'][0] @ u0 + ev['c'][0]
+        clamped = bool(np.any(np.abs(tau) > self.tau_max * (1 + 1e-9)))
+        if clamped:
+            self.counters['clamped'] += 1
+            tau = np.clip(tau, -self.tau_max, self.tau_max)
+        if not np.all(np.isfinite(tau)):
+            return self._fallback(q, qd, t_start, STATUS_CODES['non_finite'], res.info.iter,
+                                  res.info.status_val, solve_time, ev=ev)
+        # accept: store the plan
+        self._dU = dU.copy()
+        self._u_prev = u0.copy()
+        self._plan_valid = True
+        self._plan_U = (u_prev[None, :] + (self._Psi @ dU).reshape(c.Np, n))
+        self._plan_shift = 0
+        self._safe_steps = 0
+        Y = (Y_nom.ravel() + Gy @ (dU - dU_nom)).reshape(c.Np, 2)
+        dmin_lin = dlin_fn(dU) if dlin_fn is not None else dmin
+        slack = z[L.n_du:]
+        return StepResult(tau=tau, u=u0, status=status, fallback=FALLBACK_CODES['none'],
+                          solve_time_s=solve_time, iterations=int(res.info.iter),
+                          active_dampers=int(active), min_predicted_clearance=float(dmin_lin),
+                          clamped=clamped, predicted_ee=Y, osqp_status=int(res.info.status_val),
+                          step_time_s=time.perf_counter() - t_start, mode=MODE_CODES[mode],
+                          max_slack=float(slack.max()) if slack.size else 0.0)
+
+    # ------------------------------------------------------------------ dampers
+    def _damper_rows(self, A, lo, Pd, qv, ev, psi_all, offset, Xall, Dpsi, dU_nom, obs, mode):
+        """Fill the damper rows (Eq. 21) of the dense A, their lower bounds and the slack costs.
+
+        Returns ``(active rows, min nominal clearance, function dU -> min linearised clearance)``.
+        """
+        c, L, n = self.config, self.L, self.n
+        ds = np.arange(L.n_s)
+        sl = L.n_du + ds
+        # slack costs default (unused rows keep a positive weight so s -> 0)
+        Pd[sl, sl] = c.slack_weight_soft
+        qv[sl] = c.slack_weight_soft
+        A[L.rows_damp, :L.n_du] = 0.0
+        if L.n_s == 0 or obs.shape[0] == 0:
+            return 0, math.inf, None
+        steps = L.damp_steps
+        nd = len(steps)
+        d_u = c.d_uf + c.damper_margin
+        # nearest obstacles first (clearance at the current state), at most max_obstacles
+        ev_now = {k: ev[k][0:1] for k in ('points', 'dpoints', 'corners', 'a')}
+        ob0 = np.concatenate([obs[:, 0:2] - offset, obs[:, 4:5]], axis=1)
+        cl0 = clearances(ev_now, psi_all[0:1], ob0[None])
+        order = np.argsort(cl0.d[0].min(axis=1))[:L.n_obs]
+        obs = obs[order]
+        m = obs.shape[0]
+        # obstacle centres at the damper steps (constant velocity), in the CoM frame
+        tj = steps * c.h
+        oc = obs[None, :, 0:2] + tj[:, None, None] * obs[None, :, 2:4] - offset       # (nd, m, 2)
+        ob = np.concatenate([oc, np.broadcast_to(obs[None, :, 4:5], (nd, m, 1))], axis=-1)
+        evj = {k: ev[k][steps] for k in ('points', 'dpoints', 'corners', 'a')}
+        cl = clearances(evj, psi_all[steps], ob)                 # (nd, m, B)
+        # d d_j / d X (Np*2n): theta_j slot + psi sensitivity
+        B = L.n_bodies
+        dd_dX = cl.dd_dpsi[..., None, None] * Dpsi[steps - 1][:, None, None, :, :]   # (nd, m, B, Np, 2n)
+        dd_dX[np.arange(nd), :, :, steps - 1, :n] += cl.dd_dtheta
+        # velocity part: d_dot = nv^T (v_o - Jg theta_dot)
+        thd = Xall[steps, n:]                                     # (nd, n)
+        nJ = np.einsum('jmbx,jmbxk->jmbk', cl.normal, cl.jg)     # (nd, m, B, n)
+        vo = np.einsum('jmbx,mx->jmb', cl.normal, obs[:, 2:4])
+        ddot_nom = vo - np.einsum('jmbk,jk->jmb', nJ, thd)
+        speed = np.linalg.norm(obs[:, 2:4], axis=1)               # (m,)
+        xi_e = np.maximum(c.xi, c.closing_gain * speed)
+        D_e = np.maximum(c.d_if - d_u, xi_e ** 2 / c.brake_accel)
+        gain = (xi_e / D_e)[None, :, None]                         # (1, m, 1)
+        d_act = (d_u + D_e)[None, :, None]
+        dnom = cl.d
+        act = dnom <= d_act
+        row_x = gain[..., None, None] * dd_dX                     # (nd, m, B, Np, 2n)
+        row_x[np.arange(nd), :, :, steps - 1, n:] -= nJ
+        const = ddot_nom + gain * (dnom - d_u)                    # row . dX + const + s >= 0
+        row_x = row_x.reshape(nd, m, B, c.Np * 2 * n)
+        row_u = row_x @ self._Th                                  # (nd, m, B, n_du)
+        dd_u = dd_dX.reshape(nd, m, B, c.Np * 2 * n) @ self._Th
+        lb = -const + row_u @ dU_nom                              # row_u dU + s >= lb
+        # row index: rows_damp.start + (obstacle * B + body) * nd + k
+        row_u = np.transpose(row_u, (1, 2, 0, 3)).reshape(m * B * nd, L.n_du)
+        lb = np.transpose(lb, (1, 2, 0)).reshape(-1)
+        actf = np.transpose(act, (1, 2, 0)).reshape(-1)
+        hard = np.transpose(dnom <= c.d_sr, (1, 2, 0)).reshape(-1)
+        r0 = L.rows_damp.start
+        k = m * B * nd
+        A[r0:r0 + k, :L.n_du] = np.where(actf[:, None], row_u, 0.0)
+        lo[r0:r0 + k] = np.where(actf, lb, -_INF)
+        w = np.where(hard & actf, c.slack_weight_hard, c.slack_weight_soft)
+        Pd[sl[:k], sl[:k]] = w
+        qv[sl[:k]] = w
+        dmin = float(dnom.min())
+        dnom_flat = np.transpose(dnom, (1, 2, 0)).reshape(-1)
+        dd_u_flat = np.transpose(dd_u, (1, 2, 0, 3)).reshape(-1, L.n_du)
+
+        def dlin(dU: np.ndarray) -> float:
+            return float(np.min(dnom_flat + dd_u_flat @ (dU - dU_nom)))
+        return int(actf.sum()), dmin, dlin
+
+    # ------------------------------------------------------------------ fallbacks
+    def _fallback(self, q, qd, t_start, status, iters, osqp_status, solve_time=0.0, ev=None) -> StepResult:
+        """Shifted previous plan if there is one, else zero joint acceleration, then braking."""
+        c, n = self.config, self.n
+        theta = q[3:] if np.all(np.isfinite(q)) else np.zeros(n)
+        theta_dot = qd[3:] if np.all(np.isfinite(qd)) else np.zeros(n)
+        if ev is None:
+            ev = self.bm.evaluate(theta[None], theta_dot[None], np.zeros(1), dynamics=True)
+        H0, c0 = ev['H'][0], ev['c'][0]
+        if self._plan_valid and self._plan_U is not None and self._plan_shift + 1 < c.Np:
+            self._plan_shift += 1
+            u0 = self._plan_U[self._plan_shift]
+            fb = FALLBACK_CODES['shifted_plan']
+            self.counters['fallback_shifted_plan'] += 1
+            # keep the increments consistent with the applied input for the next nominal
+            self._dU = np.concatenate([self._dU[n:], np.zeros(n)])
+        else:
+            self._plan_valid = False
+            if self._safe_steps == 0:
+                u0 = np.zeros(n)
+                fb = FALLBACK_CODES['zero_accel']
+                self.counters['fallback_zero_accel'] += 1
+            else:
+                # brake: decelerate the joints within the torque limit
+                u0 = -theta_dot / max(c.h, 0.2)
+                fb = FALLBACK_CODES['brake']
+                self.counters['fallback_brake'] += 1
+            self._safe_steps += 1
+            self._dU = np.zeros(self.L.n_du)
+        tau = H0 @ u0 + c0
+        if not np.all(np.isfinite(tau)):
+            tau = np.zeros(n)
+        clamped = bool(np.any(np.abs(tau) > self.tau_max))
+        if clamped:
+            self.counters['clamped'] += 1
+            tau = np.clip(tau, -self.tau_max, self.tau_max)
+        self._u_prev = np.linalg.solve(H0, tau - c0) if np.all(np.isfinite(H0)) else np.zeros(n)
+        if not np.all(np.isfinite(self._u_prev)):
+            self._u_prev = np.zeros(n)
+        return StepResult(tau=tau, u=self._u_prev.copy(), status=status, fallback=fb,
+                          solve_time_s=solve_time, iterations=int(iters), active_dampers=0,
+                          min_predicted_clearance=math.nan, clamped=clamped,
+                          predicted_ee=np.full((c.Np, 2), np.nan), osqp_status=int(osqp_status),
+                          step_time_s=time.perf_counter() - t_start)
