@@ -336,9 +336,11 @@ def trajectory_from_dict(d: Mapping[str, Any] | None, where: str = 'trajectory',
     ConfigError named ``<where>.<key>``. A relative CSV ``file`` is resolved against ``base_dir``
     (default: the working directory).
     """
-    d = dict(d or {})
-    if not isinstance(d, dict):
-        raise ConfigError(where, 'expected a mapping', d)
+    if d is None:
+        d = {}
+    if not isinstance(d, Mapping):
+        raise ConfigError(where, 'expected a mapping with a type key', d)
+    d = dict(d)
     kind = d.pop('type', 'circle')
     if kind not in TRAJECTORY_SPECS:
         raise ConfigError(f'{where}.type', 'unknown trajectory type; known: ' + ', '.join(TRAJECTORY_TYPES), kind)
