@@ -1,0 +1,529 @@
+"""Offline evaluation of a recorded run: tracking error (Eq. 26), CF events, clearance, solver figures.
+
+Pure (no rclpy): reads the bag with ``rosbags`` (deserializer of the ROS 2 Jazzy typestore) and
+uses the ``ffsm_model`` kinematics for the arm geometry.
+
+    metrics = evaluate(bag_dir)                    # dict with the stable keys below (JSON-ready)
+    analysis = analyse(load_run(bag_dir))          # metrics + the time series the plots need
+
+Time base: every series is keyed by the message's own stamp (``header.stamp``, or ``t_s`` of the
+labelled Float64MultiArray rows), i.e. simulation time; the bag's receive timestamps are not used.
+Messages re-published with the same stamp (lockstep resends) are counted once.
+
+Stable metric keys (``METRIC_KEYS``; a key is ``None`` when the bag lacks the topic it needs):
+
+=============================  =======================================================================
+``rms_error_m``                RMS of e(t) of Eq. (26) over the run [m]
+``max_error_m``                max e(t) [m]
+``settled_rms_error_m``        RMS of e(t) for t >= t_start + ``settle_s`` [m]
+``second_lap_rms_error_m``     RMS of e(t) on [t_start + P, t_start + 2P), P = ``period_s`` [m]; None
+                               if the run is shorter than two periods
+``cf_events``                  one dict per communication failure (leader's ``link_up`` = 0 in the
+                               ground truth): ``start_s end_s duration_s max_error_m rms_error_m
+                               detected_s detection_delay_s`` (the last two from the controller's
+                               ``lambda_cf``)
+``min_clearance_m``            min over obstacles and time of the surface distance between any
+                               link segment or the base rectangle and the obstacle circle [m]
+``min_clearance_time_s``       when it happened [s]
+``obstacles``                  per obstacle: ``id min_clearance_m time_s body`` (body: base, link1..)
+``avoidance_events``           obstacle-avoidance instants (the paper's T1, T2): per interval with
+                               active dampers (or clearance < d_if): ``start_s end_s time_s
+                               obstacle_id min_clearance_m`` (time_s = closest approach)
+``collisions``                 number of contacts (clearance crossing <= 0), all obstacles
+``torque_saturation_fraction`` fraction of states with some |tau_i| >= tau_max_i (applied torque)
+``solve_ms``                   ``median p99 max mean count`` of the controller's solve time [ms]
+``missed_periods``             states (except the last) never answered by a torque command
+``fallbacks``                  control steps that used a fallback; ``fallback_codes`` by code
+``predictor``                  ``steps fraction codes cond_number_median cond_number_max``
+=============================  =======================================================================
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from ffsm_graph import topics as T
+
+__all__ = ['METRIC_KEYS', 'DEFAULT_SETTLE_S', 'DEFAULT_PERIOD_S', 'RunData', 'Analysis', 'load_run',
+           'analyse', 'evaluate', 'labelled_rows', 'pointcloud_fields']
+
+DEFAULT_SETTLE_S = 2.0
+DEFAULT_PERIOD_S = 2.0 * math.pi     # the paper's reference x_r = cos t, y_r = sin t
+
+METRIC_KEYS = (
+    'rms_error_m', 'max_error_m', 'settled_rms_error_m', 'second_lap_rms_error_m', 'cf_events',
+    'min_clearance_m', 'min_clearance_time_s', 'obstacles', 'avoidance_events', 'collisions',
+    'torque_saturation_fraction', 'solve_ms', 'step_ms', 'missed_periods', 'control_steps', 'fallbacks',
+    'fallback_codes', 'status_codes', 'predictor',
+    't_start_s', 't_end_s', 'duration_s', 'samples', 'settle_s', 'period_s', 'tau_max', 'd_uf', 'd_if',
+    'clearance_below_d_uf', 'ee_source',
+)
+
+_NS = 1_000_000_000
+
+
+def _stamp_ns(stamp: Any) -> int:
+    return int(stamp.sec) * _NS + int(stamp.nanosec)
+
+
+def labelled_rows(msg: Any) -> tuple[list[str], np.ndarray] | None:
+    """Labels and rows of a labelled ``std_msgs/Float64MultiArray``: ``layout.dim[0].label`` holds the
+    comma-separated field names; ``data`` holds one or more rows of that many values.
+    Returns None if the message has no labels or a length that is not a multiple of their count."""
+    if not msg.layout.dim:
+        return None
+    labels = [s.strip() for s in str(msg.layout.dim[0].label).split(',') if s.strip()]
+    data = np.asarray(msg.data, dtype=float)
+    if not labels or data.size == 0 or data.size % len(labels):
+        return None
+    return labels, data.reshape(-1, len(labels))
+
+
+def pointcloud_fields(msg: Any, names: Sequence[str]) -> dict[str, np.ndarray] | None:
+    """Named FLOAT64 fields of a ``sensor_msgs/PointCloud2`` as arrays (one value per point)."""
+    offsets = {f.name: int(f.offset) for f in msg.fields if int(f.datatype) == 8}
+    if any(n not in offsets for n in names) or int(msg.point_step) <= 0:
+        return None
+    count = int(msg.width) * int(msg.height)
+    buf = bytes(msg.data)
+    if len(buf) < count * int(msg.point_step):
+        return None
+    dtype = np.dtype({'names': list(names), 'formats': ['<f8'] * len(names),
+                      'offsets': [offsets[n] for n in names], 'itemsize': int(msg.point_step)})
+    arr = np.frombuffer(buf, dtype=dtype, count=count)
+    return {n: np.array(arr[n]) for n in names}
+
+
+def _yaw(q: Any) -> float:
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+@dataclass
+class RunData:
+    """Time series of a run, keyed by message stamp [s] (sorted, one sample per stamp).
+
+    Attributes (arrays are empty when the topic is missing):
+        gt_t (G,) [s], gt (dict label -> (G,)): the leader's ground truth rows.
+        ee_t (E,) [s], ee_xy (E, 2) [m]: end-effector position in world.
+        state_t (S,) [s], q (S, 3+n) [m, m, rad, rad...], effort (S, n) [N m] (applied torque).
+        obstacles: id -> dict(t (K,), x, y, vx, vy, radius (K,)).
+        step (dict label -> (P,)): the controller's step_info rows (``t_s`` included).
+        cmd_t (C,) [s]: stamps of the torque commands.
+    """
+    model: Any
+    gt_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    gt: dict[str, np.ndarray] = field(default_factory=dict)
+    ee_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    ee_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    ee_source: str = 'none'
+    state_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    q: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    effort: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    obstacles: dict[int, dict[str, np.ndarray]] = field(default_factory=dict)
+    step: dict[str, np.ndarray] = field(default_factory=dict)
+    cmd_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    malformed: dict[str, int] = field(default_factory=dict)
+
+
+def _rows_to_columns(rows: dict[int, dict[str, float]], key_order: list[str]) -> dict[str, np.ndarray]:
+    stamps = sorted(rows)
+    return {k: np.array([rows[s].get(k, np.nan) for s in stamps]) for k in key_order}
+
+
+def load_run(bag_dir: Path | str, model: Any = None) -> RunData:
+    """Read the topics evaluation needs from a bag directory (rosbags).
+
+    Parameters
+    ----------
+    bag_dir : the bag directory.
+    model : ``ffsm_model.model.FfsmModel``; default ``default_model()``.
+    """
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    from ffsm_model.model import default_model, end_effector_position
+    model = default_model() if model is None else model
+    n = model.n
+    names = T.joint_names(n)
+    store = get_typestore(Stores.ROS2_JAZZY)
+    wanted = {T.TOPIC_LEADER_TRUTH, T.TOPIC_EE_POSE, T.TOPIC_JOINT_STATES, T.TOPIC_BASE_ODOM,
+              T.TOPIC_OBSTACLES, T.TOPIC_STEP_INFO, T.TOPIC_TORQUE_CMD}
+    gt_rows: dict[int, dict[str, float]] = {}
+    step_rows: dict[int, dict[str, float]] = {}
+    gt_labels: list[str] = []
+    step_labels: list[str] = []
+    ee: dict[int, tuple[float, float]] = {}
+    joints: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    base: dict[int, tuple[float, float, float]] = {}
+    obst: dict[int, dict[int, tuple[float, ...]]] = {}
+    cmd: set[int] = set()
+    malformed: dict[str, int] = {}
+
+    def bad(topic: str) -> None:
+        malformed[topic] = malformed.get(topic, 0) + 1
+
+    with Reader(Path(bag_dir)) as reader:
+        conns = [c for c in reader.connections if c.topic in wanted]
+        for conn, _, raw in reader.messages(connections=conns):
+            try:
+                msg = store.deserialize_cdr(raw, conn.msgtype)
+            except Exception:  # noqa: BLE001 - a corrupt message is counted, not fatal
+                bad(conn.topic)
+                continue
+            topic = conn.topic
+            if topic in (T.TOPIC_LEADER_TRUTH, T.TOPIC_STEP_INFO):
+                parsed = labelled_rows(msg)
+                if parsed is None or 't_s' not in parsed[0]:
+                    bad(topic)
+                    continue
+                labels, rows = parsed
+                target, order = (gt_rows, gt_labels) if topic == T.TOPIC_LEADER_TRUTH else (step_rows, step_labels)
+                for lab in labels:
+                    if lab not in order:
+                        order.append(lab)
+                for row in rows:
+                    target[int(round(row[labels.index('t_s')] * _NS))] = dict(zip(labels, row.tolist()))
+            elif topic == T.TOPIC_EE_POSE:
+                p = msg.pose.position
+                ee[_stamp_ns(msg.header.stamp)] = (float(p.x), float(p.y))
+            elif topic == T.TOPIC_JOINT_STATES:
+                idx = {nm: i for i, nm in enumerate(msg.name)}
+                if any(nm not in idx for nm in names) or len(msg.position) != len(msg.name):
+                    bad(topic)
+                    continue
+                order = [idx[nm] for nm in names]
+                pos = np.asarray(msg.position, dtype=float)[order]
+                eff = (np.asarray(msg.effort, dtype=float)[order] if len(msg.effort) == len(msg.name)
+                       else np.full(n, np.nan))
+                joints[_stamp_ns(msg.header.stamp)] = (pos, eff)
+            elif topic == T.TOPIC_BASE_ODOM:
+                p = msg.pose.pose.position
+                base[_stamp_ns(msg.header.stamp)] = (float(p.x), float(p.y), _yaw(msg.pose.pose.orientation))
+            elif topic == T.TOPIC_OBSTACLES:
+                f = pointcloud_fields(msg, ('x', 'y', 'vx', 'vy', 'radius', 'id'))
+                if f is None:
+                    bad(topic)
+                    continue
+                t = _stamp_ns(msg.header.stamp)
+                for i in range(len(f['x'])):
+                    obst.setdefault(int(round(f['id'][i])), {})[t] = (
+                        f['x'][i], f['y'][i], f['vx'][i], f['vy'][i], f['radius'][i])
+            elif topic == T.TOPIC_TORQUE_CMD:
+                cmd.add(_stamp_ns(msg.header.stamp))
+
+    run = RunData(model=model, malformed=malformed)
+    if gt_rows:
+        cols = _rows_to_columns(gt_rows, gt_labels)
+        run.gt_t, run.gt = cols['t_s'], cols
+    if step_rows:
+        run.step = _rows_to_columns(step_rows, step_labels)
+    stamps = sorted(set(joints) & set(base))
+    if stamps:
+        run.state_t = np.array(stamps, dtype=float) / _NS
+        run.q = np.array([[*base[s], *joints[s][0]] for s in stamps])
+        run.effort = np.array([joints[s][1] for s in stamps])
+    if ee:
+        s = sorted(ee)
+        run.ee_t = np.array(s, dtype=float) / _NS
+        run.ee_xy = np.array([ee[k] for k in s])
+        run.ee_source = T.TOPIC_EE_POSE
+    elif stamps:
+        run.ee_t = run.state_t.copy()
+        run.ee_xy = end_effector_position(model, run.q)
+        run.ee_source = 'model (joint states + base odom)'
+    for oid, series in obst.items():
+        s = sorted(series)
+        arr = np.array([series[k] for k in s])
+        run.obstacles[oid] = {'t': np.array(s, dtype=float) / _NS, 'x': arr[:, 0], 'y': arr[:, 1],
+                              'vx': arr[:, 2], 'vy': arr[:, 3], 'radius': arr[:, 4]}
+    run.cmd_t = np.array(sorted(cmd), dtype=float) / _NS
+    return run
+
+
+@dataclass
+class Analysis:
+    """Metrics (JSON-ready dict) and the series the plots use."""
+    metrics: dict[str, Any]
+    run: RunData
+    t: np.ndarray                    # (E,) times of e(t) [s]
+    error: np.ndarray                # (E,) e(t) [m]
+    ref_xy: np.ndarray               # (E, 2) reference at those times [m]
+    ee_xy: np.ndarray                # (E, 2) end effector [m]
+    clearance: dict[int, np.ndarray]  # obstacle id -> (S,) clearance at run.state_t [m]
+    cf_windows: list[tuple[float, float]]
+    avoidance_times: list[float]
+    tau_max: np.ndarray | None
+    d_uf: float | None
+    d_if: float | None
+
+
+def _rms(x: np.ndarray) -> float | None:
+    return float(np.sqrt(np.mean(np.square(x)))) if x.size else None
+
+
+def _windows(t: np.ndarray, mask: np.ndarray) -> list[tuple[int, int]]:
+    """Index ranges [i, j) of the runs of True in ``mask``."""
+    out = []
+    m = np.concatenate([[False], mask.astype(bool), [False]])
+    d = np.diff(m.astype(int))
+    for i, j in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)):
+        out.append((int(i), int(j)))
+    return out
+
+
+def _stats(x: np.ndarray) -> dict[str, Any] | None:
+    x = x[np.isfinite(x)]
+    if not x.size:
+        return None
+    return {'median': float(np.median(x)), 'p99': float(np.percentile(x, 99)), 'max': float(np.max(x)),
+            'mean': float(np.mean(x)), 'count': int(x.size)}
+
+
+def _code_names() -> tuple[dict[int, str], dict[int, str], dict[int, str]]:
+    """int -> name for the status, fallback and predictor codes, from ffsm_nmpc_node.mpc if available."""
+    def invert(d: Any) -> dict[int, str]:
+        if not isinstance(d, Mapping):
+            return {}
+        out = {}
+        for k, v in d.items():
+            if isinstance(k, int) and isinstance(v, str):
+                out[k] = v
+            elif isinstance(v, int) and isinstance(k, str):
+                out[v] = k
+        return out
+    try:
+        from ffsm_nmpc_node import mpc
+    except Exception:  # noqa: BLE001 - the controller may not be installed; numbers are still reported
+        return {}, {}, {}
+    return (invert(getattr(mpc, 'STATUS_CODES', None)), invert(getattr(mpc, 'FALLBACK_CODES', None)),
+            invert(getattr(mpc, 'PREDICTOR_CODES', None)))
+
+
+def _counts(values: np.ndarray, names: dict[int, str]) -> dict[str, int]:
+    v = values[np.isfinite(values)].astype(int)
+    out: dict[str, int] = {}
+    for code in np.unique(v):
+        out[names.get(int(code), str(int(code)))] = int(np.sum(v == code))
+    return out
+
+
+def _clearances(run: RunData) -> tuple[dict[int, np.ndarray], dict[int, np.ndarray]]:
+    """Clearance (S,) per obstacle at the state times and the index of the nearest body
+    (0 = base, i = link i)."""
+    from ffsm_model.geometry import polygon_circle_distance, segment_circle_distance
+    from ffsm_model.model import base_corners, joint_positions
+    out: dict[int, np.ndarray] = {}
+    which: dict[int, np.ndarray] = {}
+    if not run.state_t.size:
+        return out, which
+    corners = base_corners(run.model, run.q)            # (S, 4, 2)
+    joints = joint_positions(run.model, run.q)          # (S, n+1, 2)
+    t = run.state_t
+    for oid, ob in run.obstacles.items():
+        inside = (t >= ob['t'][0] - 1e-9) & (t <= ob['t'][-1] + 1e-9)
+        c = np.stack([np.interp(t, ob['t'], ob['x']), np.interp(t, ob['t'], ob['y'])], axis=-1)
+        r = np.interp(t, ob['t'], ob['radius'])
+        d = [polygon_circle_distance(corners, c, r)[1]]
+        for i in range(run.model.n):
+            d.append(segment_circle_distance(joints[:, i, :], joints[:, i + 1, :], c, r)[1])
+        d = np.stack(d, axis=-1)                        # (S, 1+n)
+        best = np.argmin(d, axis=-1)
+        cl = np.min(d, axis=-1)
+        cl[~inside] = np.nan
+        out[oid] = cl
+        which[oid] = best
+    return out, which
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return [_jsonable(v) for v in x.tolist()]
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        return float(x) if math.isfinite(float(x)) else None
+    return x
+
+
+def analyse(run: RunData, *, settle_s: float = DEFAULT_SETTLE_S, period_s: float | None = DEFAULT_PERIOD_S,
+            tau_max: float | Sequence[float] | None = None, d_uf: float | None = None,
+            d_if: float | None = None) -> Analysis:
+    """Compute the metrics of a loaded run (see the module docstring for the keys).
+
+    Parameters
+    ----------
+    settle_s : settling time excluded from ``settled_rms_error_m`` [s].
+    period_s : period of the reference for ``second_lap_rms_error_m`` [s]; None = not periodic.
+    tau_max : torque limit(s) [N m], scalar or (n,), for ``torque_saturation_fraction``; None = unknown
+        (then the controller's ``clamped`` flag is used if recorded).
+    d_uf, d_if : unsafe and influence distances of the velocity dampers [m] (Eq. 5), for the
+        clearance plot and ``clearance_below_d_uf``; None = unknown.
+    """
+    m: dict[str, Any] = dict.fromkeys(METRIC_KEYS)
+    m.update(settle_s=settle_s, period_s=period_s, d_uf=d_uf, d_if=d_if, ee_source=run.ee_source,
+             cf_events=[], obstacles=[], avoidance_events=[], fallback_codes={}, status_codes={})
+    status_names, fallback_names, predictor_names = _code_names()
+
+    # --- tracking error, Eq. (26): e = |r(t) - p_ee(t)|, r from the ground truth at the EE stamps
+    t = np.zeros(0)
+    err = np.zeros(0)
+    ref = np.zeros((0, 2))
+    ee = np.zeros((0, 2))
+    if run.gt_t.size and run.ee_t.size and 'x_m' in run.gt and 'y_m' in run.gt:
+        ok = (run.ee_t >= run.gt_t[0] - 1e-9) & (run.ee_t <= run.gt_t[-1] + 1e-9)
+        t = run.ee_t[ok]
+        ee = run.ee_xy[ok]
+        ref = np.stack([np.interp(t, run.gt_t, run.gt['x_m']), np.interp(t, run.gt_t, run.gt['y_m'])], axis=-1)
+        err = np.linalg.norm(ref - ee, axis=-1)
+    if t.size:
+        t0, t1 = float(t[0]), float(t[-1])
+        m.update(t_start_s=t0, t_end_s=t1, duration_s=t1 - t0, samples=int(t.size),
+                 rms_error_m=_rms(err), max_error_m=float(np.max(err)),
+                 settled_rms_error_m=_rms(err[t >= t0 + settle_s]))
+        if period_s and t1 - t0 >= 2.0 * period_s - 1e-9:
+            m['second_lap_rms_error_m'] = _rms(err[(t >= t0 + period_s) & (t < t0 + 2.0 * period_s)])
+
+    # --- CF events from the leader's link_up column; detection from the controller's lambda_cf
+    cf_windows: list[tuple[float, float]] = []
+    if run.gt_t.size and 'link_up' in run.gt:
+        down = run.gt['link_up'] < 0.5
+        lam_t = run.step.get('t_s')
+        lam = run.step.get('lambda_cf')
+        for i, j in _windows(run.gt_t, down):
+            start = float(run.gt_t[i])
+            end = float(run.gt_t[j]) if j < run.gt_t.size else float(run.gt_t[-1])
+            cf_windows.append((start, end))
+            sel = (t >= start) & (t <= end)
+            ev: dict[str, Any] = {'start_s': start, 'end_s': end, 'duration_s': end - start,
+                                  'max_error_m': float(np.max(err[sel])) if np.any(sel) else None,
+                                  'rms_error_m': _rms(err[sel]), 'detected_s': None, 'detection_delay_s': None}
+            if lam_t is not None and lam is not None:
+                hit = np.flatnonzero((lam_t >= start) & (lam_t <= end + 1e-9) & (lam >= 0.5))
+                if hit.size:
+                    ev['detected_s'] = float(lam_t[hit[0]])
+                    ev['detection_delay_s'] = float(lam_t[hit[0]] - start)
+            m['cf_events'].append(ev)
+
+    # --- clearance per obstacle (surface distance from the base rectangle and every link segment)
+    clearance, body = _clearances(run)
+    body_name = ['base'] + [f'link{i + 1}' for i in range(run.model.n)]
+    overall = (math.inf, None)
+    collisions = 0
+    for oid in sorted(clearance):
+        cl = clearance[oid]
+        if not np.any(np.isfinite(cl)):
+            continue
+        k = int(np.nanargmin(cl))
+        m['obstacles'].append({'id': oid, 'min_clearance_m': float(cl[k]), 'time_s': float(run.state_t[k]),
+                               'body': body_name[int(body[oid][k])]})
+        if cl[k] < overall[0]:
+            overall = (float(cl[k]), float(run.state_t[k]))
+        contact = np.nan_to_num(cl, nan=1.0) <= 0.0
+        collisions += len(_windows(run.state_t, contact))
+    if m['obstacles']:
+        m['min_clearance_m'], m['min_clearance_time_s'] = overall
+        m['collisions'] = collisions
+        if d_uf is not None:
+            m['clearance_below_d_uf'] = int(sum(np.sum(np.nan_to_num(c, nan=np.inf) < d_uf)
+                                                for c in clearance.values()))
+    elif run.state_t.size:
+        m['collisions'] = 0
+
+    # --- obstacle-avoidance instants (T1, T2): intervals with active dampers, else clearance < d_if
+    avoid_times: list[float] = []
+    if clearance:
+        s_t = run.state_t
+        cl_all = np.nanmin(np.stack([np.nan_to_num(c, nan=np.inf) for c in clearance.values()]), axis=0)
+        active = None
+        if 'active_dampers' in run.step and run.step['t_s'].size:
+            st = run.step['t_s']
+            idx = np.clip(np.searchsorted(st, s_t, side='right') - 1, 0, st.size - 1)
+            active = (run.step['active_dampers'][idx] > 0) & (s_t >= st[0])
+        elif d_if is not None:
+            active = cl_all < d_if
+        if active is not None:
+            for i, j in _merge(_windows(s_t, active), s_t, gap_s=0.5):
+                k = i + int(np.argmin(cl_all[i:j]))
+                oid = min(clearance, key=lambda o: np.nan_to_num(clearance[o][k], nan=np.inf))
+                avoid_times.append(float(s_t[k]))
+                m['avoidance_events'].append({'start_s': float(s_t[i]), 'end_s': float(s_t[j - 1]),
+                                              'time_s': float(s_t[k]), 'obstacle_id': oid,
+                                              'min_clearance_m': float(cl_all[k])})
+
+    # --- torques
+    tmax = None
+    if tau_max is not None and run.effort.size:
+        tmax = np.broadcast_to(np.asarray(tau_max, dtype=float), (run.model.n,)).copy()
+        m['tau_max'] = tmax.tolist()
+        eff = run.effort
+        sat = np.any(np.abs(eff) >= tmax * (1.0 - 1e-3), axis=-1) & np.all(np.isfinite(eff), axis=-1)
+        m['torque_saturation_fraction'] = float(np.mean(sat))
+    elif 'clamped' in run.step and run.step['clamped'].size:
+        m['torque_saturation_fraction'] = float(np.mean(run.step['clamped'] > 0))
+
+    # --- controller records
+    if run.step:
+        m['control_steps'] = int(run.step['t_s'].size)
+        if 'solve_ms' in run.step:
+            m['solve_ms'] = _stats(run.step['solve_ms'])
+        if 'step_ms' in run.step:
+            m['step_ms'] = _stats(run.step['step_ms'])
+        if 'fallback' in run.step:
+            fb = run.step['fallback']
+            m['fallbacks'] = int(np.sum(np.nan_to_num(fb) != 0))
+            m['fallback_codes'] = _counts(fb[np.nan_to_num(fb) != 0], fallback_names)
+        if 'status' in run.step:
+            m['status_codes'] = _counts(run.step['status'], status_names)
+        if 'lambda_cf' in run.step:
+            lam = run.step['lambda_cf']
+            used = lam >= 0.5
+            pred: dict[str, Any] = {'steps': int(np.sum(used)), 'fraction': float(np.mean(used)) if lam.size else None,
+                                    'codes': {}, 'cond_number_median': None, 'cond_number_max': None}
+            if 'predictor' in run.step:
+                pred['codes'] = _counts(run.step['predictor'][used], predictor_names)
+            if 'cond_number' in run.step:
+                cn = run.step['cond_number'][used]
+                cn = cn[np.isfinite(cn)]
+                if cn.size:
+                    pred['cond_number_median'] = float(np.median(cn))
+                    pred['cond_number_max'] = float(np.max(cn))
+            m['predictor'] = pred
+    if run.state_t.size and (run.cmd_t.size or run.step):
+        answered = set(np.round(run.cmd_t * _NS).astype(np.int64).tolist())
+        states = np.round(run.state_t[:-1] * _NS).astype(np.int64)
+        m['missed_periods'] = int(sum(1 for s in states.tolist() if s not in answered))
+
+    return Analysis(metrics=_jsonable(m), run=run, t=t, error=err, ref_xy=ref, ee_xy=ee, clearance=clearance,
+                    cf_windows=cf_windows, avoidance_times=avoid_times, tau_max=tmax, d_uf=d_uf, d_if=d_if)
+
+
+def _merge(windows: list[tuple[int, int]], t: np.ndarray, gap_s: float) -> list[tuple[int, int]]:
+    """Merge index windows separated by less than ``gap_s`` [s] (a damper flickering on and off)."""
+    out: list[tuple[int, int]] = []
+    for i, j in windows:
+        if out and t[i] - t[out[-1][1] - 1] < gap_s:
+            out[-1] = (out[-1][0], j)
+        else:
+            out.append((i, j))
+    return out
+
+
+def evaluate(bag_dir: Path | str, *, settle_s: float = DEFAULT_SETTLE_S,
+             period_s: float | None = DEFAULT_PERIOD_S, model: Any = None,
+             tau_max: float | Sequence[float] | None = None, d_uf: float | None = None,
+             d_if: float | None = None) -> dict[str, Any]:
+    """Metrics of the run recorded in ``bag_dir`` (JSON-ready dict, keys ``METRIC_KEYS``).
+
+    ``model`` defaults to ``default_model()``; pass the scenario's model when it differs. See
+    :func:`analyse` for the other parameters.
+    """
+    run = load_run(bag_dir, model=model)
+    return analyse(run, settle_s=settle_s, period_s=period_s, tau_max=tau_max, d_uf=d_uf, d_if=d_if).metrics
