@@ -717,6 +717,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--static-peers', default='', help='semicolon-separated ROS_STATIC_PEERS (cross-host)')
     ap.add_argument('--discovery-timeout', type=float, default=20.0)
     ap.add_argument('--log-dir', default=None)
+    ap.add_argument('--grace-int', type=float, default=5.0, help='[s] after SIGINT, before SIGTERM')
+    ap.add_argument('--grace-term', type=float, default=2.0, help='[s] after SIGTERM, before SIGKILL')
     a = ap.parse_args(argv)
     # SIGTERM during start-up behaves like Ctrl-C: KeyboardInterrupt unwinds and the graph is stopped.
     def _raise(signum, _frame):
@@ -726,7 +728,8 @@ def main(argv: list[str] | None = None) -> int:
         spec = graph_from_dict(yaml.safe_load(Path(a.spec).read_text()))
         with Launcher(spec, domain=a.domain, discovery_range=a.discovery_range,
                       static_peers=[s for s in a.static_peers.split(';') if s],
-                      discovery_timeout=a.discovery_timeout, log_dir=a.log_dir) as graph:
+                      discovery_timeout=a.discovery_timeout, log_dir=a.log_dir,
+                      grace_int=a.grace_int, grace_term=a.grace_term) as graph:
             code = graph.run(a.duration, handle_signals=True)
     except KeyboardInterrupt:
         print('[launcher] interrupted during start-up; graph stopped', file=sys.stderr)
