@@ -328,8 +328,10 @@ def _rms_window(t_end: float) -> tuple[float, float]:
 
 
 def _jsonable(v: Any) -> Any:
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
     if isinstance(v, (float, np.floating)):
-        return float(v) if math.isfinite(v) else str(float(v))
+        return float(v) if math.isfinite(v) else None     # strict JSON: no NaN / Infinity
     if isinstance(v, (int, np.integer, bool, str)) or v is None:
         return v.item() if isinstance(v, np.generic) else v
     if isinstance(v, (list, tuple, np.ndarray)):
@@ -404,7 +406,7 @@ def bench_peer(model: Any, opts: BenchOptions, log: Log) -> dict[str, Any]:
                    f'max_iter {cfg.max_iter}; exact Hessian, MUMPS, CasADi SX virtual machine (no codegen)',
     }
     # the peer with one obstacle near the arm (timing only; the constraint is active part of the time)
-    k_obs = 50 if opts.quick else 300
+    k_obs = min(50 if opts.quick else 300, max(5, K))
     peer.reset()
     obs = obstacles_near_arm(1)
     run_o = pi.run_peer_closed_loop(peer, k_obs * opts.h, x0=x0, model=model,
@@ -602,7 +604,7 @@ def run_benchmarks(opts: BenchOptions, log: Log = print, command: str = '') -> d
             res['profile'] = {'available': False, 'reason': f'error: {type(exc).__name__}: {exc}'}
     res['targets'] = evaluate_targets(res)
     res['duration_s'] = time.perf_counter() - t_start
-    return res
+    return _jsonable(res)
 
 
 # --------------------------------------------------------------------------------------------

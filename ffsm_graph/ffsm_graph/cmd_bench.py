@@ -84,7 +84,7 @@ def main(args: argparse.Namespace) -> int:
     res = bench.run_benchmarks(opts, log=_log, command=command)
     json_path = Path(args.json or ('bench-quick.json' if args.quick else ROOT / 'BENCHMARKS.json'))
     json_path.parent.mkdir(parents=True, exist_ok=True)
-    json_path.write_text(json.dumps(res, indent=1, default=str) + '\n')
+    json_path.write_text(json.dumps(res, indent=1, allow_nan=False) + '\n')
     print(bench.format_report(res))
     _log(f'ffsm bench: wrote {json_path}')
     md = args.markdown or (None if args.quick else str(ROOT / 'BENCHMARKS.md'))

@@ -1,0 +1,140 @@
+"""``./ffsm bench``: it runs, writes strict JSON with the documented keys, and renders BENCHMARKS.md.
+
+No timing is asserted (figures belong to the benchmark, not to the tests)."""
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ffsm_graph import bench
+
+ROOT = Path(__file__).resolve().parents[1]
+
+TOP_KEYS = {'schema', 'command', 'quick', 'date', 'machine', 'options', 'task', 'plant', 'controller',
+            'closed_loop', 'peer', 'comparison', 'graph', 'targets', 'duration_s'}
+MACHINE_KEYS = {'cpu_model', 'cpu_count', 'cpus_usable', 'python', 'numpy', 'numpy_blas', 'osqp', 'casadi'}
+CONFIG_KEYS = {'Np', 'Nc', 'obstacles', 'obstacles_in_qp', 'steps', 'step_ms', 'solve_ms', 'build_ms',
+               'build_share', 'breakdown_source', 'osqp_iterations', 'active_dampers_mean',
+               'fallback_steps', 'statuses'}
+STAT_KEYS = {'n', 'median', 'p99', 'max'}
+
+
+def _check_result(res: dict, with_peer: bool) -> None:
+    assert TOP_KEYS <= set(res), TOP_KEYS - set(res)
+    assert res['schema'] == bench.SCHEMA
+    assert MACHINE_KEYS <= set(res['machine'])
+    ctrl = res['controller']
+    assert ctrl.get('available'), ctrl.get('reason')
+    opts = res['options']
+    want = {(Np, 1) for Np in opts['np_list']} | {(20, m) for m in opts['obstacle_counts']}
+    assert {(r['Np'], r['obstacles']) for r in ctrl['configs']} == want
+    for r in ctrl['configs']:
+        assert CONFIG_KEYS <= set(r), CONFIG_KEYS - set(r)
+        assert r['Nc'] == r['Np'] // 2
+        assert STAT_KEYS <= set(r['step_ms']) and r['step_ms']['n'] == opts['grid_steps']
+        assert 0 < r['step_ms']['median'] <= r['step_ms']['p99'] <= r['step_ms']['max']
+        assert r['solve_ms']['median'] <= r['step_ms']['max']
+        assert 0.0 <= r['build_share'] <= 1.0
+        assert sum(r['statuses'].values()) == opts['grid_steps']
+    assert {'Np_exponent', 'obstacle_exponent', 'Np_points', 'obstacle_points'} <= set(ctrl['growth'])
+    assert STAT_KEYS <= set(res['plant']['step_ms'])
+    cl = res['closed_loop']
+    assert cl['sim_s_per_wall_s'] > 0 and cl['rms_mm'] >= 0
+    assert cl['rms_window_s'][0] < cl['rms_window_s'][1] <= opts['track_t_end'] + 1e-9
+    if with_peer:
+        peer = res['peer']
+        assert peer.get('available'), peer.get('reason')
+        assert STAT_KEYS <= set(peer['step_ms']) and peer['rms_mm'] >= 0
+        cmp_ = res['comparison']
+        assert math.isclose(cmp_['step_ratio_median'],
+                            peer['step_ms']['median'] / cl['step_ms']['median'])
+        assert math.isclose(cmp_['rms_ratio'], cl['rms_mm'] / peer['rms_mm'])
+    else:
+        assert res['peer']['available'] is False and 'reason' in res['peer']
+    assert res['graph']['available'] in (True, False)
+    if not res['graph']['available']:
+        assert res['graph']['reason']
+    ids = [t['id'] for t in res['targets']]
+    assert ids == [tid for tid, _ in bench.TARGETS]
+    for t in res['targets']:
+        assert t['status'] in ('pass', 'miss', 'n/a')
+        assert (t['status'] == 'n/a') == (t['value'] is None)
+
+
+def test_growth_exponent_known_answers():
+    x = [10, 20, 40, 80]
+    assert bench.growth_exponent(x, [3.0 * v for v in x]) == pytest.approx(1.0)
+    assert bench.growth_exponent(x, [0.5 * v ** 2 for v in x]) == pytest.approx(2.0)
+    assert bench.growth_exponent([0, 1, 5, 20], [1.0, 2.0, 2.0, 2.0]) == pytest.approx(0.0, abs=1e-12)
+    assert bench.growth_exponent([5], [1.0]) is None
+
+
+def test_obstacles_ring_and_initial_state():
+    from ffsm_model import model as fm
+    obs = bench.obstacles_near_arm(5)
+    assert obs.shape == (5, 5)
+    np.testing.assert_allclose(np.hypot(obs[:, 0], obs[:, 1]), 1.3)
+    assert bench.obstacles_near_arm(0).shape == (0, 5)
+    model = fm.default_model()
+    th = bench.initial_theta_on_circle(model)
+    q = fm.configuration_at_rest(model, th)
+    np.testing.assert_allclose(fm.end_effector_position(model, q), [1.0, 0.0], atol=1e-10)
+    np.testing.assert_allclose(fm.system_com(model, q), 0.0, atol=1e-12)
+    assert th[1] > 0
+
+
+def test_run_benchmarks_tiny(tmp_path):
+    """The whole pipeline with very small settings (function call, seconds)."""
+    pytest.importorskip('casadi')
+    opts = bench.BenchOptions(quick=True, np_list=(10, 20), obstacle_counts=(0, 1, 2), grid_steps=8,
+                              warmup=3, track_t_end=0.06, graph=True, profile=True)
+    logs: list[str] = []
+    res = bench.run_benchmarks(opts, log=logs.append, command='test')
+    text = json.dumps(res, allow_nan=False)          # strict JSON
+    res = json.loads(text)
+    _check_result(res, with_peer=True)
+    assert res['profile']['top_self']
+    report = bench.format_report(res)
+    assert 'Targets' in report and 'IPOPT' in report
+    md = bench.render_markdown(res, 'x.json')
+    assert md.startswith('# Benchmarks') and 'do not edit' in md
+    for tid, text in bench.TARGETS:
+        assert text in md
+
+
+def test_cli_from_json_renders_markdown(tmp_path):
+    res = bench.run_benchmarks(bench.BenchOptions(quick=True, np_list=(10, 20), obstacle_counts=(1,),
+                                                  grid_steps=5, warmup=2, track_t_end=0.05, peer=False,
+                                                  graph=False, profile=False), log=lambda s: None)
+    _check_result(res, with_peer=False)
+    src = tmp_path / 'b.json'
+    src.write_text(json.dumps(res, allow_nan=False))
+    md = tmp_path / 'B.md'
+    out = subprocess.run([sys.executable, '-m', 'ffsm_graph.cli', 'bench', '--from-json', str(src),
+                          '--markdown', str(md)], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert 'Controller step' in out.stdout
+    assert md.read_text() == bench.render_markdown(res, str(src))
+
+
+@pytest.mark.slow
+def test_ffsm_bench_quick_cli(tmp_path):
+    """``./ffsm bench --quick`` end to end (about 25-40 s on 2 cores)."""
+    pytest.importorskip('casadi')
+    out_json = tmp_path / 'q.json'
+    env = dict(os.environ)
+    proc = subprocess.run([str(ROOT / 'ffsm'), 'bench', '--quick', '--json', str(out_json)], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=240, env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    res = json.loads(out_json.read_text())
+    _check_result(res, with_peer=True)
+    assert res['quick'] is True and res['command'].startswith('./ffsm bench')
+    assert res['machine']['blas_thread_env'].get('OPENBLAS_NUM_THREADS') == '1'
+    assert not (tmp_path / 'BENCHMARKS.md').exists()
