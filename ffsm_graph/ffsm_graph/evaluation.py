@@ -166,11 +166,26 @@ def load_run(bag_dir: Path | str, model: Any = None) -> RunData:
     def bad(topic: str) -> None:
         malformed[topic] = malformed.get(topic, 0) + 1
 
+    fallback_decoders: dict[str, Any] = {}
+
+    def decode(conn: Any, raw: bytes) -> Any:
+        try:
+            return store.deserialize_cdr(raw, conn.msgtype)
+        except Exception:  # noqa: BLE001
+            # rosbags' deserializer rejects some valid CDR from rclpy/Fast-CDR (e.g. a JointState with
+            # empty position/velocity: "size mismatch"); mcap-ros2-support's decoder reads it
+            if conn.msgtype not in fallback_decoders:
+                from mcap.records import Schema
+                from mcap_ros2.decoder import DecoderFactory
+                fallback_decoders[conn.msgtype] = DecoderFactory().decoder_for('cdr', Schema(
+                    id=1, name=conn.msgtype, encoding='ros2msg', data=conn.msgdef.data.encode()))
+            return fallback_decoders[conn.msgtype](raw)
+
     with Reader(Path(bag_dir)) as reader:
         conns = [c for c in reader.connections if c.topic in wanted]
         for conn, _, raw in reader.messages(connections=conns):
             try:
-                msg = store.deserialize_cdr(raw, conn.msgtype)
+                msg = decode(conn, raw)
             except Exception:  # noqa: BLE001 - a corrupt message is counted, not fatal
                 bad(conn.topic)
                 continue
@@ -195,9 +210,9 @@ def load_run(bag_dir: Path | str, model: Any = None) -> RunData:
                 if any(nm not in idx for nm in names) or len(msg.position) != len(msg.name):
                     bad(topic)
                     continue
-                order = [idx[nm] for nm in names]
-                pos = np.asarray(msg.position, dtype=float)[order]
-                eff = (np.asarray(msg.effort, dtype=float)[order] if len(msg.effort) == len(msg.name)
+                perm = [idx[nm] for nm in names]
+                pos = np.asarray(msg.position, dtype=float)[perm]
+                eff = (np.asarray(msg.effort, dtype=float)[perm] if len(msg.effort) == len(msg.name)
                        else np.full(n, np.nan))
                 joints[_stamp_ns(msg.header.stamp)] = (pos, eff)
             elif topic == T.TOPIC_BASE_ODOM:
