@@ -202,3 +202,61 @@ def test_lockstep_dropout_window_on_dds(ros_domain, tmp_path):
     last = [dict((v.key, v.value) for v in s.values) for d in diags for s in d.status if s.name == 'virtual_leader']
     final = [c for c in last if c.get('ticks') == str(n_ticks)][-1]
     assert final['published'] == str(n_ticks - 5) and final['dropped'] == '5' and final['dropped_window'] == '5'
+
+
+@pytest.mark.ros
+def test_realtime_random_drops_withhold_pose_and_preview(ros_domain, tmp_path):
+    """Realtime (wall timer): every ground-truth row marked published has its pose, no other has one."""
+    import rclpy
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.msg import Path
+    from rclpy.executors import SingleThreadedExecutor
+    from std_msgs.msg import Float64MultiArray
+
+    from ffsm_graph import topics as T
+    from ffsm_graph.convert import labelled_row, stamp_to_ns
+
+    f = tmp_path / 'leader.yaml'
+    f.write_text('virtual_leader:\n  ros__parameters:\n    rate_hz: 50.0\n    preview_n: 3\n'
+                 "    dropouts_yaml: '{random: {model: bernoulli, p: 0.5}, seed: 2}'\n")
+    proc = _start(f)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node('leader_probe_rt', context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    poses, previews, truth = [], [], []
+    try:
+        node.create_subscription(PoseStamped, T.TOPIC_LEADER_POSE, poses.append, T.qos(T.QOS_STATE))
+        node.create_subscription(Path, T.TOPIC_LEADER_PREVIEW, previews.append, T.qos(T.QOS_STATE))
+        node.create_subscription(Float64MultiArray, T.TOPIC_LEADER_TRUTH, truth.append, T.qos(T.QOS_LOG))
+        deadline = time.monotonic() + 30.0
+        while len(truth) < 60 and time.monotonic() < deadline:
+            assert proc.poll() is None
+            ex.spin_once(timeout_sec=0.05)
+        # stop the leader first, then drain what is in flight
+        rc, out = _stop(proc)
+        for _ in range(20):
+            ex.spin_once(timeout_sec=0.02)
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+        _stop(proc)
+    assert rc == 0, out
+    rows = [labelled_row(m) for m in truth]
+    assert len(rows) >= 60
+    assert all(r['link_up'] == r['published'] for r in rows)       # every timer tick is a slot
+    pub = [r['published'] for r in rows]
+    assert 0.2 < np.mean(pub) < 0.8                                # p = 0.5: both happen
+    # t_s is float seconds (sub-microsecond resolution at epoch times): match stamps within 1 us
+    pose_t = np.array(sorted(stamp_to_ns(p.header.stamp) * 1e-9 for p in poses))
+    prev_t = np.array(sorted(stamp_to_ns(p.header.stamp) * 1e-9 for p in previews))
+
+    def near(ts, t):
+        return ts.size > 0 and np.abs(ts - t).min() < 1e-6
+    for r in rows:
+        assert near(pose_t, r['t_s']) == (r['published'] == 1.0), r
+        if r['published'] == 0.0:
+            assert not near(prev_t, r['t_s'])
+    assert all(len(p.poses) == 3 for p in previews)
