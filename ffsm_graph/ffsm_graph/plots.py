@@ -55,7 +55,7 @@ def _axis_fig(plt: Any, a: Any, k: int, name: str, path: Path) -> None:
     _mark_events(ax, a)
     ax.set_ylabel(f'{name} [m]')
     _time_axis(ax)
-    ax.legend(loc='lower left', fontsize=8, ncol=4)
+    ax.legend(loc='upper center', bbox_to_anchor=(0.5, -0.2), fontsize=8, ncol=4, frameon=False)
     fig.suptitle(f'Tracking along the {name.upper()} axis', y=0.99)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -91,7 +91,7 @@ def make_plots(a: Any, out_dir: Path | str) -> dict[str, Path]:
         ax.set_ylabel('tracking error e [m]')
         ax.set_ylim(bottom=0)
         _time_axis(ax)
-        ax.legend(loc='upper right', fontsize=8)
+        ax.legend(loc='upper center', bbox_to_anchor=(0.5, -0.2), fontsize=8, ncol=3, frameon=False)
         rms = a.metrics.get('rms_error_m')
         fig.suptitle('Tracking error' + (f' (RMS {rms * 1000:.1f} mm)' if rms is not None else ''), y=0.99)
         fig.tight_layout()
@@ -113,7 +113,7 @@ def make_plots(a: Any, out_dir: Path | str) -> dict[str, Path]:
                     continue
                 cx, cy, r = (np.interp(t_i, ob['t'], ob[key]) for key in ('x', 'y', 'radius'))
                 ax.add_patch(plt.Circle((cx, cy), r, color=col, alpha=0.35))
-                ax.annotate(f'obstacle at T{i + 1}', (cx, cy), ha='center', va='center', fontsize=8)
+                ax.annotate(f'obstacle {oid}\nat T{i + 1}', (cx, cy), ha='center', va='center', fontsize=8)
             if run.state_t.size:
                 k = int(np.argmin(np.abs(run.state_t - t_i)))
                 _arm(ax, a, k, col, f'arm at T{i + 1} = {t_i:.2f} s')
