@@ -143,9 +143,11 @@ class Scenario:
         return 0.0
 
 
-def _validate_leader(d: Any) -> dict[str, Any]:
-    from virtual_leader import params as leader_params
-    return leader_params.leader_section(_mapping(d, 'leader'), where='leader')
+def _validate_leader(d: Any, base_dir: str | Path) -> dict[str, Any]:
+    from virtual_leader.params import to_params
+    d = _mapping(d, 'leader')
+    to_params(d, where='leader', base_dir=base_dir or None)      # validates every key (errors name leader.<key>)
+    return d
 
 
 def _validate_obstacles(d: Any) -> list[dict[str, Any]]:
@@ -167,8 +169,8 @@ def _validate_controller(d: Any, period_s: float) -> dict[str, Any]:
 
 
 def _validate_sim(d: Any) -> dict[str, Any]:
-    from ffsm_sim.params import SIM_SCENARIO_SPECS
-    return validate_params(SIM_SCENARIO_SPECS, _mapping(d, 'sim'), prefix='sim.')
+    from ffsm_graph.scenario_params import sim_scenario_specs
+    return validate_params(sim_scenario_specs(), _mapping(d, 'sim'), prefix='sim.')
 
 
 def scenario_from_dict(d: Mapping[str, Any], source: str = '', base_dir: str | Path = '') -> Scenario:
@@ -195,7 +197,7 @@ def scenario_from_dict(d: Mapping[str, Any], source: str = '', base_dir: str | P
     recording = validate_params(RECORDING_SPECS, _mapping(d.get('recording'), 'recording'), prefix='recording.')
     evaluation = validate_params(EVALUATION_SPECS, _mapping(d.get('evaluation'), 'evaluation'),
                                  prefix='evaluation.')
-    leader = _validate_leader(d.get('leader'))
+    leader = _validate_leader(d.get('leader'), base_dir)
     obstacles = _validate_obstacles(d.get('obstacles'))
     controller = _validate_controller(d.get('controller'), run['period_s'])
     sim = _validate_sim(d.get('sim'))

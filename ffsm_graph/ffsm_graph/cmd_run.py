@@ -1,0 +1,255 @@
+"""``./ffsm run SCENARIO --out DIR``: start the graph with the recorder, show progress, stop, evaluate.
+
+    ./ffsm run ros2_ws/scenarios/paper.yaml --out runs/paper [--mode lockstep|realtime]
+               [--duration S] [--domain N] [--no-eval] [--discovery-range LOCALHOST|SUBNET]
+
+What lands in DIR: ``scenario.yaml`` (the canonical, validated scenario that ran), ``bag/`` (rosbag2,
+MCAP storage), ``logs/<node>.log``, and after evaluation ``metrics.json``, ``report.md`` and
+``plots/*.png``. Exit code: 0 on success, 1 when a node died or the run did not complete, 2 on a bad
+scenario or output directory.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import shutil
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from ffsm_graph import topics as T
+from ffsm_graph.scenario import Scenario, load_scenario, resolve_scenario
+from ffsm_model.errors import ConfigError
+
+__all__ = ['add_arguments', 'main', 'run_scenario', 'RunResult', 'check_output_dir', 'build_graph']
+
+NODE_SIM, NODE_LEADER, NODE_OBSTACLES, NODE_NMPC, NODE_RECORDER = (
+    'ffsm_sim', 'virtual_leader', 'obstacle_node', 'ffsm_nmpc', 'ffsm_recorder')
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument('scenario', help='scenario YAML file, or the name of a shipped one (paper, paper_no_cf, ...)')
+    p.add_argument('--out', required=True, help='output directory (created; must be empty or absent)')
+    p.add_argument('--mode', choices=('lockstep', 'realtime'), help='override run.mode')
+    p.add_argument('--duration', type=float, help='override run.duration_s [s of simulated time]')
+    p.add_argument('--domain', type=int, help='ROS_DOMAIN_ID (default: a free one, leased for the run)')
+    p.add_argument('--discovery-range', default='LOCALHOST', choices=('LOCALHOST', 'SUBNET'),
+                   help='DDS discovery range; SUBNET lets other hosts see the graph (explicit opt-in)')
+    p.add_argument('--no-eval', action='store_true', help='record only, skip the evaluation')
+    p.add_argument('--force', action='store_true', help='allow a non-empty output directory (its bag/ is replaced)')
+    p.add_argument('--quiet', action='store_true', help="do not echo the nodes' log lines")
+
+
+class RunResult(dict):
+    """``{'code', 'out_dir', 'bag_dir', 'sim_time_s', 'wall_s', 'metrics' (or None)}``."""
+
+
+def check_output_dir(out: Path, force: bool = False) -> None:
+    """Fail early (ConfigError naming --out) if ``out`` cannot hold a run."""
+    if out.exists() and not out.is_dir():
+        raise ConfigError('--out', f'{out} exists and is not a directory')
+    if out.exists() and any(out.iterdir()) and not force:
+        raise ConfigError('--out', f'{out} is not empty (use --force to reuse it)')
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / '.ffsm-write-probe'
+        probe.write_bytes(b'x' * 4096)
+        probe.unlink()
+    except OSError as exc:
+        raise ConfigError('--out', f'{out} is not writable: {exc.strerror or exc}') from None
+    free = shutil.disk_usage(out).free
+    if free < 50 * 1024 * 1024:
+        raise ConfigError('--out', f'only {free // (1024 * 1024)} MiB free on the file system of {out}; '
+                          'a run needs at least 50 MiB')
+
+
+def build_graph(scn: Scenario, bag_dir: Path):
+    """The GraphSpec of a scenario: simulator, leader, obstacles, controller, recorder."""
+    from ffsm_graph.launcher import GraphSpec, NodeSpec
+    from ffsm_graph.scenario_params import node_parameters
+    params = node_parameters(scn)
+    rec = params.pop(NODE_RECORDER)
+    rec['out'] = str(bag_dir)
+    nodes = [
+        NodeSpec(NODE_SIM, executable='ffsm_sim_node', parameters=params[NODE_SIM]),
+        NodeSpec(NODE_LEADER, executable='virtual_leader_node', parameters=params[NODE_LEADER]),
+        NodeSpec(NODE_OBSTACLES, executable='obstacle_node', parameters=params[NODE_OBSTACLES]),
+        NodeSpec(NODE_NMPC, executable='ffsm_nmpc_node', parameters=params[NODE_NMPC]),
+    ]
+    recorder = NodeSpec(NODE_RECORDER, executable='ffsm_recorder', parameters=rec)
+    return GraphSpec(tuple(nodes), name=scn.name), recorder
+
+
+class _Progress:
+    """Watches the graph from this process: sim time, live tracking error."""
+
+    def __init__(self, domain_env: dict[str, str]) -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from geometry_msgs.msg import PoseStamped
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64MultiArray
+        self._rclpy = rclpy
+        self.ctx = Context()
+        rclpy.init(context=self.ctx, domain_id=int(domain_env['ROS_DOMAIN_ID']))
+        self.node = rclpy.create_node('ffsm_run_monitor', context=self.ctx,
+                                      start_parameter_services=False, enable_rosout=False)
+        self.t_sim = -1.0
+        self.ee: dict[int, tuple[float, float]] = {}
+        self.err = math.nan
+        self.max_err = 0.0
+        self._lock = threading.Lock()
+        self.node.create_subscription(JointState, T.TOPIC_JOINT_STATES, self._on_js, T.qos(T.QOS_STATE))
+        self.node.create_subscription(PoseStamped, T.TOPIC_EE_POSE, self._on_ee, T.qos(T.QOS_STATE))
+        self.node.create_subscription(Float64MultiArray, T.TOPIC_LEADER_TRUTH, self._on_truth, T.qos(T.QOS_LOG))
+        self.executor = SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(self.node)
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._stop = threading.Event()
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while not self._stop.is_set() and self.ctx.ok():
+            try:
+                self.executor.spin_once(timeout_sec=0.05)
+            except Exception:   # shutdown races
+                break
+
+    def _on_js(self, msg) -> None:
+        t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        with self._lock:
+            self.t_sim = max(self.t_sim, t)
+
+    def _on_ee(self, msg) -> None:
+        k = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        with self._lock:
+            self.ee[k] = (msg.pose.position.x, msg.pose.position.y)
+            if len(self.ee) > 2000:
+                for key in sorted(self.ee)[:1000]:
+                    del self.ee[key]
+
+    def _on_truth(self, msg) -> None:
+        labels = msg.layout.dim[0].label.split(',') if msg.layout.dim else list(T.GROUND_TRUTH_FIELDS)
+        try:
+            row = dict(zip(labels, msg.data))
+            k = int(round(row['t_s'] * 1e9))
+        except (KeyError, ValueError, TypeError):
+            return
+        with self._lock:
+            ee = self.ee.get(k)
+            if ee is not None:
+                self.err = math.hypot(ee[0] - row['x_m'], ee[1] - row['y_m'])
+                if row['t_s'] >= 1.0:
+                    self.max_err = max(self.max_err, self.err)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        try:
+            self.executor.shutdown(timeout_sec=0.5)
+            self.node.destroy_node()
+            self._rclpy.shutdown(context=self.ctx)
+        except Exception:
+            pass
+
+
+def run_scenario(scn: Scenario, out: Path, *, domain: int | None = None, discovery_range: str = 'LOCALHOST',
+                 evaluate: bool = True, echo: bool = True, force: bool = False,
+                 progress_stream=sys.stderr) -> RunResult:
+    """Run ``scn`` into ``out`` (see the module docstring). Raises ConfigError on bad input."""
+    from ffsm_graph.launcher import LaunchError, Launcher
+    out = Path(out)
+    check_output_dir(out, force=force)
+    bag_dir = out / 'bag'
+    if bag_dir.exists():
+        shutil.rmtree(bag_dir)
+    (out / 'scenario.yaml').write_text(scn.to_yaml())
+    duration = float(scn.run['duration_s'])
+    mode = scn.run['mode']
+    graph, recorder = build_graph(scn, bag_dir)
+    say = (lambda s: print(f'ffsm run: {s}', file=progress_stream, flush=True))
+    say(f'scenario {scn.name} ({mode}, {duration:g} s simulated) -> {out}')
+    t_wall0 = time.monotonic()
+    code = 1
+    sim_t = 0.0
+    launcher = Launcher(graph, domain=domain, discovery_range=discovery_range,
+                        discovery_timeout=float(scn.run['discovery_timeout_s']), echo=echo,
+                        log_dir=out / 'logs')
+    # the recorder must be up (and subscribed) before the simulator starts stepping: it is started
+    # first, the graph waits for the lockstep handshake anyway.
+    launcher.spec = launcher.spec.__class__((recorder,) + launcher.spec.nodes, launcher.spec.name)
+    progress = None
+    try:
+        launcher.start()
+        say(f'graph up on ROS_DOMAIN_ID={launcher.domain_id} after {time.monotonic() - t_wall0:.1f} s')
+        progress = _Progress(launcher.env)
+        last_print = 0.0
+        t_start = time.monotonic()
+        stall_since = time.monotonic()
+        last_t = -1.0
+        while True:
+            if launcher.failure is not None and launcher.failure.kind != 'finished':
+                say(f'node {launcher.failure.node} died ({launcher.failure.text or launcher.failure.code}): '
+                    'stopping the run')
+                code = 1
+                break
+            with progress._lock:
+                sim_t, err, max_err = progress.t_sim, progress.err, progress.max_err
+            now = time.monotonic()
+            if sim_t > last_t:
+                last_t, stall_since = sim_t, now
+            if sim_t >= duration - 1e-9:
+                code = 0
+                break
+            if mode == 'realtime' and now - t_start > duration + 30.0:
+                say('realtime run overran its duration by 30 s: stopping')
+                break
+            if now - stall_since > 30.0:
+                say(f'no progress of the simulation time for 30 s (stuck at t = {sim_t:.2f} s): stopping')
+                break
+            if now - last_print >= 1.0:
+                last_print = now
+                frac = max(sim_t, 0.0) / duration
+                err_txt = 'n/a' if math.isnan(err) else f'{err * 1000:.3f} mm'
+                say(f't = {max(sim_t, 0.0):6.2f} / {duration:g} s [{frac * 100:5.1f} %]  '
+                    f'error {err_txt}  (max after 1 s {max_err * 1000:.3f} mm)  '
+                    f'{max(sim_t, 0.0) / max(now - t_start, 1e-9):.1f}x real time')
+            time.sleep(0.05)
+    except (LaunchError, ConfigError) as exc:
+        say(f'error: {exc}')
+        code = 1
+    except KeyboardInterrupt:
+        say('interrupted: stopping the graph')
+        code = 130
+    finally:
+        if progress is not None:
+            progress.close()
+        launcher.stop()
+    wall = time.monotonic() - t_wall0
+    say(f'graph stopped; simulated {max(sim_t, 0.0):.2f} s in {wall:.1f} s wall')
+    result = RunResult(code=code, out_dir=str(out), bag_dir=str(bag_dir), sim_time_s=max(sim_t, 0.0),
+                       wall_s=wall, metrics=None)
+    if evaluate and (bag_dir / 'metadata.yaml').exists():
+        from ffsm_graph.cmd_eval import evaluate_run
+        result['metrics'] = evaluate_run(out, scn)
+    elif evaluate:
+        say(f'no complete bag in {bag_dir}: nothing to evaluate (try ./ffsm bag reindex {bag_dir})')
+        code = code or 1
+        result['code'] = code
+    return result
+
+
+def main(args: argparse.Namespace) -> int:
+    try:
+        scn = load_scenario(resolve_scenario(args.scenario))
+        scn = scn.with_overrides(mode=args.mode, duration_s=args.duration)
+        res = run_scenario(scn, Path(args.out), domain=args.domain, discovery_range=args.discovery_range,
+                           evaluate=not args.no_eval, echo=not args.quiet, force=args.force)
+    except ConfigError as exc:
+        print(f'ffsm run: error: {exc}', file=sys.stderr)
+        return 2
+    return int(res['code'])

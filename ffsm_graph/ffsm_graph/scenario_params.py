@@ -1,0 +1,111 @@
+"""Scenario -> ROS parameters of every node of the graph (pure; no rclpy).
+
+One function, :func:`node_parameters`, turns a validated :class:`~ffsm_graph.scenario.Scenario` into
+the parameter dict of each node; the launcher writes each dict to a ``--params-file``. Shared
+quantities are set once in the scenario and propagated here:
+
+- ``run.period_s``  -> simulator ``control_period_s``, controller ``h``, leader ``preview_dt``
+  (unless the leader section sets it);
+- ``run.mode``      -> simulator ``mode``; ``use_sim_time`` = (mode == lockstep) for every node;
+- ``model``         -> the model parameters of the simulator and the controller (same names);
+- ``initial_state`` -> the simulator's ``initial_theta`` / ``initial_psi0`` (IK onto r(0) at rest
+  when ``theta`` is not given);
+- ``controller.tau_max`` -> the simulator's actuator limit unless ``sim.tau_max`` is given.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ffsm_graph.paramspec import ParamSpec
+from ffsm_model.errors import ConfigError
+
+__all__ = ['node_parameters', 'sim_scenario_specs', 'initial_theta']
+
+#: simulator parameters a scenario's ``sim:`` section may set (the rest comes from other sections)
+SIM_SCENARIO_KEYS = ('substeps', 'tau_max', 'command_timeout_s', 'lockstep_wait_for', 'lockstep_resend_s',
+                     'diagnostics_period_s', 'markers_every')
+
+
+def sim_scenario_specs() -> tuple[ParamSpec, ...]:
+    from ffsm_sim.params import SIM_SPECS
+    by_name = {s.name: s for s in SIM_SPECS}
+    out = []
+    for k in SIM_SCENARIO_KEYS:
+        s = by_name[k]
+        if k == 'tau_max':       # default: the controller's limit
+            s = ParamSpec(s.name, s.type, [], s.description + '; empty: controller.tau_max', min=s.min,
+                          exclusive_min=s.exclusive_min, max_len=s.max_len)
+        out.append(s)
+    return tuple(out)
+
+
+def _model_params(model_dict: dict[str, Any]) -> dict[str, Any]:
+    links = model_dict['links']
+    return {'model_m0': float(model_dict['m0']), 'model_I0': float(model_dict['I0']),
+            'model_base_size': [float(v) for v in model_dict['base_size']],
+            'model_mount': [float(v) for v in model_dict['mount']],
+            'link_a': [float(lk['a']) for lk in links], 'link_b': [float(lk['b']) for lk in links],
+            'link_m': [float(lk['m']) for lk in links], 'link_I': [float(lk['I']) for lk in links]}
+
+
+def initial_theta(scn) -> list[float]:
+    """The initial joint angles [rad]: as given, or IK putting the EE on the reference at t = 0."""
+    if scn.initial_state['theta']:
+        return [float(v) for v in scn.initial_state['theta']]
+    from ffsm_model.model import model_from_dict
+    from ffsm_nmpc_node.closed_loop import initial_configuration
+    from virtual_leader.trajectories import trajectory_from_dict
+    model = model_from_dict(scn.model)
+    traj = trajectory_from_dict(scn.leader.get('trajectory'), 'leader.trajectory', base_dir=scn.base_dir or None)
+    r0 = np.asarray(traj.position(0.0), float)
+    elbow = 1 if scn.initial_state['elbow'] == 'up' else -1
+    try:
+        q0 = initial_configuration(model, r0, psi0=float(scn.initial_state['psi0']), elbow=elbow)
+    except Exception as exc:   # unreachable start point
+        raise ConfigError('initial_state.theta', f'cannot place the end effector on r(0) = {r0.tolist()} '
+                          f'({exc}); give theta explicitly') from None
+    return [float(v) for v in np.asarray(q0)[3:]]
+
+
+def node_parameters(scn) -> dict[str, dict[str, Any]]:
+    """Parameter dicts keyed by node name: ffsm_sim, virtual_leader, obstacle_node, ffsm_nmpc,
+    ffsm_recorder (the recorder's ``out`` is filled in by the caller if it differs from
+    ``<out>/bag``)."""
+    from obstacle_node.params import to_params as obstacle_params
+    from virtual_leader.params import to_params as leader_params
+
+    lockstep = scn.run['mode'] == 'lockstep'
+    period = float(scn.run['period_s'])
+    model = _model_params(scn.model)
+
+    sim = dict(model)
+    sim.update({k: v for k, v in scn.sim.items() if not (k == 'tau_max' and not v)})
+    sim.setdefault('tau_max', list(scn.controller['tau_max']))
+    sim.update({'mode': scn.run['mode'], 'control_period_s': period,
+                'initial_theta': initial_theta(scn), 'initial_psi0': float(scn.initial_state['psi0']),
+                'use_sim_time': False})
+    if not scn.obstacles and 'obstacles' in sim.get('lockstep_wait_for', []):
+        sim['lockstep_wait_for'] = [w for w in sim['lockstep_wait_for'] if w != 'obstacles']
+
+    leader_sec = dict(scn.leader)
+    leader_sec.setdefault('preview', {})
+    leader_sec['preview'] = dict(leader_sec['preview'])
+    leader_sec['preview'].setdefault('dt', period)
+    leader = leader_params(leader_sec, base_dir=scn.base_dir or None)
+    leader['mode'] = scn.run['mode']
+    leader['use_sim_time'] = lockstep
+
+    obstacles = obstacle_params(scn.obstacles)
+    obstacles['mode'] = scn.run['mode']
+    obstacles['use_sim_time'] = lockstep
+
+    nmpc = dict(model)
+    nmpc.update({k: (list(v) if isinstance(v, tuple) else v) for k, v in scn.controller.items()})
+    nmpc['use_sim_time'] = lockstep
+
+    recorder = {'topics': list(scn.recording['topics']), 'compression': scn.recording['compression'],
+                'use_sim_time': False}
+    return {'ffsm_sim': sim, 'virtual_leader': leader, 'obstacle_node': obstacles, 'ffsm_nmpc': nmpc,
+            'ffsm_recorder': recorder}
