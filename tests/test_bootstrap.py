@@ -1,0 +1,129 @@
+"""``./ffsm`` bootstrap: creates the venv on first use, re-installs only when the pins change.
+
+Runs a copy of the real script in a scratch tree whose "python3.11" is a fake that logs what it is
+asked to do (no network, no real venv), so the stamp logic is exercised as the user meets it.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import stat
+import subprocess
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+FAKE_PYTHON = r'''#!/usr/bin/env bash
+echo "$(basename "$(dirname "$0")")/$(basename "$0") $*" >> "$FAKE_LOG"
+case "$1" in
+  -c) exit 0 ;;
+  --version) echo "Python 3.11.99"; exit 0 ;;
+  -m)
+    case "$2" in
+      venv) mkdir -p "$3/bin" && cp "$0" "$3/bin/python"; exit 0 ;;
+      pip) if [ "${FAKE_PIP_FAIL:-0}" = 1 ] && [[ " $* " == *" -e "* ]]; then
+             echo "Collecting broken"; echo "ERROR: no matching distribution"; exit 1
+           fi
+           echo "Collecting something"; exit 0 ;;
+      ffsm_graph.cli) shift 2; echo "CLI $*"; exit 0 ;;
+    esac ;;
+esac
+exit 0
+'''
+
+
+@pytest.fixture
+def tree(tmp_path):
+    shutil.copy(ROOT / 'ffsm', tmp_path / 'ffsm')
+    (tmp_path / 'constraints.txt').write_text('numpy==1.0\n')
+    (tmp_path / 'pyproject.toml').write_text('[project]\nname = "x"\n')
+    fake = tmp_path / 'fakebin' / 'python3.11'
+    fake.parent.mkdir()
+    fake.write_text(FAKE_PYTHON)
+    fake.chmod(fake.stat().st_mode | stat.S_IXUSR)
+    return tmp_path
+
+
+def run(tree: Path, *args: str, **env) -> tuple[subprocess.CompletedProcess, list[str]]:
+    log = tree / 'calls.log'
+    log.write_text('')
+    full_env = dict(os.environ, FFSM_PYTHON=str(tree / 'fakebin' / 'python3.11'), FAKE_LOG=str(log), **env)
+    r = subprocess.run([str(tree / 'ffsm'), *args], env=full_env, capture_output=True, text=True, timeout=60)
+    return r, log.read_text().splitlines()
+
+
+def expected_stamp(tree: Path) -> str:
+    data = (tree / 'constraints.txt').read_bytes() + (tree / 'pyproject.toml').read_bytes()
+    return hashlib.sha256(data).hexdigest()
+
+
+def test_install_only_when_pins_change(tree):
+    stamp = tree / '.venv' / '.ffsm-install-stamp'
+    # 1. first use: venv created, pinned install, stamp written, then the CLI runs
+    r, calls = run(tree, 'topic', 'list')
+    assert r.returncode == 0, r.stderr
+    assert any(c.startswith('fakebin/python3.11 -m venv') for c in calls)
+    assert any(' -m pip install ' in c and '-c ' + str(tree / 'constraints.txt') in c for c in calls)
+    assert 'first use: creating' in r.stderr and 'venv ready' in r.stderr
+    assert r.stdout.strip() == 'CLI topic list'
+    assert stamp.read_text().strip() == expected_stamp(tree)
+
+    # 2. pins unchanged: no pip, no venv, straight to the CLI
+    r, calls = run(tree, 'test', '-q')
+    assert r.returncode == 0 and r.stdout.strip() == 'CLI test -q'
+    assert calls == ['bin/python -m ffsm_graph.cli test -q'] and r.stderr == ''
+
+    # 3. pins changed and the install fails: clear error, stamp kept old so the next run retries
+    old = stamp.read_text()
+    (tree / 'constraints.txt').write_text('numpy==2.0\n')
+    r, calls = run(tree, 'demo', FAKE_PIP_FAIL='1')
+    assert r.returncode == 2
+    assert 're-installing' in r.stderr and 'installation into' in r.stderr and 'no matching distribution' in r.stderr
+    assert not any('ffsm_graph.cli' in c for c in calls)
+    assert stamp.read_text() == old
+
+    # 4. retry succeeds; the venv is reused (not re-created), the stamp follows the new pins
+    r, calls = run(tree, 'demo')
+    assert r.returncode == 0 and r.stdout.strip() == 'CLI demo'
+    assert not any(' -m venv' in c for c in calls)
+    assert any(' -m pip install ' in c for c in calls)
+    assert stamp.read_text().strip() == expected_stamp(tree)
+
+
+def _script_stamp(tree: Path) -> str:
+    """The script's own stamp() function, run on ``tree`` (each install round costs ~5 s)."""
+    body = subprocess.run(['sed', '-n', '/^stamp()/,/^}/p', str(tree / 'ffsm')], capture_output=True,
+                          text=True, check=True).stdout
+    assert body.startswith('stamp()')
+    return subprocess.run(['bash', '-c', f'ROOT={tree}\n{body}\nstamp'], capture_output=True, text=True,
+                          check=True).stdout.strip()
+
+
+def test_stamp_covers_constraints_and_pyproject(tree):
+    first = _script_stamp(tree)
+    assert first == expected_stamp(tree)
+    (tree / 'pyproject.toml').write_text('[project]\nname = "y"\n')
+    second = _script_stamp(tree)
+    assert second != first and second == expected_stamp(tree)
+    (tree / 'constraints.txt').write_text('numpy==3.0\n')
+    assert _script_stamp(tree) not in (first, second)
+
+
+def test_needs_python_311(tree, tmp_path):
+    wrong = tmp_path / 'py39'
+    wrong.write_text('#!/usr/bin/env bash\nexit 1\n')      # fails the 3.11 version check
+    wrong.chmod(0o755)
+    tools = tmp_path / 'tools'                                # a PATH without any python
+    tools.mkdir()
+    for name in ('bash', 'env', 'cat', 'sha256sum', 'cut', 'dirname', 'grep', 'sleep', 'tail'):
+        found = shutil.which(name)
+        if found:
+            (tools / name).symlink_to(found)
+    env = dict(os.environ, FFSM_PYTHON=str(wrong), PATH=str(tools))
+    r = subprocess.run([str(tree / 'ffsm'), 'demo'], env=env, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    assert 'Python 3.11 is required' in r.stderr and 'FFSM_PYTHON' in r.stderr
+    assert not (tree / '.venv').exists()
