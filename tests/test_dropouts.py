@@ -151,3 +151,13 @@ def test_canonical_form():
     assert c['random'] == {'model': 'gilbert_elliott', 'p_gb': 0.01, 'p_bg': 0.2, 'loss_good': 0.0,
                            'loss_bad': 1.0}
     assert dropouts_to_dict(c) == c
+
+
+def test_far_ticks_and_huge_times_are_answered():
+    """A /clock jump to a huge time needs one block of work, not a walk from tick 0."""
+    rnd = {'model': 'gilbert_elliott', 'p_gb': 0.05, 'p_bg': 0.3}
+    a = dropouts_from_dict({'random': rnd, 'windows': [[1.0, 2.0]], 'seed': 5})
+    b = dropouts_from_dict({'random': rnd, 'windows': [[1.0, 2.0]], 'seed': 5})
+    k = 2 ** 40 + np.arange(100)
+    np.testing.assert_array_equal(a.random_drop(k), b.random_drop(k[::-1])[::-1])
+    assert a.in_window(1.5) and not a.in_window(1e300) and not a.in_window(-1e300)

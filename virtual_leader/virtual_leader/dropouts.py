@@ -9,7 +9,8 @@ the link is up at tick k is a pure function of the schedule, ``k`` and ``t_k``:
 - **Random** (seeded, on top of the windows): ``bernoulli`` drops each message with probability
   ``p``; ``gilbert_elliott`` is a two-state Markov chain (good -> bad with ``p_gb`` per tick, bad ->
   good with ``p_bg``) that loses a message with ``loss_good`` in the good and ``loss_bad`` in the bad
-  state; the chain starts in its stationary distribution, so the expected loss rate is
+  state; the chain starts in its stationary distribution (redrawn every BLOCK = 4096 ticks, which
+  bounds the cost of any decision), so the expected loss rate is
   ``(p_bg loss_good + p_gb loss_bad) / (p_gb + p_bg)`` from the first tick on.
 
 The random numbers of tick k come from ``numpy.random.Generator(PCG64(SeedSequence(seed,
@@ -34,6 +35,13 @@ __all__ = ['DropoutSchedule', 'Decision', 'RANDOM_MODELS', 'DROPOUT_SPECS', 'RAN
 BLOCK = 4096
 _STREAM_LOSS, _STREAM_TRANSITION, _STREAM_INIT, _STREAM_NOISE = 1, 2, 3, 4
 RANDOM_MODELS = ('none', 'bernoulli', 'gilbert_elliott')
+
+
+_NS_LIMIT = 2.0 ** 62          # clip [ns]: ~146 years, keeps int64 arithmetic safe
+
+
+def _clip_ns(t_ns: int) -> int:
+    return int(max(-_NS_LIMIT, min(_NS_LIMIT, t_ns)))
 
 
 def to_ns(t: float) -> int:
@@ -90,15 +98,15 @@ class DropoutSchedule:
     seed: int = 0
     _win_ns: np.ndarray = field(init=False, repr=False)
     _ge_cache: dict[int, np.ndarray] = field(init=False, repr=False, default_factory=dict)
-    _ge_start: dict[int, int] = field(init=False, repr=False, default_factory=dict)
 
     def __post_init__(self) -> None:
-        self._win_ns = np.array([(to_ns(a), to_ns(b)) for a, b in self.windows], dtype=np.int64).reshape(-1, 2)
+        self._win_ns = np.array([(_clip_ns(to_ns(a)), _clip_ns(to_ns(b))) for a, b in self.windows],
+                                dtype=np.int64).reshape(-1, 2)
 
     # ------------------------------------------------------------------ deterministic windows
     def in_window(self, t: float | np.ndarray) -> np.ndarray | bool:
         """True where ``start <= t < end`` for some window (t [s], compared in integer ns)."""
-        t_ns = np.rint(np.asarray(t, dtype=float) * 1e9).astype(np.int64)
+        t_ns = np.rint(np.clip(np.asarray(t, dtype=float), -_NS_LIMIT * 1e-9, _NS_LIMIT * 1e-9) * 1e9).astype(np.int64)
         w = self._win_ns
         hit = ((t_ns[..., None] >= w[:, 0]) & (t_ns[..., None] < w[:, 1])).any(axis=-1)
         return bool(hit) if hit.ndim == 0 else hit
@@ -116,35 +124,28 @@ class DropoutSchedule:
         return 0.0
 
     def _ge_block_states(self, b: int) -> np.ndarray:
-        """Bad-state indicator (BLOCK,) of the Gilbert-Elliott chain for ticks of block b."""
+        """Bad-state indicator (BLOCK,) of the Gilbert-Elliott chain for the ticks of block b.
+
+        The chain starts each block in a state drawn from its stationary distribution (its own
+        stream), so a decision costs at most one block whatever k is (a /clock jump to a huge time
+        cannot stall the node) and the loss rate is stationary everywhere; correlation is cut only at
+        block boundaries (every BLOCK ticks, 41 s at 100 Hz).
+        """
         if b in self._ge_cache:
             return self._ge_cache[b]
-        # state at the start of block b: walk forward from the newest known block start <= b
-        known = [j for j in self._ge_start if j <= b]
-        if known:
-            j = max(known)
-            state = self._ge_start[j]
-        else:
-            j = 0
-            s = self.p_gb + self.p_bg
-            pi_bad = self.p_gb / s if s > 0 else 0.0
-            state = int(uniforms(self.seed, _STREAM_INIT, 0, 1)[0] < pi_bad)
-            self._ge_start[0] = state
-        while True:
-            u = uniforms(self.seed, _STREAM_TRANSITION, j * BLOCK, BLOCK)
-            states = np.empty(BLOCK, dtype=bool)
-            for i in range(BLOCK):
-                if i > 0 or j > 0:             # tick 0 keeps the initial state
-                    state = int(u[i] < self.p_gb) if state == 0 else int(u[i] >= self.p_bg)
-                states[i] = state
-            if j == b:
-                if len(self._ge_cache) > 8:
-                    self._ge_cache.clear()
-                self._ge_cache[b] = states
-                return states
-            # state entering block j+1 is the last state of block j (the transition is applied at i=0)
-            j += 1
-            self._ge_start[j] = state
+        s = self.p_gb + self.p_bg
+        pi_bad = self.p_gb / s if s > 0 else 0.0
+        state = int(_block(self.seed, _STREAM_INIT, b)[0] < pi_bad)
+        u = _block(self.seed, _STREAM_TRANSITION, b)
+        states = np.empty(BLOCK, dtype=bool)
+        states[0] = state
+        for i in range(1, BLOCK):
+            state = int(u[i] < self.p_gb) if state == 0 else int(u[i] >= self.p_bg)
+            states[i] = state
+        if len(self._ge_cache) > 8:
+            self._ge_cache.clear()
+        self._ge_cache[b] = states
+        return states
 
     def random_drop(self, k: int | np.ndarray) -> np.ndarray | bool:
         """True where the random model drops the message of tick k (k >= 0; k < 0 is never dropped)."""
