@@ -421,18 +421,111 @@ def bench_peer(model: Any, opts: BenchOptions, log: Log) -> dict[str, Any]:
 # --------------------------------------------------------------------------------------------
 # the graph
 
+def _header_stamp_ns(raw: bytes) -> int:
+    """``header.stamp`` of a CDR-serialised message that starts with a std_msgs/Header [ns]."""
+    import struct
+    endian = '<' if raw[1] in (1, 3) else '>'
+    sec, nsec = struct.unpack_from(endian + 'iI', raw, 4)
+    return sec * 1_000_000_000 + nsec
+
+
+def bag_timing(bag_dir: Any, period_s: float) -> dict[str, Any]:
+    """Timing figures of a recorded run from its bag.
+
+    For every ``/ffsm/joint_states`` (the simulator's state, stamp t_k) and ``/ffsm/torque_cmd``
+    (stamp = the state it answers) the recorder's receive time (``log_time``, wall clock
+    ``time.time_ns()``) is used: the recorder subscribes to the same topics as the simulator, so the
+    command's receive time at the recorder stands in for its arrival at the simulator.
+
+    Returns sim seconds per wall second (first to last state), the state->command latency
+    ``log_time(cmd) - stamp`` [ms] (meaningful in realtime, where stamps are wall-clock), the
+    states never answered, and the commands later than one period.
+    """
+    from pathlib import Path
+
+    from rosbags.rosbag2 import Reader
+
+    from ffsm_graph import topics as T
+    states: dict[int, int] = {}
+    cmds: dict[int, int] = {}
+    with Reader(Path(bag_dir)) as reader:
+        conns = [c for c in reader.connections if c.topic in (T.TOPIC_JOINT_STATES, T.TOPIC_TORQUE_CMD)]
+        for conn, log_ns, raw in reader.messages(connections=conns):
+            stamp = _header_stamp_ns(bytes(raw))
+            target = states if conn.topic == T.TOPIC_JOINT_STATES else cmds
+            target.setdefault(stamp, int(log_ns))       # first copy (lockstep may re-send a tick)
+    if len(states) < 2:
+        return {'states': len(states), 'commands': len(cmds), 'reason': 'fewer than two states in the bag'}
+    st = np.array(sorted(states))
+    log_first, log_last = states[int(st[0])], states[int(st[-1])]
+    answered = [s for s in st[:-1] if int(s) in cmds]
+    lat = np.array([(cmds[int(s)] - int(s)) * 1e-6 for s in answered])
+    lat_log = np.array([(cmds[int(s)] - states[int(s)]) * 1e-6 for s in answered])
+    out = {
+        'states': int(st.size), 'commands': len(cmds),
+        'sim_span_s': float((st[-1] - st[0]) * 1e-9), 'wall_span_s': float((log_last - log_first) * 1e-9),
+        'unanswered_states': int(st.size - 1 - len(answered)),
+        'late_commands': int(np.sum(lat > period_s * 1e3)) if lat.size else 0,
+        'latency_ms': ({'p50': float(np.percentile(lat, 50)), 'p99': float(np.percentile(lat, 99)),
+                        'max': float(np.max(lat)), 'mean': float(np.mean(lat))} if lat.size else {}),
+        'state_to_command_at_recorder_ms': ({'p50': float(np.percentile(lat_log, 50)),
+                                             'p99': float(np.percentile(lat_log, 99)),
+                                             'max': float(np.max(lat_log))} if lat_log.size else {}),
+    }
+    out['sim_s_per_wall_s'] = out['sim_span_s'] / out['wall_span_s'] if out['wall_span_s'] > 0 else None
+    return out
+
+
 def bench_graph(opts: BenchOptions, log: Log) -> dict[str, Any]:
-    """Lockstep and realtime figures of the node graph through the scenario runner."""
+    """Lockstep and realtime figures of the node graph on the paper scenario (``ffsm_graph.cmd_run``)."""
+    import io
+    import shutil
+    import tempfile
+    from pathlib import Path
     try:
-        from ffsm_graph import cmd_run  # noqa: F401
+        from ffsm_graph.cmd_run import run_scenario
+        from ffsm_graph.scenario import load_scenario, resolve_scenario
     except ImportError as exc:
-        return {'available': False,
-                'reason': f'not available yet: the scenario runner ffsm_graph.cmd_run is missing ({exc})'}
-    runner = getattr(cmd_run, 'run_scenario', None)
-    if runner is None:
-        return {'available': False,
-                'reason': 'not available yet: ffsm_graph.cmd_run has no run_scenario() to drive from the bench'}
-    return {'available': False, 'reason': 'not available yet: graph benchmark not wired to run_scenario'}
+        return {'available': False, 'reason': f'not available yet: the scenario runner is missing ({exc})'}
+    try:
+        scn = load_scenario(resolve_scenario('paper'))
+    except Exception as exc:  # a missing file (ConfigError) or a section loader not landed yet
+        return {'available': False, 'reason': f'not available yet: cannot load the paper scenario '
+                                              f'({type(exc).__name__}: {exc})'}
+    out: dict[str, Any] = {'available': True, 'scenario': scn.source, 'notes': []}
+    tmp = Path(tempfile.mkdtemp(prefix='ffsm-bench-'))
+    try:
+        lock_s = 2.0 if opts.quick else float(scn.run['duration_s'])
+        runs = [('lockstep', scn.with_overrides(mode='lockstep', duration_s=lock_s)),
+                ('realtime', scn.with_overrides(mode='realtime', duration_s=float(opts.realtime_s)))]
+        for name, sc in runs:
+            log(f'  graph {name}: {sc.run["duration_s"]:g} s simulated (paper scenario, recorder on)')
+            buf = io.StringIO()
+            t0 = time.perf_counter()
+            rr = run_scenario(sc, tmp / name, evaluate=False, echo=False, progress_stream=buf)
+            wall = time.perf_counter() - t0
+            fig: dict[str, Any] = {'code': int(rr['code']), 'duration_s': float(sc.run['duration_s']),
+                                   'sim_time_s': float(rr['sim_time_s']), 'wall_incl_startup_s': wall}
+            bag = Path(rr['bag_dir'])
+            if (bag / 'metadata.yaml').exists():
+                fig.update(bag_timing(bag, sc.period_s))
+            else:
+                fig['reason'] = 'no complete bag'
+            if rr['code'] != 0:
+                fig['runner_log_tail'] = buf.getvalue().splitlines()[-8:]
+            if name == 'realtime':
+                fig['missed_periods'] = (fig.get('unanswered_states', 0) + fig.get('late_commands', 0)
+                                         if 'states' in fig and fig.get('states', 0) >= 2 else None)
+            out[name] = fig
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    out['notes'].append('lockstep: sim s / wall s between the first and the last state in the bag (startup and '
+                        'shutdown excluded)')
+    out['notes'].append('realtime latency: recorder receive time of /ffsm/torque_cmd minus its header stamp (the '
+                        'state stamp, wall clock); the simulator does not log arrival times, the recorder '
+                        'subscribes to the same topic; missed periods = states never answered + commands later '
+                        'than one period')
+    return out
 
 
 # --------------------------------------------------------------------------------------------
