@@ -138,3 +138,49 @@ def test_ffsm_bench_quick_cli(tmp_path):
     assert res['quick'] is True and res['command'].startswith('./ffsm bench')
     assert res['machine']['blas_thread_env'].get('OPENBLAS_NUM_THREADS') == '1'
     assert not (tmp_path / 'BENCHMARKS.md').exists()
+
+
+def _write_bag(path: Path, states: dict[int, int], cmds: dict[int, int]) -> None:
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+    store = get_typestore(Stores.ROS2_JAZZY)
+    JointState = store.types['sensor_msgs/msg/JointState']
+    Header = store.types['std_msgs/msg/Header']
+    Time = store.types['builtin_interfaces/msg/Time']
+
+    def msg(stamp_ns: int, with_pos: bool) -> bytes:
+        v = np.array([0.1, 0.2]) if with_pos else np.array([], dtype=float)
+        m = JointState(header=Header(stamp=Time(sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9),
+                                     frame_id=''), name=['joint1', 'joint2'], position=v, velocity=v,
+                       effort=np.array([1.0, 2.0]))
+        return bytes(store.serialize_cdr(m, 'sensor_msgs/msg/JointState'))
+
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        cs = w.add_connection('/ffsm/joint_states', 'sensor_msgs/msg/JointState', typestore=store)
+        cc = w.add_connection('/ffsm/torque_cmd', 'sensor_msgs/msg/JointState', typestore=store)
+        events = [(log, cs, st, True) for st, log in states.items()] + \
+                 [(log, cc, st, False) for st, log in cmds.items()]
+        for log, conn, st, pos in sorted(events, key=lambda e: e[0]):
+            w.write(conn, log, msg(st, pos))
+
+
+def test_bag_timing_known_answer(tmp_path):
+    """Latency, unanswered and late commands, and the sim rate from a synthetic bag."""
+    ms = 1_000_000
+    t0 = 1_700_000_000 * 10**9
+    # realtime-like: state k stamped t0 + 10 ms k, received 0.2 ms later; commands with latencies
+    lat_ms = {0: 1.0, 1: 2.0, 2: 15.0, 3: 4.0}       # state 4 unanswered (and 5 is the last)
+    states = {t0 + 10 * ms * k: t0 + 10 * ms * k + ms // 5 for k in range(6)}
+    cmds = {t0 + 10 * ms * k: t0 + 10 * ms * k + int(v * ms) for k, v in lat_ms.items()}
+    _write_bag(tmp_path / 'bag', states, cmds)
+    fig = bench.bag_timing(tmp_path / 'bag', 0.01)
+    assert fig['states'] == 6 and fig['commands'] == 4
+    assert fig['unanswered_states'] == 1 and fig['late_commands'] == 1
+    lat = np.array(list(lat_ms.values()))
+    assert fig['latency_ms']['p50'] == pytest.approx(np.percentile(lat, 50))
+    assert fig['latency_ms']['max'] == pytest.approx(15.0)
+    assert fig['sim_s_per_wall_s'] == pytest.approx(1.0)
+    # lockstep-like: 50 ms of simulated time in 10 ms of wall time
+    states = {k * 10 * ms: t0 + 2 * ms * k for k in range(6)}
+    _write_bag(tmp_path / 'bag2', states, {})
+    assert bench.bag_timing(tmp_path / 'bag2', 0.01)['sim_s_per_wall_s'] == pytest.approx(5.0)
