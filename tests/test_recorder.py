@@ -271,3 +271,44 @@ def test_sink_writes_into_existing_dir_and_counts(tmp_path):
     with Reader(out) as reader:
         data = [store.deserialize_cdr(raw, c.msgtype).data for c, _, raw in reader.messages()]
     assert data == [str(i) for i in range(500)]
+
+
+def test_parameters_from_a_params_file_like_the_launcher(ros_domain, tmp_path):
+    """The launcher passes ``--ros-args -r __node:=ffsm_recorder --params-file F``: out/topics from F."""
+    from rosbags.rosbag2 import Reader
+    out = tmp_path / 'fromparams'
+    params = tmp_path / 'rec.params.yaml'
+    params.write_text('/**:\n  ros__parameters:\n'
+                      f'    out: {out}\n    topics: [/only/this]\n    compression: none\n')
+    proc = subprocess.Popen([sys.executable, '-m', 'ffsm_graph.recorder', '--ros-args', '-r',
+                             '__node:=ffsm_recorder', '--params-file', str(params)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
+    import rclpy
+    from std_msgs.msg import String
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node('params_test_pub', context=context)
+    try:
+        wanted = node.create_publisher(String, '/only/this', 10)
+        other = node.create_publisher(String, '/not/this', 10)
+        wait_matched([wanted])
+        for i in range(5):
+            wanted.publish(String(data=str(i)))
+            other.publish(String(data=str(i)))
+        time.sleep(0.8)
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+        rc, err = stop_recorder(proc)
+    assert rc == 0, err
+    with Reader(out) as reader:
+        assert {c.topic: c.msgcount for c in reader.connections} == {'/only/this': 5}
+    from mcap.reader import make_reader
+    with open(next(out.glob('*.mcap')), 'rb') as f:
+        assert make_reader(f).get_summary().chunk_indexes[0].compression == ''
+
+    bad = tmp_path / 'bad.params.yaml'
+    bad.write_text('/**:\n  ros__parameters:\n    out: /proc/nope/bag\n')
+    r = subprocess.run([sys.executable, '-m', 'ffsm_graph.recorder', '--ros-args', '--params-file', str(bad)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and 'not writable' in r.stderr and 'Traceback' not in r.stderr

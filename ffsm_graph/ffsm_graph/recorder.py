@@ -370,8 +370,29 @@ def _print_report(counts: dict[str, TopicCount], error: str | None, out: Path, s
     return 1 if (lost or error) else 0
 
 
-def run(cfg: RecorderConfig, ros_args: Sequence[str] | None = None) -> int:
-    """Record until SIGINT/SIGTERM or ``cfg.duration_s``; returns the exit code (0 ok, 1 gap/error)."""
+def _ros_values(node: Any, cli: dict[str, Any]) -> dict[str, Any]:
+    """Declare ``RECORDER_SPECS`` as ROS parameters (defaults: the command-line values, else the spec's)
+    and return their values: a params file (the launcher's) overrides the command line."""
+    import dataclasses
+
+    from ffsm_graph.rosparams import declare_and_get
+    specs = []
+    for sp in RECORDER_SPECS:
+        default = cli.get(sp.name, sp.default)
+        if sp.name == 'out' and default is None:
+            default = ''
+        specs.append(dataclasses.replace(sp, default=default))
+    values = declare_and_get(node, specs)
+    if not values.get('out'):
+        raise ConfigError('out', 'is required (--out DIR or the ROS parameter out)')
+    return values
+
+
+def run(cfg: RecorderConfig | None = None, ros_args: Sequence[str] | None = None,
+        cli: dict[str, Any] | None = None) -> int:
+    """Record until SIGINT/SIGTERM or ``cfg.duration_s``; returns the exit code (0 ok, 1 gap/error,
+    2 bad parameters or output directory). With ``cfg`` None the settings are read from the ROS
+    parameters (``RECORDER_SPECS`` names; the command-line values ``cli`` are their defaults)."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -385,10 +406,19 @@ def run(cfg: RecorderConfig, ros_args: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
 
-    sink = BagSink(cfg.out, compression=cfg.compression, flush_period_s=cfg.flush_period_s)
-    sink.open()
-    rclpy.init(args=list(ros_args or []), signal_handler_options=SignalHandlerOptions.NO)
+    rclpy.init(args=['ffsm_recorder', *(ros_args or [])], signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node('ffsm_recorder', start_parameter_services=False)
+    try:
+        if cfg is None:
+            cfg = config_from_values(_ros_values(node, dict(cli or {})))
+        check_output_dir(cfg.out, cfg.min_free_mb)
+        sink = BagSink(cfg.out, compression=cfg.compression, flush_period_s=cfg.flush_period_s)
+        sink.open()
+    except (ConfigError, RecorderError) as exc:
+        print(f'ffsm_recorder: error: {exc}', file=sys.stderr)
+        node.destroy_node()
+        rclpy.shutdown()
+        return 2
     log = node.get_logger()
     if cfg.executor == 'events':
         from rclpy.experimental import EventsExecutor
@@ -463,7 +493,7 @@ def run(cfg: RecorderConfig, ros_args: Sequence[str] | None = None) -> int:
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog='ffsm_recorder', description=__doc__.split('\n')[0])
     by = {s.name: s for s in RECORDER_SPECS}
-    p.add_argument('--out', '-o', required=True, help=by['out'].description)
+    p.add_argument('--out', '-o', help=by['out'].description + '; or the ROS parameter out')
     p.add_argument('--topics', nargs='*', default=None, help=by['topics'].description)
     p.add_argument('--exclude', nargs='*', default=None, help=by['exclude'].description)
     for name in ('compression', 'discovery_period_s', 'flush_period_s', 'depth', 'min_free_mb',
@@ -484,14 +514,17 @@ def main(args: Sequence[str] | None = None) -> int:
         argv, ros_args = argv[:i], argv[i:]
     ns = _parser().parse_args(argv)
     values = {k: v for k, v in vars(ns).items() if v is not None}
+    cfg = None
+    if not ros_args:
+        # no ROS arguments: validate and check the output before any DDS participant exists
+        try:
+            cfg = config_from_values(values)
+            check_output_dir(cfg.out, cfg.min_free_mb)
+        except (ConfigError, RecorderError) as exc:
+            print(f'ffsm_recorder: error: {exc}', file=sys.stderr)
+            return 2
     try:
-        cfg = config_from_values(values)
-        check_output_dir(cfg.out, cfg.min_free_mb)
-    except (ConfigError, RecorderError) as exc:
-        print(f'ffsm_recorder: error: {exc}', file=sys.stderr)
-        return 2
-    try:
-        return run(cfg, ros_args)
+        return run(cfg, ros_args, cli=values)
     except RecorderError as exc:
         print(f'ffsm_recorder: error: {exc}', file=sys.stderr)
         return 2
