@@ -1,5 +1,8 @@
 """Parameters of the simulator node and its torque-command checks (pure: no rclpy).
 
+The model parameters (``model_*``, ``link_*``) are ``ffsm_graph.model_params.MODEL_SPECS``, shared
+with the controller node (same names in both).
+
 ROS parameters (``SIM_SPECS``; every one has a description and a range, an invalid value stops the
 node with exit code 2 and a message naming the parameter)::
 
@@ -32,9 +35,10 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from ffsm_graph.model_params import MODEL_SPECS, model_from_params
 from ffsm_graph.paramspec import ParamSpec, validate_params
 from ffsm_model.errors import ConfigError
-from ffsm_model.model import FfsmModel, LinkParams
+from ffsm_model.model import FfsmModel
 
 __all__ = ['SIM_SPECS', 'MODES', 'WAIT_FOR_CHOICES', 'SimConfig', 'sim_config', 'REJECT_REASONS',
            'CommandCheck', 'check_torque_command']
@@ -42,22 +46,7 @@ __all__ = ['SIM_SPECS', 'MODES', 'WAIT_FOR_CHOICES', 'SimConfig', 'sim_config', 
 MODES = ('lockstep', 'realtime')
 WAIT_FOR_CHOICES = ('leader', 'obstacles')
 
-SIM_SPECS: tuple[ParamSpec, ...] = (
-    ParamSpec('model_m0', 'float', 40.0, 'base mass m0 [kg]', min=0.0, exclusive_min=True),
-    ParamSpec('model_I0', 'float', 6.667, 'base moment of inertia I0 about its CoM [kg m^2]',
-              min=0.0, exclusive_min=True),
-    ParamSpec('model_base_size', 'float_list', [1.0, 1.0], 'base rectangle (width along base x, height) [m]',
-              min=0.0, exclusive_min=True, min_len=2, max_len=2),
-    ParamSpec('model_mount', 'float_list', [0.5, 0.0], 'position of joint 1 in the base frame [m]',
-              min_len=2, max_len=2),
-    ParamSpec('link_a', 'float_list', [0.5, 0.5], 'per link: joint to link CoM a_i [m] (length sets n)',
-              min=0.0, min_len=1, max_len=16),
-    ParamSpec('link_b', 'float_list', [0.5, 0.5], 'per link: link CoM to next joint / EE b_i [m]',
-              min=0.0, min_len=1, max_len=16),
-    ParamSpec('link_m', 'float_list', [4.0, 3.0], 'per link: mass m_i [kg]', min=0.0, exclusive_min=True,
-              min_len=1, max_len=16),
-    ParamSpec('link_I', 'float_list', [0.333, 0.25], 'per link: inertia I_i about its CoM [kg m^2]',
-              min=0.0, exclusive_min=True, min_len=1, max_len=16),
+SIM_SPECS: tuple[ParamSpec, ...] = MODEL_SPECS + (   # model part shared with the controller
     ParamSpec('initial_theta', 'float_list', [0.5, 1.0], 'initial joint angles theta_i [rad] (at rest)',
               min=-100.0, max=100.0, min_len=1, max_len=16),
     ParamSpec('initial_psi0', 'float', 0.0, 'initial base attitude psi0 [rad]', min=-100.0, max=100.0),
@@ -117,25 +106,14 @@ def sim_config(values: Mapping[str, Any]) -> SimConfig:
     """Validate parameter values (a dict as returned by ``declare_and_get`` or from a scenario; missing
     keys take defaults) and build the config. Raises ``ConfigError`` naming the parameter."""
     v = validate_params(SIM_SPECS, dict(values))
-    n = len(v['link_a'])
-    for key in ('link_b', 'link_m', 'link_I', 'initial_theta'):
-        if len(v[key]) != n:
-            raise ConfigError(key, f'needs {n} values (one per link, as link_a)', v[key])
+    model = model_from_params(v)             # names the bad model parameter (link_b, link_a[0], ...)
+    n = model.n
+    if len(v['initial_theta']) != n:
+        raise ConfigError('initial_theta', f'needs {n} values (one per link, as link_a)', v['initial_theta'])
     if len(v['tau_max']) not in (1, n):
         raise ConfigError('tau_max', f'needs 1 or {n} values', v['tau_max'])
     if len(set(v['lockstep_wait_for'])) != len(v['lockstep_wait_for']):
         raise ConfigError('lockstep_wait_for', 'duplicate entries', v['lockstep_wait_for'])
-    links = []
-    for i in range(n):
-        try:
-            links.append(LinkParams(v['link_a'][i], v['link_b'][i], v['link_m'][i], v['link_I'][i]))
-        except ConfigError as exc:
-            raise ConfigError(f'link_{exc.name}[{i}]', str(exc).split(': ', 1)[1]) from None
-    try:
-        model = FfsmModel(m0=v['model_m0'], I0=v['model_I0'], base_size=tuple(v['model_base_size']),
-                          mount=tuple(v['model_mount']), links=tuple(links))
-    except ConfigError as exc:
-        raise ConfigError('model_' + exc.name, str(exc).split(': ', 1)[1]) from None
     period_ns = round(v['control_period_s'] * 1e9)
     if abs(period_ns - v['control_period_s'] * 1e9) > 1e-3:
         raise ConfigError('control_period_s', 'must be a whole number of nanoseconds', v['control_period_s'])
