@@ -187,3 +187,24 @@ def test_lockstep_states_on_dds(ros_domain, tmp_path):
         assert [m.type for m in arr.markers] == [Marker.SPHERE, Marker.SPHERE]
         assert [m.scale.x for m in arr.markers] == pytest.approx([0.4, 0.2])
         assert [m.id for m in arr.markers] == [3, 1]
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('value, name', [("'[{radius: -0.1}]'", 'obstacles_yaml[0].radius'),
+                                         ("'[{motion: {type: teleport}}]'", 'obstacles_yaml[0].motion.type'),
+                                         ("'[{motion: {type: waypoints, times: [], points: []}}]'",
+                                          'obstacles_yaml[0].motion.points')])
+def test_bad_obstacles_exit_2_naming_the_parameter(ros_domain, tmp_path, value, name):
+    f = tmp_path / 'obs.yaml'
+    f.write_text(f'obstacle_node:\n  ros__parameters:\n    obstacles_yaml: {value}\n')
+    proc = subprocess.Popen([sys.executable, '-m', 'obstacle_node.node', '--ros-args', '--params-file', str(f)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        out, _ = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=10)
+    text = out.decode(errors='replace')
+    assert proc.returncode == 2, text
+    assert name in text and 'Traceback' not in text
