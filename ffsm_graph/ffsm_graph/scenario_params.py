@@ -107,5 +107,9 @@ def node_parameters(scn) -> dict[str, dict[str, Any]]:
 
     recorder = {'topics': list(scn.recording['topics']), 'compression': scn.recording['compression'],
                 'use_sim_time': False}
-    return {'ffsm_sim': sim, 'virtual_leader': leader, 'obstacle_node': obstacles, 'ffsm_nmpc': nmpc,
-            'ffsm_recorder': recorder}
+    out = {'ffsm_sim': sim, 'virtual_leader': leader, 'obstacle_node': obstacles, 'ffsm_nmpc': nmpc,
+           'ffsm_recorder': recorder}
+    # an empty list cannot be typed in a ROS params file (rclpy sees it as unset): leave it out so
+    # the node's default (the same empty list where it matters) applies
+    return {node: {k: v for k, v in params.items() if not (isinstance(v, list) and not v)}
+            for node, params in out.items()}
