@@ -93,6 +93,7 @@ def node_parameters(scn) -> dict[str, dict[str, Any]]:
     leader_sec.setdefault('preview', {})
     leader_sec['preview'] = dict(leader_sec['preview'])
     leader_sec['preview'].setdefault('dt', period)
+    leader_sec.setdefault('rate_hz', 1.0 / period)
     leader = leader_params(leader_sec, base_dir=scn.base_dir or None)
     leader['mode'] = scn.run['mode']
     leader['use_sim_time'] = lockstep
