@@ -1,0 +1,474 @@
+"""The controller node ``ffsm_nmpc`` (console script ``ffsm_nmpc_node``): a thin adapter around
+``ffsm_nmpc_node.mpc.NmpcController`` (+ ``ReferenceTracker``, ``ObstacleTracker``).
+
+Topics (names and QoS from ``ffsm_graph.topics``, encodings in docs/ARCHITECTURE.md):
+
+- subscribes ``/ffsm/joint_states`` (theta, theta_dot), ``/ffsm/base_odom`` (x0, y0, psi0 and the
+  base twist), ``/leader/pose``, ``/leader/preview``, ``/obstacles/states``. Never
+  ``/leader/ground_truth`` (evaluation only).
+- publishes ``/ffsm/torque_cmd`` (JointState: names ``joint1..N`` + effort [N m], ``header.stamp`` =
+  stamp of the state it answers: the simulator's lockstep handshake), ``/nmpc/predicted_path``
+  (EE over the horizon, world), ``/nmpc/step_info`` (one labelled row per step, labels
+  ``mpc.step_info_labels``), ``/diagnostics`` (1 Hz wall clock, and at once when the level changes).
+
+Event-driven in both modes: each new joint state (deduplicated by stamp) is one control step. The
+callbacks only check and store; the step runs in the spin loop of :func:`main`, after draining the
+callbacks that are already pending (``spin_once(timeout_sec=0)``), so the leader and obstacle
+messages of the same lockstep tick are in before the step. The state is paired with the base
+odometry of the same stamp (``odom_stamp_tolerance_s``); until a valid odometry has arrived the node
+waits (no command; counted as ``waiting_for_odom``). The state stamp is "now" for the CF detection.
+
+Bad input (docs/controller_node.md): every message is checked (NaN/Inf, lengths, joint names
+reordered by name or rejected when missing/unknown, huge values, stamps in the future / out of
+order / stale, frame ids, empty or overlong paths) and rejected with a counter
+``rejected_<topic>_<reason>``; an exception in a step is caught and counted (zero torque is sent).
+The torque command is checked once more here: finite (else zero, ``torque_non_finite``) and within
+``tau_max`` (else clamped, ``torque_clamped_node``).
+
+A repeated joint state (the simulator's lockstep resend) re-publishes the command already computed
+for that stamp. If the ROS clock jumps back (a restarted simulator in lockstep), the node forgets its
+plan, references and obstacles and starts over (``time_resets``).
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections import deque
+from typing import Any
+
+import numpy as np
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Odometry, Path
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.logging import get_logger
+from rclpy.node import Node
+from sensor_msgs.msg import JointState, PointCloud2
+from std_msgs.msg import Float64MultiArray
+
+from ffsm_graph import topics as tp
+from ffsm_graph.convert import (InvalidMessage, cloud_to_obstacles, joint_state_arrays, joint_state_msg,
+                                make_labelled_row, ns_to_stamp, odometry_to_base, stamp_to_ns)
+from ffsm_graph.rosparams import declare_and_get
+from ffsm_model import model as fm
+from ffsm_model.errors import ConfigError
+from ffsm_nmpc_node.mpc import NmpcController, step_info_labels, step_info_row
+from ffsm_nmpc_node.obstacles import ObstacleTracker
+from ffsm_nmpc_node.params import NODE_PARAMS, REJECT_REASONS, NodeConfig, check_values, node_config
+from ffsm_nmpc_node.reference import ReferenceTracker
+
+__all__ = ['NmpcNode', 'main', 'NODE_NAME']
+
+NODE_NAME = 'ffsm_nmpc'
+_ERROR_COUNTERS = ('step_exceptions', 'torque_non_finite')
+
+
+class NmpcNode(Node):
+    """The controller as a ROS node. Raises ``ConfigError`` (naming the parameter) from the constructor."""
+
+    def __init__(self, node_name: str = NODE_NAME, **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        self.cfg: NodeConfig = node_config(declare_and_get(self, NODE_PARAMS))
+        cfg = self.cfg
+        self.use_sim_time = bool(self.get_parameter('use_sim_time').value)
+        self.n = cfg.n
+        self.joint_names = tp.joint_names(cfg.n)
+        self.labels = step_info_labels(cfg.n)
+        self.ctrl = NmpcController(cfg.model, cfg.nmpc)
+        self._horizon_offsets = cfg.nmpc.h * np.arange(1, cfg.nmpc.Np + 1)
+        self._new_run()
+        self.counters: dict[str, int] = {
+            'steps': 0, 'duplicate_states': 0, 'states_superseded': 0, 'states_without_odom': 0,
+            'waiting_for_odom': 0, 'time_resets': 0, 'step_exceptions': 0, 'torque_non_finite': 0,
+            'torque_clamped_node': 0, 'brake_steps': 0}
+        for topic, reasons in REJECT_REASONS.items():
+            for r in reasons:
+                self.counters[f'rejected_{topic}_{r}'] = 0
+        self._reported = dict(self.counters)
+        self._level = DiagnosticStatus.OK
+        self._cb_seq = 0
+        self._timing = {'step_ms': deque(maxlen=1000), 'solve_ms': deque(maxlen=1000),
+                        'ctrl_ms': deque(maxlen=1000), 'drain_ms': deque(maxlen=1000)}
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._last_exc_log = -math.inf
+
+        self.pub_cmd = self.create_publisher(JointState, tp.TOPIC_TORQUE_CMD, tp.qos(tp.QOS_STATE))
+        self.pub_path = self.create_publisher(Path, tp.TOPIC_PREDICTED_PATH, tp.qos(tp.QOS_LATEST))
+        self.pub_info = self.create_publisher(Float64MultiArray, tp.TOPIC_STEP_INFO, tp.qos(tp.QOS_LOG))
+        self.pub_diag = self.create_publisher(DiagnosticArray, tp.TOPIC_DIAGNOSTICS, tp.qos(tp.QOS_STATE))
+        # inputs of a tick first, the trigger last: within one wait set the executor serves
+        # subscriptions in creation order
+        self.create_subscription(PoseStamped, tp.TOPIC_LEADER_POSE, self._on_leader_pose, tp.qos(tp.QOS_STATE))
+        self.create_subscription(Path, tp.TOPIC_LEADER_PREVIEW, self._on_leader_preview, tp.qos(tp.QOS_LATEST))
+        self.create_subscription(PointCloud2, tp.TOPIC_OBSTACLES, self._on_obstacles, tp.qos(tp.QOS_STATE))
+        self.create_subscription(Odometry, tp.TOPIC_BASE_ODOM, self._on_odom, tp.qos(tp.QOS_STATE))
+        self.create_subscription(JointState, tp.TOPIC_JOINT_STATES, self._on_joint_state, tp.qos(tp.QOS_STATE))
+        self.create_timer(cfg.diagnostics_period_s, self._publish_diagnostics, clock=self._steady)
+        c = cfg.nmpc
+        self.get_logger().info(
+            f'{"lockstep (sim time)" if self.use_sim_time else "realtime"}: n={cfg.n}, h={c.h} s, '
+            f'Np={c.Np}, Nc={c.Nc}, tau_max={cfg.tau_max.tolist()} N m, predictor={c.predictor}, '
+            f'max_obstacles={c.max_obstacles}, base velocity from {cfg.base_velocity_source}')
+
+    # ------------------------------------------------------------------------------ run state
+    def _new_run(self) -> None:
+        """Fresh references, obstacles, odometry and plan (start, or the clock went back)."""
+        c = self.cfg.nmpc
+        self.ctrl.reset()
+        self.ref = ReferenceTracker(c)
+        self.obst = ObstacleTracker(c)
+        self._odom: deque[tuple[int, np.ndarray, np.ndarray]] = deque(maxlen=32)
+        self._odom_ever = False
+        self._pending: tuple[int, np.ndarray, np.ndarray] | None = None
+        self._waited_stamp: int | None = None
+        self._last_stamp_ns: int | None = None       # newest state answered
+        self._last_cmd: JointState | None = None
+        self._obst_stamp_ns: int | None = None
+        self._max_seen_ns = -1
+        self._last_info = None
+
+    def _now_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
+
+    def _clock_started(self) -> bool:
+        return not self.use_sim_time or self._now_ns() > 0
+
+    def _reject(self, topic: str, reason: str) -> None:
+        key = f'rejected_{topic}_{reason}'
+        self.counters[key] = self.counters.get(key, 0) + 1
+        if self._level == DiagnosticStatus.OK:
+            self._publish_diagnostics()            # report at once on the change of level
+
+    def _future(self, stamp_ns: int) -> bool:
+        if not self._clock_started():
+            return False                           # sim time before the first /clock: cannot judge
+        return stamp_ns > self._now_ns() + self.cfg.future_tolerance_s * 1e9
+
+    def _seen(self, stamp_ns: int) -> None:
+        """Track the newest stamp; a ROS clock that went back by more than the tolerance is a new run."""
+        now = self._now_ns()
+        if (self.use_sim_time and self._last_stamp_ns is not None and self._clock_started()
+                and now + self.cfg.future_tolerance_s * 1e9 < self._last_stamp_ns):
+            self.counters['time_resets'] += 1
+            self.get_logger().warn(f'ROS clock went back ({now * 1e-9:.3f} s < last state '
+                                   f'{self._last_stamp_ns * 1e-9:.3f} s): new run, plan and references reset')
+            self._new_run()
+        self._max_seen_ns = max(self._max_seen_ns, stamp_ns)
+
+    def _frame_ok(self, frame_id: str) -> bool:
+        return frame_id == self.cfg.frame_id
+
+    # ------------------------------------------------------------------------------ callbacks
+    def _on_joint_state(self, msg: JointState) -> None:
+        self._cb_seq += 1
+        topic = 'joint_states'
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        self._seen(stamp_ns)
+        if stamp_ns == self._last_stamp_ns:
+            # lockstep resend of a tick already answered: answer again (idempotent at the sim)
+            self.counters['duplicate_states'] += 1
+            if self._last_cmd is not None:
+                self.pub_cmd.publish(self._last_cmd)
+            return
+        if self._pending is not None and stamp_ns == self._pending[0]:
+            self.counters['duplicate_states'] += 1
+            return
+        if not msg.name:
+            return self._reject(topic, 'missing_joint')      # states must name their joints
+        try:
+            pos, vel, _ = joint_state_arrays(msg, self.joint_names)
+        except InvalidMessage as exc:
+            return self._reject(topic, exc.reason)
+        if len(pos) != self.n or len(vel) != self.n:
+            return self._reject(topic, 'wrong_length')
+        bad = check_values(pos, self.cfg.max_abs_position) or check_values(vel, self.cfg.max_abs_rate)
+        if bad:
+            return self._reject(topic, bad)
+        if self._future(stamp_ns):
+            return self._reject(topic, 'future_stamp')
+        if (self._last_stamp_ns is not None and stamp_ns < self._last_stamp_ns) or (
+                self._pending is not None and stamp_ns < self._pending[0]):
+            return self._reject(topic, 'stale_stamp')
+        if self._pending is not None:
+            self.counters['states_superseded'] += 1
+        self._pending = (stamp_ns, pos, vel)
+
+    def _on_odom(self, msg: Odometry) -> None:
+        self._cb_seq += 1
+        topic = 'base_odom'
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        self._seen(stamp_ns)
+        o = msg.pose.pose.orientation
+        quat = np.array([o.x, o.y, o.z, o.w], float)
+        try:
+            pose, twist = odometry_to_base(msg)
+        except InvalidMessage as exc:
+            return self._reject(topic, exc.reason)
+        if not np.all(np.isfinite(quat)):
+            return self._reject(topic, 'non_finite')
+        if not self._frame_ok(msg.header.frame_id) or msg.child_frame_id != self.cfg.base_frame_id:
+            return self._reject(topic, 'wrong_frame')
+        if abs(float(np.linalg.norm(quat)) - 1.0) > 1e-3 or abs(o.x) > 1e-6 or abs(o.y) > 1e-6:
+            return self._reject(topic, 'bad_quaternion')     # planar: rotation about z, unit length
+        bad = check_values(pose, self.cfg.max_abs_position) or check_values(twist, self.cfg.max_abs_rate)
+        if bad:
+            return self._reject(topic, bad)
+        if self._future(stamp_ns):
+            return self._reject(topic, 'future_stamp')
+        if self._odom and stamp_ns <= self._odom[-1][0]:
+            if stamp_ns < self._odom[-1][0]:
+                self._reject(topic, 'stale_stamp')
+            return                                            # == : a resend, already have it
+        self._odom.append((stamp_ns, pose, twist))
+        self._odom_ever = True
+
+    def _on_leader_pose(self, msg: PoseStamped) -> None:
+        self._cb_seq += 1
+        topic = 'leader_pose'
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        self._seen(stamp_ns)
+        xy = np.array([msg.pose.position.x, msg.pose.position.y], float)
+        bad = check_values(xy, self.cfg.max_abs_position)
+        if bad:
+            return self._reject(topic, bad)
+        if not self._frame_ok(msg.header.frame_id):
+            return self._reject(topic, 'wrong_frame')
+        if self._future(stamp_ns):
+            return self._reject(topic, 'future_stamp')
+        t = stamp_ns * 1e-9
+        if t == self.ref.newest_stamp:
+            return                                            # lockstep resend of the same pose
+        if not self.ref.on_pose(t, xy):
+            self._reject(topic, 'out_of_order')
+
+    def _on_leader_preview(self, msg: Path) -> None:
+        self._cb_seq += 1
+        topic = 'leader_preview'
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        self._seen(stamp_ns)
+        poses = msg.poses
+        m = len(poses)
+        if m == 0:
+            return self._reject(topic, 'empty')
+        if m > self.cfg.max_preview_poses:
+            return self._reject(topic, 'too_long')
+        frame = self.cfg.frame_id
+        times = np.empty(m)
+        xys = np.empty((m, 2))
+        for i, ps in enumerate(poses):
+            if ps.header.frame_id not in ('', frame):
+                return self._reject(topic, 'wrong_frame')
+            st = ps.header.stamp
+            times[i] = st.sec + st.nanosec * 1e-9
+            p = ps.pose.position
+            xys[i, 0] = p.x
+            xys[i, 1] = p.y
+        bad = check_values(xys, self.cfg.max_abs_position)
+        if bad:
+            return self._reject(topic, bad)
+        if not self._frame_ok(msg.header.frame_id):
+            return self._reject(topic, 'wrong_frame')
+        if self._future(stamp_ns):
+            return self._reject(topic, 'future_stamp')
+        if not self.ref.on_preview(times, xys):
+            self._reject(topic, 'out_of_order')               # pose stamps not increasing
+
+    def _on_obstacles(self, msg: PointCloud2) -> None:
+        self._cb_seq += 1
+        topic = 'obstacles'
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        self._seen(stamp_ns)
+        try:
+            states, _ids = cloud_to_obstacles(msg)
+        except InvalidMessage as exc:
+            return self._reject(topic, exc.reason)
+        if not self._frame_ok(msg.header.frame_id):
+            return self._reject(topic, 'wrong_frame')
+        bad = (check_values(states[:, [0, 1, 4]], self.cfg.max_abs_position)
+               or check_values(states[:, 2:4], self.cfg.max_abs_rate))
+        if bad:
+            return self._reject(topic, bad)
+        if self._future(stamp_ns):
+            return self._reject(topic, 'future_stamp')
+        if self._obst_stamp_ns is not None and stamp_ns <= self._obst_stamp_ns:
+            if stamp_ns < self._obst_stamp_ns:
+                self._reject(topic, 'out_of_order')
+            return
+        if self.obst.update(stamp_ns * 1e-9, states):
+            self._obst_stamp_ns = stamp_ns
+        else:
+            self._reject(topic, 'non_finite')
+
+    # ------------------------------------------------------------------------------ the step
+    def drain(self, executor) -> None:
+        """Serve the callbacks that are already pending (``spin_once(timeout_sec=0)``) until two
+        calls in a row ran none of this node's subscriptions (or ``drain_max`` calls)."""
+        idle = 0
+        for _ in range(self.cfg.drain_max):
+            before = self._cb_seq
+            executor.spin_once(timeout_sec=0.0)
+            idle = idle + 1 if self._cb_seq == before else 0
+            if idle >= 2:
+                break
+
+    def service(self, executor=None) -> bool:
+        """Run the step for the pending joint state if its odometry is in. Returns True if stepped."""
+        if self._pending is None:
+            return False
+        t0 = time.perf_counter()
+        if executor is not None:
+            self.drain(executor)
+        if self._pending is None:                    # a clock reset while draining
+            return False
+        drain_ms = 1e3 * (time.perf_counter() - t0)
+        stamp_ns, pos, vel = self._pending
+        tol = self.cfg.odom_stamp_tolerance_s * 1e9
+        odom = None
+        for rec in reversed(self._odom):
+            if abs(rec[0] - stamp_ns) <= tol:
+                odom = rec
+                break
+        if odom is None:
+            if not self._odom_ever:
+                if self._waited_stamp != stamp_ns:
+                    self._waited_stamp = stamp_ns
+                    self.counters['waiting_for_odom'] += 1
+            elif self._odom[-1][0] > stamp_ns + tol:  # its odometry will never come
+                self.counters['states_without_odom'] += 1
+                self._pending = None
+            return False
+        self._pending = None
+        self._timing['drain_ms'].append(drain_ms)
+        t1 = time.perf_counter()
+        try:
+            self._step(stamp_ns, pos, vel, odom)
+        except Exception as exc:                     # never crash: zero torque, counted, logged
+            self.counters['step_exceptions'] += 1
+            now = time.monotonic()
+            if now - self._last_exc_log > 5.0:
+                self._last_exc_log = now
+                self.get_logger().error(f'control step failed ({type(exc).__name__}: {exc}); zero torque sent')
+            self._publish_command(stamp_ns, np.zeros(self.n))
+        self._timing['step_ms'].append(1e3 * (time.perf_counter() - t1))
+        return True
+
+    def _step(self, stamp_ns: int, theta: np.ndarray, theta_dot: np.ndarray, odom) -> None:
+        cfg = self.cfg
+        t = stamp_ns * 1e-9
+        _, pose, twist = odom
+        q = np.concatenate([pose, theta])
+        if cfg.base_velocity_source == 'odometry':
+            qd = np.concatenate([twist, theta_dot])
+        else:
+            qd = np.concatenate([fm.base_velocity(cfg.model, q, theta_dot), theta_dot])
+        times = t + self._horizon_offsets
+        R, lam, info = self.ref.horizon(t, times)
+        mode = 'brake' if info.degraded else 'track'
+        if info.degraded:
+            self.counters['brake_steps'] += 1
+        res = self.ctrl.step(t, q, qd, R, self.obst.current(t), mode=mode)
+        tau = self._publish_command(stamp_ns, res.tau)
+        res.tau = tau
+        self._last_info = info
+        self.counters['steps'] += 1
+        self._timing['solve_ms'].append(1e3 * res.solve_time_s)
+        self._timing['ctrl_ms'].append(1e3 * res.step_time_s)
+        self.pub_info.publish(make_labelled_row(self.labels, step_info_row(
+            t, res, lam, info.predictor, info.cond_number)))
+        if cfg.publish_predicted_path and np.all(np.isfinite(res.predicted_ee)):
+            path = Path()
+            path.header.stamp = ns_to_stamp(stamp_ns)
+            path.header.frame_id = cfg.frame_id
+            h_ns = int(round(cfg.nmpc.h * 1e9))
+            for i, xy in enumerate(res.predicted_ee):
+                ps = PoseStamped()
+                ps.header.stamp = ns_to_stamp(stamp_ns + (i + 1) * h_ns)
+                ps.header.frame_id = cfg.frame_id
+                ps.pose.position.x = float(xy[0])
+                ps.pose.position.y = float(xy[1])
+                ps.pose.orientation.w = 1.0
+                path.poses.append(ps)
+            self.pub_path.publish(path)
+
+    def _publish_command(self, stamp_ns: int, tau) -> np.ndarray:
+        """Check (finite, within tau_max), publish and remember the command for ``stamp_ns``."""
+        tau = np.asarray(tau, float).reshape(-1)
+        if tau.shape != (self.n,) or not np.all(np.isfinite(tau)):
+            self.counters['torque_non_finite'] += 1
+            tau = np.zeros(self.n)
+        lim = self.cfg.tau_max
+        if np.any(np.abs(tau) > lim):
+            self.counters['torque_clamped_node'] += 1
+            tau = np.clip(tau, -lim, lim)
+        assert np.all(np.isfinite(tau)) and np.all(np.abs(tau) <= lim)
+        msg = joint_state_msg(stamp_ns, self.joint_names, effort=tau)
+        self.pub_cmd.publish(msg)
+        self._last_cmd = msg
+        self._last_stamp_ns = stamp_ns
+        return tau
+
+    # ------------------------------------------------------------------------------ diagnostics
+    def _publish_diagnostics(self) -> None:
+        bad = any(self.counters.get(k, 0) != self._reported.get(k, 0) for k in self.counters
+                  if k.startswith('rejected_') or k in ('states_without_odom', 'torque_clamped_node'))
+        err = any(self.counters[k] != self._reported.get(k, 0) for k in _ERROR_COUNTERS)
+        level = DiagnosticStatus.ERROR if err else (DiagnosticStatus.WARN if bad else DiagnosticStatus.OK)
+        self._reported = dict(self.counters)
+        self._level = level
+        st = DiagnosticStatus()
+        st.level = level
+        st.name = self.get_name()
+        st.hardware_id = 'ffsm_nmpc'
+        st.message = ('control step failed since the last report' if err else
+                      'inputs rejected since the last report' if bad else 'ok')
+        vals: dict[str, str] = {'mode': 'lockstep' if self.use_sim_time else 'realtime',
+                                'last_state_s': ('' if self._last_stamp_ns is None
+                                                 else f'{self._last_stamp_ns * 1e-9:.9f}'),
+                                'waiting_for': ('odometry' if not self._odom_ever else '')}
+        vals.update({k: str(v) for k, v in self.counters.items()})
+        vals.update({f'controller_{k}': str(v) for k, v in self.ctrl.counters.items()})
+        info = self._last_info
+        vals['cf'] = str(bool(info.cf)) if info is not None else ''
+        vals['cf_events'] = str(self.ref.cf_events)
+        for key, dq in self._timing.items():
+            if dq:
+                a = np.fromiter(dq, float)
+                vals[f'{key}_mean'] = f'{a.mean():.3f}'
+                vals[f'{key}_max'] = f'{a.max():.3f}'
+        st.values = [KeyValue(key=k, value=v) for k, v in vals.items()]
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        arr.status = [st]
+        self.pub_diag.publish(arr)
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``ffsm_nmpc_node``: 0 on a clean stop, 2 on an invalid parameter."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        try:
+            node = NmpcNode()
+        except ConfigError as exc:
+            get_logger(NODE_NAME).error(f'invalid parameter {exc}')
+            return 2
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.05)
+            node.service(executor)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

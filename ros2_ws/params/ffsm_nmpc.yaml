@@ -1,0 +1,66 @@
+# Parameters of the controller node (ffsm_nmpc_node --ros-args --params-file ros2_ws/params/ffsm_nmpc.yaml).
+# The values are the defaults. Ranges and meaning: ffsm_nmpc_node/ffsm_nmpc_node/params.py (NODE_PARAMS =
+# NMPC_PARAMS of config.py + MODEL_SPECS of ffsm_graph/model_params.py + ADAPTER_SPECS) and docs/controller_node.md.
+# In lockstep add use_sim_time: true. Keep the model_* / link_* values equal to the simulator's (same names),
+# and h equal to the simulator's control_period_s.
+ffsm_nmpc:
+  ros__parameters:
+    # --- controller (NMPC_PARAMS)
+    h: 0.01                               # control period / prediction step [s]
+    Np: 20                                # prediction horizon [steps]
+    Nc: 5                                 # control horizon [steps], inputs held after Nc (<= Np)
+    Q: 1000000.0                          # weight on the EE position error, Q(i) of Eq. (10) [1/m^2]
+    Q_terminal: 1.0                       # multiplier of Q at the last horizon step [1]
+    T: 0.01                               # weight on the input increments, T(i) of Eq. (10) [s^4/rad^2]
+    relinearize: true                     # linearise the EE output and the constraint data along the predicted trajectory (true) or freeze them at the current state (false, for comparison)
+    tau_max: [10.0]                       # joint torque limit |tau_i| <= tau_max_i [N m] (one value for all joints or one per joint)
+    theta_min: [-.inf]                    # lower joint position bound [rad] (-inf: continuous joint)
+    theta_max: [.inf]                     # upper joint position bound [rad] (inf: continuous joint)
+    theta_dot_max: [.inf]                 # joint rate bound |theta_dot_i| [rad/s]
+    xi: 0.5                               # velocity-damper convergence gain xi of Eq. (5) [m/s]
+    d_if: 0.3                             # influence distance d_if (minimum activation distance) [m]
+    d_sr: 0.1                             # security distance: damper rows are hard below it [m]
+    d_uf: 0.05                            # unsafe distance that the clearance must never cross [m]
+    damper_margin: 0.01                   # extra clearance the damper keeps above d_uf (covers the discretisation between steps) [m]
+    brake_accel: 2.0                      # relative deceleration the arm can safely achieve along an obstacle normal, sets the activation distance [m/s^2]
+    closing_gain: 1.5                     # the damper gain is at least closing_gain times the obstacle speed [1]
+    max_obstacles: 1                      # obstacles handled per step (fixed QP size; the nearest ones are kept)
+    damper_stride: 1                      # damper rows at every damper_stride-th horizon step
+    slack_weight_soft: 100000.0           # linear penalty on a damper slack between d_sr and the activation distance [s/m]
+    slack_weight_hard: 1000000000.0       # linear penalty on a damper slack below d_sr (exact penalty: the row holds whenever it can) [s/m]
+    slack_quadratic: 10000.0              # quadratic penalty on every damper slack (conditioning) [s^2/m^2]
+    osqp_max_iter: 1000                   # OSQP iteration limit per solve
+    osqp_time_limit: 0.0                  # OSQP wall-time limit per solve [s] (0: none; nonzero makes runs depend on the machine load)
+    osqp_eps_abs: 1e-06                   # OSQP absolute tolerance
+    osqp_eps_rel: 1e-06                   # OSQP relative tolerance
+    osqp_rho: 0.01                        # OSQP initial ADMM step rho
+    brake_weight: 1000.0                  # weight on joint rates in the brake (safe stop) mode [s^2/rad^2]
+    cf_timeout: 0.05                      # CF when the newest reference is older than this [s]
+    cf_clear_count: 3                     # fresh reference messages needed to clear a CF (hysteresis)
+    predictor: circle                     # reference predictor during CF
+    predictor_K: 5                        # polynomial degree K of Eq. (23)
+    predictor_N: 40                       # samples N of the fit window
+    max_prediction_horizon: 3.0           # longest CF that is bridged by the predictor; beyond it the arm is brought to rest [s]
+    obstacle_timeout: 0.05                # obstacle state older than this is extrapolated with a growing margin [s]
+    obstacle_margin_rate: 0.2             # growth rate of the radius of an extrapolated obstacle [m/s]
+    # --- model (shared with ffsm_sim)
+    model_m0: 40.0                        # base mass m0 [kg]
+    model_I0: 6.667                       # base moment of inertia I0 about its CoM [kg m^2]
+    model_base_size: [1.0, 1.0]           # base rectangle (width along base x, height) [m]
+    model_mount: [0.5, 0.0]               # position of joint 1 in the base frame [m]
+    link_a: [0.5, 0.5]                    # per link: joint to link CoM a_i [m] (length sets n)
+    link_b: [0.5, 0.5]                    # per link: link CoM to next joint / EE b_i [m]
+    link_m: [4.0, 3.0]                    # per link: mass m_i [kg]
+    link_I: [0.333, 0.25]                 # per link: inertia I_i about its CoM [kg m^2]
+    # --- ROS adapter
+    base_velocity_source: model           # base velocity in qd: model (zero momentum, from theta_dot) or odometry (the twist of /ffsm/base_odom)
+    odom_stamp_tolerance_s: 0.0           # a joint state is paired with the base odometry whose stamp is within this of its own [s] (0: the same stamp, as the simulator publishes)
+    future_tolerance_s: 0.5               # messages stamped later than the ROS clock by more than this are rejected (future_stamp) [s]
+    frame_id: world                       # frame that poses, paths, odometry and obstacles must be in
+    base_frame_id: base_link              # child_frame_id the base odometry must carry
+    max_abs_position: 10000.0             # positions [m] and angles [rad] beyond this are rejected (huge_value)
+    max_abs_rate: 1000.0                  # velocities [m/s, rad/s] beyond this are rejected (huge_value)
+    max_preview_poses: 10000              # previews with more poses are rejected (too_long)
+    drain_max: 200                        # callbacks drained (spin_once, timeout 0) before a step [1]
+    publish_predicted_path: true          # publish /nmpc/predicted_path
+    diagnostics_period_s: 1.0             # wall-clock period of /diagnostics [s]

@@ -1,0 +1,156 @@
+"""The full lockstep graph on a real DDS domain: ffsm_sim_node + virtual_leader_node + obstacle_node +
+ffsm_nmpc_node, each its own process started by ``ffsm_graph.launcher``.
+
+The test watches the graph from outside (its own rclpy context): every tick is answered by exactly
+one torque command stamped with the state's stamp, every torque is finite and within the limits,
+and the end-effector error, from ``/ffsm/ee_pose`` against ``/leader/ground_truth`` matched by
+``t_s`` (the controller never sees the ground truth), is below ``EE_BOUND`` after ``SETTLE_S``.
+The pure closed loop (``closed_loop.run_closed_loop``, same model and start) gives < 0.1 mm over
+the same window; the bound leaves room for the core being tuned while staying far below the
+first-lap transient (> 0.1 m at 1.5-2 s), so it fails if the graph does not close the loop.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from ffsm_graph.launcher import GraphSpec, Launcher, NodeSpec
+from ffsm_model import model as fm
+from ffsm_nmpc_node.closed_loop import initial_configuration
+
+pytestmark = pytest.mark.ros
+
+SIM_S = 3.5             # simulated time [s] (~50 ticks/s of wall time on the lockstep graph)
+SETTLE_S = 2.5          # [s]
+EE_BOUND = 5e-3         # [m] max EE error for t >= SETTLE_S
+TAU_MAX = 10.0
+PERIOD_NS = 10_000_000
+
+
+class Watcher:
+    """Test-side node: records states, commands, EE poses, ground truth, step info, diagnostics."""
+
+    def __init__(self):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import PoseStamped
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64MultiArray
+
+        from ffsm_graph import topics as tp
+        self.rclpy = rclpy
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx)
+        self.node = rclpy.create_node('graph_test_watcher', context=self.ctx)
+        self.states: dict[int, object] = {}
+        self.cmds: list = []
+        self.ee: dict[int, np.ndarray] = {}
+        self.truth: dict[int, np.ndarray] = {}
+        self.info: list = []
+        self.diags: list = []
+        sub = self.node.create_subscription
+        sub(JointState, tp.TOPIC_JOINT_STATES, self._on_state, tp.qos(tp.QOS_STATE))
+        sub(JointState, tp.TOPIC_TORQUE_CMD, self.cmds.append, tp.qos(tp.QOS_STATE))
+        sub(PoseStamped, tp.TOPIC_EE_POSE, self._on_ee, tp.qos(tp.QOS_STATE))
+        sub(Float64MultiArray, tp.TOPIC_LEADER_TRUTH, self._on_truth, tp.qos(tp.QOS_LOG))
+        sub(Float64MultiArray, tp.TOPIC_STEP_INFO, self.info.append, tp.qos(tp.QOS_LOG))
+        sub(DiagnosticArray, tp.TOPIC_DIAGNOSTICS, self.diags.append, tp.qos(tp.QOS_STATE))
+        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(self.node)
+
+    def _on_state(self, msg):
+        from ffsm_graph.convert import stamp_to_ns
+        self.states.setdefault(stamp_to_ns(msg.header.stamp), msg)
+
+    def _on_ee(self, msg):
+        from ffsm_graph.convert import stamp_to_ns
+        self.ee[stamp_to_ns(msg.header.stamp)] = np.array([msg.pose.position.x, msg.pose.position.y])
+
+    def _on_truth(self, msg):
+        from ffsm_graph.convert import labelled_row
+        row = labelled_row(msg)
+        self.truth[int(round(row['t_s'] * 1e9))] = np.array([row['x_m'], row['y_m']])
+
+    def spin_until(self, cond, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if cond():
+                return True
+            self.executor.spin_once(timeout_sec=0.02)
+        return cond()
+
+    def close(self):
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.rclpy.shutdown(context=self.ctx)
+
+
+def graph_spec() -> GraphSpec:
+    model = fm.default_model()
+    theta0 = initial_configuration(model, (1.0, 0.0))[3:]        # EE on r(0), at rest
+    return GraphSpec(name='lockstep_test', nodes=(
+        NodeSpec('ffsm_sim', executable='ffsm_sim_node', parameters={
+            'mode': 'lockstep', 'initial_theta': theta0.tolist(), 'tau_max': [TAU_MAX],
+            'lockstep_wait_for': ['leader', 'obstacles'], 'markers_every': 0, 'diagnostics_period_s': 0.5}),
+        NodeSpec('virtual_leader', executable='virtual_leader_node', parameters={'use_sim_time': True}),
+        NodeSpec('obstacle_node', executable='obstacle_node',
+                 parameters={'use_sim_time': True, 'obstacles_yaml': '[]'}),
+        NodeSpec('ffsm_nmpc', executable='ffsm_nmpc_node', parameters={
+            'use_sim_time': True, 'tau_max': [TAU_MAX], 'diagnostics_period_s': 0.5}),
+    ))
+
+
+def test_lockstep_graph_tracks_the_circle(ros_domain):
+    from ffsm_graph.convert import stamp_to_ns
+    last = int(round(SIM_S * 1e9 / PERIOD_NS)) * PERIOD_NS
+    w = Watcher()
+    try:
+        with Launcher(graph_spec(), domain=ros_domain, echo=False, grace_int=3.0) as graph:
+            t0 = time.monotonic()
+            ok = w.spin_until(lambda: last in w.states and last in w.ee, 45.0)
+            wall = time.monotonic() - t0
+            graph.check()
+            n_ticks = len(w.states)
+            w.diags.clear()
+            w.spin_until(lambda: any(d.status[0].name == 'ffsm_nmpc' for d in w.diags), 5.0)
+            assert ok, (f'graph reached only t = {max(w.states, default=0) * 1e-9:.2f} s in {wall:.1f} s\n'
+                        + '\n'.join(graph.output('ffsm_nmpc')[-20:]))
+    finally:
+        w.close()
+    print(f'lockstep graph: {n_ticks} ticks in {wall:.1f} s wall (incl. discovery) = '
+          f'{n_ticks / wall:.1f} ticks/s')
+
+    # every tick answered by commands stamped with its state's stamp; all finite and within limits
+    cmd_stamps = {stamp_to_ns(c.header.stamp) for c in w.cmds}
+    assert set(range(0, last, PERIOD_NS)) <= cmd_stamps
+    assert cmd_stamps <= set(w.states)
+    tau = np.array([list(c.effort) for c in w.cmds])
+    assert tau.shape[1] == 2 and np.all(np.isfinite(tau)) and np.all(np.abs(tau) <= TAU_MAX)
+    assert all(list(c.name) == ['joint1', 'joint2'] for c in w.cmds)
+    applied = np.array([list(w.states[t].effort) for t in sorted(w.states)])
+    assert np.abs(applied).max() > 1.0                 # the controller really drove the arm
+
+    # EE error against the ground truth (evaluation-only topic), matched by t_s
+    common = sorted(set(w.ee) & set(w.truth))
+    t = np.array(common) * 1e-9
+    err = np.array([np.linalg.norm(w.ee[k] - w.truth[k]) for k in common])
+    sel = t >= SETTLE_S - 1e-9
+    assert sel.sum() >= 90, f'only {sel.sum()} matched samples after {SETTLE_S} s'
+    print(f'EE error: max {err[~sel].max():.3e} m before {SETTLE_S} s, max {err[sel].max():.3e} m '
+          f'after (bound {EE_BOUND} m)')
+    assert err[sel].max() < EE_BOUND
+
+    # the per-step records are labelled and complete; the diagnostics report no rejection
+    from ffsm_graph.convert import labelled_row
+    rows = [labelled_row(m) for m in w.info]
+    assert rows and {'t_s', 'solve_ms', 'status', 'tau_1', 'tau_2'} <= set(rows[0])
+    steps_ms = np.array([r['step_ms'] for r in rows])
+    print(f'controller step (core) median {np.median(steps_ms):.2f} ms, max {steps_ms.max():.2f} ms')
+    nmpc = [d.status[0] for d in w.diags if d.status[0].name == 'ffsm_nmpc']
+    assert nmpc, 'no diagnostics from ffsm_nmpc'
+    kv = {x.key: x.value for x in nmpc[-1].values}
+    print('node timing [ms]:', {k: v for k, v in kv.items() if k.endswith(('_mean', '_max'))})
+    assert all(v == '0' for k, v in kv.items() if k.startswith('rejected_')), kv
+    assert kv['step_exceptions'] == '0' and kv['torque_non_finite'] == '0'
