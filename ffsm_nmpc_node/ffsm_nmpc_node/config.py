@@ -60,16 +60,19 @@ NMPC_PARAMS: tuple[ParamSpec, ...] = (
               'ones are kept)', min=0, max=16),
     ParamSpec('damper_stride', 'int', 1, 'damper rows at every damper_stride-th horizon step',
               min=1, max=50),
-    ParamSpec('slack_weight_soft', 'float', 1.0e3, 'penalty on a damper slack between d_sr and d_if '
-              '(linear and quadratic) [s/m, s^2/m^2]', min=0.0, exclusive_min=True),
-    ParamSpec('slack_weight_hard', 'float', 1.0e6, 'penalty on a damper slack below d_sr (exact '
-              'penalty: the row holds whenever it can) [s/m, s^2/m^2]', min=0.0, exclusive_min=True),
+    ParamSpec('slack_weight_soft', 'float', 1.0e5, 'linear penalty on a damper slack between d_sr '
+              'and the activation distance [s/m]', min=0.0, exclusive_min=True),
+    ParamSpec('slack_weight_hard', 'float', 1.0e9, 'linear penalty on a damper slack below d_sr '
+              '(exact penalty: the row holds whenever it can) [s/m]', min=0.0, exclusive_min=True),
+    ParamSpec('slack_quadratic', 'float', 1.0e4, 'quadratic penalty on every damper slack '
+              '(conditioning) [s^2/m^2]', min=0.0, exclusive_min=True),
     # --- OSQP
-    ParamSpec('osqp_max_iter', 'int', 200, 'OSQP iteration limit per solve', min=1, max=100000),
-    ParamSpec('osqp_time_limit', 'float', 0.004, 'OSQP wall-time limit per solve [s] (0: none)', min=0.0),
+    ParamSpec('osqp_max_iter', 'int', 1000, 'OSQP iteration limit per solve', min=1, max=100000),
+    ParamSpec('osqp_time_limit', 'float', 0.0, 'OSQP wall-time limit per solve [s] (0: none; '
+              'nonzero makes runs depend on the machine load)', min=0.0),
     ParamSpec('osqp_eps_abs', 'float', 1.0e-6, 'OSQP absolute tolerance', min=0.0, exclusive_min=True),
     ParamSpec('osqp_eps_rel', 'float', 1.0e-6, 'OSQP relative tolerance', min=0.0, exclusive_min=True),
-    ParamSpec('osqp_rho', 'float', 0.1, 'OSQP initial ADMM step rho', min=0.0, exclusive_min=True),
+    ParamSpec('osqp_rho', 'float', 0.01, 'OSQP initial ADMM step rho', min=0.0, exclusive_min=True),
     ParamSpec('brake_weight', 'float', 1.0e3, 'weight on joint rates in the brake (safe stop) mode '
               '[s^2/rad^2]', min=0.0, exclusive_min=True),
     # --- communication failure (Section 4.3)
@@ -113,13 +116,14 @@ class NmpcConfig:
     closing_gain: float = 1.5
     max_obstacles: int = 1
     damper_stride: int = 1
-    slack_weight_soft: float = 1.0e3
-    slack_weight_hard: float = 1.0e6
-    osqp_max_iter: int = 200
-    osqp_time_limit: float = 0.004
+    slack_weight_soft: float = 1.0e5
+    slack_weight_hard: float = 1.0e9
+    slack_quadratic: float = 1.0e4
+    osqp_max_iter: int = 1000
+    osqp_time_limit: float = 0.0
     osqp_eps_abs: float = 1.0e-6
     osqp_eps_rel: float = 1.0e-6
-    osqp_rho: float = 0.1
+    osqp_rho: float = 0.01
     brake_weight: float = 1.0e3
     cf_timeout: float = 0.05
     cf_clear_count: int = 3

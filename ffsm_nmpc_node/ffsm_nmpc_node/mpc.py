@@ -178,10 +178,17 @@ class NmpcController:
         L, c, n = self.L, self.config, self.n
         nz = L.n_du + L.n_s
         Amask = np.zeros((L.n_rows, nz), bool)
-        # torque rows: u_j depends on du_i for i <= min(j, Nc-1)
-        Amask[L.rows_tau, :L.n_du] = self._Psi != 0
+        # The QP is solved in the absolute inputs U = [u_0 .. u_{Nc-1}] (better conditioned for
+        # ADMM than the increments): dU = D U - w, w = [u(k-1), 0, ..]. Everything is built in dU
+        # (Eq. 12-21) and mapped with D.
+        Dm = np.eye(L.n_du) - np.eye(L.n_du, k=-n)
+        self._D = Dm
+        # torque rows: u_j = U_{min(j, Nc-1)} (one block per row)
+        PsiD = self._Psi @ Dm
+        Amask[L.rows_tau, :L.n_du] = np.abs(PsiD) > 0.5
         Th = self._Th
-        Amask[L.rows_bounds, :L.n_du] = Th[L.bound_state_idx] != 0
+        ThD = Th @ Dm
+        Amask[L.rows_bounds, :L.n_du] = np.abs(ThD[L.bound_state_idx]) > 1e-15
         # damper rows: the state at step j depends on du_i, i < min(j, Nc); plus the own slack
         nd = len(L.damp_steps)
         for k, j in enumerate(L.damp_steps):
@@ -207,9 +214,10 @@ class NmpcController:
         self._A_pattern, self._P_pattern = A, P
         # constant parts of the dense A
         self._A_dense = np.zeros((L.n_rows, nz))
-        self._A_dense[L.rows_bounds, :L.n_du] = Th[L.bound_state_idx]
+        self._A_dense[L.rows_bounds, :L.n_du] = Th[L.bound_state_idx]   # dU-space (mapped per step)
         self._A_dense[L.rows_damp.start + ds, L.n_du + ds] = 1.0
         self._A_dense[L.rows_slack.start + ds, L.n_du + ds] = 1.0
+        self._A_u = self._A_dense.copy()
 
     def _setup_solver(self) -> None:
         c, L = self.config, self.L
@@ -242,6 +250,7 @@ class NmpcController:
                          'fallback_brake': 0, 'clamped': 0, 'qp_failed': 0, 'non_finite_input': 0,
                          'max_iter_accepted': 0}
         self.last_qp: dict[str, np.ndarray] | None = None
+        self.record_qp = False     # keep the QP data of the last step in last_qp (tests, debugging)
 
     # ------------------------------------------------------------------ the step
     def step(self, t: float, q, qd, reference, obstacles=None, mode: str = 'track') -> StepResult:
@@ -352,16 +361,37 @@ class NmpcController:
         lo[L.rows_slack] = 0.0
         active, dmin, dlin_fn = self._damper_rows(A, lo, Pd, qv, ev, psi_all, offset, Xall,
                                                   Dpsi, dU_nom, obs, mode)
-        Pd_list = Pd[self._P_rows, self._P_cols]
-        A_list = A[self._A_rows, self._A_cols]
-        if not (np.all(np.isfinite(Pd_list)) and np.all(np.isfinite(qv)) and np.all(np.isfinite(A_list))):
+        if self.record_qp:
+            self.last_qp = {'P': Pd.copy(), 'q': qv.copy(), 'A': A.copy(), 'l': lo.copy(), 'u': hi.copy()}
+        # ---- map dU -> U (see _build_patterns)
+        Dm, nu = self._D, L.n_du
+        wv = np.zeros(nu)
+        wv[:n] = u_prev
+        Au = self._A_u
+        Au[:, nu:] = A[:, nu:]
+        Adu = A[:, :nu]
+        Au[:, :nu] = Adu @ Dm
+        shift = Adu @ wv
+        lo = lo + shift
+        hi = hi + shift
+        Pu = Pd.copy()
+        Pdu = Pd[:nu, :nu]
+        Pu[:nu, :nu] = Dm.T @ Pdu @ Dm
+        qv = qv.copy()
+        qv[:nu] = Dm.T @ (qv[:nu] - Pdu @ wv)
+        if self.record_qp:
+            self.last_qp.update(Pu=Pu.copy(), qu=qv.copy(), Au=Au.copy(), lu=lo.copy(), uu=hi.copy())
+        Pd_list = Pu[self._P_rows, self._P_cols]
+        A_list = Au[self._A_rows, self._A_cols]
+        if not (np.all(np.isfinite(Pd_list)) and np.all(np.isfinite(qv)) and np.all(np.isfinite(A_list))
+                and not np.any(np.isnan(lo)) and not np.any(np.isnan(hi))):
             return self._fallback(q, qd, t_start, STATUS_CODES['non_finite'], 0, 0, ev=ev)
-        self.last_qp = {'P': Pd, 'q': qv, 'A': A.copy(), 'l': lo, 'u': hi}
         # ---- solve
         t_solve = time.perf_counter()
         s = self._solver
         s.update(q=qv, l=lo, u=hi, Px=Pd_list, Ax=A_list)
-        z0 = np.concatenate([dU_nom, np.zeros(L.n_s)])
+        U_nom = np.tile(u_prev, c.Nc) + np.cumsum(dU_nom.reshape(c.Nc, n), axis=0).ravel()
+        z0 = np.concatenate([U_nom, np.zeros(L.n_s)])
         s.warm_start(x=z0)
         res = s.solve(raise_error=False)
         solve_time = time.perf_counter() - t_solve
@@ -379,6 +409,8 @@ class NmpcController:
             self.counters['qp_failed'] += 1
             return self._fallback(q, qd, t_start, status, res.info.iter, res.info.status_val,
                                   solve_time, ev=ev)
+        z = z.copy()
+        z[:nu] = Dm @ z[:nu] - wv
         dU = z[:L.n_du]
         u0 = u_prev + dU[:n]
         tau = ev['H'][0] @ u0 + ev['c'][0]
@@ -416,7 +448,7 @@ class NmpcController:
         ds = np.arange(L.n_s)
         sl = L.n_du + ds
         # slack costs default (unused rows keep a positive weight so s -> 0)
-        Pd[sl, sl] = c.slack_weight_soft
+        Pd[sl, sl] = c.slack_quadratic
         qv[sl] = c.slack_weight_soft
         A[L.rows_damp, :L.n_du] = 0.0
         if L.n_s == 0 or obs.shape[0] == 0:
@@ -455,6 +487,23 @@ class NmpcController:
         act = dnom <= d_act
         row_x = gain[..., None, None] * dd_dX                     # (nd, m, B, Np, 2n)
         row_x[np.arange(nd), :, :, steps - 1, n:] -= nJ
+        # d_dot's own dependence on theta_j and psi_j (normal and J_g move): forward differences
+        eps = 1e-6
+        thj = Xall[steps, :n]
+        thp = thj[:, None, :] + eps * np.eye(n)[None, :, :]      # (nd, n, n)
+        evp = self.bm.evaluate(thp, np.zeros_like(thp), np.zeros(thp.shape[:-1]), dynamics=True)
+        evp = {k: evp[k] for k in ('points', 'dpoints', 'corners', 'a')}
+        obp = np.broadcast_to(ob[:, None], (nd, n) + ob.shape[1:])
+        clp = clearances(evp, np.broadcast_to(psi_all[steps][:, None], (nd, n)), obp)
+        ddot_p = (np.einsum('jpmbx,mx->jpmb', clp.normal, obs[:, 2:4])
+                  - np.einsum('jpmbx,jpmbxk,jk->jpmb', clp.normal, clp.jg, thd))      # (nd, n, m, B)
+        dddot_dth = np.moveaxis((ddot_p - ddot_nom[:, None]) / eps, 1, -1)        # (nd, m, B, n)
+        clq = clearances(evj, psi_all[steps] + eps, ob)
+        ddot_q = (np.einsum('jmbx,mx->jmb', clq.normal, obs[:, 2:4])
+                  - np.einsum('jmbx,jmbxk,jk->jmb', clq.normal, clq.jg, thd))
+        dddot_dpsi = (ddot_q - ddot_nom) / eps
+        row_x += dddot_dpsi[..., None, None] * Dpsi[steps - 1][:, None, None, :, :]
+        row_x[np.arange(nd), :, :, steps - 1, :n] += dddot_dth
         const = ddot_nom + gain * (dnom - d_u)                    # row . dX + const + s >= 0
         row_x = row_x.reshape(nd, m, B, c.Np * 2 * n)
         row_u = row_x @ self._Th                                  # (nd, m, B, n_du)
@@ -470,7 +519,6 @@ class NmpcController:
         A[r0:r0 + k, :L.n_du] = np.where(actf[:, None], row_u, 0.0)
         lo[r0:r0 + k] = np.where(actf, lb, -_INF)
         w = np.where(hard & actf, c.slack_weight_hard, c.slack_weight_soft)
-        Pd[sl[:k], sl[:k]] = w
         qv[sl[:k]] = w
         dmin = float(dnom.min())
         dnom_flat = np.transpose(dnom, (1, 2, 0)).reshape(-1)

@@ -90,11 +90,11 @@ class ReferenceTracker:
     def _update_state(self, t_now: float) -> float:
         age = t_now - self.newest_stamp
         c = self.config
-        if not self.cf and age > c.cf_timeout:
+        if not self.cf and age > c.cf_timeout + 1e-9:        # (tolerance: stamps are sums of periods)
             self.cf = True
             self.cf_events += 1
             self._fresh = 0
-        elif self.cf and age <= c.cf_timeout and self._fresh >= c.cf_clear_count:
+        elif self.cf and age <= c.cf_timeout + 1e-9 and self._fresh >= c.cf_clear_count:
             self.cf = False
         return age
 
