@@ -108,9 +108,11 @@ def test_lockstep_graph_tracks_the_circle(ros_domain):
     w = Watcher()
     try:
         with Launcher(graph_spec(), domain=ros_domain, echo=False, grace_int=3.0) as graph:
-            t0 = time.monotonic()
+            assert w.spin_until(lambda: len(w.states) > 0, 20.0), 'no state from the simulator'
+            t0, k0 = time.monotonic(), len(w.states)
             ok = w.spin_until(lambda: last in w.states and last in w.ee, 45.0)
             wall = time.monotonic() - t0
+            rate = (len(w.states) - k0) / wall
             graph.check()
             n_ticks = len(w.states)
             w.diags.clear()
@@ -119,8 +121,7 @@ def test_lockstep_graph_tracks_the_circle(ros_domain):
                         + '\n'.join(graph.output('ffsm_nmpc')[-20:]))
     finally:
         w.close()
-    print(f'lockstep graph: {n_ticks} ticks in {wall:.1f} s wall (incl. discovery) = '
-          f'{n_ticks / wall:.1f} ticks/s')
+    print(f'lockstep graph: {n_ticks} ticks, {rate:.1f} ticks/s of wall time after the first state')
 
     # every tick answered by commands stamped with its state's stamp; all finite and within limits
     cmd_stamps = {stamp_to_ns(c.header.stamp) for c in w.cmds}

@@ -95,6 +95,7 @@ class NmpcNode(Node):
                         'ctrl_ms': deque(maxlen=1000), 'drain_ms': deque(maxlen=1000)}
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._last_exc_log = -math.inf
+        self._path: Path | None = None
 
         self.pub_cmd = self.create_publisher(JointState, tp.TOPIC_TORQUE_CMD, tp.qos(tp.QOS_STATE))
         self.pub_path = self.create_publisher(Path, tp.TOPIC_PREDICTED_PATH, tp.qos(tp.QOS_LATEST))
@@ -380,19 +381,29 @@ class NmpcNode(Node):
         self.pub_info.publish(make_labelled_row(self.labels, step_info_row(
             t, res, lam, info.predictor, info.cond_number)))
         if cfg.publish_predicted_path and np.all(np.isfinite(res.predicted_ee)):
-            path = Path()
-            path.header.stamp = ns_to_stamp(stamp_ns)
-            path.header.frame_id = cfg.frame_id
-            h_ns = int(round(cfg.nmpc.h * 1e9))
-            for i, xy in enumerate(res.predicted_ee):
+            self.pub_path.publish(self._path_msg(stamp_ns, res.predicted_ee))
+
+    def _path_msg(self, stamp_ns: int, xy: np.ndarray) -> Path:
+        """The predicted EE path, stamped ``t + (i+1) h``. One message, allocated once and updated
+        in place (building Np PoseStamped per step was half of the node's own overhead)."""
+        if self._path is None:
+            self._path = Path()
+            self._path.header.frame_id = self.cfg.frame_id
+            for _ in range(len(xy)):
                 ps = PoseStamped()
-                ps.header.stamp = ns_to_stamp(stamp_ns + (i + 1) * h_ns)
-                ps.header.frame_id = cfg.frame_id
-                ps.pose.position.x = float(xy[0])
-                ps.pose.position.y = float(xy[1])
+                ps.header.frame_id = self.cfg.frame_id
                 ps.pose.orientation.w = 1.0
-                path.poses.append(ps)
-            self.pub_path.publish(path)
+                self._path.poses.append(ps)
+        path = self._path
+        h_ns = int(round(self.cfg.nmpc.h * 1e9))
+        sec, nsec = divmod(stamp_ns, 1_000_000_000)
+        path.header.stamp.sec, path.header.stamp.nanosec = sec, nsec
+        for i, (ps, (x, y)) in enumerate(zip(path.poses, xy.tolist())):
+            st = ps.header.stamp
+            st.sec, st.nanosec = divmod(stamp_ns + (i + 1) * h_ns, 1_000_000_000)
+            p = ps.pose.position
+            p.x, p.y = x, y
+        return path
 
     def _publish_command(self, stamp_ns: int, tau) -> np.ndarray:
         """Check (finite, within tau_max), publish and remember the command for ``stamp_ns``."""

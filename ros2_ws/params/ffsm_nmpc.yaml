@@ -31,8 +31,8 @@ ffsm_nmpc:
     slack_quadratic: 10000.0              # quadratic penalty on every damper slack (conditioning) [s^2/m^2]
     osqp_max_iter: 1000                   # OSQP iteration limit per solve
     osqp_time_limit: 0.0                  # OSQP wall-time limit per solve [s] (0: none; nonzero makes runs depend on the machine load)
-    osqp_eps_abs: 1e-06                   # OSQP absolute tolerance
-    osqp_eps_rel: 1e-06                   # OSQP relative tolerance
+    osqp_eps_abs: 1.0e-06                  # OSQP absolute tolerance
+    osqp_eps_rel: 1.0e-06                  # OSQP relative tolerance
     osqp_rho: 0.01                        # OSQP initial ADMM step rho
     brake_weight: 1000.0                  # weight on joint rates in the brake (safe stop) mode [s^2/rad^2]
     cf_timeout: 0.05                      # CF when the newest reference is older than this [s]
