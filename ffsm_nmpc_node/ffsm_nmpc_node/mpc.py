@@ -417,7 +417,8 @@ class NmpcController:
         clamped = bool(np.any(np.abs(tau) > self.tau_max * (1 + 1e-9)))
         if clamped:
             self.counters['clamped'] += 1
-            tau = np.clip(tau, -self.tau_max, self.tau_max)
+        # always: a bound-active QP returns |tau| = tau_max to the solver tolerance (may exceed it)
+        tau = np.clip(tau, -self.tau_max, self.tau_max)
         if not np.all(np.isfinite(tau)):
             return self._fallback(q, qd, t_start, STATUS_CODES['non_finite'], res.info.iter,
                                   res.info.status_val, solve_time, ev=ev)

@@ -27,6 +27,8 @@ __all__ = ['Prediction', 'normal_equations', 'cramer_solve', 'fit_polynomial', '
 PREDICTOR_CODES = {'none': 0, 'hold': 1, 'poly': 2, 'circle': 3, 'circle_line_fallback': 4}
 """``predictor`` column of /nmpc/step_info: 0 = leader reference in use (no CF)."""
 
+_MAX_POLY_COND = 1e14     # normal matrix beyond this: the fit is rounding noise, use a lower degree
+
 
 class Prediction(NamedTuple):
     xy: np.ndarray        # (M, 2) predicted reference [m]
@@ -85,12 +87,17 @@ def predict_hold(t: np.ndarray, r: np.ndarray, t_query: np.ndarray) -> Predictio
 def predict_poly(t: np.ndarray, r: np.ndarray, t_query: np.ndarray, K: int) -> Prediction:
     """The paper's polynomial predictor (degree reduced to ``len(t) - 1`` if fewer samples)."""
     K = int(min(K, len(t) - 1))
-    if K < 1 or t[-1] <= t[0]:
-        return predict_hold(t, r, t_query)
-    coef, t0, scale, cond = fit_polynomial(t, r, K)
-    tq = (np.asarray(t_query, float) - t0) / scale
-    V = tq[:, None] ** np.arange(K + 1)[None, :]
-    return Prediction(V @ coef, cond, PREDICTOR_CODES['poly'])
+    while K >= 1 and t[-1] > t[0]:
+        with np.errstate(all='ignore'):
+            coef, t0, scale, cond = fit_polynomial(t, r, K)
+            tq = (np.asarray(t_query, float) - t0) / scale
+            xy = (tq[:, None] ** np.arange(K + 1)[None, :]) @ coef
+        # samples clustered at fewer than K + 1 distinct times make M (numerically) singular:
+        # Cramer's rule then gives NaN/Inf; lower the degree instead (down to hold)
+        if np.isfinite(cond) and cond < _MAX_POLY_COND and np.all(np.isfinite(xy)):
+            return Prediction(xy, cond, PREDICTOR_CODES['poly'])
+        K -= 1
+    return predict_hold(t, r, t_query)
 
 
 def predict_circle(t: np.ndarray, r: np.ndarray, t_query: np.ndarray,
