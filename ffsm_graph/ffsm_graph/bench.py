@@ -555,6 +555,10 @@ def profile_controller(model: Any, opts: BenchOptions, Np: int = 20, m: int = 1,
         loop.plant.step(res.tau)
         loop.k += 1
     # replay the recorded states under the profiler (same warm-start path as the loop)
+    try:
+        return _pyinstrument_profile(loop, states, obs, Np, m, top)
+    except ImportError:
+        pass
     prof.enable()
     for t, q, qd, r in states:
         loop.ctrl.step(t, q, qd, r, obs)
@@ -568,6 +572,51 @@ def profile_controller(model: Any, opts: BenchOptions, Np: int = 20, m: int = 1,
     by_self = sorted(rows, key=lambda r: -r['self_ms_per_step'])[:top]
     return {'tool': 'cProfile', 'Np': Np, 'obstacles': m, 'steps': steps,
             'profiled_ms_per_step': total / steps * 1e3, 'top_cumulative': rows[:top], 'top_self': by_self}
+
+
+def _pyinstrument_profile(loop: Any, states: list[Any], obs: np.ndarray, Np: int, m: int,
+                          top: int) -> dict[str, Any]:
+    """Sampling profile (pyinstrument, 0.2 ms interval) of the replayed controller steps."""
+    from pyinstrument import Profiler
+    t0 = time.perf_counter()
+    for t, q, qd, r in states:
+        loop.ctrl.step(t, q, qd, r, obs)
+    plain = (time.perf_counter() - t0) / len(states)
+    prof = Profiler(interval=0.0002)
+    prof.start()
+    for t, q, qd, r in states:
+        loop.ctrl.step(t, q, qd, r, obs)
+    prof.stop()
+    root = prof.last_session.root_frame()
+    self_t: dict[str, float] = {}
+    cum_t: dict[str, float] = {}
+
+    def key(f: Any) -> str:
+        return f"{(f.file_path_short or '?').split('/')[-1]}:{f.line_no}({f.function})"
+
+    def walk(f: Any, parent: str | None, seen: frozenset) -> None:
+        if f.function == '[self]' or getattr(f, 'is_synthetic', False):
+            if parent is not None:
+                self_t[parent] = self_t.get(parent, 0.0) + f.time
+            return
+        k = key(f)
+        if k not in seen:                      # count recursion once in the cumulative time
+            cum_t[k] = cum_t.get(k, 0.0) + f.time
+        if not f.children:
+            self_t[k] = self_t.get(k, 0.0) + f.time
+        for c in f.children:
+            walk(c, k, seen | {k})
+
+    walk(root, None, frozenset())
+    total = root.time
+    n = len(states)
+    rows = [{'function': k, 'self_ms_per_step': self_t.get(k, 0.0) / n * 1e3,
+             'cum_ms_per_step': cum_t.get(k, 0.0) / n * 1e3, 'self_share': self_t.get(k, 0.0) / total,
+             'calls_per_step': None} for k in cum_t]
+    return {'tool': 'pyinstrument (sampling, 0.2 ms)', 'Np': Np, 'obstacles': m, 'steps': n,
+            'unprofiled_ms_per_step': plain * 1e3, 'profiled_ms_per_step': total / n * 1e3,
+            'top_self': sorted(rows, key=lambda r: -r['self_ms_per_step'])[:top],
+            'top_cumulative': sorted(rows, key=lambda r: -r['cum_ms_per_step'])[:top]}
 
 
 # --------------------------------------------------------------------------------------------
@@ -612,15 +661,26 @@ def evaluate_targets(res: dict[str, Any]) -> list[dict[str, Any]]:
     else:
         put('peer_speedup', None, 100.0, 'x', None, cmp_.get('reason', 'peer or controller not run'))
     if cmp_.get('rms_ratio') is not None:
+        w = cmp_.get('rms_window_s') or [0, 0]
         put('peer_rms', cmp_['rms_ratio'], 5.0, 'x', cmp_['rms_ratio'] <= 5.0,
-            f"window {cmp_.get('rms_window_s')} s")
+            f"ours {cmp_['ours_rms_mm']:.3g} mm, peer {cmp_['peer_rms_mm']:.3g} mm, t in [{w[0]:.2f}, {w[1]:.2f}) s")
     else:
         put('peer_rms', None, 5.0, 'x', None, cmp_.get('reason', 'peer or controller not run'))
     g = ctrl.get('growth', {})
-    for tid, key in (('growth_Np', 'Np_exponent'), ('growth_obstacles', 'obstacle_exponent')):
+    for tid, key, pts in (('growth_Np', 'Np_exponent', 'Np_points'),
+                          ('growth_obstacles', 'obstacle_exponent', 'obstacle_points')):
         v = g.get(key)
-        put(tid, v, 1.0, '', None if v is None else v <= 1.0,
-            '' if v is not None else ctrl.get('reason', 'not measured'))
+        note = '' if v is not None else ctrl.get('reason', 'not measured')
+        if v is not None:
+            xs = {p[0] for p in g.get(pts, [])}
+            axis = 'Np' if tid == 'growth_Np' else 'obstacles'
+            fb = [(r[axis], r['fallback_steps'] / max(r['steps'], 1)) for r in ctrl.get('configs', [])
+                  if r[axis] in xs and (r['obstacles'] == 1 if axis == 'Np' else r['Np'] == 20)]
+            bad = [f'{x}: {f:.0%}' for x, f in fb if f > 0.05]
+            if bad:
+                note = ('fit includes configurations where the QP fell back (iteration/time limit) in '
+                        + ', '.join(bad) + ' of the steps: their cost is capped by the limits')
+        put(tid, v, 1.0, '', None if v is None else v <= 1.0, note)
     graph = res.get('graph', {})
     lock = graph.get('lockstep') or {}
     rt = graph.get('realtime') or {}
@@ -697,6 +757,11 @@ def run_benchmarks(opts: BenchOptions, log: Log = print, command: str = '') -> d
             res['profile'] = {'available': False, 'reason': f'error: {type(exc).__name__}: {exc}'}
     res['targets'] = evaluate_targets(res)
     res['duration_s'] = time.perf_counter() - t_start
+    try:
+        import os
+        res['machine']['load_average_end'] = [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        pass
     return _jsonable(res)
 
 
@@ -801,11 +866,16 @@ def _sections(res: dict[str, Any]) -> list[tuple[str, list[str], list[list[Any]]
     secs.append(('Targets (issue 7)', ['target', 'measured', 'status', 'note'], rows, []))
     prof = res.get('profile', {})
     if prof.get('top_self'):
+        tot = sum(r['self_ms_per_step'] for r in prof['top_self']) or 1.0
         rows = [[r['function'], _f(r['self_ms_per_step'], '.4f'), _f(r['cum_ms_per_step'], '.4f'),
-                 _f(r['calls_per_step'], '.1f')] for r in prof['top_self'][:12]]
+                 _f(r.get('self_share', r['self_ms_per_step'] / prof['profiled_ms_per_step']), '.0%')]
+                for r in prof['top_self'][:12]]
+        del tot
         secs.append((f"Profile of the controller step ({prof['tool']}, Np = {prof['Np']}, {prof['obstacles']} obstacle, "
                      f"{prof['profiled_ms_per_step']:.3f} ms/step under the profiler)",
-                     ['function (top by self time)', 'self ms/step', 'cum ms/step', 'calls/step'], rows, []))
+                     ['function (top by self time)', 'self ms/step', 'cum ms/step', 'self share'], rows,
+                     [f"unprofiled {prof['unprofiled_ms_per_step']:.3f} ms/step on the same replayed states"
+                      if prof.get('unprofiled_ms_per_step') else '']))
     return secs
 
 
