@@ -16,7 +16,9 @@ import time
 import numpy as np
 import pytest
 
-from ffsm_graph.launcher import GraphSpec, Launcher, NodeSpec
+import signal
+
+from ffsm_graph.launcher import GraphSpec, Launcher, NodeSpec, RestartPolicy
 from ffsm_model import model as fm
 from ffsm_nmpc_node.closed_loop import initial_configuration
 
@@ -49,20 +51,34 @@ class Watcher:
         self.ee: dict[int, np.ndarray] = {}
         self.truth: dict[int, np.ndarray] = {}
         self.info: list = []
+        self.cmd_wall: list[float] = []
+        self.state_wall: dict[int, float] = {}
+        self.info_wall: list[float] = []
         self.diags: list = []
         sub = self.node.create_subscription
         sub(JointState, tp.TOPIC_JOINT_STATES, self._on_state, tp.qos(tp.QOS_STATE))
-        sub(JointState, tp.TOPIC_TORQUE_CMD, self.cmds.append, tp.qos(tp.QOS_STATE))
+        sub(JointState, tp.TOPIC_TORQUE_CMD, self._on_cmd, tp.qos(tp.QOS_STATE))
         sub(PoseStamped, tp.TOPIC_EE_POSE, self._on_ee, tp.qos(tp.QOS_STATE))
         sub(Float64MultiArray, tp.TOPIC_LEADER_TRUTH, self._on_truth, tp.qos(tp.QOS_LOG))
-        sub(Float64MultiArray, tp.TOPIC_STEP_INFO, self.info.append, tp.qos(tp.QOS_LOG))
+        sub(Float64MultiArray, tp.TOPIC_STEP_INFO, self._on_info, tp.qos(tp.QOS_LOG))
         sub(DiagnosticArray, tp.TOPIC_DIAGNOSTICS, self.diags.append, tp.qos(tp.QOS_STATE))
         self.executor = rclpy.executors.SingleThreadedExecutor(context=self.ctx)
         self.executor.add_node(self.node)
 
     def _on_state(self, msg):
         from ffsm_graph.convert import stamp_to_ns
-        self.states.setdefault(stamp_to_ns(msg.header.stamp), msg)
+        k = stamp_to_ns(msg.header.stamp)
+        if k not in self.states:
+            self.states[k] = msg
+            self.state_wall[k] = time.monotonic()
+
+    def _on_cmd(self, msg):
+        self.cmds.append(msg)
+        self.cmd_wall.append(time.monotonic())
+
+    def _on_info(self, msg):
+        self.info.append(msg)
+        self.info_wall.append(time.monotonic())
 
     def _on_ee(self, msg):
         from ffsm_graph.convert import stamp_to_ns
@@ -87,7 +103,7 @@ class Watcher:
         self.rclpy.shutdown(context=self.ctx)
 
 
-def graph_spec() -> GraphSpec:
+def graph_spec(restart: RestartPolicy | None = None) -> GraphSpec:
     model = fm.default_model()
     theta0 = initial_configuration(model, (1.0, 0.0))[3:]        # EE on r(0), at rest
     return GraphSpec(name='lockstep_test', nodes=(
@@ -98,7 +114,8 @@ def graph_spec() -> GraphSpec:
         NodeSpec('obstacle_node', executable='obstacle_node',
                  parameters={'use_sim_time': True, 'obstacles_yaml': '[]'}),
         NodeSpec('ffsm_nmpc', executable='ffsm_nmpc_node', parameters={
-            'use_sim_time': True, 'tau_max': [TAU_MAX], 'diagnostics_period_s': 0.5}),
+            'use_sim_time': True, 'tau_max': [TAU_MAX], 'diagnostics_period_s': 0.5},
+            restart=restart or RestartPolicy()),
     ))
 
 
@@ -155,3 +172,57 @@ def test_lockstep_graph_tracks_the_circle(ros_domain):
     print('node timing [ms]:', {k: v for k, v in kv.items() if k.endswith(('_mean', '_max'))})
     assert all(v == '0' for k, v in kv.items() if k.startswith('rejected_')), kv
     assert kv['step_exceptions'] == '0' and kv['torque_non_finite'] == '0'
+
+
+RESUME_PERIODS = 2      # a restarted controller tracks again (leader reference, no fallback) within this
+                        # many periods of its first answered tick (measured: 1, the held tick is braked)
+
+
+def test_restarted_controller_resumes_tracking_within_a_few_periods(ros_domain):
+    """SIGKILL the controller at t ~ 2.6 s (settled); the launcher restarts it; the lockstep simulator
+    holds tick k meanwhile (no command, re-sends). Counted from the first tick the new process
+    answers: the number of periods until a step tracks the leader again (lambda_cf = 0, no
+    fallback), and the EE error afterwards."""
+    from ffsm_graph.convert import labelled_row, stamp_to_ns
+    kill_at = 2_600_000_000
+    w = Watcher()
+    try:
+        with Launcher(graph_spec(RestartPolicy('on-failure', 1, 0.2)), domain=ros_domain, echo=False,
+                      grace_int=3.0) as graph:
+            assert w.spin_until(lambda: kill_at in w.states, 45.0), 'graph too slow to reach the kill time'
+            graph.send_signal('ffsm_nmpc', signal.SIGKILL)
+            t_kill = time.monotonic()
+            k_kill = max(w.states)
+            end = k_kill + 60 * PERIOD_NS
+            assert w.spin_until(lambda: end in w.states and end in w.ee, 40.0), \
+                'no progress after the restart\n' + '\n'.join(graph.output('ffsm_nmpc')[-20:])
+            kinds = [e.kind for e in graph.events if e.node == 'ffsm_nmpc']
+            assert 'restarted' in kinds, kinds
+    finally:
+        w.close()
+    # the tick the simulator held while no controller answered: the longest wall gap to the next state
+    ks = sorted(w.state_wall)
+    gaps = [(w.state_wall[b] - w.state_wall[a], a) for a, b in zip(ks, ks[1:]) if a >= k_kill - 10 * PERIOD_NS]
+    gap, k_held = max(gaps)
+    assert gap > 0.3, f'no stall seen ({gap:.2f} s)'
+    # rows for ticks >= the held one come from the restarted process (the old one never answered it)
+    by_t = {}
+    for m in w.info:
+        r = labelled_row(m)
+        if r['t_s'] >= k_held * 1e-9 - 1e-6:
+            by_t.setdefault(round(r['t_s'], 6), r)
+    rows = [by_t[t] for t in sorted(by_t)]
+    assert rows, 'no step_info from the restarted controller'
+    t_first = rows[0]['t_s']
+    resumed = next(r['t_s'] for r in rows if r['lambda_cf'] == 0.0 and r['fallback'] == 0.0)
+    periods = int(round((resumed - t_first) / (PERIOD_NS * 1e-9)))
+    common = sorted(k for k in set(w.ee) & set(w.truth) if k > k_kill)
+    err = np.array([np.linalg.norm(w.ee[k] - w.truth[k]) for k in common])
+    print(f'restart: tick t = {t_first:.2f} s held {gap:.2f} s wall (kill seen at tick {k_kill * 1e-9:.2f} s), '
+          f'tracking again after {periods} period(s); max EE error over the next '
+          f'{len(err)} ticks {err.max():.2e} m, last {err[-1]:.2e} m')
+    assert periods <= RESUME_PERIODS
+    cmds_after = [c for c in w.cmds if stamp_to_ns(c.header.stamp) >= k_held]
+    tau = np.array([list(c.effort) for c in cmds_after])
+    assert np.all(np.isfinite(tau)) and np.all(np.abs(tau) <= TAU_MAX)
+    assert err[-20:].max() < EE_BOUND

@@ -56,10 +56,10 @@ from ffsm_graph.convert import (InvalidMessage, cloud_to_obstacles, joint_state_
 from ffsm_graph.rosparams import declare_and_get
 from ffsm_model import model as fm
 from ffsm_model.errors import ConfigError
-from ffsm_nmpc_node.mpc import NmpcController, step_info_labels, step_info_row
+from ffsm_nmpc_node.mpc import PREDICTOR_CODES, NmpcController, step_info_labels, step_info_row
 from ffsm_nmpc_node.obstacles import ObstacleTracker
 from ffsm_nmpc_node.params import NODE_PARAMS, REJECT_REASONS, NodeConfig, check_values, node_config
-from ffsm_nmpc_node.reference import ReferenceTracker
+from ffsm_nmpc_node.reference import ReferenceInfo, ReferenceTracker
 
 __all__ = ['NmpcNode', 'main', 'NODE_NAME']
 
@@ -367,7 +367,15 @@ class NmpcNode(Node):
         else:
             qd = np.concatenate([fm.base_velocity(cfg.model, q, theta_dot), theta_dot])
         times = t + self._horizon_offsets
-        R, lam, info = self.ref.horizon(t, times)
+        if self.ref.newest_stamp == -math.inf:
+            # nothing received from the leader yet (start, restart): hold the arm (brake mode)
+            # without entering the tracker's CF state, whose hysteresis would then delay tracking
+            # by cf_clear_count messages once the leader is heard
+            R, lam = np.zeros((len(times), 2)), 1.0
+            info = ReferenceInfo(False, 1.0, PREDICTOR_CODES['none'], math.nan, math.inf, True,
+                                 self.ref.cf_events)
+        else:
+            R, lam, info = self.ref.horizon(t, times)
         mode = 'brake' if info.degraded else 'track'
         if info.degraded:
             self.counters['brake_steps'] += 1
