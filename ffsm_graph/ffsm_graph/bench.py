@@ -456,13 +456,19 @@ def bag_timing(bag_dir: Any, period_s: float) -> dict[str, Any]:
             target.setdefault(stamp, int(log_ns))       # first copy (lockstep may re-send a tick)
     if len(states) < 2:
         return {'states': len(states), 'commands': len(cmds), 'reason': 'fewer than two states in the bag'}
-    st = np.array(sorted(states))
+    st_all = np.array(sorted(states))
+    first_cmd = min(cmds) if cmds else None
+    # states before the controller's first command (graph start-up) are counted apart
+    st = st_all if first_cmd is None else st_all[st_all >= first_cmd]
+    if st.size < 2:
+        st = st_all
     log_first, log_last = states[int(st[0])], states[int(st[-1])]
     answered = [s for s in st[:-1] if int(s) in cmds]
     lat = np.array([(cmds[int(s)] - int(s)) * 1e-6 for s in answered])
     lat_log = np.array([(cmds[int(s)] - states[int(s)]) * 1e-6 for s in answered])
     out = {
         'states': int(st.size), 'commands': len(cmds),
+        'states_before_first_command': int(st_all.size - st.size),
         'sim_span_s': float((st[-1] - st[0]) * 1e-9), 'wall_span_s': float((log_last - log_first) * 1e-9),
         'unanswered_states': int(st.size - 1 - len(answered)),
         'late_commands': int(np.sum(lat > period_s * 1e3)) if lat.size else 0,
@@ -474,6 +480,38 @@ def bag_timing(bag_dir: Any, period_s: float) -> dict[str, Any]:
     }
     out['sim_s_per_wall_s'] = out['sim_span_s'] / out['wall_span_s'] if out['wall_span_s'] > 0 else None
     return out
+
+
+def _run_realtime(scn: Any, out: Any, wall_s: float) -> dict[str, Any]:
+    """Run the graph in realtime for ``wall_s`` wall seconds with the recorder (launcher directly).
+
+    ``cmd_run.run_scenario`` compares the realtime state stamps (wall clock, epoch) with the
+    duration and stops at once, so the realtime run starts the same graph through the launcher.
+    """
+    from pathlib import Path
+
+    from ffsm_graph.cmd_run import build_graph
+    from ffsm_graph.launcher import Launcher
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    bag_dir = out / 'bag'
+    graph, recorder = build_graph(scn, bag_dir)
+    launcher = Launcher(graph, domain=None, discovery_range='LOCALHOST',
+                        discovery_timeout=float(scn.run['discovery_timeout_s']), echo=False,
+                        log_dir=out / 'logs')
+    launcher.spec = launcher.spec.__class__((recorder,) + launcher.spec.nodes, launcher.spec.name)
+    code = 0
+    try:
+        launcher.start()
+        t_end = time.monotonic() + wall_s
+        while time.monotonic() < t_end:
+            if launcher.failure is not None and launcher.failure.kind != 'finished':
+                code = 1
+                break
+            time.sleep(0.1)
+    finally:
+        launcher.stop()
+    return {'code': code, 'bag_dir': str(bag_dir), 'sim_time_s': wall_s}
 
 
 def bench_graph(opts: BenchOptions, log: Log) -> dict[str, Any]:
@@ -502,7 +540,10 @@ def bench_graph(opts: BenchOptions, log: Log) -> dict[str, Any]:
             log(f'  graph {name}: {sc.run["duration_s"]:g} s simulated (paper scenario, recorder on)')
             buf = io.StringIO()
             t0 = time.perf_counter()
-            rr = run_scenario(sc, tmp / name, evaluate=False, echo=False, progress_stream=buf)
+            if name == 'lockstep':
+                rr = run_scenario(sc, tmp / name, evaluate=False, echo=False, progress_stream=buf)
+            else:
+                rr = _run_realtime(sc, tmp / name, float(opts.realtime_s))
             wall = time.perf_counter() - t0
             fig: dict[str, Any] = {'code': int(rr['code']), 'duration_s': float(sc.run['duration_s']),
                                    'sim_time_s': float(rr['sim_time_s']), 'wall_incl_startup_s': wall}
@@ -516,6 +557,9 @@ def bench_graph(opts: BenchOptions, log: Log) -> dict[str, Any]:
             if name == 'realtime':
                 fig['missed_periods'] = (fig.get('unanswered_states', 0) + fig.get('late_commands', 0)
                                          if 'states' in fig and fig.get('states', 0) >= 2 else None)
+            else:   # lockstep stamps are simulated time: only the recorder-side delay means something
+                fig.pop('latency_ms', None)
+                fig.pop('late_commands', None)
             out[name] = fig
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
