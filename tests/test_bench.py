@@ -94,7 +94,7 @@ def test_run_benchmarks_tiny(tmp_path):
     """The whole pipeline with very small settings (function call, seconds)."""
     pytest.importorskip('casadi')
     opts = bench.BenchOptions(quick=True, np_list=(10, 20), obstacle_counts=(0, 1, 2), grid_steps=8,
-                              warmup=3, track_t_end=0.06, graph=True, profile=True)
+                              warmup=3, track_t_end=0.06, graph=False, profile=True)
     logs: list[str] = []
     res = bench.run_benchmarks(opts, log=logs.append, command='test')
     text = json.dumps(res, allow_nan=False)          # strict JSON
@@ -125,8 +125,10 @@ def test_cli_from_json_renders_markdown(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.ros
 def test_ffsm_bench_quick_cli(tmp_path):
-    """``./ffsm bench --quick`` end to end (about 25-40 s on 2 cores)."""
+    """``./ffsm bench --quick`` end to end, graph included (the launcher leases its own ROS domain;
+    under a minute on an idle 2-core machine)."""
     pytest.importorskip('casadi')
     out_json = tmp_path / 'q.json'
     env = dict(os.environ)
