@@ -173,6 +173,22 @@ def _validate_sim(d: Any) -> dict[str, Any]:
     return validate_params(sim_scenario_specs(), _mapping(d, 'sim'), prefix='sim.')
 
 
+def _check_against_model(controller: dict[str, Any], sim: dict[str, Any], n: int) -> None:
+    """The per-joint lists must fit the model (the nodes check the same at start: fail here first)."""
+    from ffsm_nmpc_node.config import config_from_dict
+    cfg = config_from_dict(controller, prefix='controller.')
+    try:
+        cfg.joint_limits(n)
+        cfg.per_joint('theta_dot_max', n)
+    except ConfigError as exc:
+        raise _prefixed(exc, 'controller.') from None
+    if sim['tau_max'] and len(sim['tau_max']) not in (1, n):
+        raise ConfigError('sim.tau_max', f'needs 1 or {n} values', sim['tau_max'])
+    wait = sim['lockstep_wait_for']
+    if len(set(wait)) != len(wait):
+        raise ConfigError('sim.lockstep_wait_for', 'duplicate entries', wait)
+
+
 def scenario_from_dict(d: Mapping[str, Any], source: str = '', base_dir: str | Path = '') -> Scenario:
     """Validate a scenario dict (as loaded from YAML) into a :class:`Scenario`."""
     if not isinstance(d, Mapping):
@@ -201,6 +217,7 @@ def scenario_from_dict(d: Mapping[str, Any], source: str = '', base_dir: str | P
     obstacles = _validate_obstacles(d.get('obstacles'))
     controller = _validate_controller(d.get('controller'), run['period_s'])
     sim = _validate_sim(d.get('sim'))
+    _check_against_model(controller, sim, model.n)
     return Scenario(name=name, description=description, model=model_to_dict(model), initial_state=init,
                     leader=leader, obstacles=obstacles, controller=controller, sim=sim, run=run,
                     recording=recording, evaluation=evaluation, source=str(source), base_dir=str(base_dir))
