@@ -185,3 +185,19 @@ def second_lap_error(log: ClosedLoopLog, t_from: float = 2 * math.pi) -> tuple[f
     sel = log.t >= t_from - 1e-12
     e = log.err[sel]
     return float(np.sqrt(np.mean(e ** 2))), float(e.max())
+
+
+def _timing_main() -> None:
+    """``python -m ffsm_nmpc_node.closed_loop``: step-time percentiles of the no-obstacle circle
+    (second lap) -- a measurement, not a test (figures depend on the machine and its load)."""
+    log = run_closed_loop(fm.default_model(), NmpcConfig(), 2 * math.pi + 1.0)
+    sel = log.t >= 2 * math.pi
+    st, so = 1e3 * log.step_time[sel], 1e3 * log.solve_time[sel]
+    rms, mx = second_lap_error(log)
+    print(f'second lap: EE RMS {rms * 1e3:.4f} mm, max {mx * 1e3:.4f} mm')
+    print(f'step p50 {np.percentile(st, 50):.3f} ms, p99 {np.percentile(st, 99):.3f} ms; '
+          f'OSQP p50 {np.percentile(so, 50):.3f} ms, p99 {np.percentile(so, 99):.3f} ms; counters {log.counters}')
+
+
+if __name__ == '__main__':
+    _timing_main()
