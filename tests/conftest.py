@@ -12,9 +12,10 @@ parallel pytest sessions and ``./ffsm run`` on the same machine never share a do
 the launcher as ``Launcher(spec, domain=ros_domain)``.
 
 Leftover processes: every process started under this session inherits
-``FFSM_TEST_SESSION=<uuid>``; after each test, any such process (or child of pytest) that did not
-exist before the test and is still alive 3 s later fails the test (it is killed, and named with its
-command line), and the same check runs at the end of the session.
+``FFSM_TEST_SESSION=<uuid>``; after each test, any such process, child of pytest, or process on a
+domain the test leased, that did not exist before the test and is still alive 3 s later fails the
+test (it is killed, and named with its command line); the same check runs at the end of the
+session.
 """
 from __future__ import annotations
 
@@ -41,6 +42,7 @@ def pytest_configure(config):
 def ros_domain():
     """A leased ROS_DOMAIN_ID (int) for this test, with os.environ set for it (localhost discovery)."""
     lease = domains.acquire_domain(timeout=60.0)
+    _LEASED.append(lease.id)
     saved = {k: os.environ.get(k) for k in _ROS_ENV}
     os.environ['ROS_DOMAIN_ID'] = str(lease.id)
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
@@ -58,9 +60,22 @@ def ros_domain():
         lease.release()
 
 
+_LEASED: list[int] = []      # domain ids leased by the running test
+
+
 def _ours() -> dict[int, procs.ProcInfo]:
-    found = {p.pid: p for p in procs.processes_with_env(SESSION_KEY, os.environ[SESSION_KEY])}
-    for p in procs.descendants(os.getpid()):
+    """Processes of this session: marked with its FFSM_TEST_SESSION, children of pytest, or (any
+    marking) on a domain the running test leased, e.g. our console scripts started with a fresh env."""
+    me = os.getpid()
+    found = {}
+    domains_ = {str(d) for d in _LEASED}
+    for p in procs.list_processes():
+        if p.zombie or p.pid == me:
+            continue
+        env = procs._environ(p.pid)
+        if env.get(SESSION_KEY) == os.environ[SESSION_KEY] or (domains_ and env.get('ROS_DOMAIN_ID') in domains_):
+            found[p.pid] = p
+    for p in procs.descendants(me):
         if not p.zombie:
             found[p.pid] = p
     return found
@@ -79,19 +94,31 @@ def _describe(leftovers) -> str:
 
 
 def _wait_gone(before: set[int], grace: float) -> list[procs.ProcInfo]:
+    """Our processes not in ``before`` that are still alive after ``grace`` [s]. A clean scan right
+    after processes exited (ours seen earlier, or unreaped children of pytest) is repeated twice
+    0.2 s apart: a process caught between fork and exec can be missed by one scan."""
     deadline = time.monotonic() + grace
+    recheck = 2 if any(p.zombie for p in procs.descendants(os.getpid())) else 0
     while True:
         left = [p for pid, p in _ours().items() if pid not in before]
-        if not left or time.monotonic() > deadline:
-            return left
-        time.sleep(0.1)
+        if left:
+            recheck = 2
+            if time.monotonic() > deadline:
+                return left
+        elif recheck == 0:
+            return []
+        else:
+            recheck -= 1
+        time.sleep(0.1 if left else 0.2)
 
 
 @pytest.fixture(autouse=True)
 def _no_leftover_processes():
+    _LEASED.clear()
     before = set(_ours())
     yield
     left = _wait_gone(before, grace=3.0)
+    _LEASED.clear()
     if left:
         _kill(left)
         pytest.fail('test left processes running (now killed):\n' + _describe(left), pytrace=False)

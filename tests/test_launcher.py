@@ -230,12 +230,15 @@ def _start_cli(tmp_path: Path, talker, domain: int, extra_nodes=()) -> subproces
                              '--grace-int', '1.5', '--grace-term', '0.5'],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     lines = []
+    names = [n['name'] for n in spec['nodes']]
     deadline = time.monotonic() + 30
+    # ready: the graph is discovered and every node printed its parameters (signal setup done)
+    wanted = ['discovered'] + [f'[{n}] params' for n in names]
     for line in proc.stdout:
         lines.append(line)
-        if 'discovered' in line or time.monotonic() > deadline:
+        if all(any(w in x for x in lines) for w in wanted) or time.monotonic() > deadline:
             break
-    assert any('discovered' in x for x in lines), ''.join(lines)
+    assert all(any(w in x for x in lines) for w in wanted), ''.join(lines)
     return proc
 
 
@@ -243,7 +246,9 @@ def _start_cli(tmp_path: Path, talker, domain: int, extra_nodes=()) -> subproces
 def test_signal_to_launcher_leaves_zero_processes(ros_domain, talker, tmp_path, sig):
     stubborn = {'name': 'stubborn', 'command': list(talker), 'parameters': {'ignore_sigint': True}}
     proc = _start_cli(tmp_path, talker, ros_domain, [stubborn])
-    before = _count_domain_processes(ros_domain)
+    deadline = time.monotonic() + 20      # node 'a' starts its child after it joined the graph
+    while len(before := _count_domain_processes(ros_domain)) < 4 and time.monotonic() < deadline:
+        time.sleep(0.05)
     # a, its grandchild, b, stubborn (the launcher itself has no FFSM_NODE_NAME)
     assert len(before) == 4, before
     proc.send_signal(sig)

@@ -457,7 +457,7 @@ class Launcher:
                 self._ctx = rclpy.Context()
                 rclpy.init(context=self._ctx, domain_id=domain_id,
                            signal_handler_options=SignalHandlerOptions.NO)
-                self._observer = Node(f'_ffsm_launcher_{os.getpid()}', context=self._ctx,
+                self._observer = Node(f'_ffsm_launcher_{self.launch_id[:8]}', context=self._ctx,
                                       enable_rosout=False, start_parameter_services=False)
             finally:
                 for k, v in saved.items():
@@ -653,8 +653,7 @@ class Launcher:
                 pass
             for t in p.readers:
                 t.join(timeout=2.0)
-        left = self.processes() if self.started else []
-        for info in left:     # e.g. a grandchild that left its process group
+        for info in self.processes():     # e.g. a grandchild that left its process group
             try:
                 os.kill(info.pid, signal.SIGKILL)
             except OSError:
