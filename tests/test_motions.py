@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from ffsm_model.errors import ConfigError
-from obstacle_node.motions import (PAPER_DEFAULTS, circle_crossings, motion_from_dict, obstacle_states,
+from obstacle_node.motions import (PAPER_DEFAULTS, PAPER_T1, circle_crossings, motion_from_dict, obstacle_states,
                                    obstacles_from_list, obstacles_to_list)
 from obstacle_node.params import ObstacleCore, from_params, obstacle_config, to_params
 
@@ -49,20 +49,23 @@ def test_waypoints():
     np.testing.assert_allclose(one.velocity([-1, 5]), 0.0)
 
 
-def test_paper_preset_crosses_the_reference_circle_twice():
+def test_paper_preset_meets_the_reference_at_t1_and_t2():
     m = motion_from_dict({'type': 'paper'})
-    t = np.linspace(0, 20, 20001)
+    t = np.linspace(0, 2 * math.pi, 20001)[:-1]             # one revolution (clockwise at 1 rad/s)
     r = np.linalg.norm(m.position(t), axis=-1)
-    sign_changes = np.nonzero(np.diff(np.sign(r - 1.0)))[0]
-    assert len(sign_changes) == 2
-    t1, t2 = circle_crossings(PAPER_DEFAULTS['start'], PAPER_DEFAULTS['velocity'])
-    assert t1 == pytest.approx((2 - math.sqrt(0.75)) / 0.4) and t2 == pytest.approx((2 + math.sqrt(0.75)) / 0.4)
-    np.testing.assert_allclose(np.linalg.norm(m.position([t1, t2]), axis=-1), 1.0, atol=1e-12)
-    np.testing.assert_allclose(t[sign_changes], [t1, t2], atol=1e-3)
+    # the centre's orbit touches the reference circle from outside; the disc (radius 0.1 m) crosses it
+    # twice per revolution (enters and leaves)
+    assert r.min() == pytest.approx(1.0, abs=1e-6)
+    inside = np.nonzero(np.diff(np.sign(r - 0.1 - 1.0)))[0]
+    assert len(inside) == 2
+    # at T1 = 3 + 2 pi and T2 = T1 + 2 pi it sits on the reference point r(T) = (cos T, sin T)
+    for T in (PAPER_T1, PAPER_T1 + 2 * math.pi):
+        np.testing.assert_allclose(m.position(T), [math.cos(T), math.sin(T)], atol=1e-12)
     assert np.linalg.norm(m.velocity(0.0)) == pytest.approx(0.4)
+    check(m, np.array([0.3, 4.0, 9.0]))
     # parameters are tunable
-    m2 = motion_from_dict({'type': 'paper', 'start': [0.2, -2.0], 'velocity': [0, 0.5]})
-    np.testing.assert_allclose(m2.position(4.0), [0.2, 0.0])
+    m2 = motion_from_dict({'type': 'paper', 'center': [0.0, 0.0], 'radius': 2.0, 'omega': 1.0, 'phase': 0.0})
+    np.testing.assert_allclose(m2.position(0.0), [2.0, 0.0])
 
 
 def test_circle_crossings_of_a_miss():
@@ -71,9 +74,7 @@ def test_circle_crossings_of_a_miss():
 
 
 def test_obstacle_list_defaults_and_states():
-    assert obstacles_to_list(None) == [{'id': 0, 'radius': 0.1,
-                                        'motion': {'type': 'paper', 'start': [-2.0, 0.5], 'velocity': [0.4, 0.0],
-                                                   't0': 0.0}}]
+    assert obstacles_to_list(None) == [{'id': 0, 'radius': 0.1, 'motion': dict(type='paper', **PAPER_DEFAULTS)}]
     obs = obstacles_from_list([{'radius': 0.2, 'motion': {'type': 'constant_velocity', 'start': [1, 1]}},
                                {'id': 7, 'radius': 0.3, 'motion': {'type': 'circular', 'radius': 1, 'omega': 1}}])
     states, ids = obstacle_states(obs, 0.0)

@@ -10,6 +10,8 @@ import sys
 import time
 
 import numpy as np
+
+from obstacle_node.motions import PAPER_DEFAULTS
 import pytest
 
 from ffsm_graph.convert import (FLOAT64, InvalidMessage, cloud_to_obstacles, obstacles_to_cloud,
@@ -180,7 +182,10 @@ def test_lockstep_states_on_dds(ros_domain, tmp_path):
         np.testing.assert_array_equal(ids, [3, 1])
         np.testing.assert_allclose(states[0], [1.5 * math.cos(2 * t), 1.5 * math.sin(2 * t),
                                                -3 * math.sin(2 * t), 3 * math.cos(2 * t), 0.2], atol=1e-12)
-        np.testing.assert_allclose(states[1], [-2.0 + 0.4 * t, 0.5, 0.4, 0.0, 0.1], atol=1e-12)
+        c, R, w, ph = (PAPER_DEFAULTS[k] for k in ('center', 'radius', 'omega', 'phase'))
+        a = w * t + ph
+        np.testing.assert_allclose(states[1], [c[0] + R * math.cos(a), c[1] + R * math.sin(a),
+                                               -R * w * math.sin(a), R * w * math.cos(a), 0.1], atol=1e-12)
     assert seen == set(range(n_ticks))
     assert marks, 'no markers'
     for arr in marks:

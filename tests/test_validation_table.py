@@ -138,8 +138,8 @@ def _scenario_cases():
               for k, v, case in [('radius', 0.0, 'below_min'), ('radius', NAN, 'nan'), ('radius', 'big', 'type'),
                                  ('id', 1.5, 'fraction'), ('bogus', 1, 'unknown')]]
     cases += [pytest.param((O, 0, 'motion', k), v, f'{O}[0].motion.{k}{sfx}', id=f'{O}[0].motion.{k}-{case}')
-              for k, v, sfx, case in [('type', 'teleport', '', 'enum'), ('velocity', [NAN, 0.0], '[0]', 'nan'),
-                                      ('start', [1.0], '', 'length'), ('bogus', 1, '', 'unknown')]]
+              for k, v, sfx, case in [('type', 'teleport', '', 'enum'), ('center', [NAN, 0.0], '[0]', 'nan'),
+                                      ('center', [1.0], '', 'length'), ('bogus', 1, '', 'unknown')]]
     # model
     cases += [pytest.param(('model', k), v, f'model.{name}', id=f'model.{name}-{case}')
               for k, v, name, case in [('m0', 0.0, 'm0', 'below_min'), ('m0', NAN, 'm0', 'nan'),

@@ -8,10 +8,13 @@ Every motion has ``position(t)`` and ``velocity(t)`` (``t`` scalar or array [s] 
   phase``.
 - ``waypoints``: piecewise linear through ``points`` at ``times`` (velocity right-continuous at the
   knots, zero outside the time span: the end points are held).
-- ``paper``: the default of the paper's Section 5, one obstacle on a straight line that crosses the
-  reference circle (radius 1 m about the origin) twice: ``start`` [-2.0, 0.5] m, ``velocity``
-  [0.4, 0.0] m/s, i.e. it enters the circle at t = (2 - sqrt(0.75)) / 0.4 = 2.83 s and leaves it at
-  t = (2 + sqrt(0.75)) / 0.4 = 7.17 s (:func:`circle_crossings` computes these for any line).
+- ``paper``: the default of the paper's Section 5 (numbers from docs/controller.md), one obstacle on
+  a circular orbit that meets the reference circle (radius 1 m about the origin) once per
+  revolution (the centre's orbit touches it from outside; the 0.1 m disc enters and leaves it): centre 1.4 (cos 3, sin 3) m, orbit radius 0.4 m, clockwise at 1 rad/s (0.4 m/s), phase
+  chosen so that at ``T1 = 3 + 2 pi`` s (and again at ``T2 = T1 + 2 pi``) it sits on the reference
+  point r(T1) = (cos 3, sin 3), moving along with the end effector: the EE has to step aside twice.
+  (A straight line such as y = 0.5 m also crosses the circle twice but passes over the base, which
+  the arm cannot move out of the way.) Keys as ``circular``, with these defaults.
 
 An obstacle is ``{'id': int, 'radius': float > 0 [m], 'motion': {...}}``; ``id`` defaults to the
 position in the list, ``radius`` to 0.1 m.
@@ -28,11 +31,13 @@ from ffsm_graph.paramspec import ParamSpec, validate_params
 from ffsm_model.errors import ConfigError
 
 __all__ = ['Motion', 'ConstantVelocity', 'Circular', 'Waypoints', 'Obstacle', 'MOTION_TYPES', 'MOTION_SPECS',
-           'PAPER_DEFAULTS', 'DEFAULT_RADIUS', 'motion_from_dict', 'obstacle_from_dict', 'obstacles_from_list',
+           'PAPER_DEFAULTS', 'PAPER_T1', 'DEFAULT_RADIUS', 'motion_from_dict', 'obstacle_from_dict', 'obstacles_from_list',
            'obstacles_to_list', 'obstacle_states', 'circle_crossings']
 
 DEFAULT_RADIUS = 0.1
-PAPER_DEFAULTS = {'start': [-2.0, 0.5], 'velocity': [0.4, 0.0], 't0': 0.0}
+PAPER_T1 = 3.0 + 2.0 * math.pi
+PAPER_DEFAULTS = {'center': [1.4 * math.cos(3.0), 1.4 * math.sin(3.0)], 'radius': 0.4, 'omega': -1.0,
+                  'phase': (3.0 + math.pi + PAPER_T1) % (2.0 * math.pi)}
 
 
 class Motion(Protocol):
@@ -128,9 +133,10 @@ MOTION_SPECS: dict[str, tuple[ParamSpec, ...]] = {
     'constant_velocity': (ParamSpec('start', 'float_list', None, 'position at t0 [m]', **_PAIR),
                           ParamSpec('velocity', 'float_list', [0.0, 0.0], 'velocity [m/s]', **_PAIR),
                           ParamSpec('t0', 'float', 0.0, 'time at which it is at start [s]')),
-    'paper': (ParamSpec('start', 'float_list', PAPER_DEFAULTS['start'], 'position at t0 [m]', **_PAIR),
-              ParamSpec('velocity', 'float_list', PAPER_DEFAULTS['velocity'], 'velocity [m/s]', **_PAIR),
-              ParamSpec('t0', 'float', PAPER_DEFAULTS['t0'], 'time at which it is at start [s]')),
+    'paper': (ParamSpec('center', 'float_list', PAPER_DEFAULTS['center'], 'centre of the orbit [m]', **_PAIR),
+              ParamSpec('radius', 'float', PAPER_DEFAULTS['radius'], 'radius of the orbit [m]', min=0.0),
+              ParamSpec('omega', 'float', PAPER_DEFAULTS['omega'], 'angular rate, negative = clockwise [rad/s]'),
+              ParamSpec('phase', 'float', PAPER_DEFAULTS['phase'], 'angle at t = 0 [rad]')),
     'circular': (ParamSpec('center', 'float_list', [0.0, 0.0], 'centre of the orbit [m]', **_PAIR),
                  ParamSpec('radius', 'float', None, 'radius of the orbit [m]', min=0.0),
                  ParamSpec('omega', 'float', None, 'angular rate, negative = clockwise [rad/s]'),
@@ -190,10 +196,10 @@ def motion_from_dict(d: Mapping[str, Any] | None, where: str = 'motion') -> Moti
     """Build a motion from its dict (``None`` = the paper preset); errors name ``<where>.<key>``."""
     c = _canonical_motion(d, where)
     kind = c['type']
-    if kind in ('constant_velocity', 'paper'):
+    if kind == 'constant_velocity':
         return ConstantVelocity(np.asarray(c['start']), np.asarray(c['velocity']), c['t0'], kind)
-    if kind == 'circular':
-        return Circular(np.asarray(c['center']), c['radius'], c['omega'], c['phase'])
+    if kind in ('circular', 'paper'):
+        return Circular(np.asarray(c['center']), c['radius'], c['omega'], c['phase'], kind)
     return Waypoints(np.asarray(c['times']), np.asarray(c['points']))
 
 
