@@ -43,6 +43,7 @@ __all__ = [
     'LinkParams', 'FfsmModel', 'default_model', 'model_from_dict', 'model_to_dict',
     'joint_positions', 'end_effector_position', 'link_com_positions', 'base_corners', 'system_com',
     'point_position', 'point_jacobian', 'mass_matrix', 'coriolis_vector', 'forward_dynamics',
+    'forward_dynamics_single',
     'generalized_inertia', 'generalized_coriolis', 'reduced_dynamics_terms', 'base_velocity',
     'base_velocity_map', 'base_attitude_rate_map', 'generalized_jacobian', 'momentum',
     'kinetic_energy', 'configuration_at_rest', 'base_position_from_com',
@@ -523,11 +524,85 @@ def forward_dynamics(model: FfsmModel, q: Any, qd: Any, tau: Any) -> np.ndarray:
     """
     q = _check_q(model, q)
     qd = _check_q(model, qd, 'qd')
-    q, qd = np.broadcast_arrays(q, qd)
     tau = np.asarray(tau, dtype=float)
+    if q.ndim == 1 and qd.ndim == 1 and tau.shape == (model.n,):
+        return forward_dynamics_single(model, q, qd, tau)       # one state: the lean path
+    q, qd = np.broadcast_arrays(q, qd)
     M, c = _mass_and_bias(model, q, qd)
     rhs = np.concatenate([np.zeros(tau.shape[:-1] + (3,)), tau], axis=-1) - c
     return np.linalg.solve(M, rhs[..., None])[..., 0]
+
+
+def _single_constants(model: FfsmModel):
+    """Per-model constants of :func:`forward_dynamics_single`, cached on the (frozen) instance:
+    plain Python floats for the chain, the constant part of M and the row weights."""
+    cached = model.__dict__.get('_fd_single')
+    if cached is None:
+        cached = (tuple(lk.a for lk in model.links), tuple(lk.length for lk in model.links),
+                  tuple(lk.m for lk in model.links), model.mount,
+                  np.array(_constant_inertia(model)), np.repeat(model._m, 2))
+        object.__setattr__(model, '_fd_single', cached)      # not a field: eq/hash/repr unchanged
+    return cached
+
+
+def forward_dynamics_single(model: FfsmModel, q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """:func:`forward_dynamics` for one state, without input checks (the plant's inner loop).
+
+    The same Newton-Euler projection as :func:`mass_matrix` / :func:`coriolis_vector` (module
+    docstring), written with scalar math over the n links instead of batched numpy, so one call
+    costs a few small numpy operations (build J (2n, 3+n), ``M = J^T W J + C``, solve).
+
+    Parameters
+    ----------
+    q, qd : (3+n,) float arrays; tau : (n,) [N m]. Not checked.
+
+    Returns
+    -------
+    qdd : (3+n,)
+    """
+    import math
+    a, L, _m, (mx, my), C, mrow = _single_constants(model)
+    n = len(a)
+    dof = 3 + n
+    psi = float(q[2])
+    cp, sp = math.cos(psi), math.sin(psi)
+    jx, jy = cp * mx - sp * my, sp * mx + cp * my                   # joint 1 - r0 (world)
+    psid = float(qd[2])
+    w0 = psid * psid
+    J = np.zeros((2 * n, dof))
+    acc = np.empty(2 * n)
+    jxs, jys = [], []                                               # joints 1..i - r0
+    phi, phid = psi, psid
+    ax, ay = -w0 * jx, -w0 * jy                                     # acceleration of joint i (qdd = 0)
+    for i in range(n):
+        phi += float(q[3 + i])
+        phid += float(qd[3 + i])
+        ex, ey = math.cos(phi), math.sin(phi)
+        jxs.append(jx)
+        jys.append(jy)
+        cx, cy = jx + a[i] * ex, jy + a[i] * ey                     # CoM i - r0
+        rx, ry = 2 * i, 2 * i + 1
+        Jr, Js = J[rx], J[ry]
+        Jr[0] = 1.0
+        Js[1] = 1.0
+        Jr[2] = -cy
+        Js[2] = cx
+        for k in range(i + 1):
+            Jr[3 + k] = jys[k] - cy
+            Js[3 + k] = cx - jxs[k]
+        w2 = phid * phid
+        acc[rx] = ax - w2 * a[i] * ex
+        acc[ry] = ay - w2 * a[i] * ey
+        ax -= w2 * L[i] * ex
+        ay -= w2 * L[i] * ey
+        jx += L[i] * ex
+        jy += L[i] * ey
+    JtW = J.T * mrow
+    M = JtW @ J
+    M += C
+    rhs = -(JtW @ acc)
+    rhs[3:] += tau
+    return np.linalg.solve(M, rhs)
 
 
 # ----------------------------------------------------------------------------------------------

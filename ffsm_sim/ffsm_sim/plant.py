@@ -22,7 +22,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ffsm_model.errors import ConfigError
-from ffsm_model.model import FfsmModel, forward_dynamics
+from ffsm_model.model import FfsmModel, forward_dynamics_single
 
 __all__ = ['Plant', 'SimResult', 'simulate', 'rk4_step', 'TorqueFunction']
 
@@ -33,9 +33,12 @@ TorqueFunction = Callable[[float], Any]
 def _deriv(model: FfsmModel, x: np.ndarray, tau: np.ndarray) -> np.ndarray:
     """d/dt of the augmented state ``x = [q, qd, W]`` (2 (3+n) + 1,)."""
     dof = model.dof
-    q, qd = x[:dof], x[dof:2 * dof]
-    qdd = forward_dynamics(model, q, qd, tau)
-    return np.concatenate([qd, qdd, [float(np.dot(tau, qd[3:]))]])
+    qd = x[dof:2 * dof]
+    out = np.empty_like(x)
+    out[:dof] = qd
+    out[dof:2 * dof] = forward_dynamics_single(model, x[:dof], qd, tau)   # the lean one-state path
+    out[-1] = float(np.dot(tau, qd[3:]))
+    return out
 
 
 def rk4_step(model: FfsmModel, x: np.ndarray, t: float, h: float,
@@ -48,7 +51,7 @@ def rk4_step(model: FfsmModel, x: np.ndarray, t: float, h: float,
     if callable(tau):
         t0, t1, t2 = (np.asarray(tau(s), dtype=float) for s in (t, t + 0.5 * h, t + h))
     else:
-        t0 = t1 = t2 = tau
+        t0 = t1 = t2 = np.asarray(tau, dtype=float)
     k1 = _deriv(model, x, t0)
     k2 = _deriv(model, x + 0.5 * h * k1, t1)
     k3 = _deriv(model, x + 0.5 * h * k2, t1)
