@@ -10,6 +10,8 @@ dotted key, e.g. ``controller.Np`` or ``leader.dropouts.windows[1]``)::
       theta: [..]                   # [rad] joint angles at rest; omit to place the EE on r(0) by IK
       psi0: 0.0                     # [rad] base attitude
       elbow: up | down              # IK branch when theta is omitted
+      motion: rest | on_reference   # on_reference: start with the EE moving at the reference velocity
+      theta_dot: [..]               # [rad/s] explicit initial joint rates (overrides motion)
     leader:
       trajectory: {...}             # virtual_leader.trajectories (type circle|paper|ellipse|lissajous|figure_eight|waypoints|csv)
       dropouts: {...}               # virtual_leader.dropouts (windows, random, seed)
@@ -69,6 +71,10 @@ INITIAL_STATE_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec('theta', 'float_list', [], 'joint angles at rest [rad]; empty: inverse kinematics onto r(0)'),
     ParamSpec('psi0', 'float', 0.0, 'base attitude [rad]'),
     ParamSpec('elbow', 'str', 'up', 'IK branch when theta is empty', choices=('up', 'down')),
+    ParamSpec('motion', 'str', 'rest', 'rest: joint rates zero; on_reference: joint rates that give the end '
+              'effector the reference velocity at t = 0 (generalized Jacobian, zero momentum)',
+              choices=('rest', 'on_reference')),
+    ParamSpec('theta_dot', 'float_list', [], 'initial joint rates [rad/s]; overrides motion when given'),
 )
 RECORDING_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec('topics', 'str_list', [], 'topics to record; empty: every topic of the graph'),
@@ -210,6 +216,8 @@ def scenario_from_dict(d: Mapping[str, Any], source: str = '', base_dir: str | P
                            prefix='initial_state.')
     if init['theta'] and len(init['theta']) != model.n:
         raise ConfigError('initial_state.theta', f'needs {model.n} values (one per joint)', init['theta'])
+    if init['theta_dot'] and len(init['theta_dot']) != model.n:
+        raise ConfigError('initial_state.theta_dot', f'needs {model.n} values (one per joint)', init['theta_dot'])
     recording = validate_params(RECORDING_SPECS, _mapping(d.get('recording'), 'recording'), prefix='recording.')
     evaluation = validate_params(EVALUATION_SPECS, _mapping(d.get('evaluation'), 'evaluation'),
                                  prefix='evaluation.')

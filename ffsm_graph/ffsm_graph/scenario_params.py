@@ -21,7 +21,7 @@ import numpy as np
 from ffsm_graph.paramspec import ParamSpec
 from ffsm_model.errors import ConfigError
 
-__all__ = ['node_parameters', 'sim_scenario_specs', 'initial_theta']
+__all__ = ['node_parameters', 'sim_scenario_specs', 'initial_theta', 'initial_theta_dot']
 
 #: simulator parameters a scenario's ``sim:`` section may set (the rest comes from other sections)
 SIM_SCENARIO_KEYS = ('substeps', 'tau_max', 'command_timeout_s', 'lockstep_wait_for', 'lockstep_resend_s',
@@ -69,6 +69,30 @@ def initial_theta(scn) -> list[float]:
     return [float(v) for v in np.asarray(q0)[3:]]
 
 
+def initial_theta_dot(scn, theta: list[float]) -> list[float]:
+    """The initial joint rates [rad/s]: as given; zero (``motion: rest``); or, for
+    ``motion: on_reference``, the rates whose end-effector velocity (generalized Jacobian, base
+    reaction included) equals the reference velocity at t = 0 (least squares for n != 2)."""
+    if scn.initial_state['theta_dot']:
+        return [float(v) for v in scn.initial_state['theta_dot']]
+    n = len(theta)
+    if scn.initial_state['motion'] == 'rest':
+        return [0.0] * n
+    from ffsm_model import model as fm
+    from virtual_leader.trajectories import trajectory_from_dict
+    model = fm.model_from_dict(scn.model)
+    traj = trajectory_from_dict(scn.leader.get('trajectory'), 'leader.trajectory', base_dir=scn.base_dir or None)
+    v0 = np.asarray(traj.velocity(0.0), float)
+    q0 = fm.configuration_at_rest(model, theta, float(scn.initial_state['psi0']))
+    lk = model.links[-1]
+    Jg = fm.generalized_jacobian(model, q0, model.n, lk.a + lk.b)
+    sol, *_ = np.linalg.lstsq(Jg, v0, rcond=None)
+    if np.linalg.cond(Jg) > 1e8 or not np.all(np.isfinite(sol)):
+        raise ConfigError('initial_state.motion', 'the arm is singular at the initial configuration; '
+                          'give theta_dot explicitly')
+    return [float(x) for x in sol]
+
+
 def node_parameters(scn) -> dict[str, dict[str, Any]]:
     """Parameter dicts keyed by node name: ffsm_sim, virtual_leader, obstacle_node, ffsm_nmpc,
     ffsm_recorder (the recorder's ``out`` is filled in by the caller if it differs from
@@ -80,11 +104,13 @@ def node_parameters(scn) -> dict[str, dict[str, Any]]:
     period = float(scn.run['period_s'])
     model = _model_params(scn.model)
 
+    theta0 = initial_theta(scn)
     sim = dict(model)
     sim.update({k: v for k, v in scn.sim.items() if not (k == 'tau_max' and not v)})
     sim.setdefault('tau_max', list(scn.controller['tau_max']))
     sim.update({'mode': scn.run['mode'], 'control_period_s': period,
-                'initial_theta': initial_theta(scn), 'initial_psi0': float(scn.initial_state['psi0']),
+                'initial_theta': theta0, 'initial_theta_dot': initial_theta_dot(scn, theta0),
+                'initial_psi0': float(scn.initial_state['psi0']),
                 'use_sim_time': False})
     if not scn.obstacles and 'obstacles' in sim.get('lockstep_wait_for', []):
         sim['lockstep_wait_for'] = [w for w in sim['lockstep_wait_for'] if w != 'obstacles']

@@ -4,7 +4,7 @@
 # up towards the lower lobe.
 name: figure_eight_bursty
 description: figure-eight, bursty losses + a 2.5 s outage, noisy poses, two obstacles
-initial_state: {psi0: 0.0, elbow: up}
+initial_state: {psi0: 0.0, elbow: up, motion: on_reference}
 leader:
   trajectory: {type: figure_eight, center: [1.15, 0.0], amplitude: [0.45, 0.35], omega: 0.6}
   preview: {n: 40}
