@@ -206,3 +206,13 @@ def test_rate_stats():
     assert n == 3 and lo == pytest.approx(0.1) and hi == pytest.approx(0.2)
     assert rate == pytest.approx(3 / 0.4)
     assert std == pytest.approx((2 * (0.1 - 0.4 / 3) ** 2 + (0.2 - 0.4 / 3) ** 2) ** 0.5 / 3 ** 0.5)
+
+
+def test_common_options_before_or_after_the_verb():
+    import argparse
+    parser = argparse.ArgumentParser()
+    topic_tool.add_arguments(parser)
+    assert parser.parse_args(['list', '--domain', '35', '-t']).domain == 35
+    assert parser.parse_args(['--domain', '36', 'hz', '/x']).domain == 36
+    assert parser.parse_args(['echo', '/x']).domain is None
+    assert parser.parse_args(['info', '/x', '--spin-time', '1']).spin_time == 1.0

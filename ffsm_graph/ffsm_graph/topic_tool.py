@@ -28,13 +28,27 @@ __all__ = ['add_arguments', 'main', 'message_to_plain', 'resolve_type', 'matched
 DEFAULT_TRUNCATE = 128
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument('--domain', type=int, default=None, help='ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID or 0)')
-    parser.add_argument('--discovery-range', default=None, choices=('LOCALHOST', 'SUBNET', 'SYSTEM_DEFAULT'),
+def _common(parser: argparse.ArgumentParser, default) -> None:
+    def d(value):
+        return value if default is None else default
+    parser.add_argument('--domain', type=int, default=d(None), help='ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID or 0)')
+    parser.add_argument('--discovery-range', default=d(None), choices=('LOCALHOST', 'SUBNET', 'SYSTEM_DEFAULT'),
                         help='default: $ROS_AUTOMATIC_DISCOVERY_RANGE, else LOCALHOST')
-    parser.add_argument('--spin-time', type=float, default=3.0,
+    parser.add_argument('--spin-time', type=float, default=d(3.0),
                         help='[s] longest wait for discovery (list/info stop earlier once the graph is stable)')
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    _common(parser, None)
     sub = parser.add_subparsers(dest='topic_command', metavar='VERB')
+    # the common options are accepted after the verb too (``topic list --domain 5``)
+    sub_add = sub.add_parser
+
+    def add_parser(name, **kw):
+        p = sub_add(name, **kw)
+        _common(p, argparse.SUPPRESS)
+        return p
+    sub.add_parser = add_parser
     p = sub.add_parser('list', help='list topics')
     p.add_argument('-t', '--show-types', action='store_true', help='show each topic\'s type')
     p = sub.add_parser('info', help='type, publishers and subscriptions of a topic')
