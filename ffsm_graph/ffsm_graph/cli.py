@@ -24,6 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     'bag': ('ffsm_graph.cmd_bag', 'bag tools: info, reindex'),
     'topic': ('ffsm_graph.topic_tool', 'inspect a live ROS 2 graph: list, info, echo, hz'),
     'bench': ('ffsm_graph.cmd_bench', 'benchmarks: controller step, plant, graph, IPOPT peer'),
+    'golden': ('ffsm_graph.golden', 'golden runs: update (re-record on purpose) or check (re-run and compare)'),
 }
 
 
