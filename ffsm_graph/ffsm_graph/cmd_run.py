@@ -98,7 +98,8 @@ class _Progress:
         rclpy.init(context=self.ctx, domain_id=int(domain_env['ROS_DOMAIN_ID']))
         self.node = rclpy.create_node('ffsm_run_monitor', context=self.ctx,
                                       start_parameter_services=False, enable_rosout=False)
-        self.t_sim = -1.0
+        self.t_sim = -1.0                 # elapsed simulated time since the first state [s]
+        self._t_first: float | None = None  # stamp of the first state (0 in lockstep, epoch in realtime)
         self.ee: dict[int, tuple[float, float]] = {}
         self.err = math.nan
         self.max_err = 0.0
@@ -122,7 +123,10 @@ class _Progress:
     def _on_js(self, msg) -> None:
         t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
         with self._lock:
-            self.t_sim = max(self.t_sim, t)
+            if self._t_first is None:
+                # lockstep stamps start at 0; realtime stamps are wall (epoch) time
+                self._t_first = 0.0 if t < 1e6 else t
+            self.t_sim = max(self.t_sim, t - self._t_first)
 
     def _on_ee(self, msg) -> None:
         k = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
