@@ -1,0 +1,88 @@
+"""Bag-based regression against the committed golden run of the paper scenario (bags/golden/paper).
+
+- the committed bag is a standard rosbag2/MCAP bag: the independent reader (mcap + mcap-ros2-support)
+  opens it, decodes every message and finds the counts of metadata.yaml;
+- a fresh lockstep run of the same scenario reproduces the golden metrics and the golden
+  end-effector / joint trajectory within ffsm_graph.golden's stated tolerances;
+- the comparison itself rejects a degraded run (known answers on perturbed copies).
+
+Update the golden run on purpose with ``./ffsm golden update`` (README, "Regression").
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from ffsm_graph import golden
+
+GOLDEN = golden.GOLDEN_DIR / 'paper'
+needs_golden = pytest.mark.skipif(not (GOLDEN / 'metrics.json').exists(),
+                                  reason='no golden run committed (./ffsm golden update)')
+
+
+@needs_golden
+def test_golden_bag_opens_with_the_independent_mcap_reader():
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    meta = yaml.safe_load((GOLDEN / 'bag' / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    expected = {t['topic_metadata']['name']: t['message_count'] for t in meta['topics_with_message_count']}
+    assert meta['storage_identifier'] == 'mcap'
+    counts: dict[str, int] = {}
+    names = set()
+    for f in sorted((GOLDEN / 'bag').glob('*.mcap')):
+        with open(f, 'rb') as fh:
+            reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+            for schema, channel, message, decoded in reader.iter_decoded_messages():
+                counts[channel.topic] = counts.get(channel.topic, 0) + 1
+                assert schema.encoding == 'ros2msg'
+                if channel.topic == '/ffsm/joint_states':
+                    names.add(tuple(decoded.name))
+    assert counts == expected
+    assert names == {('joint1', 'joint2')}
+    for topic in ('/ffsm/joint_states', '/ffsm/torque_cmd', '/leader/ground_truth', '/obstacles/states',
+                  '/nmpc/step_info'):
+        assert counts.get(topic, 0) > 1000, topic
+
+
+@needs_golden
+def test_golden_metrics_have_the_documented_keys():
+    m = json.loads((GOLDEN / 'metrics.json').read_text())
+    for key in ('rms_error_m', 'max_error_m', 'settled_rms_error_m', 'second_lap_rms_error_m', 'cf_events',
+                'min_clearance_m', 'collisions', 'torque_saturation_fraction', 'solve_ms', 'missed_periods',
+                'fallbacks'):
+        assert key in m, key
+    assert len(m['cf_events']) == 2 and m['collisions'] == 0
+
+
+def _golden_copy():
+    return (json.loads((GOLDEN / 'metrics.json').read_text()),
+            golden.load_trajectory(GOLDEN / 'trajectory.npz'))
+
+
+@needs_golden
+def test_comparison_accepts_the_golden_run_and_rejects_degraded_copies():
+    m, traj = _golden_copy()
+    assert golden.compare_metrics(m, m) == [] and golden.compare_trajectories(traj, traj) == []
+    worse = dict(m, settled_rms_error_m=m['settled_rms_error_m'] * 1.5 + 1e-3)
+    assert [x.what for x in golden.compare_metrics(m, worse)] == ['settled_rms_error_m']
+    bumped = {k: v.copy() for k, v in traj.items()}
+    bumped['ee'][len(bumped['ee']) // 2] += [0.002, 0.0]          # 2 mm off at one tick
+    assert len(golden.compare_trajectories(traj, bumped)) == 1
+    cf = json.loads(json.dumps(m))
+    cf['cf_events'][0]['max_error_m'] += 0.01
+    assert [x.what for x in golden.compare_metrics(m, cf)] == ['cf_events[0].max_error_m']
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+@needs_golden
+def test_lockstep_rerun_reproduces_the_golden_run(tmp_path: Path):
+    metrics = golden.record('paper', tmp_path / 'run')
+    assert metrics['collisions'] == 0
+    bad = golden.check(GOLDEN, tmp_path / 'run')
+    assert not bad, '\n'.join(str(b) for b in bad)
+    assert np.isfinite(golden.load_trajectory(tmp_path / 'run' / 'trajectory.npz')['ee']).all()
