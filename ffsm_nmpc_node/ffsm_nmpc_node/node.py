@@ -84,7 +84,7 @@ class NmpcNode(Node):
         self.counters: dict[str, int] = {
             'steps': 0, 'duplicate_states': 0, 'states_superseded': 0, 'states_without_odom': 0,
             'waiting_for_odom': 0, 'time_resets': 0, 'step_exceptions': 0, 'torque_non_finite': 0,
-            'torque_clamped_node': 0, 'brake_steps': 0}
+            'torque_clamped_node': 0, 'brake_steps': 0, 'callback_exceptions': 0}
         for topic, reasons in REJECT_REASONS.items():
             for r in reasons:
                 self.counters[f'rejected_{topic}_{r}'] = 0
@@ -477,9 +477,18 @@ def main(args: list[str] | None = None) -> int:
             return 2
         executor = SingleThreadedExecutor()
         executor.add_node(node)
+        last_log = -math.inf
         while rclpy.ok():
-            executor.spin_once(timeout_sec=0.05)
-            node.service(executor)
+            try:
+                executor.spin_once(timeout_sec=0.05)
+                node.service(executor)
+            except (ValueError, TypeError, OverflowError) as exc:
+                # a callback failed, e.g. rclpy's TimeSource on a /clock with a negative time: the
+                # message is dropped, counted, and the node keeps running
+                node.counters['callback_exceptions'] += 1
+                if time.monotonic() - last_log > 5.0:
+                    last_log = time.monotonic()
+                    node.get_logger().error(f'message dropped, callback failed ({type(exc).__name__}: {exc})')
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

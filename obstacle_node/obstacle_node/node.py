@@ -8,6 +8,7 @@ first tick. ``/diagnostics`` on a wall (steady) timer. Encoding: ``ffsm_graph.co
 from __future__ import annotations
 
 import sys
+import time
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -69,6 +70,7 @@ class ObstacleNode(Node):
         self._last_clock_ns: int | None = None
         self._last_msg: PointCloud2 | None = None
         self.repeats = 0
+        self.callback_exceptions = 0
         self._epoch_ns: int | None = 0 if mode == 'lockstep' else None
         if mode == 'lockstep':
             self.create_subscription(ClockMsg, T.TOPIC_CLOCK, self._on_clock, T.qos(T.QOS_LATEST))
@@ -111,6 +113,7 @@ class ObstacleNode(Node):
         st.message = f'{self.mode}, {len(self.cfg.obstacles)} obstacle(s)'
         c = dict(self.core.counters)
         c['repeated_clock'] = self.repeats
+        c['callback_exceptions'] = self.callback_exceptions
         st.values = [KeyValue(key=k, value=str(v)) for k, v in c.items()]
         st.values.append(KeyValue(key='mode', value=self.mode))
         arr = DiagnosticArray()
@@ -119,13 +122,31 @@ class ObstacleNode(Node):
         self.pub_diag.publish(arr)
 
 
+def _spin(node) -> None:
+    """``rclpy.spin``, except that an exception escaping a callback is logged and counted
+    (``callback_exceptions``) instead of killing the node: e.g. rclpy's own TimeSource raises
+    ValueError on a /clock with a negative time, which any participant can publish."""
+    from rclpy.executors import SingleThreadedExecutor
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    last_log = -1e9
+    while rclpy.ok():
+        try:
+            executor.spin_once(timeout_sec=0.1)
+        except (ValueError, TypeError, OverflowError) as exc:
+            node.callback_exceptions += 1
+            if time.monotonic() - last_log > 5.0:
+                last_log = time.monotonic()
+                node.get_logger().error(f'message dropped, callback failed ({type(exc).__name__}: {exc})')
+
+
 def main(args=None) -> int:
     """Console script ``obstacle_node``: 0 on a clean shutdown, 2 on an invalid parameter."""
     rclpy.init(args=args)
     node = None
     try:
         node = ObstacleNode()
-        rclpy.spin(node)
+        _spin(node)
     except ConfigError as exc:
         rclpy.logging.get_logger(NODE_NAME).error(f'invalid parameter: {exc}')
         return 2

@@ -10,6 +10,7 @@ trajectory time starts at the first tick. ``/diagnostics`` on a wall (steady) ti
 from __future__ import annotations
 
 import sys
+import time
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -64,6 +65,7 @@ class VirtualLeaderNode(Node):
         self._last_clock_ns: int | None = None
         self._last_truth: Float64MultiArray | None = None
         self.repeats = 0
+        self.callback_exceptions = 0
         self._epoch_ns: int | None = 0 if mode == 'lockstep' else None
         self._counter = 0
         if mode == 'lockstep':
@@ -118,6 +120,7 @@ class VirtualLeaderNode(Node):
         c = dict(self.core.counters)
         c['dropped'] = c['dropped_window'] + c['dropped_random']
         c['repeated_clock'] = self.repeats
+        c['callback_exceptions'] = self.callback_exceptions
         st.values = [KeyValue(key=k, value=str(v)) for k, v in c.items()]
         st.values.append(KeyValue(key='mode', value=self.mode))
         arr = DiagnosticArray()
@@ -126,13 +129,31 @@ class VirtualLeaderNode(Node):
         self.pub_diag.publish(arr)
 
 
+def _spin(node) -> None:
+    """``rclpy.spin``, except that an exception escaping a callback is logged and counted
+    (``callback_exceptions``) instead of killing the node: e.g. rclpy's own TimeSource raises
+    ValueError on a /clock with a negative time, which any participant can publish."""
+    from rclpy.executors import SingleThreadedExecutor
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    last_log = -1e9
+    while rclpy.ok():
+        try:
+            executor.spin_once(timeout_sec=0.1)
+        except (ValueError, TypeError, OverflowError) as exc:
+            node.callback_exceptions += 1
+            if time.monotonic() - last_log > 5.0:
+                last_log = time.monotonic()
+                node.get_logger().error(f'message dropped, callback failed ({type(exc).__name__}: {exc})')
+
+
 def main(args=None) -> int:
     """Console script ``virtual_leader_node``: 0 on a clean shutdown, 2 on an invalid parameter."""
     rclpy.init(args=args)
     node = None
     try:
         node = VirtualLeaderNode()
-        rclpy.spin(node)
+        _spin(node)
     except ConfigError as exc:
         rclpy.logging.get_logger(NODE_NAME).error(f'invalid parameter: {exc}')
         return 2
