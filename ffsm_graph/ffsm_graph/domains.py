@@ -21,7 +21,8 @@ Discovery speed (``dds_env``): Fast DDS re-announces a participant every 3 s by 
 participant that starts after another one only matches it at that peer's next announcement, so a
 node joining a running graph waited up to 3 s. Our processes get a Fast DDS default profile with a
 0.5 s announcement period and a 4 s lease (a node killed with SIGKILL leaves the graph within 4 s
-instead of 20 s), unless the user set FASTRTPS_DEFAULT_PROFILES_FILE / FASTDDS_DEFAULT_PROFILES_FILE.
+instead of 20 s), unless the user set FASTRTPS_DEFAULT_PROFILES_FILE / FASTDDS_DEFAULT_PROFILES_FILE
+or FFSM_DDS_PROFILE=0.
 
 Pure standard library: importable without rclpy.
 """
@@ -194,7 +195,7 @@ def dds_env(environ: dict[str, str] | None = None) -> dict[str, str]:
     """Environment variables that give a process our Fast DDS discovery profile (see the module
     docstring); empty if ``environ`` (default os.environ) already names a profile file."""
     environ = os.environ if environ is None else environ
-    if any(environ.get(k) for k in _PROFILE_VARS):
+    if any(environ.get(k) for k in _PROFILE_VARS) or environ.get('FFSM_DDS_PROFILE', '1') == '0':
         return {}
     directory = Path(tempfile.gettempdir()) / f'ffsm-{os.getuid()}'
     directory.mkdir(mode=0o700, exist_ok=True)
