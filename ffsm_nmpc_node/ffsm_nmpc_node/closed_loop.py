@@ -187,16 +187,58 @@ def second_lap_error(log: ClosedLoopLog, t_from: float = 2 * math.pi) -> tuple[f
     return float(np.sqrt(np.mean(e ** 2))), float(e.max())
 
 
-def _timing_main() -> None:
-    """``python -m ffsm_nmpc_node.closed_loop``: step-time percentiles of the no-obstacle circle
-    (second lap) -- a measurement, not a test (figures depend on the machine and its load)."""
-    log = run_closed_loop(fm.default_model(), NmpcConfig(), 2 * math.pi + 1.0)
-    sel = log.t >= 2 * math.pi
+def _timing_main(argv: list[str] | None = None) -> None:
+    """``python -m ffsm_nmpc_node.closed_loop [--obstacle paper] [--Np N] [--Nc N]``: step-time
+    percentiles (wall and thread CPU time), OSQP iterations and fallbacks -- a measurement, not a
+    test (figures depend on the machine and its load; the CPU time is the less load-sensitive one).
+
+    ``--obstacle none`` (default): the no-obstacle circle, second lap only. ``--obstacle paper``: the
+    paper's obstacle (``obstacle_node.motions`` preset ``paper``) over both encounters (to T2 + 2.5 s),
+    clearance measured at every plant substep.
+    """
+    import argparse
+    import time
+
+    ap = argparse.ArgumentParser(prog='python -m ffsm_nmpc_node.closed_loop')
+    ap.add_argument('--obstacle', choices=('none', 'paper'), default='none')
+    ap.add_argument('--Np', type=int, default=20)
+    ap.add_argument('--Nc', type=int, default=5)
+    args = ap.parse_args(argv)
+    model = fm.default_model()
+    cfg = NmpcConfig(Np=args.Np, Nc=min(args.Nc, args.Np))
+    ctrl = NmpcController(model, cfg)
+    cpu: list[float] = []
+    step = ctrl.step
+
+    def timed(*a, **k):
+        t0 = time.thread_time()
+        r = step(*a, **k)
+        cpu.append(time.thread_time() - t0)
+        return r
+    ctrl.step = timed  # type: ignore[method-assign]
+    if args.obstacle == 'paper':
+        from obstacle_node.motions import PAPER_T1, obstacle_from_dict, obstacle_states
+        obs = [obstacle_from_dict({'radius': 0.1, 'motion': {'type': 'paper'}})]
+        t_end = PAPER_T1 + 2 * math.pi + 2.5
+        log = run_closed_loop(model, cfg, t_end, obstacles=lambda t: obstacle_states(obs, t)[0],
+                              check_substeps=True, controller=ctrl)
+        sel = np.ones_like(log.t, bool)
+        print(f'paper obstacle, 0 .. {t_end:.2f} s: min clearance {log.clearance.min():.4f} m '
+              f'(d_uf {cfg.d_uf} m); final EE error {log.err[-1] * 1e3:.4f} mm')
+    else:
+        log = run_closed_loop(model, cfg, 2 * math.pi + 1.0, controller=ctrl)
+        sel = log.t >= 2 * math.pi
+        rms, mx = second_lap_error(log)
+        print(f'second lap: EE RMS {rms * 1e3:.4f} mm, max {mx * 1e3:.4f} mm')
     st, so = 1e3 * log.step_time[sel], 1e3 * log.solve_time[sel]
-    rms, mx = second_lap_error(log)
-    print(f'second lap: EE RMS {rms * 1e3:.4f} mm, max {mx * 1e3:.4f} mm')
-    print(f'step p50 {np.percentile(st, 50):.3f} ms, p99 {np.percentile(st, 99):.3f} ms; '
-          f'OSQP p50 {np.percentile(so, 50):.3f} ms, p99 {np.percentile(so, 99):.3f} ms; counters {log.counters}')
+    sc = 1e3 * np.asarray(cpu)[sel]
+    it = log.iterations[sel]
+    pct = lambda a: f'p50 {np.percentile(a, 50):.3f}, p99 {np.percentile(a, 99):.3f}, max {a.max():.3f}'  # noqa: E731
+    print(f'Np {cfg.Np}, Nc {cfg.Nc}: step wall [ms] {pct(st)}; step CPU [ms] {pct(sc)}; '
+          f'OSQP wall [ms] {pct(so)}')
+    print(f'OSQP iterations p50 {np.percentile(it, 50):.0f}, p99 {np.percentile(it, 99):.0f}, '
+          f'max {it.max()}, at the cap ({cfg.osqp_max_iter}) {int(np.sum(it >= cfg.osqp_max_iter))} '
+          f'of {it.size}; counters {log.counters}')
 
 
 if __name__ == '__main__':

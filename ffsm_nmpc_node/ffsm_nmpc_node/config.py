@@ -60,8 +60,11 @@ NMPC_PARAMS: tuple[ParamSpec, ...] = (
               'ones are kept)', min=0, max=16),
     ParamSpec('damper_stride', 'int', 1, 'damper rows at every damper_stride-th horizon step',
               min=1, max=50),
+    ParamSpec('torque_stride', 'int', 5, 'torque rows at every step j < Nc (the free inputs), then '
+              'at every torque_stride-th step of the held input and at the last step (near-parallel '
+              'rows of the held input slow the QP down) [steps]', min=1, max=200),
     ParamSpec('slack_weight_soft', 'float', 1.0e5, 'linear penalty on a damper slack between d_sr '
-              'and the activation distance [s/m]', min=0.0, exclusive_min=True),
+              'and the activation distance (0: purely quadratic) [s/m]', min=0.0),
     ParamSpec('slack_weight_hard', 'float', 1.0e9, 'linear penalty on a damper slack below d_sr '
               '(exact penalty: the row holds whenever it can) [s/m]', min=0.0, exclusive_min=True),
     ParamSpec('slack_quadratic', 'float', 1.0e4, 'quadratic penalty on every damper slack '
@@ -73,6 +76,9 @@ NMPC_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('osqp_eps_abs', 'float', 1.0e-6, 'OSQP absolute tolerance', min=0.0, exclusive_min=True),
     ParamSpec('osqp_eps_rel', 'float', 1.0e-6, 'OSQP relative tolerance', min=0.0, exclusive_min=True),
     ParamSpec('osqp_rho', 'float', 0.01, 'OSQP initial ADMM step rho', min=0.0, exclusive_min=True),
+    ParamSpec('osqp_polish', 'bool', False, 'OSQP solution polishing'),
+    ParamSpec('osqp_check_termination', 'int', 10, 'OSQP checks termination every this many '
+              'iterations', min=1, max=1000),
     ParamSpec('brake_weight', 'float', 1.0e3, 'weight on joint rates in the brake (safe stop) mode '
               '[s^2/rad^2]', min=0.0, exclusive_min=True),
     # --- communication failure (Section 4.3)
@@ -116,6 +122,7 @@ class NmpcConfig:
     closing_gain: float = 1.5
     max_obstacles: int = 1
     damper_stride: int = 1
+    torque_stride: int = 5
     slack_weight_soft: float = 1.0e5
     slack_weight_hard: float = 1.0e9
     slack_quadratic: float = 1.0e4
@@ -124,6 +131,8 @@ class NmpcConfig:
     osqp_eps_abs: float = 1.0e-6
     osqp_eps_rel: float = 1.0e-6
     osqp_rho: float = 0.01
+    osqp_polish: bool = False
+    osqp_check_termination: int = 10
     brake_weight: float = 1.0e3
     cf_timeout: float = 0.05
     cf_clear_count: int = 3

@@ -15,7 +15,8 @@ Formulation (docs/controller.md has the derivation):
   the output, its sensitivity (including d psi0 / d x along the horizon), H, c and the damper
   data are evaluated at every nominal point, the QP of Eq. (17) is solved once for ``dU``;
 - decision vector ``z = [dU (Nc n), s (n_damper_rows)]``; constraints, in this row order:
-  torque ``tau_min <= H_j u_j + c_j <= tau_max`` (j = 0..Np-1), joint-position and joint-rate
+  torque ``tau_min <= H_j u_j + c_j <= tau_max`` (j < Nc, then every ``torque_stride``-th step of
+  the held input and the last step, ``_Layout.tau_steps``), joint-position and joint-rate
   bounds of the joints that have finite ones (Eq. 20), velocity dampers (Eq. 21) with one slack
   each, slack >= 0;
 - output torque ``tau = H(x_k) u_k + c(x_k)``, clamped to the limits.
@@ -127,6 +128,7 @@ class _Layout:
     damp_steps: np.ndarray           # horizon steps j (1..Np) that carry damper rows
     n_bodies: int
     n_obs: int
+    tau_steps: np.ndarray            # horizon steps j (0..Np-1) that carry torque rows
 
 
 class NmpcController:
@@ -161,14 +163,16 @@ class NmpcController:
         damp_steps = np.arange(1, Np + 1, c.damper_stride)
         n_bodies = n + 1
         n_damp = c.max_obstacles * n_bodies * len(damp_steps)
+        tau_steps = np.unique(np.concatenate([np.arange(min(Nc, Np)),
+                                              np.arange(Nc - 1, Np, c.torque_stride), [Np - 1]]))
         n_du = Nc * n
         r0 = 0
-        rows_tau = slice(r0, r0 + Np * n); r0 += Np * n
+        rows_tau = slice(r0, r0 + len(tau_steps) * n); r0 += len(tau_steps) * n
         rows_bounds = slice(r0, r0 + len(idx)); r0 += len(idx)
         rows_damp = slice(r0, r0 + n_damp); r0 += n_damp
         rows_slack = slice(r0, r0 + n_damp); r0 += n_damp
         self.L = _Layout(n_du, n_damp, rows_tau, rows_bounds, rows_damp, rows_slack, r0, idx,
-                         damp_steps, n_bodies, c.max_obstacles)
+                         damp_steps, n_bodies, c.max_obstacles, tau_steps)
         self._build_patterns()
         self._setup_solver()
         self.reset()
@@ -184,7 +188,9 @@ class NmpcController:
         Dm = np.eye(L.n_du) - np.eye(L.n_du, k=-n)
         self._D = Dm
         # torque rows: u_j = U_{min(j, Nc-1)} (one block per row)
-        PsiD = self._Psi @ Dm
+        Psi_t = self.cm.Psi[L.tau_steps].reshape(len(L.tau_steps) * n, L.n_du)
+        self._Psi_t = Psi_t
+        PsiD = Psi_t @ Dm
         Amask[L.rows_tau, :L.n_du] = np.abs(PsiD) > 0.5
         Th = self._Th
         ThD = Th @ Dm
@@ -231,7 +237,8 @@ class NmpcController:
         self._solver = osqp.OSQP()
         kw: dict[str, Any] = dict(verbose=False, eps_abs=c.osqp_eps_abs, eps_rel=c.osqp_eps_rel,
                                   max_iter=c.osqp_max_iter, rho=c.osqp_rho, warm_starting=True,
-                                  polishing=False, adaptive_rho=True, check_termination=10)
+                                  polishing=c.osqp_polish, adaptive_rho=True,
+                                  check_termination=c.osqp_check_termination)
         if c.osqp_time_limit > 0:
             kw['time_limit'] = c.osqp_time_limit
         self._solver.setup(P=P, q=np.zeros(nz), A=A, l=l, u=u, **kw)
@@ -343,15 +350,16 @@ class NmpcController:
         A = self._A_dense
         lo = np.full(L.n_rows, -_INF)
         hi = np.full(L.n_rows, _INF)
+        nt = len(L.tau_steps)
         if c.relinearize:
-            H, cc = ev['H'][:-1], ev['c'][:-1]                    # at states 0..Np-1
+            H, cc = ev['H'][L.tau_steps], ev['c'][L.tau_steps]    # at the torque-row states
         else:
-            H, cc = np.broadcast_to(ev['H'][0], (c.Np, n, n)), np.broadcast_to(ev['c'][0], (c.Np, n))
+            H, cc = np.broadcast_to(ev['H'][0], (nt, n, n)), np.broadcast_to(ev['c'][0], (nt, n))
         # tau_j = H_j (u_prev + Psi_j dU) + c_j
-        Psi3 = self._Psi.reshape(c.Np, n, L.n_du)
-        A[L.rows_tau, :L.n_du] = np.einsum('jab,jbk->jak', H, Psi3).reshape(c.Np * n, L.n_du)
+        Psi3 = self._Psi_t.reshape(nt, n, L.n_du)
+        A[L.rows_tau, :L.n_du] = np.einsum('jab,jbk->jak', H, Psi3).reshape(nt * n, L.n_du)
         base_tau = (np.einsum('jab,b->ja', H, u_prev) + cc).ravel()
-        tmax = np.tile(self.tau_max, c.Np)
+        tmax = np.tile(self.tau_max, nt)
         lo[L.rows_tau] = -tmax - base_tau
         hi[L.rows_tau] = tmax - base_tau
         if len(L.bound_state_idx):

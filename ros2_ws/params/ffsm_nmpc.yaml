@@ -26,6 +26,7 @@ ffsm_nmpc:
     closing_gain: 1.5                     # the damper gain is at least closing_gain times the obstacle speed [1]
     max_obstacles: 1                      # obstacles handled per step (fixed QP size; the nearest ones are kept)
     damper_stride: 1                      # damper rows at every damper_stride-th horizon step
+    torque_stride: 5                      # torque rows at j < Nc, then every torque_stride-th step of the held input and the last [steps]
     slack_weight_soft: 100000.0           # linear penalty on a damper slack between d_sr and the activation distance [s/m]
     slack_weight_hard: 1000000000.0       # linear penalty on a damper slack below d_sr (exact penalty: the row holds whenever it can) [s/m]
     slack_quadratic: 10000.0              # quadratic penalty on every damper slack (conditioning) [s^2/m^2]
@@ -34,6 +35,8 @@ ffsm_nmpc:
     osqp_eps_abs: 1.0e-06                  # OSQP absolute tolerance
     osqp_eps_rel: 1.0e-06                  # OSQP relative tolerance
     osqp_rho: 0.01                        # OSQP initial ADMM step rho
+    osqp_polish: false                    # OSQP solution polishing
+    osqp_check_termination: 10            # OSQP checks termination every this many iterations
     brake_weight: 1000.0                  # weight on joint rates in the brake (safe stop) mode [s^2/rad^2]
     cf_timeout: 0.05                      # CF when the newest reference is older than this [s]
     cf_clear_count: 3                     # fresh reference messages needed to clear a CF (hysteresis)
