@@ -176,15 +176,24 @@ def test_non_required_node_death_keeps_the_graph(ros_domain, talker):
     assert [(e.node, e.code) for e in graph.events if e.kind == 'died'] == [('helper', 9)]
 
 
+SILENT = (sys.executable, '-c', 'import time; time.sleep(120)')     # never becomes a ROS node
+
+
 def test_discovery_timeout_names_the_missing_node(ros_domain, talker):
-    # 'silent' is a process that never becomes a ROS node
-    spec = GraphSpec((NodeSpec('tk', command=talker),
-                      NodeSpec('silent', command=(sys.executable, '-c', 'import time; time.sleep(120)'))))
-    launcher = Launcher(spec, domain=ros_domain, discovery_timeout=3.0, echo=False)
-    with pytest.raises(DiscoveryTimeout) as info:
+    with Launcher(GraphSpec((NodeSpec('tk', command=talker),)), domain=ros_domain, echo=False) as graph:
+        with pytest.raises(DiscoveryTimeout) as info:
+            graph.add(NodeSpec('silent', command=SILENT), timeout=3.0)
+        assert info.value.missing == ['silent']
+        assert str(info.value).endswith('within 3 s: silent')
+        assert 'tk' in graph.node_names()
+    assert graph.processes() == []
+
+
+def test_discovery_timeout_at_start_stops_everything(ros_domain):
+    launcher = Launcher(GraphSpec((NodeSpec('silent', command=SILENT),)), domain=ros_domain,
+                        discovery_timeout=2.0, echo=False)
+    with pytest.raises(DiscoveryTimeout, match='silent'):
         launcher.start()
-    assert info.value.missing == ['silent']
-    assert 'silent' in str(info.value) and 'tk' not in str(info.value).split(':')[-1]
     assert launcher.processes() == []
 
 

@@ -300,8 +300,9 @@ class Launcher:
             self.stop()
             raise
 
-    def add(self, node: NodeSpec, wait: bool = True) -> None:
-        """Add one more process (e.g. the recorder) to the spec, and start it if the graph runs."""
+    def add(self, node: NodeSpec, wait: bool = True, timeout: float | None = None) -> None:
+        """Add one more process (e.g. the recorder) to the spec, and start it if the graph runs
+        (then, with ``wait``, wait up to ``timeout`` [s] for it to be discovered)."""
         with self._lock:
             if node.name in self._procs or any(n.name == node.name for n in self.spec.nodes):
                 raise ConfigError('nodes', 'node names must be unique', node.name)
@@ -311,7 +312,7 @@ class Launcher:
             self._procs[node.name] = p = _Proc(node)
             self._spawn(p)
         if wait and node.ros:
-            self.wait_for_nodes([node.name])
+            self.wait_for_nodes([node.name], timeout)
 
     def run(self, duration: float | None = None, handle_signals: bool = False) -> int:
         """Block until ``duration`` [s] passed (None: forever), a required node ended, or (with
