@@ -251,7 +251,9 @@ class ProcSampler:
                     break
                 p = parent[p]
             if ok:
-                self.names[pid] = 'this process (launcher, monitor)' if pid == me else self._name(pid)
+                name = 'this process (launcher, monitor)' if pid == me else self._name(pid)
+                if pid not in self.names or not name.isdigit():
+                    self.names[pid] = name
                 self.samples.setdefault(pid, []).append((now, cpu[pid]))
 
     def _run(self) -> None:

@@ -56,6 +56,7 @@ from ffsm_graph import topics as tp
 from ffsm_graph.convert import (InvalidMessage, joint_state_msg, labelled_row, ns_to_stamp, odometry_msg,
                                 pose_stamped_msg, stamp_to_ns, yaw_to_quaternion)
 from ffsm_graph.rosparams import declare_and_get
+from ffsm_graph.spin import spin
 from ffsm_model import model as fm
 from ffsm_model.errors import ConfigError
 from ffsm_sim.params import REJECT_REASONS, SIM_SPECS, SimConfig, check_torque_command, sim_config
@@ -186,12 +187,13 @@ class SimNode(Node):
         return check_torque_command(msg.name, msg.effort, self.joint_names, self.cfg.tau_max)
 
     # ----------------------------------------------------------------------------- lockstep
-    def _start_tick(self) -> None:
+    def _start_tick(self, publish_state: bool = True) -> None:
         self._waiting = set(self.cfg.lockstep_wait_for)
         self._state_out = False
         self._last_progress = time.monotonic()
         self.pub_clock.publish(ClockMsg(clock=ns_to_stamp(self.t_k_ns)))
-        self._maybe_publish_state()
+        if publish_state:
+            self._maybe_publish_state()
 
     def _maybe_publish_state(self) -> None:
         if not self._waiting and not self._state_out:
@@ -249,10 +251,18 @@ class SimNode(Node):
         self._advance(chk.tau)
 
     def _advance(self, tau: np.ndarray) -> None:
-        self.plant.step(tau)
-        self.applied = np.array(tau, dtype=float)
+        # Pipelined: /clock of tick k+1 goes out *before* the plant integrates period k, so the
+        # leader and the obstacle node compute t_{k+1} (a function of time only) on the other core
+        # while the plant integrates. Nothing else changes: their answers are served by this
+        # (single-threaded) node only after this callback, and the state of tick k+1 is published
+        # only after the integration. The controller cannot see t_{k+1} inputs early either: it has
+        # already answered tick k.
+        tau = np.array(tau, dtype=float)
         self.k += 1
-        self._start_tick()
+        self._start_tick(publish_state=False)
+        self.plant.step(tau)
+        self.applied = tau
+        self._maybe_publish_state()
 
     # ----------------------------------------------------------------------------- realtime
     def _on_command_realtime(self, msg: JointState) -> None:
@@ -328,7 +338,7 @@ def main(args: list[str] | None = None) -> int:
             get_logger(NODE_NAME).error(f'invalid parameter {exc}')
             return 2
         try:
-            rclpy.spin(node)
+            spin(node)
         finally:
             node.destroy_node()
     except (KeyboardInterrupt, ExternalShutdownException):

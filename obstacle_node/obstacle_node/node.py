@@ -126,8 +126,8 @@ def _spin(node) -> None:
     """``rclpy.spin``, except that an exception escaping a callback is logged and counted
     (``callback_exceptions``) instead of killing the node: e.g. rclpy's own TimeSource raises
     ValueError on a /clock with a negative time, which any participant can publish."""
-    from rclpy.executors import SingleThreadedExecutor
-    executor = SingleThreadedExecutor()
+    from ffsm_graph.spin import make_executor
+    executor = make_executor()                   # EventsExecutor when available (docs/performance.md)
     executor.add_node(node)
     last_log = -1e9
     while rclpy.ok():
