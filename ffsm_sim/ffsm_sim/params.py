@@ -13,7 +13,7 @@ node with exit code 2 and a message naming the parameter)::
     initial_theta               float[n]    initial joint angles [rad] (at rest, zero momentum,
                                             system CoM at the world origin)
     initial_psi0                float       initial base attitude [rad]
-    initial_theta_dot           float[n]    initial joint rates [rad/s] (zero: at rest); the base
+    initial_theta_dot           float[1|n]  initial joint rates [rad/s] (zero: at rest); the base
                                             velocities follow from zero momentum
     control_period_s            float       control period T [s]
     substeps                    int         RK4 steps per control period
@@ -52,8 +52,8 @@ SIM_SPECS: tuple[ParamSpec, ...] = MODEL_SPECS + (   # model part shared with th
     ParamSpec('initial_theta', 'float_list', [0.5, 1.0], 'initial joint angles theta_i [rad] (at rest)',
               min=-100.0, max=100.0, min_len=1, max_len=16),
     ParamSpec('initial_psi0', 'float', 0.0, 'initial base attitude psi0 [rad]', min=-100.0, max=100.0),
-    ParamSpec('initial_theta_dot', 'float_list', [0.0, 0.0], 'initial joint rates [rad/s]; the base '
-              'velocities follow from zero momentum', min=-100.0, max=100.0, min_len=1, max_len=16),
+    ParamSpec('initial_theta_dot', 'float_list', [0.0], 'initial joint rates [rad/s] (one value for all '
+              'joints or one per joint); the base velocities follow from zero momentum', min=-100.0, max=100.0, min_len=1, max_len=16),
     ParamSpec('control_period_s', 'float', 0.01, 'control period T: one torque per period [s]',
               min=1e-5, max=1.0),
     ParamSpec('substeps', 'int', 10, 'RK4 integration steps per control period [1]', min=1, max=10000),
@@ -117,8 +117,8 @@ def sim_config(values: Mapping[str, Any]) -> SimConfig:
         raise ConfigError('initial_theta', f'needs {n} values (one per link, as link_a)', v['initial_theta'])
     if len(v['tau_max']) not in (1, n):
         raise ConfigError('tau_max', f'needs 1 or {n} values', v['tau_max'])
-    if len(v['initial_theta_dot']) != n:
-        raise ConfigError('initial_theta_dot', f'needs {n} values (one per link, as link_a)', v['initial_theta_dot'])
+    if len(v['initial_theta_dot']) not in (1, n):
+        raise ConfigError('initial_theta_dot', f'needs 1 or {n} values', v['initial_theta_dot'])
     if len(set(v['lockstep_wait_for'])) != len(v['lockstep_wait_for']):
         raise ConfigError('lockstep_wait_for', 'duplicate entries', v['lockstep_wait_for'])
     period_ns = round(v['control_period_s'] * 1e9)
@@ -128,7 +128,7 @@ def sim_config(values: Mapping[str, Any]) -> SimConfig:
     return SimConfig(
         model=model, initial_theta=np.asarray(v['initial_theta'], dtype=float),
         initial_psi0=float(v['initial_psi0']),
-        initial_theta_dot=np.asarray(v['initial_theta_dot'], dtype=float),
+        initial_theta_dot=np.broadcast_to(np.asarray(v['initial_theta_dot'], dtype=float), (n,)).copy(),
         control_period_s=float(v['control_period_s']),
         substeps=int(v['substeps']), tau_max=np.broadcast_to(tau, (n,)).copy(), mode=v['mode'],
         command_timeout_s=float(v['command_timeout_s']), lockstep_wait_for=tuple(v['lockstep_wait_for']),

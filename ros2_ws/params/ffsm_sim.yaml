@@ -16,7 +16,7 @@ ffsm_sim:
     # --- initial configuration: at rest, zero momentum, system CoM at the world origin [rad]
     initial_theta: [0.5, 1.0]
     initial_psi0: 0.0
-    initial_theta_dot: [0.0, 0.0]     # [rad/s]; base velocities from zero momentum
+    initial_theta_dot: [0.0]          # [rad/s], one for all joints or one per joint; base velocities from zero momentum
     # --- integration: one torque per control period (ZOH), RK4 substeps per period
     control_period_s: 0.01
     substeps: 10
