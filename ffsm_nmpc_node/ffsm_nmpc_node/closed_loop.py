@@ -25,7 +25,7 @@ from ffsm_nmpc_node.obstacles import ObstacleTracker
 from ffsm_nmpc_node.reference import ReferenceTracker
 
 __all__ = ['initial_configuration', 'circle', 'true_clearance', 'ClosedLoopLog', 'run_closed_loop',
-           'second_lap_error', 'LinearObstacle']
+           'second_lap_error', 'LinearObstacle', 'on_reference_velocity']
 
 PointFn = Callable[[float], np.ndarray]
 
@@ -118,7 +118,8 @@ def run_closed_loop(model: fm.FfsmModel, config: NmpcConfig, duration: float,
                     reference: PointFn = circle, obstacles: Callable[[float], np.ndarray] | None = None,
                     link_up: Callable[[float], bool] | None = None, q0: np.ndarray | None = None,
                     substeps: int = 5, check_substeps: bool = False,
-                    controller: NmpcController | None = None) -> ClosedLoopLog:
+                    controller: NmpcController | None = None, qd0: np.ndarray | None = None,
+                    noise: Callable[[int], np.ndarray] | None = None) -> ClosedLoopLog:
     """Run the controller against the RK4 plant for ``duration`` [s].
 
     Parameters
@@ -126,7 +127,11 @@ def run_closed_loop(model: fm.FfsmModel, config: NmpcConfig, duration: float,
     reference : r(t) -> (2,) the leader's trajectory [m].
     obstacles : t -> (m, 5) true obstacle states, or None.
     link_up : t -> bool, False during a CF window (no pose / preview published).
-    q0 : initial configuration (at rest); default: IK with the EE on r(0).
+    q0 : initial configuration; default: IK with the EE on r(0).
+    qd0 : (3+n,) initial velocity [m/s, rad/s]; default: at rest (:func:`on_reference_velocity`
+        gives the scenarios' ``motion: on_reference``).
+    noise : tick k -> (Np+1, 2) offsets [m] added to the published pose (row 0) and preview (rows
+        1..Np), like the leader's measurement noise; None: exact.
     substeps : plant RK4 substeps per control period.
     check_substeps : also measure the clearance at every substep.
     """
@@ -136,7 +141,7 @@ def run_closed_loop(model: fm.FfsmModel, config: NmpcConfig, duration: float,
     h = c.h
     if q0 is None:
         q0 = initial_configuration(model, reference(0.0))
-    plant = Plant(model, dt_substep=h / substeps, substeps=substeps, q0=q0)
+    plant = Plant(model, dt_substep=h / substeps, substeps=substeps, q0=q0, qd0=qd0)
     ctrl = controller or NmpcController(model, c)
     reft = ReferenceTracker(c)
     obst = ObstacleTracker(c)
@@ -150,9 +155,12 @@ def run_closed_loop(model: fm.FfsmModel, config: NmpcConfig, duration: float,
     for k in range(K):
         t = k * h
         if link_up is None or link_up(t):
-            reft.on_pose(t, reference(t))
             times = t + h * np.arange(1, c.Np + 1)
-            reft.on_preview(times, np.array([reference(s) for s in times]))
+            pts = np.array([reference(s) for s in np.concatenate([[t], times])])
+            if noise is not None:
+                pts = pts + noise(k)
+            reft.on_pose(t, pts[0])
+            reft.on_preview(times, pts[1:])
         obs_true = obstacles(t) if obstacles is not None else np.zeros((0, 5))
         obst.update(t, obs_true)
         R, lam, info = reft.horizon(t, t + h * np.arange(1, c.Np + 1))
@@ -178,6 +186,15 @@ def run_closed_loop(model: fm.FfsmModel, config: NmpcConfig, duration: float,
     arr = {k: np.asarray(v) for k, v in rec.items()}
     err = np.linalg.norm(arr['ee'] - arr['ref'], axis=1)
     return ClosedLoopLog(err=err, counters=dict(ctrl.counters), **arr)
+
+
+def on_reference_velocity(model: fm.FfsmModel, q0: np.ndarray, v_ee) -> np.ndarray:
+    """(3+n,) velocity with the EE moving at ``v_ee`` [m/s] from ``q0`` under zero momentum (joint
+    rates by least squares on the generalized Jacobian, base velocity from the momentum)."""
+    lk = model.links[-1]
+    Jg = fm.generalized_jacobian(model, q0, model.n, lk.a + lk.b)
+    thd = np.linalg.lstsq(Jg, np.asarray(v_ee, float), rcond=None)[0]
+    return np.concatenate([fm.base_velocity(model, q0, thd), thd])
 
 
 def second_lap_error(log: ClosedLoopLog, t_from: float = 2 * math.pi) -> tuple[float, float]:
@@ -223,8 +240,15 @@ def _timing_main(argv: list[str] | None = None) -> None:
         log = run_closed_loop(model, cfg, t_end, obstacles=lambda t: obstacle_states(obs, t)[0],
                               check_substeps=True, controller=ctrl)
         sel = np.ones_like(log.t, bool)
+        enc = []
+        for T in (PAPER_T1, PAPER_T1 + 2 * math.pi):
+            w = (log.t > T - 1.5) & (log.t < T + 1.5)
+            late = (log.t >= T) & (log.t < T + 2.5) & (log.err >= 1e-3)
+            t_rec = float(log.t[late].max() - T + cfg.h) if np.any(late) else 0.0
+            enc.append(f'T={T:.2f} s: peak error {log.err[w].max() * 1e3:.1f} mm, under 1 mm from '
+                       f'T + {t_rec:.2f} s')
         print(f'paper obstacle, 0 .. {t_end:.2f} s: min clearance {log.clearance.min():.4f} m '
-              f'(d_uf {cfg.d_uf} m); final EE error {log.err[-1] * 1e3:.4f} mm')
+              f'(d_uf {cfg.d_uf} m); {"; ".join(enc)}; final EE error {log.err[-1] * 1e3:.4f} mm')
     else:
         log = run_closed_loop(model, cfg, 2 * math.pi + 1.0, controller=ctrl)
         sel = log.t >= 2 * math.pi
