@@ -124,10 +124,35 @@ class Harness:
             prev = cur
         raise AssertionError(f'diagnostics of {node} did not settle')
 
+    def wait_counted(self, node: str, total: int, timeout: float) -> bool:
+        """Spin until the node's diagnostics show ``total`` rejections (flow control under CPU load)."""
+        def done():
+            c = self.counters(node)
+            return sum(int(v) for k, v in c.items() if k.startswith('rejected_')) >= total
+        return self.spin_until(done, timeout)
+
     def close(self) -> None:
         self.executor.shutdown()
         self.node.destroy_node()
         self.rclpy.shutdown(context=self.ctx)
+
+
+def check_counts(diag: dict[str, str], expected: collections.Counter, tried: int) -> None:
+    """Every counter grew by the number of cases sent for it; nothing was counted under another
+    reason. A message the middleware dropped before the node took it (keep_last queue full while the
+    node was starved of CPU) cannot be counted: such a deficit is allowed up to 1 % of the cases and
+    printed; a missing check would leave a whole reason uncounted and fail."""
+    deficit = {}
+    for key, n in expected.items():
+        got = int(diag.get(key, -1))
+        assert 0 <= got <= n, (key, got, n, diag)
+        if got < n:
+            deficit[key] = n - got
+    unexpected = {k: v for k, v in diag.items() if k.startswith('rejected_') and k not in expected and v != '0'}
+    assert not unexpected, unexpected
+    print(f'[fuzz] rejections counted {sum(expected.values()) - sum(deficit.values())} of '
+          f'{sum(expected.values())} sent (dropped by the middleware before the node: {deficit or 0})')
+    assert sum(deficit.values()) <= 0.01 * tried, deficit
 
 
 def report(title: str, tried: int, crashes: int, violations: int, extra: str = '') -> None:
@@ -204,9 +229,7 @@ def test_fuzz_simulator_torque_cmd(ros_domain):
     print(f'[fuzz] simulator burst repeats: sent {burst}, counted stale {stale_burst}')
     assert 0 <= stale_burst <= burst
     expected['rejected_stale_stamp'] += stale_burst
-    misses = {key: (int(diag.get(key, -1)), n) for key, n in expected.items() if int(diag.get(key, -1)) != n}
-    unexpected = {k: v for k, v in diag.items() if k.startswith('rejected_') and k not in expected and v != '0'}
-    assert not misses and not unexpected, (misses, unexpected, diag)
+    check_counts(diag, expected, tried)
 
 
 # ----------------------------------------------------------------------------------------- controller
@@ -226,7 +249,7 @@ def test_fuzz_controller_inputs(ros_domain):
     Np, K = 10, 18
     model = fm.default_model()
     rng = np.random.default_rng(88)
-    proc = start('ffsm_nmpc_node', 'use_sim_time:=true', 'diagnostics_period_s:=0.2', f'Np:={Np}', 'Nc:=3',
+    proc = start('ffsm_nmpc_node', 'use_sim_time:=true', 'diagnostics_period_s:=0.05', f'Np:={Np}', 'Nc:=3',
                  f'tau_max:={tau_max.tolist()}', 'max_obstacles:=2')
     h = Harness({T.TOPIC_CLOCK: (Clock, T.QOS_LATEST), T.TOPIC_JOINT_STATES: (JointState, T.QOS_STATE),
                  T.TOPIC_BASE_ODOM: (Odometry, T.QOS_STATE), T.TOPIC_LEADER_POSE: (PoseStamped, T.QOS_STATE),
@@ -287,11 +310,14 @@ def test_fuzz_controller_inputs(ros_domain):
             # previews last (depth 1: one at a time); the overlong one (10001 poses) takes the node
             # tens of ms to deserialize, so it goes at the very end with time to digest it
             previews.sort(key=lambda c: c.expect.endswith('too_long'))
-            for c in [others[i] for i in rng.permutation(len(others))] + previews:
+            batch = [others[i] for i in rng.permutation(len(others))] + previews
+            for j, c in enumerate(batch):
                 slow = c.expect.endswith('too_long')
                 h.send(c.topic, c.msg, pause=0.5 if slow else 0.02 if c in previews else PACE)
                 expected[c.expect] += 1
                 tried += 1
+                if j % 10 == 9 or j == len(batch) - 1:     # flow control: let the node catch up
+                    h.wait_counted('ffsm_nmpc', sum(expected.values()), timeout=1.5)
         valid_tick(K + 1)                                  # still answers a valid tick
         diag = h.settled_counters('ffsm_nmpc')
         alive = proc.poll() is None
@@ -310,9 +336,7 @@ def test_fuzz_controller_inputs(ros_domain):
     assert set(statuses) <= set(STATUS_CODES.values())
     assert diag['step_exceptions'] == '0' and diag['torque_non_finite'] == '0', diag
     assert diag['callback_exceptions'] == '1', diag          # the negative /clock, dropped
-    misses = {key: (int(diag.get(key, -1)), n) for key, n in expected.items() if int(diag.get(key, -1)) != n}
-    unexpected = {k: v for k, v in diag.items() if k.startswith('rejected_') and k not in expected and v != '0'}
-    assert not misses and not unexpected, (misses, unexpected)
+    check_counts(diag, expected, tried)
 
 
 # ----------------------------------------------------------------------------- leader and obstacles
@@ -356,7 +380,10 @@ def test_fuzz_clock_of_leader_and_obstacle_node(ros_domain):
             return truth and cloud
         ok = h.spin_until(has_last, 10.0)
         if not ok:
-            pytest.fail(f'the nodes did not answer the last valid /clock (exit codes {leader.poll()}, '
+            truth_t = [labelled_row(m)['t_s'] for m in h.got[T.TOPIC_LEADER_TRUTH]][-3:]
+            cloud_t = [stamp_to_ns(m.header.stamp) * 1e-9 for m in h.got[T.TOPIC_OBSTACLES]][-3:]
+            pytest.fail(f'the nodes did not answer the last valid /clock {last * 1e-9} s (newest ground truth '
+                        f'{truth_t}, obstacles {cloud_t}; exit codes {leader.poll()}, '
                         f'{obst.poll()}):\n' + stop(leader)[-3000:] + stop(obst)[-3000:])
         h.spin_until(lambda: bool(h.counters('virtual_leader')) and bool(h.counters('obstacle_node')), 5.0)
         alive = leader.poll() is None and obst.poll() is None
