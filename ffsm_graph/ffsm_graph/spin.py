@@ -16,7 +16,7 @@ from __future__ import annotations
 import os
 from typing import Any
 
-__all__ = ['make_executor', 'spin', 'events_executor_available']
+__all__ = ['make_executor', 'spin', 'events_executor_available', 'TakeLoop']
 
 
 def events_executor_available() -> bool:
@@ -50,3 +50,109 @@ def spin(node: Any, timeout_sec: float = 0.1) -> None:
             executor.spin_once(timeout_sec=timeout_sec)
     finally:
         executor.shutdown()
+
+
+class TakeLoop:
+    """A lean wait/serve loop for one node: one wait set, reused, holding only the node's
+    subscriptions (and the SIGINT guard condition); ready messages are taken from the subscriptions
+    directly and handed to their callbacks (no executor tasks, no per-call wait-set construction).
+
+    Why: the ``SingleThreadedExecutor`` builds a new wait set in Python on every ``spin_once`` that
+    starts a new wait (every subscription, timer, service, guard condition and QoS event handler of
+    the node: ~40 entities with the parameter services) and wraps each callback in a task; on the
+    controller node that was ~40 % of its CPU (docs/performance.md). Here a wait costs a handful of
+    C calls, and :meth:`take_pending` (the lockstep drain) costs one ``take`` per subscription and
+    round.
+
+    Semantics kept from the executor: subscriptions are served in creation order, one message per
+    subscription per round (rounds repeat until one takes nothing), so a burst is served
+    interleaved, never reordered within a topic; an exception in a callback propagates to the caller
+    (the message is consumed, as with ``spin_once``). Everything else the node has (parameter
+    services, QoS event handlers, timers, guard conditions) is served by :meth:`housekeeping`
+    (``executor.spin_once(timeout_sec=0)``) every ``housekeeping_s``, which the caller runs from
+    its loop; node timers therefore fire with up to ``housekeeping_s`` of jitter (the controller
+    schedules its diagnostics itself instead).
+
+    Uses rclpy's own wait-set binding (``rclpy_implementation.WaitSet``, what the executors use);
+    checked with rclpy 7.1.5 (Jazzy).
+    """
+
+    def __init__(self, node: Any, executor: Any = None, housekeeping_s: float = 0.1) -> None:
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.impl.implementation_singleton import rclpy_implementation
+        from rclpy.signals import SignalHandlerGuardCondition
+        self.node = node
+        self._impl = rclpy_implementation
+        self._gc = SignalHandlerGuardCondition(node.context)
+        if executor is None:
+            executor = SingleThreadedExecutor(context=node.context)
+            executor.add_node(node)
+        self.executor = executor
+        self.housekeeping_s = float(housekeeping_s)
+        self._next_housekeeping = 0.0
+        self._refresh()
+
+    def _refresh(self) -> None:
+        """(Re)collect the node's subscriptions (creation order) and size the wait set."""
+        from rclpy.subscription import Subscription
+        subs = list(self.node.subscriptions)
+        self._subs = subs
+        self._handles = [s.handle for s in subs]
+        self._takers = [(s.handle.take_message, s.msg_type, s.raw, s.callback,
+                         s._callback_type is Subscription.CallbackType.MessageOnly) for s in subs]
+        self._ws = self._impl.WaitSet(len(subs), 1, 0, 0, 0, 0, self.node.context.handle)
+
+    def wait(self, timeout_s: float) -> bool:
+        """Block until a subscription has a message (or the timeout [s], or SIGINT). True if ready."""
+        ws = self._ws
+        ws.clear_entities()
+        for h in self._handles:
+            ws.add_subscription(h)
+        ws.add_guard_condition(self._gc.handle)
+        ws.wait(max(0, int(timeout_s * 1e9)))
+        return bool(ws.get_ready_entities('subscription'))
+
+    def take_pending(self, max_messages: int = 1_000_000) -> int:
+        """Serve the messages already received: rounds over the subscriptions in creation order, one
+        message each, until a round takes nothing or ``max_messages`` were taken. Returns the count."""
+        n = 0
+        while n < max_messages:
+            took = 0
+            for take, msg_type, raw, callback, msg_only in self._takers:
+                got = take(msg_type, raw)
+                if got is None:
+                    continue
+                took += 1
+                n += 1
+                if msg_only:
+                    callback(got[0])
+                else:
+                    callback(*got)
+                if n >= max_messages:
+                    break
+            if not took:
+                break
+        return n
+
+    def housekeeping(self, now: float) -> None:
+        """Every ``housekeeping_s`` (monotonic ``now`` [s]): one ``executor.spin_once(timeout_sec=0)``
+        for services, QoS events, timers; then re-collect the subscriptions (a parameter change can
+        add one, e.g. ``use_sim_time``'s ``/clock``)."""
+        if now < self._next_housekeeping:
+            return
+        self._next_housekeeping = now + self.housekeeping_s
+        try:
+            self.executor.spin_once(timeout_sec=0.0)
+        finally:
+            if len(self._subs) != sum(1 for _ in self.node.subscriptions):
+                self._refresh()
+
+    def time_to_housekeeping(self, now: float) -> float:
+        return max(0.0, self._next_housekeeping - now)
+
+    def shutdown(self) -> None:
+        try:
+            self._gc.destroy()
+        except Exception:                              # already gone with the context
+            pass
+        self.executor.shutdown()

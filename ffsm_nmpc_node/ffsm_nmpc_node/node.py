@@ -44,7 +44,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.logging import get_logger
 from rclpy.node import Node
 from sensor_msgs.msg import JointState, PointCloud2
@@ -54,6 +54,7 @@ from ffsm_graph import topics as tp
 from ffsm_graph.convert import (InvalidMessage, cloud_to_obstacles, joint_state_arrays, joint_state_msg,
                                 make_labelled_row, ns_to_stamp, odometry_to_base, stamp_to_ns)
 from ffsm_graph.rosparams import declare_and_get
+from ffsm_graph.spin import TakeLoop
 from ffsm_model import model as fm
 from ffsm_model.errors import ConfigError
 from ffsm_nmpc_node.mpc import PREDICTOR_CODES, NmpcController, step_info_labels, step_info_row
@@ -70,7 +71,9 @@ _ERROR_COUNTERS = ('step_exceptions', 'torque_non_finite')
 class NmpcNode(Node):
     """The controller as a ROS node. Raises ``ConfigError`` (naming the parameter) from the constructor."""
 
-    def __init__(self, node_name: str = NODE_NAME, **kwargs: Any) -> None:
+    def __init__(self, node_name: str = NODE_NAME, diagnostics_timer: bool = True, **kwargs: Any) -> None:
+        """``diagnostics_timer``: publish ``/diagnostics`` from an rclpy timer (any executor); False
+        when the spin loop calls :meth:`diagnostics_tick` itself (:func:`main`, ``TakeLoop``)."""
         super().__init__(node_name, **kwargs)
         self.cfg: NodeConfig = node_config(declare_and_get(self, NODE_PARAMS))
         cfg = self.cfg
@@ -96,6 +99,8 @@ class NmpcNode(Node):
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._last_exc_log = -math.inf
         self._path: Path | None = None
+        self._path_count = 0
+        self._next_diag = time.monotonic() + cfg.diagnostics_period_s
 
         self.pub_cmd = self.create_publisher(JointState, tp.TOPIC_TORQUE_CMD, tp.qos(tp.QOS_STATE))
         self.pub_path = self.create_publisher(Path, tp.TOPIC_PREDICTED_PATH, tp.qos(tp.QOS_LATEST))
@@ -108,7 +113,8 @@ class NmpcNode(Node):
         self.create_subscription(PointCloud2, tp.TOPIC_OBSTACLES, self._on_obstacles, tp.qos(tp.QOS_STATE))
         self.create_subscription(Odometry, tp.TOPIC_BASE_ODOM, self._on_odom, tp.qos(tp.QOS_STATE))
         self.create_subscription(JointState, tp.TOPIC_JOINT_STATES, self._on_joint_state, tp.qos(tp.QOS_STATE))
-        self.create_timer(cfg.diagnostics_period_s, self._publish_diagnostics, clock=self._steady)
+        if diagnostics_timer:
+            self.create_timer(cfg.diagnostics_period_s, self._publish_diagnostics, clock=self._steady)
         c = cfg.nmpc
         self.get_logger().info(
             f'{"lockstep (sim time)" if self.use_sim_time else "realtime"}: n={cfg.n}, h={c.h} s, '
@@ -305,24 +311,32 @@ class NmpcNode(Node):
             self._reject(topic, 'non_finite')
 
     # ------------------------------------------------------------------------------ the step
-    def drain(self, executor) -> None:
-        """Serve the callbacks that are already pending (``spin_once(timeout_sec=0)``) until two
-        calls in a row ran none of this node's subscriptions (or ``drain_max`` calls)."""
+    def drain(self, loop) -> None:
+        """Serve the messages already received, at most ``drain_max``.
+
+        ``loop``: an ``ffsm_graph.spin.TakeLoop`` (messages taken from the subscriptions directly,
+        rounds in creation order until one takes nothing: a few C calls when nothing is pending), or
+        an rclpy executor (``spin_once(timeout_sec=0)`` until two calls in a row ran none of this
+        node's callbacks; each such call builds a new wait set, ~0.3-1 ms of CPU)."""
+        if hasattr(loop, 'take_pending'):
+            loop.take_pending(self.cfg.drain_max)
+            return
         idle = 0
         for _ in range(self.cfg.drain_max):
             before = self._cb_seq
-            executor.spin_once(timeout_sec=0.0)
+            loop.spin_once(timeout_sec=0.0)
             idle = idle + 1 if self._cb_seq == before else 0
             if idle >= 2:
                 break
 
-    def service(self, executor=None) -> bool:
-        """Run the step for the pending joint state if its odometry is in. Returns True if stepped."""
+    def service(self, loop=None) -> bool:
+        """Run the step for the pending joint state if its odometry is in. Returns True if stepped.
+        ``loop`` (a ``TakeLoop`` or an executor) drains the pending messages first (:meth:`drain`)."""
         if self._pending is None:
             return False
         t0 = time.perf_counter()
-        if executor is not None:
-            self.drain(executor)
+        if loop is not None:
+            self.drain(loop)
         if self._pending is None:                    # a clock reset while draining
             return False
         drain_ms = 1e3 * (time.perf_counter() - t0)
@@ -388,8 +402,12 @@ class NmpcNode(Node):
         self._timing['ctrl_ms'].append(1e3 * res.step_time_s)
         self.pub_info.publish(make_labelled_row(self.labels, step_info_row(
             t, res, lam, info.predictor, info.cond_number)))
-        if cfg.publish_predicted_path and np.all(np.isfinite(res.predicted_ee)):
-            self.pub_path.publish(self._path_msg(stamp_ns, res.predicted_ee))
+        if cfg.publish_predicted_path:
+            # every predicted_path_every-th step (a 20-pose Path costs ~0.3-0.6 ms to publish)
+            self._path_count += 1
+            if self._path_count >= cfg.predicted_path_every and np.all(np.isfinite(res.predicted_ee)):
+                self._path_count = 0
+                self.pub_path.publish(self._path_msg(stamp_ns, res.predicted_ee))
 
     def _path_msg(self, stamp_ns: int, xy: np.ndarray) -> Path:
         """The predicted EE path, stamped ``t + (i+1) h``. One message, allocated once and updated
@@ -431,6 +449,15 @@ class NmpcNode(Node):
         return tau
 
     # ------------------------------------------------------------------------------ diagnostics
+    def diagnostics_tick(self, now: float) -> float:
+        """Publish ``/diagnostics`` if the period is due (monotonic ``now`` [s]); returns the seconds
+        to the next report (for the spin loop's wait timeout)."""
+        if now >= self._next_diag:
+            self._publish_diagnostics()
+            period = self.cfg.diagnostics_period_s
+            self._next_diag = max(self._next_diag + period, now + 0.5 * period)
+        return max(0.0, self._next_diag - now)
+
     def _publish_diagnostics(self) -> None:
         bad = any(self.counters.get(k, 0) != self._reported.get(k, 0) for k in self.counters
                   if k.startswith('rejected_') or k in ('states_without_odom', 'torque_clamped_node'))
@@ -469,19 +496,23 @@ def main(args: list[str] | None = None) -> int:
     """Entry point of ``ffsm_nmpc_node``: 0 on a clean stop, 2 on an invalid parameter."""
     rclpy.init(args=args)
     node = None
+    loop = None
     try:
         try:
-            node = NmpcNode()
+            node = NmpcNode(diagnostics_timer=False)
         except ConfigError as exc:
             get_logger(NODE_NAME).error(f'invalid parameter {exc}')
             return 2
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
+        loop = TakeLoop(node)
         last_log = -math.inf
         while rclpy.ok():
             try:
-                executor.spin_once(timeout_sec=0.05)
-                node.service(executor)
+                now = time.monotonic()
+                loop.housekeeping(now)
+                timeout = min(0.05, node.diagnostics_tick(now), loop.time_to_housekeeping(now))
+                if loop.wait(timeout):       # (a state waiting for its odometry waits here too)
+                    loop.take_pending(node.cfg.drain_max)
+                node.service(loop)
             except (ValueError, TypeError, OverflowError) as exc:
                 # a callback failed, e.g. rclpy's TimeSource on a /clock with a negative time: the
                 # message is dropped, counted, and the node keeps running
@@ -492,6 +523,8 @@ def main(args: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        if loop is not None:
+            loop.shutdown()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

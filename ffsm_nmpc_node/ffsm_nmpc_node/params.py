@@ -49,9 +49,11 @@ ADAPTER_SPECS: tuple[ParamSpec, ...] = (
               '(huge_value)', min=0.0, exclusive_min=True),
     ParamSpec('max_preview_poses', 'int', 10000, 'previews with more poses are rejected (too_long)',
               min=1, max=1000000),
-    ParamSpec('drain_max', 'int', 200, 'callbacks drained (spin_once, timeout 0) before a step [1]',
+    ParamSpec('drain_max', 'int', 200, 'pending messages served (drained) before a step, at most [1]',
               min=0, max=100000),
     ParamSpec('publish_predicted_path', 'bool', True, 'publish /nmpc/predicted_path'),
+    ParamSpec('predicted_path_every', 'int', 5, 'publish the predicted path every k-th control step '
+              '[1] (1: every step; each 20-pose Path costs ~0.3-0.6 ms of CPU)', min=1, max=100000),
     ParamSpec('diagnostics_period_s', 'float', 1.0, 'wall-clock period of /diagnostics [s]', min=0.0,
               exclusive_min=True, max=3600.0),
 )
@@ -87,6 +89,7 @@ class NodeConfig:
     max_preview_poses: int
     drain_max: int
     publish_predicted_path: bool
+    predicted_path_every: int
     diagnostics_period_s: float
     tau_max: np.ndarray          # (n,) [N m]
 
