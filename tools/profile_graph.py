@@ -179,8 +179,9 @@ def realtime_from_bag(bag_dir: Any, period_s: float = 0.01, times: dict[str, Any
     d = sim_diagnostics(times)
     if d:
         keys = ('cmd_latency_p50_ms', 'cmd_latency_p99_ms', 'cmd_latency_max_ms', 'cmd_latency_n',
-                'missed_periods', 'late_ticks', 'zero_torque_timeouts', 'tick_p99_ms')
-        out['at_sim'] = {k: (float(d[k]) if k in d else None) for k in keys}
+                'commands_late', 'missed_periods', 'late_ticks', 'zero_torque_timeouts', 'tick_p50_ms',
+                'tick_p99_ms', 'tick_max_ms', 'tick_n')
+        out['at_sim'] = {k: (float(d[k]) if d.get(k) not in (None, '') else None) for k in keys}
     si = times['step_info']
     out['step_info_ms'] = {key: _stats([r[key] for r in si if key in r]) for key in ('step_ms', 'solve_ms')}
     return out

@@ -32,6 +32,7 @@ plan, references and obstacles and starts over (``time_resets``).
 from __future__ import annotations
 
 import math
+import os
 import sys
 import time
 from collections import deque
@@ -44,7 +45,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.logging import get_logger
 from rclpy.node import Node
 from sensor_msgs.msg import JointState, PointCloud2
@@ -493,20 +494,33 @@ class NmpcNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    """Entry point of ``ffsm_nmpc_node``: 0 on a clean stop, 2 on an invalid parameter."""
+    """Entry point of ``ffsm_nmpc_node``: 0 on a clean stop, 2 on an invalid parameter.
+
+    The spin loop is a ``ffsm_graph.spin.TakeLoop``; ``FFSM_NMPC_LOOP=executor`` in the environment
+    selects the previous loop (``SingleThreadedExecutor.spin_once`` + a ``spin_once(0)`` drain), kept
+    for A/B measurements (docs/performance.md)."""
+    legacy = os.environ.get('FFSM_NMPC_LOOP', '').strip().lower() == 'executor'
     rclpy.init(args=args)
     node = None
     loop = None
     try:
         try:
-            node = NmpcNode(diagnostics_timer=False)
+            node = NmpcNode(diagnostics_timer=legacy)
         except ConfigError as exc:
             get_logger(NODE_NAME).error(f'invalid parameter {exc}')
             return 2
-        loop = TakeLoop(node)
+        if legacy:
+            loop = SingleThreadedExecutor()
+            loop.add_node(node)
+        else:
+            loop = TakeLoop(node)
         last_log = -math.inf
         while rclpy.ok():
             try:
+                if legacy:
+                    loop.spin_once(timeout_sec=0.05)
+                    node.service(loop)
+                    continue
                 now = time.monotonic()
                 loop.housekeeping(now)
                 timeout = min(0.05, node.diagnostics_tick(now), loop.time_to_housekeeping(now))

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import sys
 import time
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -65,6 +66,9 @@ from ffsm_sim.plant import Plant
 __all__ = ['SimNode', 'main', 'markers_msg']
 
 NODE_NAME = 'ffsm_sim'
+#: realtime: the command latencies [ms] and tick intervals the diagnostics' percentiles are taken over
+#: (the newest this many: 100 s at 100 Hz, so a 60 s benchmark run is covered whole)
+REALTIME_WINDOW = 10000
 _WARN_COUNTERS = frozenset(['rejected_' + r for r in REJECT_REASONS] + ['clamped_beyond_limits',
                                                                         'zero_torque_timeouts'])
 
@@ -156,6 +160,15 @@ class SimNode(Node):
             self._last_cmd_ns = -1
             self._last_state_ns = -1
             self._first = True
+            # measured here (docs/performance.md): command latency = arrival at this node (the
+            # callback, wall clock) - the stamp of the state it answers [ms]; a missed period is a
+            # tick at which the command for the previous state had not arrived; a late tick is a
+            # timer tick more than 1.5 periods after the previous one (the simulator itself late)
+            self._latency_ms: deque[float] = deque(maxlen=REALTIME_WINDOW)
+            self._tick_ms: deque[float] = deque(maxlen=REALTIME_WINDOW)
+            self._last_tick_mono = None
+            self._lat_stamp_ns = -1
+            self.counters.update({'missed_periods': 0, 'late_ticks': 0, 'commands_late': 0})
             self.create_timer(cfg.control_period_s, self._realtime_tick, clock=self._steady)
         self.get_logger().info(
             f'{cfg.mode} mode, n={cfg.n}, T={cfg.control_period_s} s x {cfg.substeps} RK4 substeps, '
@@ -268,6 +281,12 @@ class SimNode(Node):
     # ----------------------------------------------------------------------------- realtime
     def _on_command_realtime(self, msg: JointState) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
+        if self._lat_stamp_ns < stamp <= self._last_state_ns:      # first answer to a state we sent
+            self._lat_stamp_ns = stamp
+            lat_ms = (self.get_clock().now().nanoseconds - stamp) * 1e-6
+            self._latency_ms.append(lat_ms)
+            if lat_ms > self.cfg.control_period_s * 1e3:
+                self.counters['commands_late'] += 1
         chk = self._check(msg)
         if not chk.accepted:
             self._count('rejected_' + chk.reason)
@@ -285,9 +304,18 @@ class SimNode(Node):
 
     def _realtime_tick(self) -> None:
         now_ns = self.get_clock().now().nanoseconds
+        mono = time.monotonic()
+        if self._last_tick_mono is not None:
+            dt_ms = (mono - self._last_tick_mono) * 1e3
+            self._tick_ms.append(dt_ms)
+            if dt_ms > 1.5e3 * self.cfg.control_period_s:
+                self.counters['late_ticks'] += 1
+        self._last_tick_mono = mono
         if self._first:
             self._first = False
         else:
+            if 0 <= self._last_cmd_ns < self._last_state_ns:   # the previous state was not answered
+                self.counters['missed_periods'] += 1            # (counted from the first command on)
             fresh = (self._last_cmd is not None
                      and now_ns - self._last_cmd_ns <= self.cfg.command_timeout_s * 1e9)
             if fresh:
@@ -322,6 +350,13 @@ class SimNode(Node):
                 'momentum_px': f'{p[0]:.3e}', 'momentum_py': f'{p[1]:.3e}', 'momentum_L': f'{p[2]:.3e}',
                 'com_x_m': f'{com[0]:.3e}', 'com_y_m': f'{com[1]:.3e}'}
         vals.update({k: str(v) for k, v in self.counters.items()})
+        if self.cfg.mode == 'realtime':
+            for name, dq in (('cmd_latency', self._latency_ms), ('tick', self._tick_ms)):
+                a = np.fromiter(dq, float) if dq else np.zeros(0)
+                vals[f'{name}_n'] = str(a.size)
+                for key, q in (('p50', 50), ('p99', 99)):
+                    vals[f'{name}_{key}_ms'] = f'{np.percentile(a, q):.3f}' if a.size else ''
+                vals[f'{name}_max_ms'] = f'{a.max():.3f}' if a.size else ''
         st.values = [KeyValue(key=k, value=v) for k, v in vals.items()]
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
