@@ -160,3 +160,52 @@ def test_step_info_row_matches_labels():
     row = step_info_row(0.0, res, 0.0, 0, math.nan)
     assert len(row) == len(labels) and labels[-1] == 'u_2' and labels[0] == 't_s'
     assert row[labels.index('status')] == res.status
+
+
+def test_shape_reference_moves_a_chord_onto_the_arc_on_the_shoulder_side():
+    """A straight reference through an obstacle disc: points inside go to the circle of radius
+    rho = radius + clearance on the shoulder's side (here y < 0), along one direction; points outside
+    are unchanged; the shaped path is continuous (no jump larger than the raw spacing allows)."""
+    from ffsm_nmpc_node.mpc import shape_reference
+    h, Np = 0.01, 40
+    R = np.stack([np.linspace(-0.4, 0.4, Np), np.zeros(Np)], axis=1)   # passes through the centre
+    obs = np.array([[0.0, 0.0, 0.0, 0.0, 0.1]])
+    shoulder = np.array([0.0, -1.0])
+    ee = np.array([-0.5, 0.0])
+    Rs, moved = shape_reference(R, obs, ee, shoulder, h, 0.05)
+    rho = 0.15
+    d = np.linalg.norm(Rs, axis=1)
+    inside = np.abs(R[:, 0]) < rho
+    assert np.array_equal(moved, inside)
+    assert np.allclose(Rs[~inside], R[~inside])
+    assert np.allclose(d[inside], rho) and np.all(Rs[inside, 1] < 0)          # on the arc, shoulder side
+    assert np.allclose(Rs[inside, 0], R[inside, 0])                           # pushed along -y only
+    assert np.max(np.linalg.norm(np.diff(Rs, axis=0), axis=1)) < rho          # continuous enough
+    # a moving obstacle: the disc at step j is centred at p + j h v
+    obs_m = np.array([[0.0, 0.3, 0.0, -30.0, 0.1]])                           # at y = 0 when j = 1
+    Rm, mm = shape_reference(np.tile([0.0, 0.0], (Np, 1)), obs_m, ee, shoulder, h, 0.05)
+    cj = obs_m[0, :2] + h * np.arange(1, Np + 1)[:, None] * obs_m[0, 2:4]
+    assert np.all(np.linalg.norm(Rm - cj, axis=1) >= rho - 1e-12)
+    # EE beyond the obstacle (seen from the shoulder): sideways, towards the EE's side (x > 0)
+    Rb, _ = shape_reference(np.zeros((3, 2)), obs, np.array([0.3, 0.5]), shoulder, h, 0.05)
+    assert np.allclose(Rb, [[rho, 0.0]] * 3)
+
+
+def test_reference_shaping_off_or_far_leaves_the_qp_unchanged():
+    """Shaping only changes the cost when a reference point is inside an inflated disc."""
+    q0, qd0 = _moving_state()
+    ee = fm.end_effector_position(MODEL, q0)
+    R = ee + 0.001 * np.arange(1, 21)[:, None] * np.array([0.0, 1.0])
+    obs_far = np.array([[ee[0] + 0.6, ee[1], 0.0, 0.0, 0.1]])
+    out = {}
+    for shaping in (True, False):
+        ctrl = NmpcController(MODEL, NmpcConfig(ref_shaping=shaping))
+        ctrl.record_qp = True
+        res = ctrl.step(0.0, q0, qd0, R, obs_far)
+        assert res.shaped_points == 0
+        out[shaping] = ctrl.last_qp['q'][:ctrl.L.n_du]
+    assert np.allclose(out[True], out[False])
+    obs_on = np.array([[R[10, 0], R[10, 1] + 0.02, 0.0, 0.0, 0.05]])
+    ctrl = NmpcController(MODEL, NmpcConfig())
+    res = ctrl.step(0.0, q0, qd0, R, obs_on)
+    assert res.shaped_points > 0 and np.all(np.isfinite(res.tau))

@@ -69,6 +69,14 @@ NMPC_PARAMS: tuple[ParamSpec, ...] = (
               '(exact penalty: the row holds whenever it can) [s/m]', min=0.0, exclusive_min=True),
     ParamSpec('slack_quadratic', 'float', 1.0e4, 'quadratic penalty on every damper slack '
               '(conditioning) [s^2/m^2]', min=0.0, exclusive_min=True),
+    ParamSpec('ref_shaping', 'bool', True, 'reference shaping: horizon points of the EE reference '
+              'inside an obstacle disc inflated by ref_clearance are moved to its boundary (tracking '
+              'then does not fight the dampers; false: the raw reference)'),
+    ParamSpec('ref_clearance', 'float', 0.12, 'clearance between the shaped EE reference and an '
+              'obstacle disc [m]', min=0.0),
+    ParamSpec('slack_scale', 'float', 1.0e-3, 'the QP carries the damper slacks in scaled units s / '
+              'slack_scale (same problem; keeps the large exact-penalty weights from dominating '
+              "OSQP's cost scaling) [1]", min=0.0, exclusive_min=True, max=1.0),
     # --- OSQP
     ParamSpec('osqp_max_iter', 'int', 1000, 'OSQP iteration limit per solve', min=1, max=100000),
     ParamSpec('osqp_time_limit', 'float', 0.0, 'OSQP wall-time limit per solve [s] (0: none; '
@@ -76,6 +84,9 @@ NMPC_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('osqp_eps_abs', 'float', 1.0e-6, 'OSQP absolute tolerance', min=0.0, exclusive_min=True),
     ParamSpec('osqp_eps_rel', 'float', 1.0e-6, 'OSQP relative tolerance', min=0.0, exclusive_min=True),
     ParamSpec('osqp_rho', 'float', 0.01, 'OSQP initial ADMM step rho', min=0.0, exclusive_min=True),
+    ParamSpec('osqp_adaptive_rho_interval', 'int', 25, 'OSQP adapts rho every this many '
+              'iterations (0: OSQP chooses from the measured setup time, which makes runs depend on '
+              'the machine load)', min=0, max=100000),
     ParamSpec('osqp_polish', 'bool', False, 'OSQP solution polishing'),
     ParamSpec('osqp_check_termination', 'int', 10, 'OSQP checks termination every this many '
               'iterations', min=1, max=1000),
@@ -126,7 +137,11 @@ class NmpcConfig:
     slack_weight_soft: float = 1.0e5
     slack_weight_hard: float = 1.0e9
     slack_quadratic: float = 1.0e4
+    ref_shaping: bool = True
+    ref_clearance: float = 0.12
+    slack_scale: float = 1.0e-3
     osqp_max_iter: int = 1000
+    osqp_adaptive_rho_interval: int = 25
     osqp_time_limit: float = 0.0
     osqp_eps_abs: float = 1.0e-6
     osqp_eps_rel: float = 1.0e-6

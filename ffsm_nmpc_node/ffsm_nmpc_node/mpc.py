@@ -43,7 +43,7 @@ from ffsm_nmpc_node.dampers import clearances, rotate
 from ffsm_nmpc_node.predictor import PREDICTOR_CODES
 
 __all__ = ['NmpcController', 'StepResult', 'STATUS_CODES', 'FALLBACK_CODES', 'PREDICTOR_CODES',
-           'MODE_CODES', 'step_info_labels', 'step_info_row']
+           'MODE_CODES', 'step_info_labels', 'step_info_row', 'shape_reference']
 
 STATUS_CODES = {
     'solved': 0,               # OSQP solved to tolerance
@@ -80,6 +80,8 @@ class StepResult:
     min_predicted_clearance : smallest linearised clearance over the horizon [m] (inf: no obstacle).
     clamped : whether tau had to be clamped; predicted_ee : (Np, 2) [m].
     mode : MODE_CODES value (``brake`` = safe stop).
+    max_slack : largest damper slack [m/s]; shaped_points : horizon points of the reference moved
+    by :func:`shape_reference`.
     """
     tau: np.ndarray
     u: np.ndarray
@@ -95,6 +97,7 @@ class StepResult:
     step_time_s: float = 0.0
     mode: int = 0
     max_slack: float = 0.0
+    shaped_points: int = 0
 
 
 def step_info_labels(n: int) -> list[str]:
@@ -112,6 +115,59 @@ def step_info_row(t: float, res: StepResult, lambda_cf: float = 0.0,
              float(predictor), float(cond_number), float(res.active_dampers),
              float(res.min_predicted_clearance), float(res.clamped)]
             + [float(v) for v in res.tau] + [float(v) for v in res.u])
+
+
+def shape_reference(R: np.ndarray, obs: np.ndarray, ee: np.ndarray, shoulder: np.ndarray, h: float,
+                    clearance: float) -> tuple[np.ndarray, int]:
+    """Move the reference points that lie inside an inflated obstacle disc onto its boundary.
+
+    Parameters
+    ----------
+    R : (Np, 2) EE reference at the horizon steps j = 1..Np [m], ``world``.
+    obs : (m, 5) obstacles ``[x, y, vx, vy, radius]`` now; at step j the centre is ``p + j h v``.
+    ee, shoulder : (2,) current EE and joint-1 positions [m] (choose the side of the detour).
+    h : step [s]; clearance : the shaped points keep this from the disc, ``rho = radius + clearance``.
+
+    Returns ``(R_shaped, moved)``: (Np, 2) [m] and the (Np,) bool mask of the points moved.
+
+    Each point inside ``|r_j - c_j| < rho`` is pushed along one direction ``s`` per obstacle until it
+    reaches the circle: ``r_j + lam s``, ``lam >= 0``. ``s`` points from the obstacle towards the
+    shoulder: the detour is on the arm's side, so the links stay between the base and the obstacle
+    and never have to sweep across it. A reference chord through the disc is mapped continuously onto
+    the arc on that side (entry and exit points unchanged); a reference heading straight at the
+    shoulder waits on the near boundary until the obstacle moves. If the EE is already beyond the
+    obstacle (seen from the shoulder), pulling it back through would be a trap, so ``s`` is sideways
+    (perpendicular to the shoulder direction, on the EE's side) instead. Tracking then never pulls
+    the arm into the obstacle: the damper rows are slack at the optimum (no degenerate multipliers)
+    and there is no local minimum behind the obstacle. Two passes handle overlapping discs.
+    """
+    R = np.array(R, float)
+    Np = R.shape[0]
+    tj = h * np.arange(1, Np + 1)
+    moved = np.zeros(Np, bool)
+    for _ in range(2):
+        for o in obs:
+            rho = float(o[4]) + clearance
+            cj = o[None, 0:2] + tj[:, None] * o[None, 2:4]
+            rel = R - cj
+            inside = np.einsum('ij,ij->i', rel, rel) < rho * rho
+            if not inside.any():
+                continue
+            b = shoulder - o[0:2]
+            nb = float(np.hypot(*b))
+            bu = b / nb if nb > 1e-9 else np.array([1.0, 0.0])
+            e0 = ee - o[0:2]
+            s = bu
+            if e0 @ bu < 0.0:
+                pe = e0 - (e0 @ bu) * bu
+                s = pe if np.hypot(*pe) > 1e-9 else np.array([-bu[1], bu[0]])
+                s = s / np.hypot(*s)
+            ri = rel[inside]
+            b_ = ri @ s
+            lam = -b_ + np.sqrt(np.maximum(b_ * b_ - np.einsum('ij,ij->i', ri, ri) + rho * rho, 0.0))
+            R[inside] = cj[inside] + ri + lam[:, None] * s[None, :]
+            moved |= inside
+    return R, moved
 
 
 @dataclass
@@ -238,6 +294,7 @@ class NmpcController:
         kw: dict[str, Any] = dict(verbose=False, eps_abs=c.osqp_eps_abs, eps_rel=c.osqp_eps_rel,
                                   max_iter=c.osqp_max_iter, rho=c.osqp_rho, warm_starting=True,
                                   polishing=c.osqp_polish, adaptive_rho=True,
+                                  adaptive_rho_interval=c.osqp_adaptive_rho_interval,
                                   check_termination=c.osqp_check_termination)
         if c.osqp_time_limit > 0:
             kw['time_limit'] = c.osqp_time_limit
@@ -326,6 +383,10 @@ class NmpcController:
             Y_nom = ee[1:]
             Cy = perp(ee[1:] - offset)[:, :, None, None] * Dpsi[:, None, :, :]   # (Np, 2, Np, 2n)
             Cy[jj - 1, :, jj - 1, :n] += dee[1:]
+        shaped = np.zeros(c.Np, bool)
+        if R is not None and c.ref_shaping and obs.shape[0]:
+            shoulder = rotate(psi, pts0[0, 1]) + offset
+            R, shaped = shape_reference(R, obs, ee[0], shoulder, c.h, c.ref_clearance)
         Gy_x = Cy.reshape(2 * c.Np, c.Np * 2 * n)
         Gy = Gy_x @ self._Th                                       # (2Np, n_du)
         # ---- cost
@@ -387,6 +448,14 @@ class NmpcController:
         Pu[:nu, :nu] = Dm.T @ Pdu @ Dm
         qv = qv.copy()
         qv[:nu] = Dm.T @ (qv[:nu] - Pdu @ wv)
+        # slack in scaled units s = sigma s~ (slack_scale): the exact-penalty weights (up to 1e9)
+        # would otherwise dominate OSQP's cost scaling and flatten the tracking Hessian
+        sig = c.slack_scale
+        if L.n_s and sig != 1.0:
+            sl = slice(nu, nu + L.n_s)
+            Pu[sl, sl] *= sig * sig
+            qv[sl] *= sig
+            Au[L.rows_damp, sl] *= sig
         if self.record_qp:
             self.last_qp.update(Pu=Pu.copy(), qu=qv.copy(), Au=Au.copy(), lu=lo.copy(), uu=hi.copy())
         Pd_list = Pu[self._P_rows, self._P_cols]
@@ -439,13 +508,13 @@ class NmpcController:
         self._safe_steps = 0
         Y = (Y_nom.ravel() + Gy @ (dU - dU_nom)).reshape(c.Np, 2)
         dmin_lin = dlin_fn(dU) if dlin_fn is not None else dmin
-        slack = z[L.n_du:]
+        slack = c.slack_scale * z[L.n_du:]
         return StepResult(tau=tau, u=u0, status=status, fallback=FALLBACK_CODES['none'],
                           solve_time_s=solve_time, iterations=int(res.info.iter),
                           active_dampers=int(active), min_predicted_clearance=float(dmin_lin),
                           clamped=clamped, predicted_ee=Y, osqp_status=int(res.info.status_val),
                           step_time_s=time.perf_counter() - t_start, mode=MODE_CODES[mode],
-                          max_slack=float(slack.max()) if slack.size else 0.0)
+                          max_slack=float(slack.max()) if slack.size else 0.0, shaped_points=int(shaped.sum()))
 
     # ------------------------------------------------------------------ dampers
     def _damper_rows(self, A, lo, Pd, qv, ev, psi_all, offset, Xall, Dpsi, dU_nom, obs, mode):
@@ -456,9 +525,10 @@ class NmpcController:
         c, L, n = self.config, self.L, self.n
         ds = np.arange(L.n_s)
         sl = L.n_du + ds
-        # slack costs default (unused rows keep a positive weight so s -> 0)
+        # slack costs default: unused rows keep only the quadratic weight (s -> 0); a linear weight
+        # on them would only inflate OSQP's cost scaling
         Pd[sl, sl] = c.slack_quadratic
-        qv[sl] = c.slack_weight_soft
+        qv[sl] = 0.0
         A[L.rows_damp, :L.n_du] = 0.0
         if L.n_s == 0 or obs.shape[0] == 0:
             return 0, math.inf, None
@@ -527,7 +597,7 @@ class NmpcController:
         k = m * B * nd
         A[r0:r0 + k, :L.n_du] = np.where(actf[:, None], row_u, 0.0)
         lo[r0:r0 + k] = np.where(actf, lb, -_INF)
-        w = np.where(hard & actf, c.slack_weight_hard, c.slack_weight_soft)
+        w = np.where(actf, np.where(hard, c.slack_weight_hard, c.slack_weight_soft), 0.0)
         qv[sl[:k]] = w
         dmin = float(dnom.min())
         dnom_flat = np.transpose(dnom, (1, 2, 0)).reshape(-1)

@@ -30,11 +30,15 @@ ffsm_nmpc:
     slack_weight_soft: 100000.0           # linear penalty on a damper slack between d_sr and the activation distance [s/m]
     slack_weight_hard: 1000000000.0       # linear penalty on a damper slack below d_sr (exact penalty: the row holds whenever it can) [s/m]
     slack_quadratic: 10000.0              # quadratic penalty on every damper slack (conditioning) [s^2/m^2]
+    ref_shaping: true                     # reference shaping: horizon points of the EE reference inside an obstacle disc inflated by ref_clearance are moved to its boundary
+    ref_clearance: 0.12                   # clearance between the shaped EE reference and an obstacle disc [m]
+    slack_scale: 0.001                    # the QP carries the damper slacks in scaled units s / slack_scale (keeps the exact-penalty weights out of OSQP's cost scaling) [1]
     osqp_max_iter: 1000                   # OSQP iteration limit per solve
     osqp_time_limit: 0.0                  # OSQP wall-time limit per solve [s] (0: none; nonzero makes runs depend on the machine load)
     osqp_eps_abs: 1.0e-06                  # OSQP absolute tolerance
     osqp_eps_rel: 1.0e-06                  # OSQP relative tolerance
     osqp_rho: 0.01                        # OSQP initial ADMM step rho
+    osqp_adaptive_rho_interval: 25        # OSQP adapts rho every this many iterations (0: from the measured setup time, load-dependent)
     osqp_polish: false                    # OSQP solution polishing
     osqp_check_termination: 10            # OSQP checks termination every this many iterations
     brake_weight: 1000.0                  # weight on joint rates in the brake (safe stop) mode [s^2/rad^2]
