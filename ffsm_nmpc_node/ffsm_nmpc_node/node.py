@@ -142,8 +142,13 @@ class NmpcNode(Node):
     def _now_ns(self) -> int:
         return self.get_clock().now().nanoseconds
 
+    _clock_ever = False          # latched: a /clock has arrived (sim time)
+
     def _clock_started(self) -> bool:
-        return not self.use_sim_time or self._now_ns() > 0
+        # latched: after a positive reading, 0 is the /clock of a restarted simulator, not "unset"
+        if not self._clock_ever:
+            self._clock_ever = not self.use_sim_time or self._now_ns() > 0
+        return self._clock_ever
 
     def _reject(self, topic: str, reason: str) -> None:
         key = f'rejected_{topic}_{reason}'
@@ -157,10 +162,12 @@ class NmpcNode(Node):
         return stamp_ns > self._now_ns() + self.cfg.future_tolerance_s * 1e9
 
     def _seen(self, stamp_ns: int) -> None:
-        """Track the newest stamp; a ROS clock that went back by more than the tolerance is a new run."""
+        """Track the newest stamp; a ROS clock that went back by more than the tolerance, or to 0 (a
+        restarted simulator), is a new run."""
         now = self._now_ns()
         if (self.use_sim_time and self._last_stamp_ns is not None and self._clock_started()
-                and now + self.cfg.future_tolerance_s * 1e9 < self._last_stamp_ns):
+                and (now + self.cfg.future_tolerance_s * 1e9 < self._last_stamp_ns
+                     or (now == 0 and self._last_stamp_ns > 0))):
             self.counters['time_resets'] += 1
             self.get_logger().warn(f'ROS clock went back ({now * 1e-9:.3f} s < last state '
                                    f'{self._last_stamp_ns * 1e-9:.3f} s): new run, plan and references reset')
