@@ -69,9 +69,20 @@ def test_comparison_accepts_the_golden_run_and_rejects_degraded_copies():
     assert golden.compare_metrics(m, m) == [] and golden.compare_trajectories(traj, traj) == []
     worse = dict(m, settled_rms_error_m=m['settled_rms_error_m'] * 1.5 + 1e-3)
     assert [x.what for x in golden.compare_metrics(m, worse)] == ['settled_rms_error_m']
+    avoid = golden.avoidance_intervals(m)
+    assert avoid, 'the golden paper run has avoidance events'
+    t = traj['t']
+    free = int(np.flatnonzero(t > avoid[-1][1] + 1.0)[0])       # a tick of free tracking
+    near = int(np.flatnonzero(t >= avoid[0][0])[0])               # a tick inside an avoidance interval
     bumped = {k: v.copy() for k, v in traj.items()}
-    bumped['ee'][len(bumped['ee']) // 2] += [0.002, 0.0]          # 2 mm off at one tick
-    assert len(golden.compare_trajectories(traj, bumped)) == 1
+    bumped['ee'][free] += [5e-5, 0.0]                              # 0.05 mm off while tracking freely
+    assert [x.what.split(' (')[0] for x in golden.compare_trajectories(traj, bumped, avoid)] == \
+        ['end-effector path, free tracking']
+    bumped = {k: v.copy() for k, v in traj.items()}
+    bumped['ee'][near] += [2e-3, 0.0]                              # 2 mm during avoidance: allowed
+    assert golden.compare_trajectories(traj, bumped, avoid) == []
+    bumped['ee'][near] += [6e-3, 0.0]                              # 8 mm: not
+    assert len(golden.compare_trajectories(traj, bumped, avoid)) == 1
     cf = json.loads(json.dumps(m))
     cf['cf_events'][0]['max_error_m'] += 0.01
     assert [x.what for x in golden.compare_metrics(m, cf)] == ['cf_events[0].max_error_m']
