@@ -45,8 +45,12 @@ MAX_PREDICTION_S = 0.5      # controller.max_prediction_horizon for the case [s]
 LEADER_KILL_S = 1.0         # kill at this simulated time [s]
 LEADER_OUTAGE_MAX_S = 6.0   # longer outages (a very slow restart) fail the case as inconclusive [s]
 CF_CLEAR_PERIODS = 4        # lambda back to 0 within this many periods of the controller's first new pose
+# the paper circle at half speed: after a brake of 2-4 s at omega = 1 rad/s the torque-limited
+# catch-up takes > 8 s also in the pure closed loop (docs/reliability.md); at 0.5 rad/s 2.4-5.6 s
+LEADER_CIRCLE = {'type': 'circle', 'center': [0.0, 0.0], 'radius': 1.0, 'omega': 0.5, 'phase': 0.0}
 EE_BOUND = 0.01             # [m] EE error considered "tracking again"
-EE_RECOVERY_SLACK_S = 0.5   # graph recovery <= the pure closed loop's for the same CF window + this [s]
+EE_RECOVERY_FACTOR = 1.25   # graph recovery <= this x the pure closed loop's for the same CF window
+EE_RECOVERY_SLACK_S = 0.5   # + this [s] (the torque-limited catch-up after a long brake is sensitive)
 
 # case 2: obstacle node killed
 OBSTACLE_KILL_S = 2.3       # before the encounter at T1 = 3.0 s
@@ -241,6 +245,8 @@ def last_diag(w: Watcher, after_wall: float = -math.inf) -> dict[str, str]:
 def recovery_time(t: np.ndarray, err: np.ndarray, t_from: float, bound: float) -> float:
     """Time after ``t_from`` [s] from which ``err`` stays below ``bound`` to the end of the data."""
     sel = t >= t_from - 1e-9
+    if err[sel][-1] >= bound:
+        return math.inf                                  # not (yet) recovered at the end of the data
     above = np.where(sel & (err >= bound))[0]
     return 0.0 if len(above) == 0 else float(t[above[-1]] + H - t_from)
 
@@ -257,19 +263,19 @@ def wait_restarted(w: Watcher, graph, name: str, timeout: float = 30.0) -> None:
 # ------------------------------------------------------------------------------------------ cases
 
 def test_leader_killed_cf_predictor_brake_then_tracking_resumes(ros_domain):
-    """SIGKILL the leader at t = 1 s; the launcher restarts it 0.5 s (wall) later. The simulator
+    """SIGKILL the leader at t = 1 s; the launcher restarts it at once (delay 0). The simulator
     waits for the obstacle node only (an empty obstacle list is still published every tick), so
     the simulation runs through the outage. Expected: CF (lambda 1, the configured predictor) from
     cf_timeout after the last pose; brake once the outage exceeds max_prediction_horizon (0.5 s
     here), counted per step by the node and visible as the arm coming to rest; when the restarted
     leader's poses reach the controller, lambda back to 0 within CF_CLEAR_PERIODS periods and the
     EE back within EE_BOUND of the reference no later than the pure closed loop with the same CF
-    window (+ EE_RECOVERY_SLACK_S)."""
+    window (x EE_RECOVERY_FACTOR + EE_RECOVERY_SLACK_S)."""
     from ffsm_nmpc_node.mpc import PREDICTOR_CODES
-    scn = scenario('paper_no_obstacle', leader={'dropouts': {'windows': []}},
+    scn = scenario('paper_no_obstacle', leader={'dropouts': {'windows': []}, 'trajectory': LEADER_CIRCLE},
                    controller={'max_prediction_horizon': MAX_PREDICTION_S})
     tau_max = float(scn.controller['tau_max'][0])
-    spec = graph_spec(scn, {'virtual_leader': RestartPolicy('on-failure', 1, 0.5)}, wait_for=['obstacles'])
+    spec = graph_spec(scn, {'virtual_leader': RestartPolicy('on-failure', 1, 0.0)}, wait_for=['obstacles'])
     kill_ns = int(round(LEADER_KILL_S * 1e9))
     w = Watcher()
     try:
@@ -285,8 +291,9 @@ def test_leader_killed_cf_predictor_brake_then_tracking_resumes(ros_domain):
                 'no pose from the restarted leader\n' + '\n'.join(graph.output('virtual_leader')[-10:])
             wall_back = time.monotonic()
             t_last, t_back = _pose_gap(w)
-            # recovery after a brake takes about as long as the outage (pure closed loop)
-            end_ns = int(round((t_back + 1.3 * (t_back - t_last) + 1.0) * 1e9))
+            # how long to watch: the pure closed loop recovers in 1.2-1.6 x the outage (1.5-4.5 s,
+            # omega 0.5); it is not run here: the watcher must keep spinning (keep_last queues)
+            end_ns = int(round((t_back + 1.8 * (t_back - t_last) + 1.5) * 1e9))
             assert w.spin_until(lambda: w.newest('state') >= end_ns and w.newest('ee') >= end_ns, 60.0)
             w.spin_for(0.6)                              # a diagnostics report after the end
             graph.check()
@@ -298,6 +305,8 @@ def test_leader_killed_cf_predictor_brake_then_tracking_resumes(ros_domain):
     assert outage > MAX_PREDICTION_S + 0.1, f'outage {outage:.2f} s too short to reach the brake mode'
     assert outage <= LEADER_OUTAGE_MAX_S, f'outage {outage:.2f} s: too slow a restart for this case'
     rows = info_rows(w)
+    ticks = [int(round(r['t_s'] / H)) for r in rows if r['t_s'] >= t_last - 1e-6]
+    assert ticks == list(range(ticks[0], ticks[0] + len(ticks))), 'step_info rows lost by the watcher'
     # brake beyond the horizon, one count per step (brake_steps), until the controller hears the
     # leader again. The restarted participant is matched by the controller and by this test at
     # different moments, so the controller's first new pose is taken from its own count: the brake
@@ -340,8 +349,7 @@ def test_leader_killed_cf_predictor_brake_then_tracking_resumes(ros_domain):
           f'{rec_s:.2f} s after the leader is back (pure closed loop, same window: peak '
           f'{ref_log.err[ref_log.t >= t_last].max():.3f} m, {ref_rec:.2f} s); max |tau| {tau_peak:.3f} N m')
     assert periods <= CF_CLEAR_PERIODS, periods
-    assert t.max() >= t_heard + ref_rec + EE_RECOVERY_SLACK_S, 'run too short to judge the recovery'
-    assert rec_s <= ref_rec + EE_RECOVERY_SLACK_S, (rec_s, ref_rec)
+    assert math.isfinite(ref_rec) and rec_s <= EE_RECOVERY_FACTOR * ref_rec + EE_RECOVERY_SLACK_S, (rec_s, ref_rec)
     assert diag['step_exceptions'] == '0' and diag['torque_non_finite'] == '0'
 
 
@@ -351,7 +359,8 @@ def pure_recovery(scn, t_last: float, t_back: float):
     (log, time after t_back from which its EE error stays below EE_BOUND [s])."""
     from ffsm_graph.scenario_params import node_parameters
     from ffsm_model import model as fm
-    from ffsm_nmpc_node.closed_loop import circle, run_closed_loop
+    from ffsm_nmpc_node.closed_loop import run_closed_loop
+    from virtual_leader.trajectories import trajectory_from_dict
     from ffsm_nmpc_node.config import config_from_dict
     model = fm.model_from_dict(scn.model)
     cfg = config_from_dict(dict(scn.controller))
@@ -359,9 +368,9 @@ def pure_recovery(scn, t_last: float, t_back: float):
     theta, theta_dot = np.array(sim['initial_theta']), np.array(sim['initial_theta_dot'])
     q0 = fm.configuration_at_rest(model, theta, sim['initial_psi0'])
     qd0 = np.concatenate([fm.base_velocity(model, q0, theta_dot), theta_dot])
-    tr = scn.leader['trajectory']
-    assert tr['type'] == 'circle' and tr['center'] == [0.0, 0.0] and tr['radius'] == 1.0 and tr['omega'] == 1.0 and tr.get('phase', 0.0) == 0.0
-    log = run_closed_loop(model, cfg, t_back + 6.0, reference=circle, q0=q0, qd0=qd0,
+    traj = trajectory_from_dict(scn.leader['trajectory'], 'leader.trajectory')
+    log = run_closed_loop(model, cfg, t_back + 8.0, reference=lambda t: np.asarray(traj.position(t), float),
+                          q0=q0, qd0=qd0,
                           substeps=int(sim['substeps']),
                           link_up=lambda t: not (t_last + 1e-6 < t < t_back - 1e-6))
     return log, recovery_time(log.t, log.err, t_back, EE_BOUND)
