@@ -189,7 +189,13 @@ def realtime_from_bag(bag_dir: Any, period_s: float = 0.01, times: dict[str, Any
 
 class ProcSampler:
     """Samples the CPU time (user + system) of every descendant process of this one from /proc,
-    every ``period_s`` in a thread, with wall times (``time.time_ns``, the recorder's clock).
+    every ``period_s`` in a thread, with wall times (``time.time_ns``, the recorder's clock). The
+    process tree is re-scanned (all of /proc) every ``scan_s`` only; in between only the known
+    descendants are read (a full scan every 0.1 s cost this process ~1 ms per tick on a busy machine).
+
+    ``nice``: if set, every descendant that is a ROS node (``__node:=`` in its command line) is
+    reniced to it when first seen (``--nice``: the graph given priority over other jobs of the
+    machine, as a real-time deployment would; needs CAP_SYS_NICE for negative values).
 
     :meth:`cpu_between` gives each process's CPU seconds between two wall times (linear
     interpolation between samples), so startup and shutdown can be cut off with the bag's first and
@@ -197,11 +203,16 @@ class ProcSampler:
     loaded 2-core machine mostly measure the queue.
     """
 
-    def __init__(self, period_s: float = 0.1) -> None:
+    def __init__(self, period_s: float = 0.1, scan_s: float = 1.0, nice: int | None = None) -> None:
         import os
         import threading
         self._os = os
         self.period_s = period_s
+        self.scan_s = scan_s
+        self.nice = nice
+        self.reniced: dict[str, int] = {}
+        self._known: set[int] = set()
+        self._next_scan = 0.0
         self.samples: dict[int, list[tuple[int, float]]] = {}
         self.names: dict[int, str] = {}
         self._tck = os.sysconf('SC_CLK_TCK')
@@ -228,34 +239,65 @@ class ProcSampler:
         exe = [Path(a).name for a in argv[:3]]
         return ' '.join(exe) or str(pid)
 
-    def _sample(self) -> None:
+    @staticmethod
+    def _is_node(pid: int) -> bool:
+        try:
+            return b'__node:=' in Path(f'/proc/{pid}/cmdline').read_bytes()
+        except OSError:
+            return False
+
+    def _renice(self, pid: int) -> Any:
+        """Renice every thread of ``pid`` (Linux nice values are per thread; the DDS threads exist
+        already). Returns the nice value or the error text."""
         os = self._os
-        me = os.getpid()
+        try:
+            for tid in os.listdir(f'/proc/{pid}/task'):
+                os.setpriority(os.PRIO_PROCESS, int(tid), self.nice)
+            return self.nice
+        except OSError as exc:
+            return f'failed: {exc}'
+
+    def _read(self, pids) -> tuple[dict[int, int], dict[int, float]]:
         parent: dict[int, int] = {}
         cpu: dict[int, float] = {}
-        for d in os.listdir('/proc'):
-            if not d.isdigit():
-                continue
+        for pid in pids:
             try:
-                txt = Path(f'/proc/{d}/stat').read_text()
+                txt = Path(f'/proc/{pid}/stat').read_text()
             except OSError:
                 continue
             rest = txt[txt.rfind(')') + 2:].split()
-            parent[int(d)] = int(rest[1])
-            cpu[int(d)] = (int(rest[11]) + int(rest[12])) / self._tck
+            parent[pid] = int(rest[1])
+            cpu[pid] = (int(rest[11]) + int(rest[12])) / self._tck
+        return parent, cpu
+
+    def _sample(self) -> None:
+        os = self._os
+        me = os.getpid()
+        mono = time.monotonic()
+        if mono >= self._next_scan:
+            self._next_scan = mono + self.scan_s
+            parent, cpu = self._read(int(d) for d in os.listdir('/proc') if d.isdigit())
+            known = set()
+            for pid in cpu:
+                p = pid
+                while p in parent and p > 1:
+                    if p == me:
+                        known.add(pid)
+                        break
+                    p = parent[p]
+            self._known = known
+        else:
+            _, cpu = self._read(self._known | {me})
         now = time.time_ns()
-        for pid in cpu:
-            p, ok = pid, False
-            while p in parent and p > 1:
-                if p == me:
-                    ok = True
-                    break
-                p = parent[p]
-            if ok:
+        for pid in self._known | {me}:
+            if pid not in cpu:
+                continue
+            if pid not in self.names or self.names[pid].isdigit():
                 name = 'this process (launcher, monitor)' if pid == me else self._name(pid)
-                if pid not in self.names or not name.isdigit():
-                    self.names[pid] = name
-                self.samples.setdefault(pid, []).append((now, cpu[pid]))
+                self.names[pid] = name
+                if self.nice is not None and pid != me and name not in self.reniced and self._is_node(pid):
+                    self.reniced[name] = self._renice(pid)
+            self.samples.setdefault(pid, []).append((now, cpu[pid]))
 
     def _run(self) -> None:
         while not self._stop.is_set():
@@ -278,12 +320,13 @@ class ProcSampler:
 
 
 def profile_run(mode: str = 'lockstep', duration_s: float = 3.0, scenario: str = 'paper',
-                keep: str | None = None, log=print) -> dict[str, Any]:
+                keep: str | None = None, log=print, nice: int | None = None) -> dict[str, Any]:
     """Run ``scenario`` through ``ffsm_graph.cmd_run.run_scenario`` (recorder on, evaluation off,
     the launcher leases a free ROS domain) and analyse its bag.
 
     Returns ``{'mode', 'duration_s', 'code', 'wall_incl_startup_s', ...}`` plus
-    :func:`lockstep_stages` (lockstep) or :func:`realtime_from_bag` (realtime).
+    :func:`lockstep_stages` (lockstep) or :func:`realtime_from_bag` (realtime). ``nice``: renice
+    the graph's node processes (all their threads) to this when they start (``ProcSampler``).
     """
     from ffsm_graph.cmd_run import run_scenario
     from ffsm_graph.scenario import load_scenario, resolve_scenario
@@ -291,12 +334,16 @@ def profile_run(mode: str = 'lockstep', duration_s: float = 3.0, scenario: str =
     tmp = Path(keep) if keep else Path(tempfile.mkdtemp(prefix='ffsm-profile-'))
     buf = io.StringIO()
     try:
+        load_before = float(Path('/proc/loadavg').read_text().split()[0])
         t0 = time.perf_counter()
-        with ProcSampler() as sampler:
+        with ProcSampler(nice=nice) as sampler:
             rr = run_scenario(scn, tmp, evaluate=False, echo=False, progress_stream=buf, force=bool(keep))
         wall = time.perf_counter() - t0
         out: dict[str, Any] = {'mode': mode, 'scenario': scenario, 'duration_s': duration_s,
-                               'code': int(rr['code']), 'wall_incl_startup_s': wall}
+                               'code': int(rr['code']), 'wall_incl_startup_s': wall,
+                               'loadavg_before': load_before}
+        if nice is not None:
+            out['reniced'] = dict(sampler.reniced)
         bag = Path(rr['bag_dir'])
         if not (bag / 'metadata.yaml').exists():
             out['reason'] = 'no complete bag'
@@ -361,6 +408,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--substeps', type=int, default=10)
     p.add_argument('--keep', help='run into this directory and keep it')
     p.add_argument('--json', help='write the figures here')
+    p.add_argument('--nice', type=int, help='renice the graph\'s node processes to this (e.g. -10: the '
+                   'graph before other jobs of the machine; opt-in, needs CAP_SYS_NICE)')
     a = p.parse_args(argv)
     if a.what == 'plant':
         res = plant_step_cost(a.substeps, a.period)
@@ -377,7 +426,7 @@ def main(argv: list[str] | None = None) -> int:
             print(json.dumps(res, indent=1))
     else:
         dur = a.duration if a.duration is not None else (3.0 if a.what == 'lockstep' else 60.0)
-        res = profile_run(a.what, dur, a.scenario, keep=a.keep)
+        res = profile_run(a.what, dur, a.scenario, keep=a.keep, nice=a.nice)
         if a.what == 'lockstep':
             _print_lockstep(res)
         else:

@@ -33,6 +33,8 @@ from __future__ import annotations
 
 import math
 import os
+import struct
+from array import array
 import sys
 import time
 from collections import deque
@@ -48,6 +50,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.logging import get_logger
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import Float64MultiArray
 
@@ -63,10 +66,57 @@ from ffsm_nmpc_node.obstacles import ObstacleTracker
 from ffsm_nmpc_node.params import NODE_PARAMS, REJECT_REASONS, NodeConfig, check_values, node_config
 from ffsm_nmpc_node.reference import ReferenceInfo, ReferenceTracker
 
-__all__ = ['NmpcNode', 'main', 'NODE_NAME']
+__all__ = ['NmpcNode', 'main', 'NODE_NAME', 'decode_path_cdr']
 
 NODE_NAME = 'ffsm_nmpc'
 _ERROR_COUNTERS = ('step_exceptions', 'torque_non_finite')
+_TICK_INPUTS = ('leader_pose', 'leader_preview', 'obstacles')
+
+
+def decode_path_cdr(raw: bytes, max_poses: int):
+    """Decode a serialized ``nav_msgs/Path`` (CDR, either byte order) without building its Python
+    message: 20 PoseStamped objects cost ~1.2 ms of CPU per preview to deserialize, this ~0.05 ms.
+
+    Returns ``(stamp_ns, frame_id, m, frames, times, xys)``: header stamp [ns] and frame, the pose
+    count ``m``, the set of the poses' frame ids, their stamps (m,) [s] and positions (m, 2) [m]
+    (``frames``/``times``/``xys`` are None when ``m > max_poses``: not decoded). Raises
+    ``ValueError``/``struct.error`` on a buffer it cannot read (the caller falls back to rclpy).
+    """
+    if len(raw) < 4 or raw[0] != 0 or raw[1] not in (0, 1):
+        raise ValueError('not a plain CDR encapsulation')
+    e = '<' if raw[1] == 1 else '>'
+    u32, time_fmt, f2 = struct.Struct(e + 'I'), struct.Struct(e + 'iI'), struct.Struct(e + 'dd')
+    base = 4                                            # alignment is relative to the payload start
+
+    def header(p: int) -> tuple[int, str, int]:
+        p = (p + 3) & ~3
+        sec, nsec = time_fmt.unpack_from(raw, base + p)
+        (n,) = u32.unpack_from(raw, base + p + 8)
+        start = base + p + 12
+        if start + n > len(raw):
+            raise ValueError('string beyond the buffer')
+        frame = raw[start:start + max(0, n - 1)].decode()   # length counts the NUL
+        return sec * 1_000_000_000 + nsec, frame, p + 12 + n
+
+    stamp_ns, frame_id, p = header(0)
+    p = (p + 3) & ~3
+    (m,) = u32.unpack_from(raw, base + p)
+    p += 4
+    if m > max_poses:
+        return stamp_ns, frame_id, m, None, None, None
+    times = np.empty(m)
+    xys = np.empty((m, 2))
+    frames = set()
+    for i in range(m):
+        t_ns, frame, p = header(p)
+        frames.add(frame)
+        times[i] = t_ns * 1e-9
+        p = (p + 7) & ~7                                # Point: float64 x, y, z; Quaternion: 4 float64
+        xys[i] = f2.unpack_from(raw, base + p)
+        p += 56
+    if base + p > len(raw):
+        raise ValueError('poses beyond the buffer')
+    return stamp_ns, frame_id, m, frames, times, xys
 
 
 class NmpcNode(Node):
@@ -88,7 +138,8 @@ class NmpcNode(Node):
         self.counters: dict[str, int] = {
             'steps': 0, 'duplicate_states': 0, 'states_superseded': 0, 'states_without_odom': 0,
             'waiting_for_odom': 0, 'time_resets': 0, 'step_exceptions': 0, 'torque_non_finite': 0,
-            'torque_clamped_node': 0, 'brake_steps': 0, 'callback_exceptions': 0}
+            'torque_clamped_node': 0, 'brake_steps': 0, 'callback_exceptions': 0,
+            'lockstep_input_waits': 0, 'lockstep_inputs_missing': 0}
         for topic, reasons in REJECT_REASONS.items():
             for r in reasons:
                 self.counters[f'rejected_{topic}_{r}'] = 0
@@ -101,6 +152,9 @@ class NmpcNode(Node):
         self._last_exc_log = -math.inf
         self._path: Path | None = None
         self._path_count = 0
+        # the step_info row: layout (labels) built once, the data replaced per step (an array('d')
+        # skips the message's per-element type checks)
+        self._info_msg = make_labelled_row(self.labels, [0.0] * len(self.labels))
         self._next_diag = time.monotonic() + cfg.diagnostics_period_s
 
         self.pub_cmd = self.create_publisher(JointState, tp.TOPIC_TORQUE_CMD, tp.qos(tp.QOS_STATE))
@@ -110,7 +164,9 @@ class NmpcNode(Node):
         # inputs of a tick first, the trigger last: within one wait set the executor serves
         # subscriptions in creation order
         self.create_subscription(PoseStamped, tp.TOPIC_LEADER_POSE, self._on_leader_pose, tp.qos(tp.QOS_STATE))
-        self.create_subscription(Path, tp.TOPIC_LEADER_PREVIEW, self._on_leader_preview, tp.qos(tp.QOS_LATEST))
+        # raw: decoded by decode_path_cdr (the Python message of a 20-pose Path costs ~1.2 ms)
+        self.create_subscription(Path, tp.TOPIC_LEADER_PREVIEW, self._on_leader_preview, tp.qos(tp.QOS_LATEST),
+                                 raw=True)
         self.create_subscription(PointCloud2, tp.TOPIC_OBSTACLES, self._on_obstacles, tp.qos(tp.QOS_STATE))
         self.create_subscription(Odometry, tp.TOPIC_BASE_ODOM, self._on_odom, tp.qos(tp.QOS_STATE))
         self.create_subscription(JointState, tp.TOPIC_JOINT_STATES, self._on_joint_state, tp.qos(tp.QOS_STATE))
@@ -136,6 +192,9 @@ class NmpcNode(Node):
         self._last_stamp_ns: int | None = None       # newest state answered
         self._last_cmd: JointState | None = None
         self._obst_stamp_ns: int | None = None
+        # lockstep: newest stamp received per tick input, and whether it was in at the last two steps
+        self._rx: dict[str, int] = {k: -1 for k in _TICK_INPUTS}
+        self._had: dict[str, tuple[bool, bool]] = {k: (False, False) for k in _TICK_INPUTS}
         self._max_seen_ns = -1
         self._last_info = None
 
@@ -246,6 +305,7 @@ class NmpcNode(Node):
         topic = 'leader_pose'
         stamp_ns = stamp_to_ns(msg.header.stamp)
         self._seen(stamp_ns)
+        self._rx[topic] = max(self._rx[topic], stamp_ns)
         xy = np.array([msg.pose.position.x, msg.pose.position.y], float)
         bad = check_values(xy, self.cfg.max_abs_position)
         if bad:
@@ -260,32 +320,38 @@ class NmpcNode(Node):
         if not self.ref.on_pose(t, xy):
             self._reject(topic, 'out_of_order')
 
-    def _on_leader_preview(self, msg: Path) -> None:
+    def _on_leader_preview(self, msg: Path | bytes) -> None:
+        """The preview, serialized (the subscription is raw) or as a message."""
         self._cb_seq += 1
         topic = 'leader_preview'
-        stamp_ns = stamp_to_ns(msg.header.stamp)
+        frame = self.cfg.frame_id
+        decoded = None
+        if isinstance(msg, (bytes, bytearray, memoryview)):
+            try:
+                decoded = decode_path_cdr(bytes(msg), self.cfg.max_preview_poses)
+            except (ValueError, struct.error, UnicodeDecodeError):
+                msg = deserialize_message(bytes(msg), Path)    # not plain CDR: rclpy decodes it
+        if decoded is not None:
+            stamp_ns, header_frame, m, frames, times, xys = decoded
+        else:
+            stamp_ns, header_frame, m = stamp_to_ns(msg.header.stamp), msg.header.frame_id, len(msg.poses)
+            frames, times, xys = None, None, None
+            if 0 < m <= self.cfg.max_preview_poses:
+                frames = {ps.header.frame_id for ps in msg.poses}
+                times = np.array([ps.header.stamp.sec + ps.header.stamp.nanosec * 1e-9 for ps in msg.poses])
+                xys = np.array([[ps.pose.position.x, ps.pose.position.y] for ps in msg.poses], float)
         self._seen(stamp_ns)
-        poses = msg.poses
-        m = len(poses)
+        self._rx[topic] = max(self._rx[topic], stamp_ns)
         if m == 0:
             return self._reject(topic, 'empty')
         if m > self.cfg.max_preview_poses:
             return self._reject(topic, 'too_long')
-        frame = self.cfg.frame_id
-        times = np.empty(m)
-        xys = np.empty((m, 2))
-        for i, ps in enumerate(poses):
-            if ps.header.frame_id not in ('', frame):
-                return self._reject(topic, 'wrong_frame')
-            st = ps.header.stamp
-            times[i] = st.sec + st.nanosec * 1e-9
-            p = ps.pose.position
-            xys[i, 0] = p.x
-            xys[i, 1] = p.y
+        if not frames <= {'', frame}:
+            return self._reject(topic, 'wrong_frame')
         bad = check_values(xys, self.cfg.max_abs_position)
         if bad:
             return self._reject(topic, bad)
-        if not self._frame_ok(msg.header.frame_id):
+        if not self._frame_ok(header_frame):
             return self._reject(topic, 'wrong_frame')
         if self._future(stamp_ns):
             return self._reject(topic, 'future_stamp')
@@ -297,6 +363,7 @@ class NmpcNode(Node):
         topic = 'obstacles'
         stamp_ns = stamp_to_ns(msg.header.stamp)
         self._seen(stamp_ns)
+        self._rx[topic] = max(self._rx[topic], stamp_ns)
         try:
             states, _ids = cloud_to_obstacles(msg)
         except InvalidMessage as exc:
@@ -337,6 +404,28 @@ class NmpcNode(Node):
             if idle >= 2:
                 break
 
+    def _await_tick_inputs(self, loop, stamp_ns: int) -> None:
+        """Lockstep: the inputs of tick ``stamp_ns`` (leader pose and preview, obstacles) that came at
+        each of the last two steps are expected for this one too; if one is not in yet, wait for it
+        (at most ``lockstep_input_wait_s`` wall), so the step never depends on how fast DDS delivered
+        it (the simulator released the state only after the leader's and the obstacle node's answers
+        for this tick). A source with gaps (lower rate, dropout) is not waited for after a gap: a
+        dropout costs one bounded wait at its start."""
+        missing = [k for k in _TICK_INPUTS if all(self._had[k]) and self._rx[k] < stamp_ns]
+        if missing and hasattr(loop, 'wait'):
+            self.counters['lockstep_input_waits'] += 1
+            deadline = time.monotonic() + self.cfg.lockstep_input_wait_s
+            while any(self._rx[k] < stamp_ns for k in missing) and self._pending is not None:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    self.counters['lockstep_inputs_missing'] += 1
+                    break
+                if loop.wait(min(left, 0.005)):
+                    loop.take_pending(self.cfg.drain_max)
+        if self._pending is not None and self._pending[0] == stamp_ns:
+            for k in _TICK_INPUTS:
+                self._had[k] = (self._had[k][1], self._rx[k] >= stamp_ns)
+
     def service(self, loop=None) -> bool:
         """Run the step for the pending joint state if its odometry is in. Returns True if stepped.
         ``loop`` (a ``TakeLoop`` or an executor) drains the pending messages first (:meth:`drain`)."""
@@ -345,6 +434,8 @@ class NmpcNode(Node):
         t0 = time.perf_counter()
         if loop is not None:
             self.drain(loop)
+            if self.use_sim_time and self.cfg.lockstep_input_wait_s > 0 and self._pending is not None:
+                self._await_tick_inputs(loop, self._pending[0])
         if self._pending is None:                    # a clock reset while draining
             return False
         drain_ms = 1e3 * (time.perf_counter() - t0)
@@ -408,8 +499,9 @@ class NmpcNode(Node):
         self.counters['steps'] += 1
         self._timing['solve_ms'].append(1e3 * res.solve_time_s)
         self._timing['ctrl_ms'].append(1e3 * res.step_time_s)
-        self.pub_info.publish(make_labelled_row(self.labels, step_info_row(
-            t, res, lam, info.predictor, info.cond_number)))
+        info_msg = self._info_msg
+        info_msg.data = array('d', step_info_row(t, res, lam, info.predictor, info.cond_number))
+        self.pub_info.publish(info_msg)
         if cfg.publish_predicted_path:
             # every predicted_path_every-th step (a 20-pose Path costs ~0.3-0.6 ms to publish)
             self._path_count += 1

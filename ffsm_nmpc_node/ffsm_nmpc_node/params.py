@@ -51,6 +51,9 @@ ADAPTER_SPECS: tuple[ParamSpec, ...] = (
               min=1, max=1000000),
     ParamSpec('drain_max', 'int', 200, 'pending messages served (drained) before a step, at most [1]',
               min=0, max=100000),
+    ParamSpec('lockstep_input_wait_s', 'float', 0.02, 'lockstep: wait at most this (wall) for a tick '
+              'input (leader pose/preview, obstacles) that came at each of the last two steps but not '
+              'yet for this one [s] (0: never wait)', min=0.0, max=10.0),
     ParamSpec('publish_predicted_path', 'bool', True, 'publish /nmpc/predicted_path'),
     ParamSpec('predicted_path_every', 'int', 5, 'publish the predicted path every k-th control step '
               '[1] (1: every step; each 20-pose Path costs ~0.3-0.6 ms of CPU)', min=1, max=100000),
@@ -88,6 +91,7 @@ class NodeConfig:
     max_abs_rate: float
     max_preview_poses: int
     drain_max: int
+    lockstep_input_wait_s: float
     publish_predicted_path: bool
     predicted_path_every: int
     diagnostics_period_s: float

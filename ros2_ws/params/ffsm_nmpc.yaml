@@ -69,6 +69,7 @@ ffsm_nmpc:
     max_abs_rate: 1000.0                  # velocities [m/s, rad/s] beyond this are rejected (huge_value)
     max_preview_poses: 10000              # previews with more poses are rejected (too_long)
     drain_max: 200                        # pending messages served (drained) before a step, at most [1]
+    lockstep_input_wait_s: 0.02           # lockstep: wait at most this (wall) for a tick input (leader pose/preview, obstacles) that came at each of the last two steps but not yet for this one [s] (0: never wait)
     publish_predicted_path: true          # publish /nmpc/predicted_path
     predicted_path_every: 5               # publish the predicted path every k-th control step [1]
     diagnostics_period_s: 1.0             # wall-clock period of /diagnostics [s]
