@@ -44,7 +44,8 @@ EXECUTABLES = {'ffsm_sim': 'ffsm_sim_node', 'virtual_leader': 'virtual_leader_no
 MAX_PREDICTION_S = 0.5      # controller.max_prediction_horizon for the case [s]
 LEADER_KILL_S = 1.0         # kill at this simulated time [s]
 LEADER_OUTAGE_MAX_S = 6.0   # longer outages (a very slow restart) fail the case as inconclusive [s]
-CF_CLEAR_PERIODS = 4        # lambda back to 0 within this many periods of the controller's first new pose
+CF_CLEAR_PERIODS = 15       # lambda back to 0 within this many periods of the controller's first new pose
+                            # (cf_clear_count 3 + the restarted leader's lag behind the free-running sim)
 # the paper circle at half speed: after a brake of 2-4 s at omega = 1 rad/s the torque-limited
 # catch-up takes > 8 s also in the pure closed loop (docs/reliability.md); at 0.5 rad/s 2.4-5.6 s
 LEADER_CIRCLE = {'type': 'circle', 'center': [0.0, 0.0], 'radius': 1.0, 'omega': 0.5, 'phase': 0.0}
