@@ -113,7 +113,7 @@ def node_parameters(scn) -> dict[str, dict[str, Any]]:
                 'initial_psi0': float(scn.initial_state['psi0']),
                 'use_sim_time': False})
     if not scn.obstacles and 'obstacles' in sim.get('lockstep_wait_for', []):
-        sim['lockstep_wait_for'] = [w for w in sim['lockstep_wait_for'] if w != 'obstacles']
+        sim['lockstep_wait_for'] = [w for w in sim['lockstep_wait_for'] if w != 'obstacles'] or ['none']
 
     leader_sec = dict(scn.leader)
     leader_sec.setdefault('preview', {})

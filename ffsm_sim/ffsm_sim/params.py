@@ -21,6 +21,7 @@ node with exit code 2 and a message naming the parameter)::
     mode                        str         lockstep | realtime
     command_timeout_s           float       realtime: a command older than this gives zero torque [s]
     lockstep_wait_for           str[]       lockstep: inputs awaited before publishing the state
+                                            (['none'] or []: nothing; an empty list cannot be typed in a params file)
                                             (subset of leader, obstacles)
     lockstep_resend_s           float       lockstep: wall time without progress before tick k is
                                             re-published [s]
@@ -46,7 +47,8 @@ __all__ = ['SIM_SPECS', 'MODES', 'WAIT_FOR_CHOICES', 'SimConfig', 'sim_config', 
            'CommandCheck', 'check_torque_command']
 
 MODES = ('lockstep', 'realtime')
-WAIT_FOR_CHOICES = ('leader', 'obstacles')
+WAIT_FOR_CHOICES = ('leader', 'obstacles', 'none')   # 'none' alone: wait for nothing (an empty list
+#                                                     cannot be typed in a ROS params file)
 
 SIM_SPECS: tuple[ParamSpec, ...] = MODEL_SPECS + (   # model part shared with the controller
     ParamSpec('initial_theta', 'float_list', [0.5, 1.0], 'initial joint angles theta_i [rad] (at rest)',
@@ -121,6 +123,8 @@ def sim_config(values: Mapping[str, Any]) -> SimConfig:
         raise ConfigError('initial_theta_dot', f'needs 1 or {n} values', v['initial_theta_dot'])
     if len(set(v['lockstep_wait_for'])) != len(v['lockstep_wait_for']):
         raise ConfigError('lockstep_wait_for', 'duplicate entries', v['lockstep_wait_for'])
+    if 'none' in v['lockstep_wait_for'] and len(v['lockstep_wait_for']) > 1:
+        raise ConfigError('lockstep_wait_for', "'none' cannot be combined with other entries", v['lockstep_wait_for'])
     period_ns = round(v['control_period_s'] * 1e9)
     if abs(period_ns - v['control_period_s'] * 1e9) > 1e-3:
         raise ConfigError('control_period_s', 'must be a whole number of nanoseconds', v['control_period_s'])
@@ -131,7 +135,7 @@ def sim_config(values: Mapping[str, Any]) -> SimConfig:
         initial_theta_dot=np.broadcast_to(np.asarray(v['initial_theta_dot'], dtype=float), (n,)).copy(),
         control_period_s=float(v['control_period_s']),
         substeps=int(v['substeps']), tau_max=np.broadcast_to(tau, (n,)).copy(), mode=v['mode'],
-        command_timeout_s=float(v['command_timeout_s']), lockstep_wait_for=tuple(v['lockstep_wait_for']),
+        command_timeout_s=float(v['command_timeout_s']), lockstep_wait_for=tuple(w for w in v['lockstep_wait_for'] if w != 'none'),
         lockstep_resend_s=float(v['lockstep_resend_s']), diagnostics_period_s=float(v['diagnostics_period_s']),
         markers_every=int(v['markers_every']))
 
