@@ -299,3 +299,34 @@ def test_hostile_input_is_rejected_counted_and_never_yields_a_bad_torque(ros_dom
     print(f'fuzz-lite: {sum(sum(v.values()) for v in expected.values())} hostile messages rejected, '
           f'{len(stamps)} commands for {len(sent_valid)} valid states (burst: '
           f'{diag["states_superseded"]} superseded), max |tau| {np.abs(tau).max():.2f} N m')
+
+
+def test_preview_cdr_decoder_matches_rclpy_deserialization():
+    """The node takes /leader/preview raw and decodes it itself (docs/performance.md); the answer is
+    rclpy's own deserialization of the same bytes."""
+    from nav_msgs.msg import Path as PathMsg
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    from ffsm_graph.convert import pose_stamped_msg
+    from ffsm_nmpc_node.node import decode_path_cdr
+    rng = np.random.default_rng(7)
+    for m in (0, 1, 3, 20, 41):
+        path = PathMsg()
+        path.header = pose_stamped_msg(int(rng.integers(0, 10 ** 12)), [0, 0], frame_id='w' * int(rng.integers(0, 9))).header
+        path.poses = [pose_stamped_msg(int(rng.integers(0, 10 ** 12)), rng.normal(size=2) * 1e3,
+                                       frame_id=('world', '', 'map', 'x' * 13)[i % 4]) for i in range(m)]
+        for ps in path.poses:
+            ps.pose.position.z = float(rng.normal())
+        raw = serialize_message(path)
+        ref = deserialize_message(raw, PathMsg)
+        stamp_ns, frame, count, frames, times, xys = decode_path_cdr(raw, 10000)
+        assert stamp_ns == ref.header.stamp.sec * 10 ** 9 + ref.header.stamp.nanosec
+        assert frame == ref.header.frame_id and count == len(ref.poses) == m
+        assert frames == {ps.header.frame_id for ps in ref.poses}
+        np.testing.assert_array_equal(times, [ps.header.stamp.sec + ps.header.stamp.nanosec * 1e-9 for ps in ref.poses])
+        np.testing.assert_array_equal(
+            xys, np.array([[ps.pose.position.x, ps.pose.position.y] for ps in ref.poses], float).reshape(-1, 2))
+        if m:
+            assert decode_path_cdr(raw, m - 1)[3:] == (None, None, None)    # too long: not decoded
+            with pytest.raises(Exception):
+                decode_path_cdr(raw[:-8], 10000)                            # truncated: refused

@@ -193,9 +193,12 @@ class ProcSampler:
     process tree is re-scanned (all of /proc) every ``scan_s`` only; in between only the known
     descendants are read (a full scan every 0.1 s cost this process ~1 ms per tick on a busy machine).
 
-    ``nice``: if set, every descendant that is a ROS node (``__node:=`` in its command line) is
-    reniced to it when first seen (``--nice``: the graph given priority over other jobs of the
-    machine, as a real-time deployment would; needs CAP_SYS_NICE for negative values).
+    ``nice``: if set, the descendants that are the ROS nodes named in ``nice_nodes`` (default the
+    control loop: ``ffsm_sim``, ``ffsm_nmpc``) are reniced to it, all their threads, when first seen
+    (``--nice``: the loop given priority over the rest of the machine, as a real-time deployment
+    would; needs CAP_SYS_NICE for negative values). ``fifo``: instead, SCHED_FIFO at this priority
+    (1-99) for the same processes (the kernel's RT throttling, 95 % of each second by default,
+    bounds what they can take from the rest of the machine).
 
     :meth:`cpu_between` gives each process's CPU seconds between two wall times (linear
     interpolation between samples), so startup and shutdown can be cut off with the bag's first and
@@ -203,13 +206,16 @@ class ProcSampler:
     loaded 2-core machine mostly measure the queue.
     """
 
-    def __init__(self, period_s: float = 0.1, scan_s: float = 1.0, nice: int | None = None) -> None:
+    def __init__(self, period_s: float = 0.1, scan_s: float = 1.0, nice: int | None = None,
+                 nice_nodes: tuple[str, ...] = ('ffsm_sim', 'ffsm_nmpc'), fifo: int | None = None) -> None:
         import os
         import threading
         self._os = os
         self.period_s = period_s
         self.scan_s = scan_s
         self.nice = nice
+        self.nice_nodes = tuple(nice_nodes)
+        self.fifo = fifo
         self.reniced: dict[str, int] = {}
         self._known: set[int] = set()
         self._next_scan = 0.0
@@ -252,8 +258,11 @@ class ProcSampler:
         os = self._os
         try:
             for tid in os.listdir(f'/proc/{pid}/task'):
-                os.setpriority(os.PRIO_PROCESS, int(tid), self.nice)
-            return self.nice
+                if self.fifo is not None:
+                    os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(self.fifo))
+                else:
+                    os.setpriority(os.PRIO_PROCESS, int(tid), self.nice)
+            return f'SCHED_FIFO {self.fifo}' if self.fifo is not None else self.nice
         except OSError as exc:
             return f'failed: {exc}'
 
@@ -295,7 +304,8 @@ class ProcSampler:
             if pid not in self.names or self.names[pid].isdigit():
                 name = 'this process (launcher, monitor)' if pid == me else self._name(pid)
                 self.names[pid] = name
-                if self.nice is not None and pid != me and name not in self.reniced and self._is_node(pid):
+                if ((self.nice is not None or self.fifo is not None) and pid != me and name in self.nice_nodes
+                        and name not in self.reniced and self._is_node(pid)):
                     self.reniced[name] = self._renice(pid)
             self.samples.setdefault(pid, []).append((now, cpu[pid]))
 
@@ -320,13 +330,14 @@ class ProcSampler:
 
 
 def profile_run(mode: str = 'lockstep', duration_s: float = 3.0, scenario: str = 'paper',
-                keep: str | None = None, log=print, nice: int | None = None) -> dict[str, Any]:
+                keep: str | None = None, log=print, nice: int | None = None,
+                fifo: int | None = None) -> dict[str, Any]:
     """Run ``scenario`` through ``ffsm_graph.cmd_run.run_scenario`` (recorder on, evaluation off,
     the launcher leases a free ROS domain) and analyse its bag.
 
     Returns ``{'mode', 'duration_s', 'code', 'wall_incl_startup_s', ...}`` plus
     :func:`lockstep_stages` (lockstep) or :func:`realtime_from_bag` (realtime). ``nice``: renice
-    the graph's node processes (all their threads) to this when they start (``ProcSampler``).
+    the control loop's processes (``ffsm_sim``, ``ffsm_nmpc``, all threads) to this (``ProcSampler``).
     """
     from ffsm_graph.cmd_run import run_scenario
     from ffsm_graph.scenario import load_scenario, resolve_scenario
@@ -336,13 +347,13 @@ def profile_run(mode: str = 'lockstep', duration_s: float = 3.0, scenario: str =
     try:
         load_before = float(Path('/proc/loadavg').read_text().split()[0])
         t0 = time.perf_counter()
-        with ProcSampler(nice=nice) as sampler:
+        with ProcSampler(nice=nice, fifo=fifo) as sampler:
             rr = run_scenario(scn, tmp, evaluate=False, echo=False, progress_stream=buf, force=bool(keep))
         wall = time.perf_counter() - t0
         out: dict[str, Any] = {'mode': mode, 'scenario': scenario, 'duration_s': duration_s,
                                'code': int(rr['code']), 'wall_incl_startup_s': wall,
                                'loadavg_before': load_before}
-        if nice is not None:
+        if nice is not None or fifo is not None:
             out['reniced'] = dict(sampler.reniced)
         bag = Path(rr['bag_dir'])
         if not (bag / 'metadata.yaml').exists():
@@ -408,8 +419,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--substeps', type=int, default=10)
     p.add_argument('--keep', help='run into this directory and keep it')
     p.add_argument('--json', help='write the figures here')
-    p.add_argument('--nice', type=int, help='renice the graph\'s node processes to this (e.g. -10: the '
-                   'graph before other jobs of the machine; opt-in, needs CAP_SYS_NICE)')
+    p.add_argument('--fifo', type=int, help='SCHED_FIFO at this priority (1-99) for the control loop '
+                   '(ffsm_sim, ffsm_nmpc) instead of --nice (opt-in, CAP_SYS_NICE)')
+    p.add_argument('--nice', type=int, help='renice the control loop (ffsm_sim, ffsm_nmpc: all threads) to '
+                   'this, e.g. -15: before the other nodes and jobs of the machine (opt-in, CAP_SYS_NICE)')
     a = p.parse_args(argv)
     if a.what == 'plant':
         res = plant_step_cost(a.substeps, a.period)
@@ -426,7 +439,7 @@ def main(argv: list[str] | None = None) -> int:
             print(json.dumps(res, indent=1))
     else:
         dur = a.duration if a.duration is not None else (3.0 if a.what == 'lockstep' else 60.0)
-        res = profile_run(a.what, dur, a.scenario, keep=a.keep, nice=a.nice)
+        res = profile_run(a.what, dur, a.scenario, keep=a.keep, nice=a.nice, fifo=a.fifo)
         if a.what == 'lockstep':
             _print_lockstep(res)
         else:

@@ -7,6 +7,9 @@ on this project's nodes that costs about 135 us of CPU per received message more
 EventsExecutor when the installed rclpy has one (7.1.4 and later), else a SingleThreadedExecutor;
 :func:`spin` spins one node until its context shuts down.
 
+:class:`TakeLoop` is the controller's loop: one reused wait set over a node's subscriptions, messages
+taken directly (no executor on the hot path; the executor only serves services/timers every 0.1 s).
+
 Two properties of the EventsExecutor of rclpy 7.1.5 that matter here: ``spin()`` never fires
 timers (so :func:`spin` loops on ``spin_once``), and it serves ready callbacks in arrival order
 (FIFO), not in creation order.

@@ -88,7 +88,7 @@ def decode_path_cdr(raw: bytes, max_poses: int):
     u32, time_fmt, f2 = struct.Struct(e + 'I'), struct.Struct(e + 'iI'), struct.Struct(e + 'dd')
     base = 4                                            # alignment is relative to the payload start
 
-    def header(p: int) -> tuple[int, str, int]:
+    def header(p: int) -> tuple[int, int, str, int]:
         p = (p + 3) & ~3
         sec, nsec = time_fmt.unpack_from(raw, base + p)
         (n,) = u32.unpack_from(raw, base + p + 8)
@@ -96,9 +96,10 @@ def decode_path_cdr(raw: bytes, max_poses: int):
         if start + n > len(raw):
             raise ValueError('string beyond the buffer')
         frame = raw[start:start + max(0, n - 1)].decode()   # length counts the NUL
-        return sec * 1_000_000_000 + nsec, frame, p + 12 + n
+        return sec, nsec, frame, p + 12 + n
 
-    stamp_ns, frame_id, p = header(0)
+    sec, nsec, frame_id, p = header(0)
+    stamp_ns = sec * 1_000_000_000 + nsec
     p = (p + 3) & ~3
     (m,) = u32.unpack_from(raw, base + p)
     p += 4
@@ -108,9 +109,9 @@ def decode_path_cdr(raw: bytes, max_poses: int):
     xys = np.empty((m, 2))
     frames = set()
     for i in range(m):
-        t_ns, frame, p = header(p)
+        sec, nsec, frame, p = header(p)
         frames.add(frame)
-        times[i] = t_ns * 1e-9
+        times[i] = sec + nsec * 1e-9                    # as from the message (bit for bit)
         p = (p + 7) & ~7                                # Point: float64 x, y, z; Quaternion: 4 float64
         xys[i] = f2.unpack_from(raw, base + p)
         p += 56
@@ -139,7 +140,9 @@ class NmpcNode(Node):
             'steps': 0, 'duplicate_states': 0, 'states_superseded': 0, 'states_without_odom': 0,
             'waiting_for_odom': 0, 'time_resets': 0, 'step_exceptions': 0, 'torque_non_finite': 0,
             'torque_clamped_node': 0, 'brake_steps': 0, 'callback_exceptions': 0,
-            'lockstep_input_waits': 0, 'lockstep_inputs_missing': 0}
+            'lockstep_input_waits': 0, 'lockstep_inputs_missing': 0, 'startup_holds': 0}
+        self._startup_done = False
+        self._startup_held = False
         for topic, reasons in REJECT_REASONS.items():
             for r in reasons:
                 self.counters[f'rejected_{topic}_{r}'] = 0
@@ -163,11 +166,15 @@ class NmpcNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, tp.TOPIC_DIAGNOSTICS, tp.qos(tp.QOS_STATE))
         # inputs of a tick first, the trigger last: within one wait set the executor serves
         # subscriptions in creation order
-        self.create_subscription(PoseStamped, tp.TOPIC_LEADER_POSE, self._on_leader_pose, tp.qos(tp.QOS_STATE))
+        self._input_subs = {}
+        self._input_subs['leader_pose'] = self.create_subscription(
+            PoseStamped, tp.TOPIC_LEADER_POSE, self._on_leader_pose, tp.qos(tp.QOS_STATE))
         # raw: decoded by decode_path_cdr (the Python message of a 20-pose Path costs ~1.2 ms)
-        self.create_subscription(Path, tp.TOPIC_LEADER_PREVIEW, self._on_leader_preview, tp.qos(tp.QOS_LATEST),
-                                 raw=True)
-        self.create_subscription(PointCloud2, tp.TOPIC_OBSTACLES, self._on_obstacles, tp.qos(tp.QOS_STATE))
+        self._input_subs['leader_preview'] = self.create_subscription(
+            Path, tp.TOPIC_LEADER_PREVIEW, self._on_leader_preview, tp.qos(tp.QOS_LATEST), raw=True)
+        self._input_subs['obstacles'] = self.create_subscription(
+            PointCloud2, tp.TOPIC_OBSTACLES, self._on_obstacles, tp.qos(tp.QOS_STATE))
+        self._started_mono = time.monotonic()
         self.create_subscription(Odometry, tp.TOPIC_BASE_ODOM, self._on_odom, tp.qos(tp.QOS_STATE))
         self.create_subscription(JointState, tp.TOPIC_JOINT_STATES, self._on_joint_state, tp.qos(tp.QOS_STATE))
         if diagnostics_timer:
@@ -404,6 +411,24 @@ class NmpcNode(Node):
             if idle >= 2:
                 break
 
+    def _hold_for_discovery(self) -> bool:
+        """Lockstep, before the first step of the process: hold the state (the simulator re-sends
+        the tick) until every tick input (leader pose, preview, obstacles) has a matched publisher,
+        at most ``lockstep_startup_wait_s`` after the node started. Otherwise the first ticks would
+        depend on how fast DDS discovery matched the leader to this node: measured, a run braked
+        its first 14 ticks because the simulator (already matched to the leader) released them
+        before this node had matched the leader's writers."""
+        if not self.use_sim_time or self.counters['steps'] or self._startup_done:
+            return False
+        if (all(s.get_publisher_count() > 0 for s in self._input_subs.values())
+                or time.monotonic() - self._started_mono > self.cfg.lockstep_startup_wait_s):
+            self._startup_done = True
+            return False
+        if not self._startup_held:
+            self._startup_held = True
+            self.counters['startup_holds'] += 1
+        return True
+
     def _await_tick_inputs(self, loop, stamp_ns: int) -> None:
         """Lockstep: the inputs of tick ``stamp_ns`` (leader pose and preview, obstacles) that came at
         each of the last two steps are expected for this one too; if one is not in yet, wait for it
@@ -430,6 +455,8 @@ class NmpcNode(Node):
         """Run the step for the pending joint state if its odometry is in. Returns True if stepped.
         ``loop`` (a ``TakeLoop`` or an executor) drains the pending messages first (:meth:`drain`)."""
         if self._pending is None:
+            return False
+        if self._hold_for_discovery():
             return False
         t0 = time.perf_counter()
         if loop is not None:

@@ -54,6 +54,9 @@ ADAPTER_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec('lockstep_input_wait_s', 'float', 0.02, 'lockstep: wait at most this (wall) for a tick '
               'input (leader pose/preview, obstacles) that came at each of the last two steps but not '
               'yet for this one [s] (0: never wait)', min=0.0, max=10.0),
+    ParamSpec('lockstep_startup_wait_s', 'float', 3.0, 'lockstep: before its first step the node waits '
+              'at most this (wall, from its start) for publishers of the leader pose, preview and '
+              'obstacles to be matched [s] (0: never wait)', min=0.0, max=3600.0),
     ParamSpec('publish_predicted_path', 'bool', True, 'publish /nmpc/predicted_path'),
     ParamSpec('predicted_path_every', 'int', 5, 'publish the predicted path every k-th control step '
               '[1] (1: every step; each 20-pose Path costs ~0.3-0.6 ms of CPU)', min=1, max=100000),
@@ -92,6 +95,7 @@ class NodeConfig:
     max_preview_poses: int
     drain_max: int
     lockstep_input_wait_s: float
+    lockstep_startup_wait_s: float
     publish_predicted_path: bool
     predicted_path_every: int
     diagnostics_period_s: float

@@ -70,6 +70,7 @@ ffsm_nmpc:
     max_preview_poses: 10000              # previews with more poses are rejected (too_long)
     drain_max: 200                        # pending messages served (drained) before a step, at most [1]
     lockstep_input_wait_s: 0.02           # lockstep: wait at most this (wall) for a tick input (leader pose/preview, obstacles) that came at each of the last two steps but not yet for this one [s] (0: never wait)
+    lockstep_startup_wait_s: 3.0          # lockstep: before its first step the node waits at most this (wall, from its start) for publishers of the leader pose, preview and obstacles to be matched [s] (0: never wait)
     publish_predicted_path: true          # publish /nmpc/predicted_path
     predicted_path_every: 5               # publish the predicted path every k-th control step [1]
     diagnostics_period_s: 1.0             # wall-clock period of /diagnostics [s]
