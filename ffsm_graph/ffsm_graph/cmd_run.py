@@ -73,6 +73,12 @@ def build_graph(scn: Scenario, bag_dir: Path):
     params = node_parameters(scn)
     rec = params.pop(NODE_RECORDER)
     rec['out'] = str(bag_dir)
+    if scn.run['mode'] == 'lockstep':
+        # the run is opened (tick 0) only once the recorder is subscribed to every topic, and the
+        # simulator holds the tick at the end of the duration: the bag holds the whole run, the same
+        # ticks every time
+        params[NODE_SIM]['lockstep_start_topic'] = T.TOPIC_START
+        params[NODE_SIM]['lockstep_stop_at_s'] = float(scn.run['duration_s'])
     nodes = [
         NodeSpec(NODE_SIM, executable='ffsm_sim_node', parameters=params[NODE_SIM]),
         NodeSpec(NODE_LEADER, executable='virtual_leader_node', parameters=params[NODE_LEADER]),
@@ -107,6 +113,9 @@ class _Progress:
         self.node.create_subscription(JointState, T.TOPIC_JOINT_STATES, self._on_js, T.qos(T.QOS_STATE))
         self.node.create_subscription(PoseStamped, T.TOPIC_EE_POSE, self._on_ee, T.qos(T.QOS_STATE))
         self.node.create_subscription(Float64MultiArray, T.TOPIC_LEADER_TRUTH, self._on_truth, T.qos(T.QOS_LOG))
+        from std_msgs.msg import Empty
+        self._empty = Empty
+        self.pub_start = self.node.create_publisher(Empty, T.TOPIC_START, T.qos(T.QOS_START))
         self.executor = SingleThreadedExecutor(context=self.ctx)
         self.executor.add_node(self.node)
         self._thread = threading.Thread(target=self._spin, daemon=True)
@@ -150,6 +159,20 @@ class _Progress:
                 if row['t_s'] >= 1.0:
                     self.max_err = max(self.max_err, self.err)
 
+    def recorder_missing(self, recorder: str) -> list[str]:
+        """Graph topics (of ffsm_graph.topics) that have a publisher but no subscription of ``recorder``."""
+        missing = []
+        for info in T.TOPICS:
+            if info.name == T.TOPIC_START or not self.node.get_publishers_info_by_topic(info.name):
+                continue
+            subs = self.node.get_subscriptions_info_by_topic(info.name)
+            if not any(s.node_name == recorder for s in subs):
+                missing.append(info.name)
+        return missing
+
+    def open_run(self) -> None:
+        self.pub_start.publish(self._empty())
+
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=2.0)
@@ -191,6 +214,16 @@ def run_scenario(scn: Scenario, out: Path, *, domain: int | None = None, discove
         launcher.start()
         say(f'graph up on ROS_DOMAIN_ID={launcher.domain_id} after {time.monotonic() - t_wall0:.1f} s')
         progress = _Progress(launcher.env)
+        if mode == 'lockstep':
+            t_gate = time.monotonic()
+            missing = progress.recorder_missing(NODE_RECORDER)
+            while missing and time.monotonic() - t_gate < 20.0:
+                time.sleep(0.1)
+                missing = progress.recorder_missing(NODE_RECORDER)
+            if missing:
+                say(f'warning: the recorder has not subscribed to {", ".join(missing)} after 20 s; starting anyway')
+            progress.open_run()
+            say(f'recorder subscribed to every topic after {time.monotonic() - t_gate:.1f} s: run started')
         last_print = 0.0
         t_start = time.monotonic()
         stall_since = time.monotonic()
@@ -208,6 +241,8 @@ def run_scenario(scn: Scenario, out: Path, *, domain: int | None = None, discove
                 last_t, stall_since = sim_t, now
             if sim_t >= duration - 1e-9:
                 code = 0
+                if mode == 'lockstep':
+                    time.sleep(1.0)      # the simulator holds the last tick: let the last messages land
                 break
             if mode == 'realtime' and now - t_start > duration + 30.0:
                 say('realtime run overran its duration by 30 s: stopping')

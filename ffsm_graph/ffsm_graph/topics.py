@@ -8,12 +8,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 __all__ = [
-    'WORLD_FRAME', 'BASE_FRAME', 'QosSpec', 'QOS_STATE', 'QOS_LATEST', 'QOS_LOG', 'TOPICS', 'TopicInfo',
+    'WORLD_FRAME', 'BASE_FRAME', 'QosSpec', 'QOS_STATE', 'QOS_LATEST', 'QOS_LOG', 'QOS_START', 'TOPICS', 'TopicInfo',
     'qos', 'joint_names',
     'TOPIC_CLOCK', 'TOPIC_JOINT_STATES', 'TOPIC_BASE_ODOM', 'TOPIC_EE_POSE', 'TOPIC_SIM_MARKERS',
     'TOPIC_TORQUE_CMD', 'TOPIC_LEADER_POSE', 'TOPIC_LEADER_PREVIEW', 'TOPIC_LEADER_TRUTH',
     'TOPIC_OBSTACLES', 'TOPIC_OBSTACLE_MARKERS', 'TOPIC_PREDICTED_PATH', 'TOPIC_STEP_INFO',
-    'TOPIC_DIAGNOSTICS', 'GROUND_TRUTH_FIELDS', 'OBSTACLE_FIELDS',
+    'TOPIC_DIAGNOSTICS', 'TOPIC_START', 'GROUND_TRUTH_FIELDS', 'OBSTACLE_FIELDS',
 ]
 
 WORLD_FRAME = 'world'
@@ -32,6 +32,7 @@ class QosSpec:
 QOS_STATE = QosSpec('reliable', 'volatile', 10)     # states, commands, poses: every message matters
 QOS_LATEST = QosSpec('reliable', 'volatile', 1)     # previews, markers, clock: only the newest matters
 QOS_LOG = QosSpec('reliable', 'volatile', 100)      # per-step records and ground truth: keep a backlog
+QOS_START = QosSpec('reliable', 'transient_local', 1)   # the run's start signal: latched
 
 TOPIC_CLOCK = '/clock'
 TOPIC_JOINT_STATES = '/ffsm/joint_states'
@@ -47,6 +48,7 @@ TOPIC_OBSTACLE_MARKERS = '/obstacles/markers'
 TOPIC_PREDICTED_PATH = '/nmpc/predicted_path'
 TOPIC_STEP_INFO = '/nmpc/step_info'
 TOPIC_DIAGNOSTICS = '/diagnostics'
+TOPIC_START = '/ffsm/start'
 
 GROUND_TRUTH_FIELDS = ('t_s', 'x_m', 'y_m', 'vx_mps', 'vy_mps', 'link_up', 'published')
 OBSTACLE_FIELDS = ('x', 'y', 'z', 'vx', 'vy', 'vz', 'radius', 'id')
@@ -84,6 +86,8 @@ TOPICS: tuple[TopicInfo, ...] = (
     TopicInfo(TOPIC_PREDICTED_PATH, 'nav_msgs/msg/Path', QOS_LATEST, 'ffsm_nmpc', 'predicted EE path in world [m]'),
     TopicInfo(TOPIC_STEP_INFO, 'std_msgs/msg/Float64MultiArray', QOS_LOG, 'ffsm_nmpc',
               'per-step solver record, labelled fields'),
+    TopicInfo(TOPIC_START, 'std_msgs/msg/Empty', QOS_START, 'ffsm run',
+              'lockstep start signal: the simulator holds tick 0 until it arrives (latched)'),
     TopicInfo(TOPIC_DIAGNOSTICS, 'diagnostic_msgs/msg/DiagnosticArray', QOS_STATE, 'every node',
               'status and rejection counters, 1 Hz'),
 )

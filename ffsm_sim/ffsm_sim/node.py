@@ -50,7 +50,7 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import JointState, PointCloud2
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Empty, Float64MultiArray
 from visualization_msgs.msg import Marker, MarkerArray
 
 from ffsm_graph import topics as tp
@@ -154,7 +154,15 @@ class SimNode(Node):
                 self.create_subscription(PointCloud2, tp.TOPIC_OBSTACLES, self._on_obstacles,
                                          tp.qos(tp.QOS_STATE))
             self.create_timer(min(0.05, cfg.lockstep_resend_s / 4), self._resend_check, clock=self._steady)
-            self._start_tick()
+            self._stopped = False
+            if cfg.lockstep_start_topic:
+                # hold tick 0 until the run is opened (./ffsm run: once the recorder is subscribed)
+                self._started = False
+                self._start_sub = self.create_subscription(Empty, cfg.lockstep_start_topic, self._on_start,
+                                                           tp.qos(tp.QOS_START))
+            else:
+                self._started = True
+                self._start_tick()
         else:
             self._last_cmd: np.ndarray | None = None
             self._last_cmd_ns = -1
@@ -229,7 +237,15 @@ class SimNode(Node):
             self._waiting.discard('obstacles')
             self._maybe_publish_state()
 
+    def _on_start(self, _msg: Empty) -> None:
+        if not self._started:
+            self._started = True
+            self.get_logger().info(f'start signal on {self.cfg.lockstep_start_topic}: running')
+            self._start_tick()
+
     def _resend_check(self) -> None:
+        if not self._started or self._stopped:
+            return
         if time.monotonic() - self._last_progress < self.cfg.lockstep_resend_s:
             return
         self._count('lockstep_resends')
@@ -262,6 +278,12 @@ class SimNode(Node):
         self._count('commands_accepted')
         if chk.clamped:
             self._count('clamped_beyond_limits')
+        stop = self.cfg.lockstep_stop_at_s
+        if stop > 0 and self.t_k_ns >= round(stop * 1e9):
+            if not self._stopped:                        # the run is over: hold the last state
+                self._stopped = True
+                self.get_logger().info(f'reached lockstep_stop_at_s = {stop} s at tick {self.k}: holding')
+            return
         self._advance(chk.tau)
 
     def _advance(self, tau: np.ndarray) -> None:

@@ -23,6 +23,8 @@ node with exit code 2 and a message naming the parameter)::
     lockstep_wait_for           str[]       lockstep: inputs awaited before publishing the state
                                             (['none'] or []: nothing; an empty list cannot be typed in a params file)
                                             (subset of leader, obstacles)
+    lockstep_start_topic        str         lockstep: hold tick 0 until std_msgs/Empty arrives here ('' = go)
+    lockstep_stop_at_s          float       lockstep: stop advancing at the first tick >= this time (0 = never)
     lockstep_resend_s           float       lockstep: wall time without progress before tick k is
                                             re-published [s]
     diagnostics_period_s        float       wall period of /diagnostics [s]
@@ -69,6 +71,10 @@ SIM_SPECS: tuple[ParamSpec, ...] = MODEL_SPECS + (   # model part shared with th
     ParamSpec('lockstep_wait_for', 'str_list', ['leader', 'obstacles'], 'lockstep: inputs stamped t_k '
               'awaited before the state of tick k is published (leader, obstacles; [] = none)',
               choices=WAIT_FOR_CHOICES, max_len=2),
+    ParamSpec('lockstep_start_topic', 'str', '', "lockstep: hold tick 0 until a std_msgs/Empty arrives on this "
+              "topic (transient local; '' = start at once). ./ffsm run opens it once the recorder is subscribed"),
+    ParamSpec('lockstep_stop_at_s', 'float', 0.0, 'lockstep: do not advance beyond the first tick at or after this '
+              'time (the run is over; 0 = never) [s]', min=0.0),
     ParamSpec('lockstep_resend_s', 'float', 0.2, 'lockstep: wall time without progress before tick k '
               '(clock and state) is re-published [s]', min=0.0, exclusive_min=True, max=3600.0),
     ParamSpec('diagnostics_period_s', 'float', 1.0, 'wall-clock period of /diagnostics [s]', min=0.0,
@@ -92,6 +98,8 @@ class SimConfig:
     command_timeout_s: float           # [s]
     lockstep_wait_for: tuple[str, ...]
     lockstep_resend_s: float           # [s]
+    lockstep_start_topic: str
+    lockstep_stop_at_s: float          # [s]
     diagnostics_period_s: float        # [s]
     markers_every: int
 
@@ -136,7 +144,8 @@ def sim_config(values: Mapping[str, Any]) -> SimConfig:
         control_period_s=float(v['control_period_s']),
         substeps=int(v['substeps']), tau_max=np.broadcast_to(tau, (n,)).copy(), mode=v['mode'],
         command_timeout_s=float(v['command_timeout_s']), lockstep_wait_for=tuple(w for w in v['lockstep_wait_for'] if w != 'none'),
-        lockstep_resend_s=float(v['lockstep_resend_s']), diagnostics_period_s=float(v['diagnostics_period_s']),
+        lockstep_resend_s=float(v['lockstep_resend_s']),
+        lockstep_start_topic=v['lockstep_start_topic'], lockstep_stop_at_s=float(v['lockstep_stop_at_s']), diagnostics_period_s=float(v['diagnostics_period_s']),
         markers_every=int(v['markers_every']))
 
 
