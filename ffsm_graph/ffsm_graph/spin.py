@@ -55,6 +55,52 @@ def spin(node: Any, timeout_sec: float = 0.1) -> None:
         executor.shutdown()
 
 
+def spin_guarded(node: Any, timeout_sec: float = 0.1) -> None:
+    """Spin ``node`` like :func:`spin`, except that an exception escaping a callback is logged (at most
+    every 5 s) and counted in ``node.callback_exceptions`` instead of killing the node: rclpy's own
+    TimeSource raises ValueError on a /clock with a negative time, which any participant can publish."""
+    import time
+    executor = make_executor(node.context)
+    executor.add_node(node)
+    last_log = -1e9
+    try:
+        while node.context.ok():
+            try:
+                executor.spin_once(timeout_sec=timeout_sec)
+            except (ValueError, TypeError, OverflowError) as exc:
+                node.callback_exceptions += 1
+                if time.monotonic() - last_log > 5.0:
+                    last_log = time.monotonic()
+                    node.get_logger().error(f'message dropped, callback failed ({type(exc).__name__}: {exc})')
+    finally:
+        executor.shutdown()
+
+
+def run_node(node_factory: Any, name: str, args: list[str] | None = None, spin_fn: Any = None) -> int:
+    """The console-script body shared by the nodes (ros2/demos idiom): init, build the node, spin,
+    clean up. Returns 0 on a clean stop (Ctrl-C, SIGTERM, external shutdown) and 2 when the node's
+    parameters are invalid (ConfigError, logged as one line naming the parameter)."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    from ffsm_model.errors import ConfigError
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = node_factory()
+        (spin_fn or spin_guarded)(node)
+    except ConfigError as exc:
+        rclpy.logging.get_logger(name).error(f'invalid parameter: {exc}')
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
 class TakeLoop:
     """A lean wait/serve loop for one node: one wait set, reused, holding only the node's
     subscriptions (and the SIGINT guard condition); ready messages are taken from the subscriptions

@@ -10,14 +10,11 @@ trajectory time starts at the first tick. ``/diagnostics`` on a wall (steady) ti
 from __future__ import annotations
 
 import sys
-import time
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64MultiArray
@@ -129,41 +126,10 @@ class VirtualLeaderNode(Node):
         self.pub_diag.publish(arr)
 
 
-def _spin(node) -> None:
-    """``rclpy.spin``, except that an exception escaping a callback is logged and counted
-    (``callback_exceptions``) instead of killing the node: e.g. rclpy's own TimeSource raises
-    ValueError on a /clock with a negative time, which any participant can publish."""
-    from ffsm_graph.spin import make_executor
-    executor = make_executor()                   # EventsExecutor when available (docs/performance.md)
-    executor.add_node(node)
-    last_log = -1e9
-    while rclpy.ok():
-        try:
-            executor.spin_once(timeout_sec=0.1)
-        except (ValueError, TypeError, OverflowError) as exc:
-            node.callback_exceptions += 1
-            if time.monotonic() - last_log > 5.0:
-                last_log = time.monotonic()
-                node.get_logger().error(f'message dropped, callback failed ({type(exc).__name__}: {exc})')
-
-
 def main(args=None) -> int:
     """Console script ``virtual_leader_node``: 0 on a clean shutdown, 2 on an invalid parameter."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = VirtualLeaderNode()
-        _spin(node)
-    except ConfigError as exc:
-        rclpy.logging.get_logger(NODE_NAME).error(f'invalid parameter: {exc}')
-        return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    from ffsm_graph.spin import run_node
+    return run_node(VirtualLeaderNode, NODE_NAME, args)
 
 
 if __name__ == '__main__':
