@@ -1,6 +1,7 @@
 """Bag tools: info, and reindex of a bag whose recorder was killed (real SIGKILL and exact truncations)."""
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -134,7 +135,20 @@ def test_sigkill_recorder_then_reindex(ros_domain, tmp_path):
             for p in pubs:
                 p.publish(Int64(data=k))
             time.sleep(0.002)
-        time.sleep(1.0)                       # > several flush periods: everything is in closed chunks
+        # wait until the recorder's sidecar (rewritten at every chunk flush) reports every message
+        # written, however loaded the machine is; then everything is in closed chunks
+        sidecar = out / 'recorder_counts.json'
+        deadline = time.monotonic() + 30
+        written = 0
+        while written < 3 * n and time.monotonic() < deadline:
+            time.sleep(0.1)
+            try:
+                topics = json.loads(sidecar.read_text())['topics']
+                written = sum(v['written'] for k, v in topics.items() if k.startswith('/kill/'))
+            except (OSError, ValueError, KeyError):
+                pass
+        assert written == 3 * n, f'the recorder reported {written} of {3 * n} written'
+        time.sleep(0.5)                       # > 2 flush periods: the chunk holding the last ones is closed
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
     finally:

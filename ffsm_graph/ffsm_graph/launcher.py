@@ -370,12 +370,15 @@ class Launcher:
         deadline = time.monotonic() + timeout
         missing = names
         while True:
-            for n in names:
+            for n in list(names):
                 f = self.failure
                 if f is not None and f.node == n and f.kind != 'finished':
                     raise NodeDied(n, f.code if f.code is not None else 1)
                 p = self._procs[n]
                 if p.done and p.popen is not None and p.popen.returncode is not None:
+                    if not p.spec.required:      # reported by the monitor; nothing to wait for
+                        names.remove(n)
+                        continue
                     raise NodeDied(n, p.popen.returncode)
             seen = self.node_names()
             missing = [n for n in names if n not in seen]
