@@ -298,11 +298,14 @@ def bench_controller_grid(model: Any, opts: BenchOptions, log: Log) -> dict[str,
 
 
 def bench_tracking(model: Any, opts: BenchOptions, log: Log) -> dict[str, Any]:
-    """Our controller (defaults, Np = 20) in closed loop: RMS and simulated s per wall s."""
+    """Our controller (Np = 20, Nc = Np / 2 as in the grid, other parameters at their defaults) in
+    closed loop: RMS and simulated s per wall s. (The default Nc = 5 holds the input over the last 15
+    steps: measured 0.0116 mm second-lap RMS instead of 0.0003 mm, `python -m ffsm_nmpc_node.closed_loop
+    --Nc 5|10`.)"""
     _, config_from_dict, _ = _controller_api()
     K = int(round(opts.track_t_end / opts.h))
-    cfg = {'h': opts.h, 'Np': 20}
-    log(f'  our closed loop: {K} steps ({opts.track_t_end:.2f} s simulated), controller defaults, Np=20')
+    cfg = {'h': opts.h, 'Np': 20, 'Nc': 10}
+    log(f'  our closed loop: {K} steps ({opts.track_t_end:.2f} s simulated), Np=20, Nc=10, other defaults')
     loop = _Loop(model, cfg, opts.h, opts.substeps)
     t0 = time.perf_counter()
     rec = loop.run(K, np.zeros((0, 5)))
@@ -788,8 +791,9 @@ def run_benchmarks(opts: BenchOptions, log: Log = print, command: str = '') -> d
             'ours_rms_mm': ours['rms_mm'], 'peer_rms_mm': peer['rms_mm'],
             'rms_ratio': ours['rms_mm'] / peer['rms_mm'] if peer['rms_mm'] > 0 else None,
             'rms_window_s': ours['rms_window_s'],
-            'note': 'same task, same plant, same initial state, Np = 20 for both; ours with the controller '
-                    'defaults (Nc from NmpcConfig), step ratio = peer / ours, rms ratio = ours / peer',
+            'note': 'same task, same plant, same initial state, Np = 20 for both; ours with Nc = 10 (= Np / 2, '
+                    'as in the grid; the peer has all Np inputs free) and the other defaults; step ratio = '
+                    'peer / ours, rms ratio = ours / peer',
         }
     else:
         res['comparison'] = {'reason': 'needs both our closed loop and the peer'}
