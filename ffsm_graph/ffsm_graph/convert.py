@@ -278,3 +278,21 @@ def pose_stamped_msg(stamp_ns: int, xy: Sequence[float], yaw: float = 0.0, frame
 def pose_to_xy_yaw(pose: Any) -> tuple[np.ndarray, float]:
     """``geometry_msgs/Pose`` -> (xy (2,) [m], yaw [rad])."""
     return np.array([float(pose.position.x), float(pose.position.y)]), quaternion_to_yaw(pose.orientation)
+
+
+def diagnostic_array(stamp: Any, name: str, hardware_id: str, message: str, values: dict[str, Any],
+                     level: int | None = None):
+    """One-status ``diagnostic_msgs/DiagnosticArray``: ``values`` become KeyValue pairs (str(value)),
+    ``level`` defaults to OK; ``stamp`` is a ``builtin_interfaces/Time``."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    st = DiagnosticStatus()
+    st.level = DiagnosticStatus.OK if level is None else level
+    st.name, st.hardware_id, st.message = name, hardware_id, message
+    st.values = [KeyValue(key=str(k), value=str(v)) for k, v in values.items()]
+    arr = DiagnosticArray()
+    arr.header.stamp = stamp
+    arr.status = [st]
+    return arr
+
+
+__all__ += ['diagnostic_array']

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import sys
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -17,7 +17,7 @@ from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import Marker, MarkerArray
 
 from ffsm_graph import topics as T
-from ffsm_graph.convert import ns_to_stamp, obstacles_to_cloud, stamp_to_ns
+from ffsm_graph.convert import diagnostic_array, ns_to_stamp, obstacles_to_cloud, stamp_to_ns
 from ffsm_graph.rosparams import declare_and_get
 from ffsm_model.errors import ConfigError
 from obstacle_node.params import OBSTACLE_NODE_SPECS, ObstacleCore, obstacle_config
@@ -103,20 +103,12 @@ class ObstacleNode(Node):
             self.pub_markers.publish(markers(t_ns, self.cfg.frame_id, states, ids))
 
     def _publish_diagnostics(self) -> None:
-        st = DiagnosticStatus()
-        st.level = DiagnosticStatus.OK
-        st.name = self.get_name()
-        st.hardware_id = 'obstacle_node'
-        st.message = f'{self.mode}, {len(self.cfg.obstacles)} obstacle(s)'
         c = dict(self.core.counters)
         c['repeated_clock'] = self.repeats
         c['callback_exceptions'] = self.callback_exceptions
-        st.values = [KeyValue(key=k, value=str(v)) for k, v in c.items()]
-        st.values.append(KeyValue(key='mode', value=self.mode))
-        arr = DiagnosticArray()
-        arr.header.stamp = self.get_clock().now().to_msg()
-        arr.status = [st]
-        self.pub_diag.publish(arr)
+        c['mode'] = self.mode
+        self.pub_diag.publish(diagnostic_array(self.get_clock().now().to_msg(), self.get_name(), 'obstacle_node',
+                                               f'{self.mode}, {len(self.cfg.obstacles)} obstacle(s)', c))
 
 
 def main(args=None) -> int:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import sys
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
 from rclpy.clock import Clock, ClockType
@@ -20,7 +20,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64MultiArray
 
 from ffsm_graph import topics as T
-from ffsm_graph.convert import make_labelled_row, ns_to_stamp, stamp_to_ns
+from ffsm_graph.convert import diagnostic_array, make_labelled_row, ns_to_stamp, stamp_to_ns
 from ffsm_graph.rosparams import declare_and_get
 from ffsm_model.errors import ConfigError
 from virtual_leader.params import LEADER_SPECS, LeaderCore, LeaderTick, leader_config
@@ -109,21 +109,13 @@ class VirtualLeaderNode(Node):
 
     # ------------------------------------------------------------------ diagnostics
     def _publish_diagnostics(self) -> None:
-        st = DiagnosticStatus()
-        st.level = DiagnosticStatus.OK
-        st.name = self.get_name()
-        st.hardware_id = 'virtual_leader'
-        st.message = f'{self.mode}, trajectory {self.cfg.trajectory_dict["type"]}'
         c = dict(self.core.counters)
         c['dropped'] = c['dropped_window'] + c['dropped_random']
         c['repeated_clock'] = self.repeats
         c['callback_exceptions'] = self.callback_exceptions
-        st.values = [KeyValue(key=k, value=str(v)) for k, v in c.items()]
-        st.values.append(KeyValue(key='mode', value=self.mode))
-        arr = DiagnosticArray()
-        arr.header.stamp = self.get_clock().now().to_msg()
-        arr.status = [st]
-        self.pub_diag.publish(arr)
+        c['mode'] = self.mode
+        self.pub_diag.publish(diagnostic_array(self.get_clock().now().to_msg(), self.get_name(), 'virtual_leader',
+                                               f'{self.mode}, trajectory {self.cfg.trajectory_dict["type"]}', c))
 
 
 def main(args=None) -> int:
