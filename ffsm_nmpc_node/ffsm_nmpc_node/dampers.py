@@ -19,9 +19,6 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ffsm_model.geometry import nearest_point_on_convex_polygon, nearest_point_on_segment
-from ffsm_nmpc_node.barycentric import perp
-
 __all__ = ['BodyClearance', 'clearances', 'rotate']
 
 
@@ -56,44 +53,72 @@ def clearances(ev: dict, psi: np.ndarray, obstacles: np.ndarray) -> BodyClearanc
     psi : (...) base attitudes [rad]; the geometry is rotated by R(psi) about the CoM.
     obstacles : (..., m, 3) obstacle centre [m] and radius [m] at the same instants.
     """
-    R = lambda v: rotate(psi.reshape(psi.shape + (1,) * (v.ndim - psi.ndim - 1)), v)  # noqa: E731
-    pts = R(ev['points'])                                        # (..., n+2, 2)
-    dpts = np.moveaxis(R(np.moveaxis(ev['dpoints'], -1, -2)), -2, -1)     # (..., n+2, 2, n)
-    corners = R(ev['corners'])                                   # (..., 4, 2)
-    o = obstacles[..., 0:2]                                      # (..., m, 2)
+    pts0, dpts0, cor0 = ev['points'], ev['dpoints'], ev['corners']
+    n = dpts0.shape[-1]
+    B = n + 1
+    # Everything below works on x / y components to keep the number of numpy calls small; the
+    # arithmetic is term for term that of rotate / nearest_point_on_segment / np.linalg.norm.
+    psi = np.asarray(psi, dtype=float)
+    c, s = np.cos(psi)[..., None], np.sin(psi)[..., None]
+    v = np.concatenate([pts0, cor0], axis=-2)                    # (..., n+6, 2): points, corners
+    vx, vy = v[..., 0], v[..., 1]
+    px, py = c * vx - s * vy, s * vx + c * vy                    # rotated by R(psi)
+    c2, s2 = c[..., None], s[..., None]
+    dx, dy = dpts0[..., 0, :], dpts0[..., 1, :]
+    dpts = np.empty(dpts0.shape)                                 # (..., n+2, 2, n)
+    dpts[..., 0, :] = c2 * dx - s2 * dy
+    dpts[..., 1, :] = s2 * dx + c2 * dy
+    # segments: links k = 1..n (point rows k .. k+1), then the base edges (corner i .. i+1)
+    ia, ib = _segment_index(n)
+    ax, ay = px[..., None, ia], py[..., None, ia]               # (..., 1, n+4)
+    abx, aby = px[..., None, ib] - ax, py[..., None, ib] - ay
+    ox, oy = obstacles[..., 0:1], obstacles[..., 1:2]            # (..., m, 1)
     rad = obstacles[..., 2]
-    n = dpts.shape[-1]
-    # links: segment between point rows k and k+1 (joint k .. joint k+1 / EE), k = 1..n
-    A = pts[..., None, 1:n + 1, :]                               # (..., 1, n, 2)
-    Bp = pts[..., None, 2:n + 2, :]
-    Pl, s = nearest_point_on_segment(A, Bp, o[..., :, None, :])  # (..., m, n, 2), (..., m, n)
-    dA = dpts[..., None, 1:n + 1, :, :]
-    dB = dpts[..., None, 2:n + 2, :, :]
-    dPl = (1.0 - s)[..., None, None] * dA + s[..., None, None] * dB          # (..., m, n, 2, n)
-    # base: nearest boundary point (a base-fixed point: d/dtheta at fixed psi = that of the base CoM)
-    Pb, _ = nearest_point_on_convex_polygon(corners[..., None, :, :], o)     # (..., m, 2)
-    dPb = np.broadcast_to(dpts[..., None, 0, :, :], Pb.shape[:-1] + (2, n))
-    P = np.concatenate([Pl, Pb[..., None, :]], axis=-2)         # (..., m, n+1, 2)
-    dP = np.concatenate([dPl, dPb[..., None, :, :]], axis=-3)   # (..., m, n+1, 2, n)
-    diff = o[..., :, None, :] - P
-    dist = np.linalg.norm(diff, axis=-1)
-    nv = diff / np.maximum(dist, 1e-12)[..., None]
-    # base inside-check: if the obstacle centre is inside the base, flip to a negative clearance
+    wx, wy = ox - ax, oy - ay                                    # (..., m, n+4)
+    den = abx * abx + aby * aby
+    num = wx * abx + wy * aby
+    pos = den > 0
+    t = np.clip(np.where(pos, num / np.where(pos, den, 1.0), 0.0), 0.0, 1.0)
+    Px, Py = ax + t * abx, ay + t * aby
+    ex, ey = ox - Px, oy - Py
+    dist_all = np.sqrt(ex * ex + ey * ey)
+    # base: nearest of its edges; inside when left of every (counter-clockwise) edge
+    sel = np.empty(dist_all.shape[:-1] + (B,), dtype=np.intp)
+    sel[...] = np.arange(B)
+    sel[..., n] = n + np.argmin(dist_all[..., n:], axis=-1)
+    inside = np.all(abx[..., n:] * wy[..., n:] - aby[..., n:] * wx[..., n:] >= 0, axis=-1)   # (..., m)
+    take = lambda a: np.take_along_axis(a, sel, axis=-1)          # noqa: E731
+    Px, Py, ex, ey, dist = take(Px), take(Py), take(ex), take(ey), take(dist_all)     # (..., m, B)
+    tl = t[..., :n]
+    # body to obstacle normal and clearance; the base flips when the centre is inside it
+    sc = np.maximum(dist, 1e-12)
+    nx, ny = ex / sc, ey / sc
     d = dist - rad[..., None]
-    inside = _inside(corners, o)
     d[..., n] = np.where(inside, -dist[..., n] - rad, d[..., n])
-    nv[..., n, :] = np.where(inside[..., None], -nv[..., n, :], nv[..., n, :])
-    dd_dtheta = -np.einsum('...x,...xj->...j', nv, dP)
-    pP = perp(P)
-    dd_dpsi = -np.einsum('...x,...x->...', nv, pP)
+    nx[..., n] = np.where(inside, -nx[..., n], nx[..., n])
+    ny[..., n] = np.where(inside, -ny[..., n], ny[..., n])
+    # d P / d theta (fixed psi): links interpolate their end points; base: the base CoM's
+    dP = np.empty(d.shape + (2, n))                              # (..., m, B, 2, n)
+    dP[..., :n, :, :] = ((1.0 - tl)[..., None, None] * dpts[..., None, 1:n + 1, :, :]
+                         + tl[..., None, None] * dpts[..., None, 2:n + 2, :, :])
+    dP[..., n, :, :] = dpts[..., None, 0, :, :]
+    nv = np.stack([nx, ny], axis=-1)
+    P = np.stack([Px, Py], axis=-1)
+    dd_dtheta = -(nx[..., None] * dP[..., 0, :] + ny[..., None] * dP[..., 1, :])
+    dd_dpsi = -(nx * -Py + ny * Px)
     a = ev['a']
+    pP = np.stack([-Py, Px], axis=-1)
     jg = dP + pP[..., :, None] * a[..., None, None, None, :]
     return BodyClearance(d, nv, P, dd_dtheta, dd_dpsi, jg)
 
 
-def _inside(corners: np.ndarray, o: np.ndarray) -> np.ndarray:
-    v = corners[..., None, :, :]
-    e = np.roll(v, -1, axis=-2) - v
-    w = o[..., None, :] - v
-    cross = e[..., 0] * w[..., 1] - e[..., 1] * w[..., 0]
-    return np.all(cross >= 0, axis=-1)
+_SEGMENTS: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _segment_index(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Start / end rows of the n link segments and the 4 base edges in ``[points, corners]``."""
+    if n not in _SEGMENTS:
+        corner = n + 2 + np.arange(4)
+        _SEGMENTS[n] = (np.concatenate([np.arange(1, n + 1), corner]),
+                        np.concatenate([np.arange(2, n + 2), np.roll(corner, -1)]))
+    return _SEGMENTS[n]

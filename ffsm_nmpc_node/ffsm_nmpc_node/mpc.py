@@ -39,7 +39,7 @@ from ffsm_model.model import FfsmModel
 from ffsm_nmpc_node.barycentric import BarycentricModel, perp
 from ffsm_nmpc_node.condensed import condense
 from ffsm_nmpc_node.config import NmpcConfig
-from ffsm_nmpc_node.dampers import clearances, rotate
+from ffsm_nmpc_node.dampers import BodyClearance, clearances, rotate
 from ffsm_nmpc_node.predictor import PREDICTOR_CODES
 
 __all__ = ['NmpcController', 'StepResult', 'STATUS_CODES', 'FALLBACK_CODES', 'PREDICTOR_CODES',
@@ -536,18 +536,39 @@ class NmpcController:
         nd = len(steps)
         d_u = c.d_uf + c.damper_margin
         # nearest obstacles first (clearance at the current state), at most max_obstacles
-        ev_now = {k: ev[k][0:1] for k in ('points', 'dpoints', 'corners', 'a')}
-        ob0 = np.concatenate([obs[:, 0:2] - offset, obs[:, 4:5]], axis=1)
-        cl0 = clearances(ev_now, psi_all[0:1], ob0[None])
-        order = np.argsort(cl0.d[0].min(axis=1))[:L.n_obs]
-        obs = obs[order]
+        if obs.shape[0] > 1:                  # (a single obstacle needs no ordering)
+            ev_now = {k: ev[k][0:1] for k in ('points', 'dpoints', 'corners', 'a')}
+            ob0 = np.concatenate([obs[:, 0:2] - offset, obs[:, 4:5]], axis=1)
+            cl0 = clearances(ev_now, psi_all[0:1], ob0[None])
+            order = np.argsort(cl0.d[0].min(axis=1))[:L.n_obs]
+            obs = obs[order]
         m = obs.shape[0]
         # obstacle centres at the damper steps (constant velocity), in the CoM frame
         tj = steps * c.h
         oc = obs[None, :, 0:2] + tj[:, None, None] * obs[None, :, 2:4] - offset       # (nd, m, 2)
         ob = np.concatenate([oc, np.broadcast_to(obs[None, :, 4:5], (nd, m, 1))], axis=-1)
-        evj = {k: ev[k][steps] for k in ('points', 'dpoints', 'corners', 'a')}
-        cl = clearances(evj, psi_all[steps], ob)                 # (nd, m, B)
+        # one clearances call for the nominal states, the n theta-perturbed and the psi-perturbed
+        # ones (forward differences of d_dot below): batch axis p = [nominal, theta_1..n, psi]
+        eps = 1e-6
+        thj = Xall[steps, :n]
+        thp = thj[:, None, :] + eps * np.eye(n)[None, :, :]      # (nd, n, n)
+        evp = self.bm.evaluate(thp, np.zeros_like(thp), np.zeros(thp.shape[:-1]), dynamics=True)
+        evb = {}
+        for key in ('points', 'dpoints', 'corners', 'a'):
+            nom = ev[key][steps]
+            arr = np.empty((nd, n + 2) + nom.shape[1:])
+            arr[:, 0] = nom
+            arr[:, 1:n + 1] = evp[key]
+            arr[:, n + 1] = nom
+            evb[key] = arr
+        psi_s = psi_all[steps]
+        psib = np.empty((nd, n + 2))
+        psib[:] = psi_s[:, None]
+        psib[:, n + 1] = psi_s + eps
+        clb = clearances(evb, psib, np.broadcast_to(ob[:, None], (nd, n + 2) + ob.shape[1:]))
+        # contiguous copies: the same memory layout (and so the same reduction order) as separate calls
+        cl, clp, clq = (BodyClearance(*(np.ascontiguousarray(f[:, sel]) for f in clb))
+                        for sel in (0, slice(1, n + 1), n + 1))
         # d d_j / d X (Np*2n): theta_j slot + psi sensitivity
         B = L.n_bodies
         dd_dX = cl.dd_dpsi[..., None, None] * Dpsi[steps - 1][:, None, None, :, :]   # (nd, m, B, Np, 2n)
@@ -567,17 +588,9 @@ class NmpcController:
         row_x = gain[..., None, None] * dd_dX                     # (nd, m, B, Np, 2n)
         row_x[np.arange(nd), :, :, steps - 1, n:] -= nJ
         # d_dot's own dependence on theta_j and psi_j (normal and J_g move): forward differences
-        eps = 1e-6
-        thj = Xall[steps, :n]
-        thp = thj[:, None, :] + eps * np.eye(n)[None, :, :]      # (nd, n, n)
-        evp = self.bm.evaluate(thp, np.zeros_like(thp), np.zeros(thp.shape[:-1]), dynamics=True)
-        evp = {k: evp[k] for k in ('points', 'dpoints', 'corners', 'a')}
-        obp = np.broadcast_to(ob[:, None], (nd, n) + ob.shape[1:])
-        clp = clearances(evp, np.broadcast_to(psi_all[steps][:, None], (nd, n)), obp)
         ddot_p = (np.einsum('jpmbx,mx->jpmb', clp.normal, obs[:, 2:4])
                   - np.einsum('jpmbx,jpmbxk,jk->jpmb', clp.normal, clp.jg, thd))      # (nd, n, m, B)
         dddot_dth = np.moveaxis((ddot_p - ddot_nom[:, None]) / eps, 1, -1)        # (nd, m, B, n)
-        clq = clearances(evj, psi_all[steps] + eps, ob)
         ddot_q = (np.einsum('jmbx,mx->jmb', clq.normal, obs[:, 2:4])
                   - np.einsum('jmbx,jmbxk,jk->jmb', clq.normal, clq.jg, thd))
         dddot_dpsi = (ddot_q - ddot_nom) / eps
