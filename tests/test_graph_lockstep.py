@@ -55,13 +55,18 @@ class Watcher:
         self.state_wall: dict[int, float] = {}
         self.info_wall: list[float] = []
         self.diags: list = []
+        from std_msgs.msg import Empty
+        self.tp = tp
+        deep = tp.qos(tp.QosSpec('reliable', 'volatile', 1000))    # no drop while the test is starved of CPU
         sub = self.node.create_subscription
-        sub(JointState, tp.TOPIC_JOINT_STATES, self._on_state, tp.qos(tp.QOS_STATE))
-        sub(JointState, tp.TOPIC_TORQUE_CMD, self._on_cmd, tp.qos(tp.QOS_STATE))
-        sub(PoseStamped, tp.TOPIC_EE_POSE, self._on_ee, tp.qos(tp.QOS_STATE))
-        sub(Float64MultiArray, tp.TOPIC_LEADER_TRUTH, self._on_truth, tp.qos(tp.QOS_LOG))
-        sub(Float64MultiArray, tp.TOPIC_STEP_INFO, self._on_info, tp.qos(tp.QOS_LOG))
-        sub(DiagnosticArray, tp.TOPIC_DIAGNOSTICS, self.diags.append, tp.qos(tp.QOS_STATE))
+        sub(JointState, tp.TOPIC_JOINT_STATES, self._on_state, deep)
+        sub(JointState, tp.TOPIC_TORQUE_CMD, self._on_cmd, deep)
+        sub(PoseStamped, tp.TOPIC_EE_POSE, self._on_ee, deep)
+        sub(Float64MultiArray, tp.TOPIC_LEADER_TRUTH, self._on_truth, deep)
+        sub(Float64MultiArray, tp.TOPIC_STEP_INFO, self._on_info, deep)
+        sub(DiagnosticArray, tp.TOPIC_DIAGNOSTICS, self.diags.append, deep)
+        self._empty = Empty
+        self.pub_start = self.node.create_publisher(Empty, tp.TOPIC_START, tp.qos(tp.QOS_START))
         self.executor = rclpy.executors.SingleThreadedExecutor(context=self.ctx)
         self.executor.add_node(self.node)
 
@@ -97,6 +102,16 @@ class Watcher:
             self.executor.spin_once(timeout_sec=0.02)
         return cond()
 
+    def open_run(self, timeout: float = 20.0) -> None:
+        """Open a graph whose simulator holds tick 0 (``lockstep_start_topic``) once this watcher
+        is matched to the simulator's and the controller's publishers, so it sees every tick."""
+        tp = self.tp
+        topics = (tp.TOPIC_JOINT_STATES, tp.TOPIC_TORQUE_CMD, tp.TOPIC_STEP_INFO, tp.TOPIC_LEADER_TRUTH)
+        assert self.spin_until(lambda: all(self.node.count_publishers(t) > 0 for t in topics), timeout), \
+            'the graph did not come up'
+        self.spin_until(lambda: False, 0.3)            # let the matching settle on both sides
+        self.pub_start.publish(self._empty())
+
     def close(self):
         self.executor.shutdown()
         self.node.destroy_node()
@@ -109,7 +124,8 @@ def graph_spec(restart: RestartPolicy | None = None) -> GraphSpec:
     return GraphSpec(name='lockstep_test', nodes=(
         NodeSpec('ffsm_sim', executable='ffsm_sim_node', parameters={
             'mode': 'lockstep', 'initial_theta': theta0.tolist(), 'tau_max': [TAU_MAX],
-            'lockstep_wait_for': ['leader', 'obstacles'], 'markers_every': 0, 'diagnostics_period_s': 0.5}),
+            'lockstep_wait_for': ['leader', 'obstacles'], 'markers_every': 0, 'diagnostics_period_s': 0.5,
+            'lockstep_start_topic': '/ffsm/start'}),
         NodeSpec('virtual_leader', executable='virtual_leader_node', parameters={'use_sim_time': True}),
         NodeSpec('obstacle_node', executable='obstacle_node',
                  parameters={'use_sim_time': True, 'obstacles_yaml': '[]'}),
@@ -125,6 +141,7 @@ def test_lockstep_graph_tracks_the_circle(ros_domain):
     w = Watcher()
     try:
         with Launcher(graph_spec(), domain=ros_domain, echo=False, grace_int=3.0) as graph:
+            w.open_run()
             assert w.spin_until(lambda: len(w.states) > 0, 20.0), 'no state from the simulator'
             t0, k0 = time.monotonic(), len(w.states)
             ok = w.spin_until(lambda: last in w.states and last in w.ee, 45.0)
@@ -189,6 +206,7 @@ def test_restarted_controller_resumes_tracking_within_a_few_periods(ros_domain):
     try:
         with Launcher(graph_spec(RestartPolicy('on-failure', 1, 0.2)), domain=ros_domain, echo=False,
                       grace_int=3.0) as graph:
+            w.open_run()
             assert w.spin_until(lambda: kill_at in w.states, 45.0), 'graph too slow to reach the kill time'
             graph.send_signal('ffsm_nmpc', signal.SIGKILL)
             t_kill = time.monotonic()
