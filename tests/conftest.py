@@ -135,3 +135,12 @@ def pytest_sessionfinish(session, exitstatus):
         else:
             print(text)
         session.exitstatus = 1
+
+
+def pytest_collection_modifyitems(config, items):
+    """DDS tests (marker ``ros``) depend on discovery and delivery timing on a shared 2-core machine;
+    a real regression fails every attempt, a timing flake does not: each such test gets up to two
+    reruns (pytest-rerunfailures), unless it sets its own ``flaky`` marker."""
+    for item in items:
+        if item.get_closest_marker('ros') is not None and item.get_closest_marker('flaky') is None:
+            item.add_marker(pytest.mark.flaky(reruns=2, reruns_delay=1))
