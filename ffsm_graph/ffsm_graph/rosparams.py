@@ -19,7 +19,7 @@ from rclpy.parameter import Parameter
 from ffsm_graph.paramspec import ParamSpec, validate_value
 from ffsm_model.errors import ConfigError
 
-__all__ = ['declare_and_get']
+__all__ = ['declare_and_get', 'resolve_clock_mode']
 
 _PTYPE = {
     'bool': ParameterType.PARAMETER_BOOL, 'int': ParameterType.PARAMETER_INTEGER,
@@ -86,3 +86,14 @@ def declare_and_get(node: Node, specs: Sequence[ParamSpec]) -> dict[str, Any]:
 
     node.add_on_set_parameters_callback(_reject_changes)
     return out
+
+
+def resolve_clock_mode(node: Node, mode: str) -> str:
+    """``auto`` -> ``lockstep`` iff the node runs on sim time (``use_sim_time``), else ``realtime``;
+    ``lockstep`` without sim time is a ConfigError naming ``mode``."""
+    use_sim_time = bool(node.get_parameter('use_sim_time').value)
+    if mode == 'auto':
+        mode = 'lockstep' if use_sim_time else 'realtime'
+    if mode == 'lockstep' and not use_sim_time:
+        raise ConfigError('mode', 'lockstep needs use_sim_time:=true', mode)
+    return mode

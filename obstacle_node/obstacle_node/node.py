@@ -18,8 +18,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from ffsm_graph import topics as T
 from ffsm_graph.convert import diagnostic_array, ns_to_stamp, obstacles_to_cloud, stamp_to_ns
-from ffsm_graph.rosparams import declare_and_get
-from ffsm_model.errors import ConfigError
+from ffsm_graph.rosparams import declare_and_get, resolve_clock_mode
 from obstacle_node.params import OBSTACLE_NODE_SPECS, ObstacleCore, obstacle_config
 
 __all__ = ['ObstacleNode', 'main', 'markers']
@@ -53,13 +52,7 @@ class ObstacleNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__(NODE_NAME, **kwargs)
         self.cfg = obstacle_config(declare_and_get(self, OBSTACLE_NODE_SPECS))
-        use_sim_time = bool(self.get_parameter('use_sim_time').value)
-        mode = self.cfg.mode
-        if mode == 'auto':
-            mode = 'lockstep' if use_sim_time else 'realtime'
-        if mode == 'lockstep' and not use_sim_time:
-            raise ConfigError('mode', 'lockstep needs use_sim_time:=true', mode)
-        self.mode = mode
+        self.mode = mode = resolve_clock_mode(self, self.cfg.mode)
         self.core = ObstacleCore(self.cfg)
         self.pub_states = self.create_publisher(PointCloud2, T.TOPIC_OBSTACLES, T.qos(T.QOS_STATE))
         self.pub_markers = self.create_publisher(MarkerArray, T.TOPIC_OBSTACLE_MARKERS, T.qos(T.QOS_LATEST))

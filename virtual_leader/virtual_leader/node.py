@@ -21,8 +21,7 @@ from std_msgs.msg import Float64MultiArray
 
 from ffsm_graph import topics as T
 from ffsm_graph.convert import diagnostic_array, make_labelled_row, ns_to_stamp, stamp_to_ns
-from ffsm_graph.rosparams import declare_and_get
-from ffsm_model.errors import ConfigError
+from ffsm_graph.rosparams import declare_and_get, resolve_clock_mode
 from virtual_leader.params import LEADER_SPECS, LeaderCore, LeaderTick, leader_config
 
 __all__ = ['VirtualLeaderNode', 'main']
@@ -47,13 +46,7 @@ class VirtualLeaderNode(Node):
         super().__init__(NODE_NAME, **kwargs)
         values = declare_and_get(self, LEADER_SPECS)
         self.cfg = leader_config(values)
-        use_sim_time = bool(self.get_parameter('use_sim_time').value)
-        mode = self.cfg.mode
-        if mode == 'auto':
-            mode = 'lockstep' if use_sim_time else 'realtime'
-        if mode == 'lockstep' and not use_sim_time:
-            raise ConfigError('mode', 'lockstep needs use_sim_time:=true', mode)
-        self.mode = mode
+        self.mode = mode = resolve_clock_mode(self, self.cfg.mode)
         self.core = LeaderCore(self.cfg)
         self.pub_pose = self.create_publisher(PoseStamped, T.TOPIC_LEADER_POSE, T.qos(T.QOS_STATE))
         self.pub_preview = self.create_publisher(Path, T.TOPIC_LEADER_PREVIEW, T.qos(T.QOS_LATEST))
