@@ -32,6 +32,7 @@ import numpy as np
 import pytest
 
 from ffsm_graph.launcher import GraphSpec, Launcher, NodeSpec, RestartPolicy
+from rosnode import TestSideNode
 
 pytestmark = pytest.mark.ros
 
@@ -88,12 +89,11 @@ def graph_spec(scn, restart: dict[str, RestartPolicy], wait_for: list[str] | Non
     return GraphSpec(nodes, name=f'faults_{scn.name}')
 
 
-class Watcher:
+class Watcher(TestSideNode):
     """Test-side node. Every record is ``(wall, run, stamp_ns, payload)`` in arrival order; ``run``
     counts the times the topic's stamps went back by more than 0.5 s (a restarted simulator)."""
 
     def __init__(self, n: int = 2):
-        import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseStamped
         from nav_msgs.msg import Odometry
@@ -101,11 +101,8 @@ class Watcher:
         from std_msgs.msg import Float64MultiArray
 
         from ffsm_graph import topics as tp
-        self.rclpy = rclpy
+        super().__init__('fault_test_watcher', start_parameter_services=False)
         self.names = tp.joint_names(n)
-        self.ctx = rclpy.Context()
-        rclpy.init(context=self.ctx)
-        self.node = rclpy.create_node('fault_test_watcher', context=self.ctx, start_parameter_services=False)
         self.rec: dict[str, list] = {k: [] for k in ('state', 'odom', 'ee', 'cmd', 'info', 'pose', 'truth', 'diag')}
         self._max: dict[str, int] = {}
         self._run: dict[str, int] = {}
@@ -118,8 +115,6 @@ class Watcher:
         sub(PoseStamped, tp.TOPIC_LEADER_POSE, self._on_pose, tp.qos(tp.QOS_STATE))
         sub(Float64MultiArray, tp.TOPIC_LEADER_TRUTH, self._on_truth, tp.qos(tp.QOS_LOG))
         sub(DiagnosticArray, tp.TOPIC_DIAGNOSTICS, self._on_diag, tp.qos(tp.QOS_STATE))
-        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.ctx)
-        self.executor.add_node(self.node)
 
     def _add(self, topic: str, stamp_ns: int, payload) -> None:
         top = self._max.get(topic, -1)
@@ -178,22 +173,6 @@ class Watcher:
             if r == run:
                 out.setdefault(s, p)
         return out
-
-    def spin_until(self, cond, timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if cond():
-                return True
-            self.executor.spin_once(timeout_sec=0.02)
-        return cond()
-
-    def spin_for(self, seconds: float) -> None:
-        self.spin_until(lambda: False, seconds)
-
-    def close(self):
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.rclpy.shutdown(context=self.ctx)
 
 
 # --------------------------------------------------------------------------------------- checks

@@ -33,6 +33,7 @@ from ffsm_graph import topics as T
 from ffsm_graph.convert import (joint_state_msg, labelled_row, ns_to_stamp, obstacles_to_cloud,
                                 odometry_msg, pose_stamped_msg, stamp_to_ns)
 from ffsm_model import model as fm
+from rosnode import TestSideNode
 
 pytestmark = pytest.mark.ros
 
@@ -58,24 +59,20 @@ def stop(proc: subprocess.Popen) -> str:
     return out
 
 
-class Harness:
+class Harness(TestSideNode):
     """Test-side rclpy node (own context): publishers by topic, recorders of what the nodes publish."""
 
+    spin_step_s = 0.01
+
     def __init__(self, pubs: dict[str, tuple[type, object]], subs: dict[str, tuple[type, object]]):
-        import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
-        self.rclpy = rclpy
-        self.ctx = rclpy.Context()
-        rclpy.init(context=self.ctx)
-        self.node = rclpy.create_node('fuzz_harness', context=self.ctx)
+        super().__init__('fuzz_harness')
         self.pub = {t: self.node.create_publisher(typ, t, T.qos(q)) for t, (typ, q) in pubs.items()}
         self.got: dict[str, list] = collections.defaultdict(list)
         subs = dict(subs)
         subs[T.TOPIC_DIAGNOSTICS] = (DiagnosticArray, T.QOS_STATE)
         for t, (typ, q) in subs.items():
             self.node.create_subscription(typ, t, lambda m, t=t: self.got[t].append(m), T.qos(q))
-        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.ctx)
-        self.executor.add_node(self.node)
 
     def send(self, topic: str, msg, pause: float = 0.001) -> None:
         self.pub[topic].publish(msg)
@@ -88,14 +85,6 @@ class Harness:
             self.executor.spin_once(timeout_sec=max(0.0, min(0.01, end - time.monotonic())))
             if time.monotonic() >= end:
                 return
-
-    def spin_until(self, cond, timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if cond():
-                return True
-            self.executor.spin_once(timeout_sec=0.01)
-        return cond()
 
     def wait_matched(self, timeout: float = 20.0) -> None:
         deadline = time.monotonic() + timeout
@@ -131,10 +120,6 @@ class Harness:
             return sum(int(v) for k, v in c.items() if k.startswith('rejected_')) >= total
         return self.spin_until(done, timeout)
 
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.rclpy.shutdown(context=self.ctx)
 
 
 def check_counts(diag: dict[str, str], expected: collections.Counter, tried: int) -> None:

@@ -21,6 +21,7 @@ import signal
 from ffsm_graph.launcher import GraphSpec, Launcher, NodeSpec, RestartPolicy
 from ffsm_model import model as fm
 from ffsm_nmpc_node.closed_loop import initial_configuration
+from rosnode import TestSideNode
 
 pytestmark = pytest.mark.ros
 
@@ -31,21 +32,17 @@ TAU_MAX = 10.0
 PERIOD_NS = 10_000_000
 
 
-class Watcher:
+class Watcher(TestSideNode):
     """Test-side node: records states, commands, EE poses, ground truth, step info, diagnostics."""
 
     def __init__(self):
-        import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseStamped
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64MultiArray
 
         from ffsm_graph import topics as tp
-        self.rclpy = rclpy
-        self.ctx = rclpy.Context()
-        rclpy.init(context=self.ctx)
-        self.node = rclpy.create_node('graph_test_watcher', context=self.ctx)
+        super().__init__('graph_test_watcher')
         self.states: dict[int, object] = {}
         self.cmds: list = []
         self.ee: dict[int, np.ndarray] = {}
@@ -67,8 +64,6 @@ class Watcher:
         sub(DiagnosticArray, tp.TOPIC_DIAGNOSTICS, self.diags.append, deep)
         self._empty = Empty
         self.pub_start = self.node.create_publisher(Empty, tp.TOPIC_START, tp.qos(tp.QOS_START))
-        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.ctx)
-        self.executor.add_node(self.node)
 
     def _on_state(self, msg):
         from ffsm_graph.convert import stamp_to_ns
@@ -94,14 +89,6 @@ class Watcher:
         row = labelled_row(msg)
         self.truth[int(round(row['t_s'] * 1e9))] = np.array([row['x_m'], row['y_m']])
 
-    def spin_until(self, cond, timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if cond():
-                return True
-            self.executor.spin_once(timeout_sec=0.02)
-        return cond()
-
     def open_run(self, timeout: float = 20.0) -> None:
         """Open a graph whose simulator holds tick 0 (``lockstep_start_topic``) once this watcher
         is matched to the simulator's and the controller's publishers, so it sees every tick."""
@@ -112,10 +99,6 @@ class Watcher:
         self.spin_until(lambda: False, 0.3)            # let the matching settle on both sides
         self.pub_start.publish(self._empty())
 
-    def close(self):
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.rclpy.shutdown(context=self.ctx)
 
 
 def graph_spec(restart: RestartPolicy | None = None) -> GraphSpec:
@@ -209,7 +192,6 @@ def test_restarted_controller_resumes_tracking_within_a_few_periods(ros_domain):
             w.open_run()
             assert w.spin_until(lambda: kill_at in w.states, 45.0), 'graph too slow to reach the kill time'
             graph.send_signal('ffsm_nmpc', signal.SIGKILL)
-            t_kill = time.monotonic()
             k_kill = max(w.states)
             end = k_kill + 60 * PERIOD_NS
             assert w.spin_until(lambda: end in w.states and end in w.ee, 40.0), \

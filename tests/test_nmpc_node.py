@@ -25,6 +25,7 @@ from ffsm_graph.paramspec import defaults
 from ffsm_model import model as fm
 from ffsm_model.errors import ConfigError
 from ffsm_nmpc_node.params import NODE_PARAMS, REJECT_REASONS, node_config
+from rosnode import TestSideNode, stop_node
 
 ROOT = Path(__file__).resolve().parents[1]
 EXE = str(Path(sys.executable).with_name('ffsm_nmpc_node'))
@@ -77,13 +78,6 @@ def start_node(*params: str, params_file: Path | None = None) -> subprocess.Pope
                             start_new_session=True, env=dict(os.environ))
 
 
-def stop_node(proc: subprocess.Popen) -> str:
-    from ffsm_graph import procs
-    procs.stop_group(proc)
-    out = proc.stdout.read() if proc.stdout else ''
-    proc.wait(timeout=10)
-    return out
-
 
 @pytest.mark.ros
 @pytest.mark.parametrize('param, name', [
@@ -101,21 +95,17 @@ def test_invalid_parameter_exits_2_naming_it(ros_domain, param, name):
     assert 'Traceback' not in out
 
 
-class Harness:
+class Harness(TestSideNode):
     """Test-side node in its own context: publishes at the controller, records what it publishes."""
 
     def __init__(self):
-        import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseStamped
         from nav_msgs.msg import Odometry, Path as PathMsg
         from sensor_msgs.msg import JointState, PointCloud2
 
         from ffsm_graph import topics as tp
-        self.rclpy = rclpy
-        self.ctx = rclpy.Context()
-        rclpy.init(context=self.ctx)
-        self.node = rclpy.create_node('nmpc_test_harness', context=self.ctx)
+        super().__init__('nmpc_test_harness')
         self.cmds: list = []
         self.diags: list = []
         q = tp.qos(tp.QOS_STATE)
@@ -126,28 +116,11 @@ class Harness:
         self.pub_obs = self.node.create_publisher(PointCloud2, tp.TOPIC_OBSTACLES, q)
         self.node.create_subscription(JointState, tp.TOPIC_TORQUE_CMD, self.cmds.append, q)
         self.node.create_subscription(DiagnosticArray, tp.TOPIC_DIAGNOSTICS, self.diags.append, q)
-        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.ctx)
-        self.executor.add_node(self.node)
-
-    def spin_until(self, cond, timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if cond():
-                return True
-            self.executor.spin_once(timeout_sec=0.02)
-        return cond()
-
-    def spin_for(self, seconds: float) -> None:
-        self.spin_until(lambda: False, seconds)
 
     def matched(self) -> bool:
         return all(p.get_subscription_count() > 0 for p in (self.pub_js, self.pub_odom, self.pub_pose,
                                                             self.pub_preview, self.pub_obs))
 
-    def close(self):
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.rclpy.shutdown(context=self.ctx)
 
 
 def counters(diag_array) -> dict[str, str]:

@@ -20,6 +20,7 @@ import pytest
 
 from ffsm_model import model as fm
 from ffsm_sim.plant import simulate
+from rosnode import TestSideNode, stop_node
 
 pytestmark = pytest.mark.ros
 
@@ -39,33 +40,22 @@ def start_node(*params: str) -> subprocess.Popen:
                             start_new_session=True, env=dict(os.environ))
 
 
-def stop_node(proc: subprocess.Popen) -> str:
-    from ffsm_graph import procs
-    procs.stop_group(proc)
-    out = proc.stdout.read() if proc.stdout else ''
-    proc.wait(timeout=10)
-    return out
-
 
 def scripted_torques() -> np.ndarray:
     k = np.arange(K)
     return np.stack([4.0 * np.sin(0.15 * k), -2.0 * np.cos(0.1 * k) + 0.5], axis=-1)
 
 
-class Harness:
+class Harness(TestSideNode):
     """A test-side rclpy node in its own context: answers joint states with torque commands."""
 
     def __init__(self):
-        import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import JointState
 
         from ffsm_graph import topics as tp
-        self.rclpy = rclpy
-        self.ctx = rclpy.Context()
-        rclpy.init(context=self.ctx)
-        self.node = rclpy.create_node('sim_test_harness', context=self.ctx)
+        super().__init__('sim_test_harness')
         self.states: dict[int, JointState] = {}
         self.diags: list = []
         self.clocks: list[int] = []
@@ -74,8 +64,6 @@ class Harness:
         self.node.create_subscription(DiagnosticArray, tp.TOPIC_DIAGNOSTICS, self.diags.append,
                                       tp.qos(tp.QOS_STATE))
         self.node.create_subscription(Clock, tp.TOPIC_CLOCK, self._on_clock, tp.qos(tp.QOS_LATEST))
-        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.ctx)
-        self.executor.add_node(self.node)
         self.new_states: list[int] = []
 
     def _on_state(self, msg):
@@ -93,18 +81,6 @@ class Harness:
         from ffsm_graph.convert import joint_state_msg
         self.pub.publish(joint_state_msg(stamp_ns, list(names), effort=list(effort)))
 
-    def spin_until(self, cond, timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if cond():
-                return True
-            self.executor.spin_once(timeout_sec=0.02)
-        return cond()
-
-    def close(self):
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.rclpy.shutdown(context=self.ctx)
 
 
 def counters(diag_array) -> dict[str, str]:

@@ -1,0 +1,61 @@
+"""Test-side rclpy nodes, shared by the graph and node tests.
+
+``TestSideNode`` is a node in its own ``rclpy.Context`` with a single-threaded executor: the test
+creates its publishers and subscriptions on ``self.node`` and spins with :meth:`spin_until` /
+:meth:`spin_for`; :meth:`close` tears everything down. ``stop_node`` stops a node process started
+by a test (process group SIGINT -> SIGTERM -> SIGKILL) and returns what it printed.
+
+rclpy is imported when a node is made, so collecting the tests needs no ROS.
+"""
+from __future__ import annotations
+
+import subprocess
+import time
+from typing import Callable
+
+__all__ = ['TestSideNode', 'stop_node']
+
+
+class TestSideNode:
+    """A test-side node in its own context (``self.rclpy``, ``self.ctx``, ``self.node``, ``self.executor``)."""
+
+    __test__ = False          # not a test class for pytest
+
+    spin_step_s = 0.02        # executor wait per round in spin_until [s]
+
+    def __init__(self, name: str, **node_kwargs) -> None:
+        import rclpy
+        import rclpy.executors
+        self.rclpy = rclpy
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx)
+        self.node = rclpy.create_node(name, context=self.ctx, **node_kwargs)
+        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(self.node)
+
+    def spin_until(self, cond: Callable[[], bool], timeout: float) -> bool:
+        """Spin until ``cond()`` is true or ``timeout`` [s] of wall time passed; returns ``cond()``."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if cond():
+                return True
+            self.executor.spin_once(timeout_sec=self.spin_step_s)
+        return cond()
+
+    def spin_for(self, seconds: float) -> None:
+        """Serve callbacks for ``seconds`` [s] of wall time."""
+        self.spin_until(lambda: False, seconds)
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.rclpy.shutdown(context=self.ctx)
+
+
+def stop_node(proc: subprocess.Popen) -> str:
+    """Stop a node process (its whole process group) and return its captured output."""
+    from ffsm_graph import procs
+    procs.stop_group(proc)
+    out = proc.stdout.read() if proc.stdout else ''
+    proc.wait(timeout=10)
+    return out
