@@ -9,6 +9,9 @@ EventsExecutor when the installed rclpy has one (7.1.4 and later), else a Single
 
 :class:`TakeLoop` is the controller's loop: one reused wait set over a node's subscriptions, messages
 taken directly (no executor on the hot path; the executor only serves services/timers every 0.1 s).
+:func:`spin` / :func:`spin_guarded` (the simulator, the leader, the obstacle node) use it too, with
+the node's timers in the wait set (:func:`spin_take`): the executor's per-``spin_once`` wait-set
+rebuild was about half of those nodes' CPU (docs/performance.md, third round).
 
 Two properties of the EventsExecutor of rclpy 7.1.5 that matter here: ``spin()`` never fires
 timers (so :func:`spin` loops on ``spin_once``), and it serves ready callbacks in arrival order
@@ -19,7 +22,8 @@ from __future__ import annotations
 import os
 from typing import Any
 
-__all__ = ['make_executor', 'spin', 'events_executor_available', 'TakeLoop']
+__all__ = ['make_executor', 'spin', 'spin_guarded', 'spin_take', 'take_loop_enabled', 'events_executor_available',
+           'TakeLoop']
 
 
 def events_executor_available() -> bool:
@@ -44,8 +48,44 @@ def make_executor(context: Any = None, prefer_events: bool | None = None) -> Any
     return SingleThreadedExecutor(context=context)
 
 
+def take_loop_enabled() -> bool:
+    """The lean loop (:func:`spin_take`) is the default for :func:`spin` / :func:`spin_guarded`;
+    ``FFSM_SPIN=executor`` (or ``FFSM_EXECUTOR=events``) in the environment selects the executor
+    loop, kept for A/B measurements (docs/performance.md)."""
+    if os.environ.get('FFSM_EXECUTOR', 'single').strip().lower() == 'events':
+        return False
+    return os.environ.get('FFSM_SPIN', 'take').strip().lower() != 'executor'
+
+
+def spin_take(node: Any, on_error: Any = None) -> None:
+    """Spin ``node`` with a :class:`TakeLoop` that also waits on the node's timers, until its context
+    shuts down. Per wakeup: housekeeping (services, QoS events, every 0.1 s), the due timers, then
+    the received messages (the executor's order: timers before subscriptions, subscriptions in
+    creation order). ``on_error(exc)``: called for a ValueError/TypeError/OverflowError escaping a
+    callback (the message is dropped, the loop goes on); without it the exception propagates."""
+    import time
+    loop = TakeLoop(node, timers=True)
+    try:
+        while node.context.ok():
+            try:
+                now = time.monotonic()
+                loop.housekeeping(now)
+                ready = loop.wait(loop.time_to_housekeeping(now))
+                loop.serve_timers()
+                if ready:
+                    loop.take_pending()
+            except (ValueError, TypeError, OverflowError) as exc:
+                if on_error is None:
+                    raise
+                on_error(exc)
+    finally:
+        loop.shutdown()
+
+
 def spin(node: Any, timeout_sec: float = 0.1) -> None:
     """Spin ``node`` until its context shuts down (SIGINT through rclpy's handler, or shutdown())."""
+    if take_loop_enabled():
+        return spin_take(node)
     executor = make_executor(node.context)
     executor.add_node(node)
     try:
@@ -60,18 +100,24 @@ def spin_guarded(node: Any, timeout_sec: float = 0.1) -> None:
     every 5 s) and counted in ``node.callback_exceptions`` instead of killing the node: rclpy's own
     TimeSource raises ValueError on a /clock with a negative time, which any participant can publish."""
     import time
+    last_log = [-1e9]
+
+    def on_error(exc: BaseException) -> None:
+        node.callback_exceptions += 1
+        if time.monotonic() - last_log[0] > 5.0:
+            last_log[0] = time.monotonic()
+            node.get_logger().error(f'message dropped, callback failed ({type(exc).__name__}: {exc})')
+
+    if take_loop_enabled():
+        return spin_take(node, on_error)
     executor = make_executor(node.context)
     executor.add_node(node)
-    last_log = -1e9
     try:
         while node.context.ok():
             try:
                 executor.spin_once(timeout_sec=timeout_sec)
             except (ValueError, TypeError, OverflowError) as exc:
-                node.callback_exceptions += 1
-                if time.monotonic() - last_log > 5.0:
-                    last_log = time.monotonic()
-                    node.get_logger().error(f'message dropped, callback failed ({type(exc).__name__}: {exc})')
+                on_error(exc)
     finally:
         executor.shutdown()
 
@@ -126,7 +172,10 @@ class TakeLoop:
     checked with rclpy 7.1.5 (Jazzy).
     """
 
-    def __init__(self, node: Any, executor: Any = None, housekeeping_s: float = 0.1) -> None:
+    def __init__(self, node: Any, executor: Any = None, housekeeping_s: float = 0.1,
+                 timers: bool = False) -> None:
+        """``timers``: the node's timers go into the wait set too and :meth:`serve_timers` runs the
+        ready ones (on time, not only at housekeeping); without it they fire from housekeeping."""
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.impl.implementation_singleton import rclpy_implementation
         from rclpy.signals import SignalHandlerGuardCondition
@@ -139,6 +188,8 @@ class TakeLoop:
         self.executor = executor
         self.housekeeping_s = float(housekeeping_s)
         self._next_housekeeping = 0.0
+        self._with_timers = bool(timers)
+        self._timers_ready: list[Any] = []
         self._refresh()
 
     def _refresh(self) -> None:
@@ -149,17 +200,39 @@ class TakeLoop:
         self._handles = [s.handle for s in subs]
         self._takers = [(s.handle.take_message, s.msg_type, s.raw, s.callback,
                          s._callback_type is Subscription.CallbackType.MessageOnly) for s in subs]
-        self._ws = self._impl.WaitSet(len(subs), 1, 0, 0, 0, 0, self.node.context.handle)
+        self._timers = list(self.node.timers) if self._with_timers else []
+        self._timer_handles = [t.handle for t in self._timers]
+        self._ws = self._impl.WaitSet(len(subs), 1, len(self._timers), 0, 0, 0, self.node.context.handle)
 
     def wait(self, timeout_s: float) -> bool:
-        """Block until a subscription has a message (or the timeout [s], or SIGINT). True if ready."""
+        """Block until a subscription has a message or (``timers``) a timer is due (or the timeout
+        [s], or SIGINT). True if a subscription is ready."""
         ws = self._ws
         ws.clear_entities()
         for h in self._handles:
             ws.add_subscription(h)
+        for h in self._timer_handles:
+            ws.add_timer(h)
         ws.add_guard_condition(self._gc.handle)
         ws.wait(max(0, int(timeout_s * 1e9)))
+        if self._timer_handles:
+            ready = ws.get_ready_entities('timer')
+            self._timers_ready = [t for t in self._timers if t.handle.pointer in ready] if ready else []
         return bool(ws.get_ready_entities('subscription'))
+
+    def serve_timers(self) -> int:
+        """Run the callbacks of the timers the last :meth:`wait` found due (as the executor does:
+        ``call_timer`` then the callback; a timer cancelled or already served meanwhile is
+        skipped). Returns how many ran."""
+        ready, self._timers_ready = self._timers_ready, []
+        n = 0
+        for tmr in ready:
+            h = tmr.handle
+            if h.is_timer_ready():
+                h.call_timer()
+                n += 1
+                tmr.callback()
+        return n
 
     def take_pending(self, max_messages: int = 1_000_000) -> int:
         """Serve the messages already received: rounds over the subscriptions in creation order, one
@@ -193,7 +266,8 @@ class TakeLoop:
         try:
             self.executor.spin_once(timeout_sec=0.0)
         finally:
-            if len(self._subs) != sum(1 for _ in self.node.subscriptions):
+            if len(self._subs) != sum(1 for _ in self.node.subscriptions) or (
+                    self._with_timers and len(self._timers) != sum(1 for _ in self.node.timers)):
                 self._refresh()
 
     def time_to_housekeeping(self, now: float) -> float:
