@@ -99,7 +99,7 @@ class BarycentricModel:
         return D, a, B, dphi, den
 
     def evaluate(self, theta: np.ndarray, theta_dot: np.ndarray, psi0: np.ndarray,
-                 dynamics: bool = True, da: bool = False) -> dict:
+                 dynamics: bool = True, da: bool = False, with_a: bool = False) -> dict:
         """Everything the controller needs at a batch of states.
 
         Parameters
@@ -114,6 +114,7 @@ class BarycentricModel:
           ``corners`` (..., 4, 2) base corners [m];
           ``a`` (..., n) psi0_dot = a . theta_dot; ``H`` (..., n, n); ``c`` (..., n);
           ``da`` (..., n, n) with ``da[..., i, m] = d a_i / d theta_m`` (if requested).
+        ``a`` is there with ``dynamics``, ``da`` or ``with_a``; ``H`` and ``c`` only with ``dynamics``.
         """
         phi = self.angles(theta, psi0)
         e = np.stack([np.cos(phi), np.sin(phi)], axis=-1)                 # (..., n+1, 2)
@@ -126,7 +127,7 @@ class BarycentricModel:
         rot = np.stack([c0[..., None] * bl[:, 0] - s0[..., None] * bl[:, 1],
                         s0[..., None] * bl[:, 0] + c0[..., None] * bl[:, 1]], axis=-1)
         out = {'points': points, 'dpoints': dpoints, 'corners': points[..., 0:1, :] + rot, 'phi': phi}
-        if dynamics or da:
+        if dynamics or da or with_a:
             D, a, B, dphi, den = self.inertia_terms(phi)
             out['a'] = a
             if dynamics:

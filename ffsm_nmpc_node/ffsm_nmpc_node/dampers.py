@@ -83,31 +83,41 @@ def clearances(ev: dict, psi: np.ndarray, obstacles: np.ndarray) -> BodyClearanc
     ex, ey = ox - Px, oy - Py
     dist_all = np.sqrt(ex * ex + ey * ey)
     # base: nearest of its edges; inside when left of every (counter-clockwise) edge
-    sel = np.empty(dist_all.shape[:-1] + (B,), dtype=np.intp)
-    sel[...] = np.arange(B)
-    sel[..., n] = n + np.argmin(dist_all[..., n:], axis=-1)
-    inside = np.all(abx[..., n:] * wy[..., n:] - aby[..., n:] * wx[..., n:] >= 0, axis=-1)   # (..., m)
-    take = lambda a: np.take_along_axis(a, sel, axis=-1)          # noqa: E731
-    Px, Py, ex, ey, dist = take(Px), take(Py), take(ex), take(ey), take(dist_all)     # (..., m, B)
+    kb = n + np.argmin(dist_all[..., n:], axis=-1)[..., None]    # (..., m, 1)
+    cross = abx[..., n:] * wy[..., n:] - aby[..., n:] * wx[..., n:]
+    inside = cross.min(axis=-1) >= 0                             # (..., m); NaN -> False as before
+    # links keep their own segment, the base takes its nearest edge: one gather for the five fields
+    F = np.empty((5,) + dist_all.shape[:-1] + (B,))
+    for i, f in enumerate((Px, Py, ex, ey, dist_all)):
+        F[i, ..., :n] = f[..., :n]
+        F[i, ..., n:] = np.take_along_axis(f, kb, axis=-1)
+    Px, Py, ex, ey, dist = F                                     # (..., m, B)
     tl = t[..., :n]
     # body to obstacle normal and clearance; the base flips when the centre is inside it
     sc = np.maximum(dist, 1e-12)
-    nx, ny = ex / sc, ey / sc
+    nv = np.empty(dist.shape + (2,))
+    np.divide(ex, sc, out=nv[..., 0])
+    np.divide(ey, sc, out=nv[..., 1])
+    nx, ny = nv[..., 0], nv[..., 1]
     d = dist - rad[..., None]
-    d[..., n] = np.where(inside, -dist[..., n] - rad, d[..., n])
-    nx[..., n] = np.where(inside, -nx[..., n], nx[..., n])
-    ny[..., n] = np.where(inside, -ny[..., n], ny[..., n])
+    if inside.any():
+        d[..., n] = np.where(inside, -dist[..., n] - rad, d[..., n])
+        nx[..., n] = np.where(inside, -nx[..., n], nx[..., n])
+        ny[..., n] = np.where(inside, -ny[..., n], ny[..., n])
     # d P / d theta (fixed psi): links interpolate their end points; base: the base CoM's
     dP = np.empty(d.shape + (2, n))                              # (..., m, B, 2, n)
     dP[..., :n, :, :] = ((1.0 - tl)[..., None, None] * dpts[..., None, 1:n + 1, :, :]
                          + tl[..., None, None] * dpts[..., None, 2:n + 2, :, :])
     dP[..., n, :, :] = dpts[..., None, 0, :, :]
-    nv = np.stack([nx, ny], axis=-1)
-    P = np.stack([Px, Py], axis=-1)
+    P = np.empty(dist.shape + (2,))
+    P[..., 0] = Px
+    P[..., 1] = Py
     dd_dtheta = -(nx[..., None] * dP[..., 0, :] + ny[..., None] * dP[..., 1, :])
     dd_dpsi = -(nx * -Py + ny * Px)
     a = ev['a']
-    pP = np.stack([-Py, Px], axis=-1)
+    pP = np.empty(dist.shape + (2,))
+    pP[..., 0] = -Py
+    pP[..., 1] = Px
     jg = dP + pP[..., :, None] * a[..., None, None, None, :]
     return BodyClearance(d, nv, P, dd_dtheta, dd_dpsi, jg)
 

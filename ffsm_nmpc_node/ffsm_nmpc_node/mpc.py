@@ -547,78 +547,96 @@ class NmpcController:
         tj = steps * c.h
         oc = obs[None, :, 0:2] + tj[:, None, None] * obs[None, :, 2:4] - offset       # (nd, m, 2)
         ob = np.concatenate([oc, np.broadcast_to(obs[None, :, 4:5], (nd, m, 1))], axis=-1)
-        # one clearances call for the nominal states, the n theta-perturbed and the psi-perturbed
-        # ones (forward differences of d_dot below): batch axis p = [nominal, theta_1..n, psi]
-        eps = 1e-6
-        thj = Xall[steps, :n]
-        thp = thj[:, None, :] + eps * np.eye(n)[None, :, :]      # (nd, n, n)
-        evp = self.bm.evaluate(thp, np.zeros_like(thp), np.zeros(thp.shape[:-1]), dynamics=True)
-        evb = {}
-        for key in ('points', 'dpoints', 'corners', 'a'):
-            nom = ev[key][steps]
-            arr = np.empty((nd, n + 2) + nom.shape[1:])
-            arr[:, 0] = nom
-            arr[:, 1:n + 1] = evp[key]
-            arr[:, n + 1] = nom
-            evb[key] = arr
-        psi_s = psi_all[steps]
-        psib = np.empty((nd, n + 2))
-        psib[:] = psi_s[:, None]
-        psib[:, n + 1] = psi_s + eps
-        clb = clearances(evb, psib, np.broadcast_to(ob[:, None], (nd, n + 2) + ob.shape[1:]))
-        # contiguous copies: the same memory layout (and so the same reduction order) as separate calls
-        cl, clp, clq = (BodyClearance(*(np.ascontiguousarray(f[:, sel]) for f in clb))
-                        for sel in (0, slice(1, n + 1), n + 1))
+        # nominal clearances at the damper steps; the derivatives of d_dot (forward differences
+        # below) are needed only where a row is active, so the perturbed states are evaluated for
+        # those steps alone (inactive rows are zero with lb = -inf whatever their coefficients)
+        cl = clearances({key: ev[key][steps] for key in ('points', 'dpoints', 'corners', 'a')},
+                        psi_all[steps], ob)
         # d d_j / d X (Np*2n): theta_j slot + psi sensitivity
         B = L.n_bodies
-        dd_dX = cl.dd_dpsi[..., None, None] * Dpsi[steps - 1][:, None, None, :, :]   # (nd, m, B, Np, 2n)
+        Dps = Dpsi[steps - 1][:, None, None, :, :]                 # (nd, 1, 1, Np, 2n)
+        dd_dX = cl.dd_dpsi[..., None, None] * Dps                  # (nd, m, B, Np, 2n)
         dd_dX[np.arange(nd), :, :, steps - 1, :n] += cl.dd_dtheta
-        # velocity part: d_dot = nv^T (v_o - Jg theta_dot)
-        thd = Xall[steps, n:]                                     # (nd, n)
-        nJ = np.einsum('jmbx,jmbxk->jmbk', cl.normal, cl.jg)     # (nd, m, B, n)
-        vo = np.einsum('jmbx,mx->jmb', cl.normal, obs[:, 2:4])
-        ddot_nom = vo - np.einsum('jmbk,jk->jmb', nJ, thd)
-        speed = np.linalg.norm(obs[:, 2:4], axis=1)               # (m,)
+        dd_u = dd_dX.reshape(nd, m, B, c.Np * 2 * n) @ self._Th
+        speed = np.sqrt(obs[:, 2] * obs[:, 2] + obs[:, 3] * obs[:, 3])   # (m,)
         xi_e = np.maximum(c.xi, c.closing_gain * speed)
         D_e = np.maximum(c.d_if - d_u, xi_e ** 2 / c.brake_accel)
-        gain = (xi_e / D_e)[None, :, None]                         # (1, m, 1)
-        d_act = (d_u + D_e)[None, :, None]
         dnom = cl.d
-        act = dnom <= d_act
-        row_x = gain[..., None, None] * dd_dX                     # (nd, m, B, Np, 2n)
-        row_x[np.arange(nd), :, :, steps - 1, n:] -= nJ
-        # d_dot's own dependence on theta_j and psi_j (normal and J_g move): forward differences
-        ddot_p = (np.einsum('jpmbx,mx->jpmb', clp.normal, obs[:, 2:4])
-                  - np.einsum('jpmbx,jpmbxk,jk->jpmb', clp.normal, clp.jg, thd))      # (nd, n, m, B)
-        dddot_dth = np.moveaxis((ddot_p - ddot_nom[:, None]) / eps, 1, -1)        # (nd, m, B, n)
-        ddot_q = (np.einsum('jmbx,mx->jmb', clq.normal, obs[:, 2:4])
-                  - np.einsum('jmbx,jmbxk,jk->jmb', clq.normal, clq.jg, thd))
-        dddot_dpsi = (ddot_q - ddot_nom) / eps
-        row_x += dddot_dpsi[..., None, None] * Dpsi[steps - 1][:, None, None, :, :]
-        row_x[np.arange(nd), :, :, steps - 1, :n] += dddot_dth
-        const = ddot_nom + gain * (dnom - d_u)                    # row . dX + const + s >= 0
-        row_x = row_x.reshape(nd, m, B, c.Np * 2 * n)
-        row_u = row_x @ self._Th                                  # (nd, m, B, n_du)
-        dd_u = dd_dX.reshape(nd, m, B, c.Np * 2 * n) @ self._Th
-        lb = -const + row_u @ dU_nom                              # row_u dU + s >= lb
-        # row index: rows_damp.start + (obstacle * B + body) * nd + k
-        row_u = np.transpose(row_u, (1, 2, 0, 3)).reshape(m * B * nd, L.n_du)
-        lb = np.transpose(lb, (1, 2, 0)).reshape(-1)
-        actf = np.transpose(act, (1, 2, 0)).reshape(-1)
-        hard = np.transpose(dnom <= c.d_sr, (1, 2, 0)).reshape(-1)
-        r0 = L.rows_damp.start
-        k = m * B * nd
-        A[r0:r0 + k, :L.n_du] = np.where(actf[:, None], row_u, 0.0)
-        lo[r0:r0 + k] = np.where(actf, lb, -_INF)
-        w = np.where(actf, np.where(hard, c.slack_weight_hard, c.slack_weight_soft), 0.0)
-        qv[sl[:k]] = w
+        act = dnom <= (d_u + D_e)[None, :, None]
         dmin = float(dnom.min())
         dnom_flat = np.transpose(dnom, (1, 2, 0)).reshape(-1)
         dd_u_flat = np.transpose(dd_u, (1, 2, 0, 3)).reshape(-1, L.n_du)
-
+        ks = np.flatnonzero(act.any(axis=(1, 2)))                  # damper steps with an active row
+        if ks.size:
+            self._active_damper_rows(A, lo, qv, ev, cl, act, ks, dd_dX, obs, ob, psi_all, Xall, Dpsi,
+                                     dU_nom, xi_e, D_e, d_u)
+        nact = int(np.count_nonzero(act))
         def dlin(dU: np.ndarray) -> float:
             return float(np.min(dnom_flat + dd_u_flat @ (dU - dU_nom)))
-        return int(actf.sum()), dmin, dlin
+        return nact, dmin, dlin
+
+    def _active_damper_rows(self, A, lo, qv, ev, cl, act, ks, dd_dX, obs, ob, psi_all, Xall, Dpsi,
+                            dU_nom, xi_e, D_e, d_u) -> None:
+        """The damper rows of the damper steps ``steps[ks]`` (those with an active row)."""
+        c, L, n = self.config, self.L, self.n
+        steps = L.damp_steps
+        nd, B = len(steps), L.n_bodies
+        m = obs.shape[0]
+        sk = steps[ks]
+        nk = len(ks)
+        # one clearances call for the n theta-perturbed and the psi-perturbed states (forward
+        # differences of d_dot below): batch axis p = [theta_1..n, psi]
+        eps = 1e-6
+        thj = Xall[sk, :n]
+        thp = thj[:, None, :] + eps * np.eye(n)[None, :, :]      # (nk, n, n)
+        evp = self.bm.evaluate(thp, np.zeros_like(thp), np.zeros(thp.shape[:-1]), dynamics=False,
+                               with_a=True)
+        evb = {}
+        for key in ('points', 'dpoints', 'corners', 'a'):
+            nom = ev[key][sk]
+            arr = np.empty((nk, n + 1) + nom.shape[1:])
+            arr[:, :n] = evp[key]
+            arr[:, n] = nom
+            evb[key] = arr
+        psi_s = psi_all[sk]
+        psib = np.empty((nk, n + 1))
+        psib[:] = psi_s[:, None]
+        psib[:, n] = psi_s + eps
+        clb = clearances(evb, psib, np.broadcast_to(ob[ks][:, None], (nk, n + 1) + ob.shape[1:]))
+        # contiguous copies: the same memory layout (and so the same reduction order) as separate calls
+        clp, clq = (BodyClearance(*(np.ascontiguousarray(f[:, sel]) for f in clb))
+                    for sel in (slice(0, n), n))
+        nrm, jg = cl.normal[ks], cl.jg[ks]
+        # velocity part: d_dot = nv^T (v_o - Jg theta_dot)
+        thd = Xall[sk, n:]                                        # (nk, n)
+        nJ = np.einsum('jmbx,jmbxk->jmbk', nrm, jg)               # (nk, m, B, n)
+        vo = np.einsum('jmbx,mx->jmb', nrm, obs[:, 2:4])
+        ddot_nom = vo - np.einsum('jmbk,jk->jmb', nJ, thd)
+        gain = (xi_e / D_e)[None, :, None]                         # (1, m, 1)
+        row_x = gain[..., None, None] * dd_dX[ks]                 # (nk, m, B, Np, 2n)
+        ik = np.arange(nk)
+        row_x[ik, :, :, sk - 1, n:] -= nJ
+        # d_dot's own dependence on theta_j and psi_j (normal and J_g move): forward differences
+        ddot_p = (np.einsum('jpmbx,mx->jpmb', clp.normal, obs[:, 2:4])
+                  - np.einsum('jpmbx,jpmbxk,jk->jpmb', clp.normal, clp.jg, thd))      # (nk, n, m, B)
+        dddot_dth = np.moveaxis((ddot_p - ddot_nom[:, None]) / eps, 1, -1)        # (nk, m, B, n)
+        ddot_q = (np.einsum('jmbx,mx->jmb', clq.normal, obs[:, 2:4])
+                  - np.einsum('jmbx,jmbxk,jk->jmb', clq.normal, clq.jg, thd))
+        dddot_dpsi = (ddot_q - ddot_nom) / eps
+        row_x += dddot_dpsi[..., None, None] * Dpsi[sk - 1][:, None, None, :, :]
+        row_x[ik, :, :, sk - 1, :n] += dddot_dth
+        dnom = cl.d[ks]
+        const = ddot_nom + gain * (dnom - d_u)                    # row . dX + const + s >= 0
+        row_u = row_x.reshape(nk, m, B, c.Np * 2 * n) @ self._Th  # (nk, m, B, n_du)
+        lb = -const + row_u @ dU_nom                              # row_u dU + s >= lb
+        # row index: rows_damp.start + (obstacle * B + body) * nd + k
+        ak = act[ks]                                              # (nk, m, B)
+        jk, om, bb = np.nonzero(ak)
+        rows = L.rows_damp.start + (om * B + bb) * nd + ks[jk]
+        A[rows, :L.n_du] = row_u[jk, om, bb]
+        lo[rows] = lb[jk, om, bb]
+        hard = dnom[jk, om, bb] <= c.d_sr
+        qv[L.n_du + rows - L.rows_damp.start] = np.where(hard, c.slack_weight_hard, c.slack_weight_soft)
 
     # ------------------------------------------------------------------ fallbacks
     def _fallback(self, q, qd, t_start, status, iters, osqp_status, solve_time=0.0, ev=None) -> StepResult:
