@@ -83,14 +83,16 @@ def clearances(ev: dict, psi: np.ndarray, obstacles: np.ndarray) -> BodyClearanc
     ex, ey = ox - Px, oy - Py
     dist_all = np.sqrt(ex * ex + ey * ey)
     # base: nearest of its edges; inside when left of every (counter-clockwise) edge
-    kb = n + np.argmin(dist_all[..., n:], axis=-1)[..., None]    # (..., m, 1)
+    kb = np.argmin(dist_all[..., n:], axis=-1)                  # (..., m)
+    nseg = dist_all.shape[-1]
+    flat = np.arange(0, kb.size * nseg, nseg).reshape(kb.shape) + (n + kb)   # into f.ravel()
     cross = abx[..., n:] * wy[..., n:] - aby[..., n:] * wx[..., n:]
     inside = cross.min(axis=-1) >= 0                             # (..., m); NaN -> False as before
     # links keep their own segment, the base takes its nearest edge: one gather for the five fields
     F = np.empty((5,) + dist_all.shape[:-1] + (B,))
     for i, f in enumerate((Px, Py, ex, ey, dist_all)):
         F[i, ..., :n] = f[..., :n]
-        F[i, ..., n:] = np.take_along_axis(f, kb, axis=-1)
+        F[i, ..., n] = f.ravel()[flat]
     Px, Py, ex, ey, dist = F                                     # (..., m, B)
     tl = t[..., :n]
     # body to obstacle normal and clearance; the base flips when the centre is inside it
