@@ -35,7 +35,10 @@ __all__ = ['BarycentricModel', 'perp']
 
 def perp(v: np.ndarray) -> np.ndarray:
     """Rotate (..., 2) vectors by +90 deg."""
-    return np.stack([-v[..., 1], v[..., 0]], axis=-1)
+    out = np.empty(v.shape)
+    np.negative(v[..., 1], out=out[..., 0])
+    out[..., 1] = v[..., 0]
+    return out
 
 
 class BarycentricModel:
@@ -85,8 +88,12 @@ class BarycentricModel:
     def angles(self, theta: np.ndarray, psi0: np.ndarray) -> np.ndarray:
         """Absolute angles phi (..., n+1) [rad]."""
         psi0 = np.asarray(psi0, float)
-        return np.concatenate([(psi0 + self.alpha)[..., None],
-                               psi0[..., None] + np.cumsum(theta, axis=-1)], axis=-1)
+        theta = np.asarray(theta, float)
+        out = np.empty(theta.shape[:-1] + (theta.shape[-1] + 1,))
+        out[..., 0] = psi0 + self.alpha
+        np.cumsum(theta, axis=-1, out=out[..., 1:])
+        out[..., 1:] += psi0[..., None]
+        return out
 
     def inertia_terms(self, phi: np.ndarray):
         """``D (..., n+1, n+1)``, ``a (..., n)``, ``B (..., n+1, n)``."""
@@ -117,15 +124,18 @@ class BarycentricModel:
         ``a`` is there with ``dynamics``, ``da`` or ``with_a``; ``H`` and ``c`` only with ``dynamics``.
         """
         phi = self.angles(theta, psi0)
-        e = np.stack([np.cos(phi), np.sin(phi)], axis=-1)                 # (..., n+1, 2)
+        e = np.empty(phi.shape + (2,))                                    # (..., n+1, 2)
+        np.cos(phi, out=e[..., 0])
+        np.sin(phi, out=e[..., 1])
         pe = perp(e)
         points = np.einsum('pk,...kx->...px', self.W, e)
         # d p / d theta_j = sum_k W[p,k] perp(e_k) S[k,j]
         dpoints = np.einsum('pk,...kx,kj->...pxj', self.W, pe, self.S)
         c0, s0 = np.cos(psi0), np.sin(psi0)
         bl = self.base_local
-        rot = np.stack([c0[..., None] * bl[:, 0] - s0[..., None] * bl[:, 1],
-                        s0[..., None] * bl[:, 0] + c0[..., None] * bl[:, 1]], axis=-1)
+        rot = np.empty(np.shape(c0) + bl.shape)
+        rot[..., 0] = c0[..., None] * bl[:, 0] - s0[..., None] * bl[:, 1]
+        rot[..., 1] = s0[..., None] * bl[:, 0] + c0[..., None] * bl[:, 1]
         out = {'points': points, 'dpoints': dpoints, 'corners': points[..., 0:1, :] + rot, 'phi': phi}
         if dynamics or da or with_a:
             D, a, B, dphi, den = self.inertia_terms(phi)

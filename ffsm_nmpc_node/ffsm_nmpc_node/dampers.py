@@ -25,7 +25,12 @@ __all__ = ['BodyClearance', 'clearances', 'rotate']
 def rotate(psi: np.ndarray, v: np.ndarray) -> np.ndarray:
     """R(psi) v, psi (...), v (..., 2) (broadcast over trailing point dims by the caller)."""
     c, s = np.cos(psi), np.sin(psi)
-    return np.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]], axis=-1)
+    x, y = v[..., 0], v[..., 1]
+    rx = c * x - s * y
+    out = np.empty(rx.shape + (2,))
+    out[..., 0] = rx
+    out[..., 1] = s * x + c * y
+    return out
 
 
 class BodyClearance(NamedTuple):

@@ -229,6 +229,14 @@ class NmpcController:
         rows_slack = slice(r0, r0 + n_damp); r0 += n_damp
         self.L = _Layout(n_du, n_damp, rows_tau, rows_bounds, rows_damp, rows_slack, r0, idx,
                          damp_steps, n_bodies, c.max_obstacles, tau_steps)
+        # per-step constants (the same values the step used to rebuild each time)
+        jj = np.arange(1, Np + 1)
+        self._jj = jj
+        self._wmask = np.where(jj[:, None] > jj[None, :], c.h,
+                               np.where(jj[:, None] == jj[None, :], 0.5 * c.h, 0.0))[:, :, None]
+        self._tmax_rows = np.tile(self.tau_max, len(tau_steps))
+        self._T_eye = c.T * np.eye(n_du)
+        self._psi0_zero = np.zeros(Np + 1)
         self._build_patterns()
         self._setup_solver()
         self.reset()
@@ -346,25 +354,30 @@ class NmpcController:
         if self._plan_valid:
             dU_nom[:-n] = self._dU[n:]
         u_prev = self._u_prev
-        X = (self._Phi @ x0 + self._Ups @ u_prev + self._Th @ dU_nom).reshape(c.Np, 2 * n)
-        Xall = np.vstack([x0[None, :], X])                        # states 0..Np
+        Xall = np.empty((c.Np + 1, 2 * n))                        # states 0..Np
+        Xall[0] = x0
+        Xall[1:] = (self._Phi @ x0 + self._Ups @ u_prev + self._Th @ dU_nom).reshape(c.Np, 2 * n)
         th_all, thd_all = Xall[:, :n], Xall[:, n:]
         if not c.relinearize:
             th_eval, thd_eval = np.broadcast_to(theta, th_all.shape), np.broadcast_to(theta_dot, thd_all.shape)
         else:
             th_eval, thd_eval = th_all, thd_all
-        ev = self.bm.evaluate(th_eval, thd_eval, np.zeros(c.Np + 1), dynamics=True, da=True)
+        ev = self.bm.evaluate(th_eval, thd_eval, self._psi0_zero, dynamics=True, da=True)
         a, da = ev['a'], ev['da']                                 # (Np+1, n), (Np+1, n, n)
         # psi along the horizon (trapezoid of psi_dot = a . theta_dot) and its sensitivity
         rate = np.einsum('ji,ji->j', a, thd_all)                  # (Np+1,)
-        psi_all = psi + np.concatenate([[0.0], np.cumsum(0.5 * c.h * (rate[:-1] + rate[1:]))])
+        psi_all = np.empty(c.Np + 1)
+        psi_all[0] = 0.0
+        np.cumsum(0.5 * c.h * (rate[:-1] + rate[1:]), out=psi_all[1:])
+        psi_all += psi
         if not c.relinearize:
             psi_all = np.full(c.Np + 1, psi)
         # r_i = d rate_i / d x_i = [da_i^T theta_dot_i, a_i]   (2n,) for i = 1..Np
-        r_vec = np.concatenate([np.einsum('jim,ji->jm', da[1:], thd_all[1:]), a[1:]], axis=1)
-        jj = np.arange(1, c.Np + 1)
-        wmask = np.where(jj[:, None] > jj[None, :], c.h, np.where(jj[:, None] == jj[None, :], 0.5 * c.h, 0.0))
-        Dpsi = wmask[:, :, None] * r_vec[None, :, :]              # (Np, Np, 2n): d psi_j / d x_i
+        r_vec = np.empty((c.Np, 2 * n))
+        np.einsum('jim,ji->jm', da[1:], thd_all[1:], out=r_vec[:, :n])
+        r_vec[:, n:] = a[1:]
+        jj = self._jj
+        Dpsi = self._wmask * r_vec[None, :, :]                    # (Np, Np, 2n): d psi_j / d x_i
         if not c.relinearize:
             Dpsi = np.zeros_like(Dpsi)
         # EE at the nominal points, rotated by psi_j; offset = measured base position vs CoM model
@@ -405,7 +418,7 @@ class NmpcController:
             wq2 = np.repeat(wq, 2)
             e = (Y_nom - R).ravel() - Gy @ dU_nom
             GQ = Gy.T * wq2
-            Pd[:L.n_du, :L.n_du] = GQ @ Gy + c.T * np.eye(L.n_du)
+            Pd[:L.n_du, :L.n_du] = GQ @ Gy + self._T_eye
             qv[:L.n_du] = GQ @ e
         # ---- constraints
         A = self._A_dense
@@ -420,7 +433,7 @@ class NmpcController:
         Psi3 = self._Psi_t.reshape(nt, n, L.n_du)
         A[L.rows_tau, :L.n_du] = np.einsum('jab,jbk->jak', H, Psi3).reshape(nt * n, L.n_du)
         base_tau = (np.einsum('jab,b->ja', H, u_prev) + cc).ravel()
-        tmax = np.tile(self.tau_max, nt)
+        tmax = self._tmax_rows
         lo[L.rows_tau] = -tmax - base_tau
         hi[L.rows_tau] = tmax - base_tau
         if len(L.bound_state_idx):
@@ -467,8 +480,8 @@ class NmpcController:
         t_solve = time.perf_counter()
         s = self._solver
         s.update(q=qv, l=lo, u=hi, Px=Pd_list, Ax=A_list)
-        U_nom = np.tile(u_prev, c.Nc) + np.cumsum(dU_nom.reshape(c.Nc, n), axis=0).ravel()
-        z0 = np.concatenate([U_nom, np.zeros(L.n_s)])
+        z0 = np.zeros(nz)
+        z0[:nu] = (u_prev[None, :] + np.cumsum(dU_nom.reshape(c.Nc, n), axis=0)).ravel()
         s.warm_start(x=z0)
         res = s.solve(raise_error=False)
         solve_time = time.perf_counter() - t_solve
