@@ -72,6 +72,7 @@ class BarycentricModel:
         self.W = np.vstack([-cbar[None, :], Pjoint - cbar])              # (n+2, n+1)
         self.G = np.einsum('i,ik,il->kl', m, Wcom, Wcom)                  # (n+1, n+1)
         self.Idiag = np.array([model.I0] + [lk.I for lk in model.links])
+        self._Imat = np.diag(self.Idiag)
         S = np.zeros((n + 1, n))
         for k in range(1, n + 1):
             S[k, :k] = 1.0
@@ -98,7 +99,7 @@ class BarycentricModel:
     def inertia_terms(self, phi: np.ndarray):
         """``D (..., n+1, n+1)``, ``a (..., n)``, ``B (..., n+1, n)``."""
         dphi = phi[..., :, None] - phi[..., None, :]
-        D = self.G * np.cos(dphi) + np.diag(self.Idiag)
+        D = self.G * np.cos(dphi) + self._Imat
         D1 = D.sum(axis=-2)                                   # 1^T D, (..., n+1)
         den = D1.sum(axis=-1)                                 # 1^T D 1
         a = -(D1 @ self.S) / den[..., None]

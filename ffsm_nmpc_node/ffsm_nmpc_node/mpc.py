@@ -343,8 +343,8 @@ class NmpcController:
         qd = np.asarray(qd, float).reshape(-1)
         R = None if mode == 'brake' else np.asarray(reference, float).reshape(c.Np, 2)
         obs = np.zeros((0, 5)) if obstacles is None else np.asarray(obstacles, float).reshape(-1, 5)
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd))
-                and (R is None or np.all(np.isfinite(R))) and np.all(np.isfinite(obs))):
+        if not (np.isfinite(q).all() and np.isfinite(qd).all()
+                and (R is None or np.isfinite(R).all()) and np.isfinite(obs).all()):
             self.counters['non_finite_input'] += 1
             return self._fallback(q, qd, t_start, STATUS_CODES['non_finite'], 0, 0)
         theta, theta_dot, psi = q[3:], qd[3:], q[2]
@@ -473,8 +473,8 @@ class NmpcController:
             self.last_qp.update(Pu=Pu.copy(), qu=qv.copy(), Au=Au.copy(), lu=lo.copy(), uu=hi.copy())
         Pd_list = Pu[self._P_rows, self._P_cols]
         A_list = Au[self._A_rows, self._A_cols]
-        if not (np.all(np.isfinite(Pd_list)) and np.all(np.isfinite(qv)) and np.all(np.isfinite(A_list))
-                and not np.any(np.isnan(lo)) and not np.any(np.isnan(hi))):
+        if not (np.isfinite(Pd_list).all() and np.isfinite(qv).all() and np.isfinite(A_list).all()
+                and not np.isnan(lo).any() and not np.isnan(hi).any()):
             return self._fallback(q, qd, t_start, STATUS_CODES['non_finite'], 0, 0, ev=ev)
         # ---- solve
         t_solve = time.perf_counter()
@@ -488,7 +488,7 @@ class NmpcController:
         status_name = _OSQP_STATUS.get(res.info.status, 'other_failure')
         status = STATUS_CODES[status_name]
         z = res.x
-        ok = z is not None and np.all(np.isfinite(z))
+        ok = z is not None and np.isfinite(z).all()
         if ok and status_name in ('max_iter_reached', 'time_limit_reached'):
             ok = res.info.prim_res <= 1e-3
             if ok:
@@ -504,12 +504,12 @@ class NmpcController:
         dU = z[:L.n_du]
         u0 = u_prev + dU[:n]
         tau = ev['H'][0] @ u0 + ev['c'][0]
-        clamped = bool(np.any(np.abs(tau) > self.tau_max * (1 + 1e-9)))
+        clamped = bool((np.abs(tau) > self.tau_max * (1 + 1e-9)).any())
         if clamped:
             self.counters['clamped'] += 1
         # always: a bound-active QP returns |tau| = tau_max to the solver tolerance (may exceed it)
-        tau = np.clip(tau, -self.tau_max, self.tau_max)
-        if not np.all(np.isfinite(tau)):
+        tau = np.minimum(np.maximum(tau, -self.tau_max), self.tau_max)   # = np.clip, fewer calls
+        if not np.isfinite(tau).all():
             return self._fallback(q, qd, t_start, STATUS_CODES['non_finite'], res.info.iter,
                                   res.info.status_val, solve_time, ev=ev)
         # accept: store the plan
