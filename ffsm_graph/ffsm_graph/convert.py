@@ -171,7 +171,7 @@ def labelled_row(msg: Any) -> dict[str, float]:
 # JointState / Odometry / PoseStamped builders and readers for the simulator's topics
 # (docs/ARCHITECTURE.md): positions in ``world`` [m], angles [rad], Odometry twist in ``base_link``.
 __all__ += ['yaw_to_quaternion', 'quaternion_to_yaw', 'joint_state_msg', 'joint_state_arrays',
-            'odometry_msg', 'odometry_to_base', 'pose_stamped_msg', 'pose_to_xy_yaw']
+            'odometry_msg', 'odometry_values', 'odometry_to_base', 'pose_stamped_msg', 'pose_to_xy_yaw']
 
 
 def yaw_to_quaternion(yaw: float) -> tuple[float, float, float, float]:
@@ -232,20 +232,28 @@ def odometry_msg(stamp_ns: int, pose: Sequence[float], twist_world: Sequence[flo
     ``twist_world = (x0d, y0d, psi0d)`` in world [m/s, rad/s], written in ``child_frame_id``
     (REP-105: the twist is expressed in the body frame)."""
     from nav_msgs.msg import Odometry
-    x, y, psi = (float(v) for v in pose)
-    vx, vy, w = (float(v) for v in twist_world)
-    c, s = np.cos(psi), np.sin(psi)
+    (x, y), quat, (bx, by), w = odometry_values(pose, twist_world)
     msg = Odometry()
     msg.header.stamp = ns_to_stamp(stamp_ns)
     msg.header.frame_id = frame_id
     msg.child_frame_id = child_frame_id
     msg.pose.pose.position.x, msg.pose.pose.position.y = x, y
     o = msg.pose.pose.orientation
-    o.x, o.y, o.z, o.w = yaw_to_quaternion(psi)
-    msg.twist.twist.linear.x = float(c * vx + s * vy)
-    msg.twist.twist.linear.y = float(-s * vx + c * vy)
+    o.x, o.y, o.z, o.w = quat
+    msg.twist.twist.linear.x = bx
+    msg.twist.twist.linear.y = by
     msg.twist.twist.angular.z = w
     return msg
+
+
+def odometry_values(pose: Sequence[float], twist_world: Sequence[float]
+                    ) -> tuple[tuple[float, float], tuple[float, float, float, float], tuple[float, float], float]:
+    """The non-zero fields of :func:`odometry_msg`: position (x, y), orientation (x, y, z, w), body
+    twist (vx, vy) and yaw rate (shared with ``ffsm_graph.cdr.odometry_cdr``'s callers)."""
+    x, y, psi = (float(v) for v in pose)
+    vx, vy, w = (float(v) for v in twist_world)
+    c, s = np.cos(psi), np.sin(psi)
+    return (x, y), yaw_to_quaternion(psi), (float(c * vx + s * vy), float(-s * vx + c * vy)), w
 
 
 def odometry_to_base(msg: Any) -> tuple[np.ndarray, np.ndarray]:
