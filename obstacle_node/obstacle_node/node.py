@@ -17,7 +17,9 @@ from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import Marker, MarkerArray
 
 from ffsm_graph import topics as T
-from ffsm_graph.convert import diagnostic_array, ns_to_stamp, obstacles_to_cloud, stamp_to_ns
+from ffsm_graph.cdr import point_cloud_cdr
+from ffsm_graph.convert import (OBSTACLE_POINT_STEP, diagnostic_array, ns_to_stamp, obstacles_to_cloud_fields,
+                                stamp_to_ns)
 from ffsm_graph.rosparams import declare_and_get, resolve_clock_mode
 from obstacle_node.params import OBSTACLE_NODE_SPECS, ObstacleCore, obstacle_config
 
@@ -58,7 +60,7 @@ class ObstacleNode(Node):
         self.pub_markers = self.create_publisher(MarkerArray, T.TOPIC_OBSTACLE_MARKERS, T.qos(T.QOS_LATEST))
         self.pub_diag = self.create_publisher(DiagnosticArray, T.TOPIC_DIAGNOSTICS, T.qos(T.QOS_STATE))
         self._last_clock_ns: int | None = None
-        self._last_msg: PointCloud2 | None = None
+        self._last_msg: bytes | None = None                    # serialized PointCloud2
         self.repeats = 0
         self.callback_exceptions = 0
         self._epoch_ns: int | None = 0 if mode == 'lockstep' else None
@@ -89,7 +91,10 @@ class ObstacleNode(Node):
 
     def _publish(self, t_ns: int, epoch_ns: int) -> None:
         states, ids, markers_due = self.core.tick(t_ns, epoch_ns)
-        msg = obstacles_to_cloud(t_ns, states, ids, self.cfg.frame_id)
+        # serialized directly (ffsm_graph.cdr: the bytes of obstacles_to_cloud's message)
+        fields, data = obstacles_to_cloud_fields(states, ids)
+        msg = point_cloud_cdr(t_ns, self.cfg.frame_id, fields, 1, len(data) // OBSTACLE_POINT_STEP,
+                              OBSTACLE_POINT_STEP, data)
         self._last_msg = msg
         self.pub_states.publish(msg)
         if markers_due:

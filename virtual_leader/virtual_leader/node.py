@@ -20,23 +20,14 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64MultiArray
 
 from ffsm_graph import topics as T
-from ffsm_graph.convert import diagnostic_array, make_labelled_row, ns_to_stamp, stamp_to_ns
+from ffsm_graph.cdr import labelled_row_cdr, path_cdr, pose_stamped_cdr
+from ffsm_graph.convert import diagnostic_array, stamp_to_ns
 from ffsm_graph.rosparams import declare_and_get, resolve_clock_mode
 from virtual_leader.params import LEADER_SPECS, LeaderCore, LeaderTick, leader_config
 
 __all__ = ['VirtualLeaderNode', 'main']
 
 NODE_NAME = 'virtual_leader'
-
-
-def _pose(stamp_ns: int, frame_id: str, x: float, y: float) -> PoseStamped:
-    msg = PoseStamped()
-    msg.header.stamp = ns_to_stamp(stamp_ns)
-    msg.header.frame_id = frame_id
-    msg.pose.position.x = float(x)
-    msg.pose.position.y = float(y)
-    msg.pose.orientation.w = 1.0
-    return msg
 
 
 class VirtualLeaderNode(Node):
@@ -53,7 +44,8 @@ class VirtualLeaderNode(Node):
         self.pub_truth = self.create_publisher(Float64MultiArray, T.TOPIC_LEADER_TRUTH, T.qos(T.QOS_LOG))
         self.pub_diag = self.create_publisher(DiagnosticArray, T.TOPIC_DIAGNOSTICS, T.qos(T.QOS_STATE))
         self._last_clock_ns: int | None = None
-        self._last_truth: Float64MultiArray | None = None
+        self._last_truth: bytes | None = None                  # serialized Float64MultiArray
+        self._truth_label = ','.join(T.GROUND_TRUTH_FIELDS)
         self.repeats = 0
         self.callback_exceptions = 0
         self._epoch_ns: int | None = 0 if mode == 'lockstep' else None
@@ -88,15 +80,13 @@ class VirtualLeaderNode(Node):
         self._counter += 1
 
     def _publish(self, tick: LeaderTick) -> None:
+        # serialized directly (ffsm_graph.cdr, the bytes rclpy would send): building the preview as
+        # a Path of preview_n PoseStamped objects cost ~1 ms of CPU per tick (docs/performance.md)
         frame = self.cfg.frame_id
         if tick.publish:
-            self.pub_pose.publish(_pose(tick.t_ns, frame, tick.pose[0], tick.pose[1]))
-            path = Path()
-            path.header.stamp = ns_to_stamp(tick.t_ns)
-            path.header.frame_id = frame
-            path.poses = [_pose(int(s), frame, xy[0], xy[1]) for s, xy in zip(tick.preview_ns, tick.preview)]
-            self.pub_preview.publish(path)
-        truth = make_labelled_row(T.GROUND_TRUTH_FIELDS, tick.truth)
+            self.pub_pose.publish(pose_stamped_cdr(tick.t_ns, frame, tick.pose[0], tick.pose[1]))
+            self.pub_preview.publish(path_cdr(tick.t_ns, frame, tick.preview_ns.tolist(), tick.preview))
+        truth = labelled_row_cdr(self._truth_label, tick.truth)
         self._last_truth = truth
         self.pub_truth.publish(truth)
 
