@@ -31,6 +31,7 @@ command in realtime is dropped (the previous command keeps holding until its tim
 """
 from __future__ import annotations
 
+import struct
 import sys
 import time
 from collections import deque
@@ -47,6 +48,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.logging import get_logger
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock as ClockMsg
 from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import JointState, PointCloud2
@@ -54,8 +56,10 @@ from std_msgs.msg import Empty, Float64MultiArray
 from visualization_msgs.msg import Marker, MarkerArray
 
 from ffsm_graph import topics as tp
-from ffsm_graph.convert import (InvalidMessage, joint_state_msg, labelled_row, ns_to_stamp, odometry_msg,
-                                pose_stamped_msg, stamp_to_ns, yaw_to_quaternion)
+from ffsm_graph.cdr import (clock_cdr, decode_labelled_row, header_stamp_ns, joint_state_cdr, odometry_cdr,
+                            pose_stamped_cdr)
+from ffsm_graph.convert import (InvalidMessage, labelled_row, ns_to_stamp, odometry_values, stamp_to_ns,
+                                yaw_to_quaternion)
 from ffsm_graph.rosparams import declare_and_get
 from ffsm_graph.spin import spin
 from ffsm_model import model as fm
@@ -110,6 +114,23 @@ def markers_msg(model: fm.FfsmModel, q: np.ndarray, stamp_ns: int) -> MarkerArra
     return out
 
 
+class _LabelledRow:
+    """What ``ffsm_graph.convert.labelled_row`` reads of a Float64MultiArray, from its raw decoding."""
+
+    class _Dim:
+        def __init__(self, label: str) -> None:
+            self.label = label
+
+    class _Layout:
+        def __init__(self, labels: list[str], offset: int) -> None:
+            self.dim = [_LabelledRow._Dim(','.join(labels))] if labels else []
+            self.data_offset = offset
+
+    def __init__(self, labels: list[str], data: list[float], offset: int) -> None:
+        self.layout = self._Layout(labels, offset)
+        self.data = data
+
+
 class SimNode(Node):
     """The plant as a ROS node. Raises ``ConfigError`` (naming the parameter) from the constructor."""
 
@@ -147,12 +168,14 @@ class SimNode(Node):
             self._state_out = False
             self._waiting: set[str] = set()
             self._last_progress = time.monotonic()
+            # raw: only the tick's time is read from these (ffsm_graph.cdr), the Python messages
+            # (a PointCloud2 with its PointField objects) are never built
             if 'leader' in cfg.lockstep_wait_for:
                 self.create_subscription(Float64MultiArray, tp.TOPIC_LEADER_TRUTH, self._on_leader_truth,
-                                         tp.qos(tp.QOS_LOG))
+                                         tp.qos(tp.QOS_LOG), raw=True)
             if 'obstacles' in cfg.lockstep_wait_for:
                 self.create_subscription(PointCloud2, tp.TOPIC_OBSTACLES, self._on_obstacles,
-                                         tp.qos(tp.QOS_STATE))
+                                         tp.qos(tp.QOS_STATE), raw=True)
             self.create_timer(min(0.05, cfg.lockstep_resend_s / 4), self._resend_check, clock=self._steady)
             self._stopped = False
             if cfg.lockstep_start_topic:
@@ -189,12 +212,17 @@ class SimNode(Node):
         return self.k * self.cfg.period_ns
 
     def _publish_state(self, stamp_ns: int) -> None:
+        # serialized directly (ffsm_graph.cdr: the bytes of joint_state_msg / odometry_msg /
+        # pose_stamped_msg, without building the Python messages)
         q, qd = self.plant.state
         n = self.cfg.n
-        self.pub_js.publish(joint_state_msg(stamp_ns, self.joint_names, q[3:], qd[3:], self.applied))
-        self.pub_odom.publish(odometry_msg(stamp_ns, q[:3], qd[:3], tp.WORLD_FRAME, tp.BASE_FRAME))
+        self.pub_js.publish(joint_state_cdr(stamp_ns, self.joint_names, q[3:], qd[3:], self.applied))
+        (x, y), quat, (bx, by), w = odometry_values(q[:3], qd[:3])
+        self.pub_odom.publish(odometry_cdr(stamp_ns, tp.WORLD_FRAME, tp.BASE_FRAME, (x, y, 0.0), quat,
+                                           (bx, by, 0.0), (0.0, 0.0, w)))
         ee = fm.end_effector_position(self.model, q)
-        self.pub_ee.publish(pose_stamped_msg(stamp_ns, ee, float(q[2] + np.sum(q[3:3 + n]))))
+        self.pub_ee.publish(pose_stamped_cdr(stamp_ns, tp.WORLD_FRAME, float(ee[0]), float(ee[1]),
+                                             yaw_to_quaternion(float(q[2] + np.sum(q[3:3 + n])))))
         every = self.cfg.markers_every
         if every and self._states_published % every == 0:
             self.pub_markers.publish(markers_msg(self.model, q, stamp_ns))
@@ -213,7 +241,7 @@ class SimNode(Node):
         self._waiting = set(self.cfg.lockstep_wait_for)
         self._state_out = False
         self._last_progress = time.monotonic()
-        self.pub_clock.publish(ClockMsg(clock=ns_to_stamp(self.t_k_ns)))
+        self.pub_clock.publish(clock_cdr(self.t_k_ns))
         if publish_state:
             self._maybe_publish_state()
 
@@ -223,8 +251,15 @@ class SimNode(Node):
             self._last_progress = time.monotonic()
             self._publish_state(self.t_k_ns)
 
-    def _on_leader_truth(self, msg: Float64MultiArray) -> None:
+    def _on_leader_truth(self, msg: Float64MultiArray | bytes) -> None:
         try:
+            if isinstance(msg, (bytes, bytearray, memoryview)):
+                try:
+                    labels, data, off = decode_labelled_row(bytes(msg))
+                except (ValueError, struct.error, UnicodeDecodeError):
+                    msg = deserialize_message(bytes(msg), Float64MultiArray)   # not plain CDR
+                else:
+                    msg = _LabelledRow(labels, data, off)
             t_s = labelled_row(msg)['t_s']
         except (InvalidMessage, KeyError):
             return
@@ -232,8 +267,15 @@ class SimNode(Node):
             self._waiting.discard('leader')
             self._maybe_publish_state()
 
-    def _on_obstacles(self, msg: PointCloud2) -> None:
-        if stamp_to_ns(msg.header.stamp) == self.t_k_ns and 'obstacles' in self._waiting:
+    def _on_obstacles(self, msg: PointCloud2 | bytes) -> None:
+        if isinstance(msg, (bytes, bytearray, memoryview)):
+            try:
+                stamp = header_stamp_ns(bytes(msg))
+            except (ValueError, struct.error):
+                stamp = stamp_to_ns(deserialize_message(bytes(msg), PointCloud2).header.stamp)
+        else:
+            stamp = stamp_to_ns(msg.header.stamp)
+        if stamp == self.t_k_ns and 'obstacles' in self._waiting:
             self._waiting.discard('obstacles')
             self._maybe_publish_state()
 
@@ -250,7 +292,7 @@ class SimNode(Node):
             return
         self._count('lockstep_resends')
         self._last_progress = time.monotonic()
-        self.pub_clock.publish(ClockMsg(clock=ns_to_stamp(self.t_k_ns)))
+        self.pub_clock.publish(clock_cdr(self.t_k_ns))
         if self._state_out:
             self._publish_state(self.t_k_ns)
 
