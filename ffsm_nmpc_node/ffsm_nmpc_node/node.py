@@ -34,7 +34,6 @@ from __future__ import annotations
 import math
 import os
 import struct
-from array import array
 import sys
 import time
 from collections import deque
@@ -55,8 +54,8 @@ from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import Float64MultiArray
 
 from ffsm_graph import topics as tp
-from ffsm_graph.convert import (InvalidMessage, cloud_to_obstacles, joint_state_arrays, joint_state_msg,
-                                make_labelled_row, ns_to_stamp, odometry_to_base, stamp_to_ns)
+from ffsm_graph.cdr import joint_state_cdr, labelled_row_cdr, path_cdr
+from ffsm_graph.convert import InvalidMessage, cloud_to_obstacles, joint_state_arrays, odometry_to_base, stamp_to_ns
 from ffsm_graph.rosparams import declare_and_get
 from ffsm_graph.spin import TakeLoop
 from ffsm_model import model as fm
@@ -153,11 +152,10 @@ class NmpcNode(Node):
                         'ctrl_ms': deque(maxlen=1000), 'drain_ms': deque(maxlen=1000)}
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._last_exc_log = -math.inf
-        self._path: Path | None = None
         self._path_count = 0
-        # the step_info row: layout (labels) built once, the data replaced per step (an array('d')
-        # skips the message's per-element type checks)
-        self._info_msg = make_labelled_row(self.labels, [0.0] * len(self.labels))
+        # the step_info row and the command are published serialized (ffsm_graph.cdr: the bytes of
+        # make_labelled_row / joint_state_msg, without the Python messages)
+        self._info_label = ','.join(self.labels)
         self._next_diag = time.monotonic() + cfg.diagnostics_period_s
 
         self.pub_cmd = self.create_publisher(JointState, tp.TOPIC_TORQUE_CMD, tp.qos(tp.QOS_STATE))
@@ -197,7 +195,7 @@ class NmpcNode(Node):
         self._pending: tuple[int, np.ndarray, np.ndarray] | None = None
         self._waited_stamp: int | None = None
         self._last_stamp_ns: int | None = None       # newest state answered
-        self._last_cmd: JointState | None = None
+        self._last_cmd: bytes | None = None          # serialized JointState
         self._obst_stamp_ns: int | None = None
         # lockstep: newest stamp received per tick input, and whether it was in at the last two steps
         self._rx: dict[str, int] = {k: -1 for k in _TICK_INPUTS}
@@ -526,9 +524,8 @@ class NmpcNode(Node):
         self.counters['steps'] += 1
         self._timing['solve_ms'].append(1e3 * res.solve_time_s)
         self._timing['ctrl_ms'].append(1e3 * res.step_time_s)
-        info_msg = self._info_msg
-        info_msg.data = array('d', step_info_row(t, res, lam, info.predictor, info.cond_number))
-        self.pub_info.publish(info_msg)
+        self.pub_info.publish(labelled_row_cdr(self._info_label,
+                                               step_info_row(t, res, lam, info.predictor, info.cond_number)))
         if cfg.publish_predicted_path:
             # every predicted_path_every-th step (a 20-pose Path costs ~0.3-0.6 ms to publish)
             self._path_count += 1
@@ -536,27 +533,11 @@ class NmpcNode(Node):
                 self._path_count = 0
                 self.pub_path.publish(self._path_msg(stamp_ns, res.predicted_ee))
 
-    def _path_msg(self, stamp_ns: int, xy: np.ndarray) -> Path:
-        """The predicted EE path, stamped ``t + (i+1) h``. One message, allocated once and updated
-        in place (building Np PoseStamped per step was half of the node's own overhead)."""
-        if self._path is None:
-            self._path = Path()
-            self._path.header.frame_id = self.cfg.frame_id
-            for _ in range(len(xy)):
-                ps = PoseStamped()
-                ps.header.frame_id = self.cfg.frame_id
-                ps.pose.orientation.w = 1.0
-                self._path.poses.append(ps)
-        path = self._path
+    def _path_msg(self, stamp_ns: int, xy: np.ndarray) -> bytes:
+        """The predicted EE path (serialized ``nav_msgs/Path``), stamped ``t + (i+1) h``."""
         h_ns = int(round(self.cfg.nmpc.h * 1e9))
-        sec, nsec = divmod(stamp_ns, 1_000_000_000)
-        path.header.stamp.sec, path.header.stamp.nanosec = sec, nsec
-        for i, (ps, (x, y)) in enumerate(zip(path.poses, xy.tolist())):
-            st = ps.header.stamp
-            st.sec, st.nanosec = divmod(stamp_ns + (i + 1) * h_ns, 1_000_000_000)
-            p = ps.pose.position
-            p.x, p.y = x, y
-        return path
+        stamps = [stamp_ns + (i + 1) * h_ns for i in range(len(xy))]
+        return path_cdr(stamp_ns, self.cfg.frame_id, stamps, xy)
 
     def _publish_command(self, stamp_ns: int, tau) -> np.ndarray:
         """Check (finite, within tau_max), publish and remember the command for ``stamp_ns``."""
@@ -569,7 +550,7 @@ class NmpcNode(Node):
             self.counters['torque_clamped_node'] += 1
             tau = np.clip(tau, -lim, lim)
         assert np.all(np.isfinite(tau)) and np.all(np.abs(tau) <= lim)
-        msg = joint_state_msg(stamp_ns, self.joint_names, effort=tau)
+        msg = joint_state_cdr(stamp_ns, self.joint_names, effort=tau)
         self.pub_cmd.publish(msg)
         self._last_cmd = msg
         self._last_stamp_ns = stamp_ns
