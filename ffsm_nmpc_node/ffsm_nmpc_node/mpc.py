@@ -41,6 +41,7 @@ from ffsm_nmpc_node.condensed import condense
 from ffsm_nmpc_node.config import NmpcConfig
 from ffsm_nmpc_node.dampers import BodyClearance, clearances, rotate
 from ffsm_nmpc_node.predictor import PREDICTOR_CODES
+from ffsm_nmpc_node.safety import filter_input
 
 __all__ = ['NmpcController', 'StepResult', 'STATUS_CODES', 'FALLBACK_CODES', 'PREDICTOR_CODES',
            'MODE_CODES', 'step_info_labels', 'step_info_row', 'shape_reference']
@@ -55,7 +56,7 @@ STATUS_CODES = {
     'non_finite': 6,           # non-finite data or solution: fallback
     'other_failure': 7,        # any other OSQP status: fallback
 }
-FALLBACK_CODES = {'none': 0, 'shifted_plan': 1, 'zero_accel': 2, 'brake': 3}
+FALLBACK_CODES = {'none': 0, 'shifted_plan': 1, 'zero_accel': 2, 'brake': 3, 'qp_iterate': 4}
 MODE_CODES = {'track': 0, 'brake': 1}
 
 _OSQP_STATUS = {
@@ -320,7 +321,7 @@ class NmpcController:
         self._y = None
         self.counters = {'steps': 0, 'fallback_shifted_plan': 0, 'fallback_zero_accel': 0,
                          'fallback_brake': 0, 'clamped': 0, 'qp_failed': 0, 'non_finite_input': 0,
-                         'max_iter_accepted': 0}
+                         'max_iter_accepted': 0, 'fallback_qp_iterate': 0}
         self.last_qp: dict[str, np.ndarray] | None = None
         self.record_qp = False     # keep the QP data of the last step in last_qp (tests, debugging)
 
@@ -445,6 +446,7 @@ class NmpcController:
                                                   Dpsi, dU_nom, obs, mode)
         if self.record_qp:
             self.last_qp = {'P': Pd.copy(), 'q': qv.copy(), 'A': A.copy(), 'l': lo.copy(), 'u': hi.copy()}
+        lo_du = lo                      # dU-coordinate bounds (the first damper step feeds the fallback)
         # ---- map dU -> U (see _build_patterns)
         Dm, nu = self._D, L.n_du
         wv = np.zeros(nu)
@@ -497,8 +499,12 @@ class NmpcController:
             ok = False
         if not ok:
             self.counters['qp_failed'] += 1
+            hint = None
+            if z is not None and np.isfinite(z).all() and status_name in ('max_iter_reached', 'time_limit_reached'):
+                hint = Dm[:n] @ z[:nu] - wv[:n] + u_prev      # the iterate's u_0 (not converged)
             return self._fallback(q, qd, t_start, status, res.info.iter, res.info.status_val,
-                                  solve_time, ev=ev)
+                                  solve_time, ev=ev, rows=self._first_step_rows(A, lo_du, u_prev, active),
+                                  hint=hint)
         z = z.copy()
         z[:nu] = Dm @ z[:nu] - wv
         dU = z[:L.n_du]
@@ -652,15 +658,39 @@ class NmpcController:
         qv[L.n_du + rows - L.rows_damp.start] = np.where(hard, c.slack_weight_hard, c.slack_weight_soft)
 
     # ------------------------------------------------------------------ fallbacks
-    def _fallback(self, q, qd, t_start, status, iters, osqp_status, solve_time=0.0, ev=None) -> StepResult:
-        """Shifted previous plan if there is one, else zero joint acceleration, then braking."""
+    def _first_step_rows(self, A, lo, u_prev, active):
+        """The active damper rows of the first horizon step as ``G u_0 >= b`` (None: none)."""
+        L = self.L
+        if not active or L.n_s == 0 or L.damp_steps[0] != 1:
+            return None
+        r = L.rows_damp.start + np.arange(L.n_obs * L.n_bodies) * len(L.damp_steps)
+        b = lo[r]
+        keep = np.isfinite(b)
+        if not keep.any():
+            return None
+        G = A[r[keep], :self.n]
+        return G.copy(), b[keep] + G @ u_prev
+
+    def _fallback(self, q, qd, t_start, status, iters, osqp_status, solve_time=0.0, ev=None,
+                  rows=None, hint=None) -> StepResult:
+        """The QP's unconverged iterate (``hint``) if there is one, else the shifted previous plan,
+        else zero joint acceleration, then braking; the desired acceleration then goes through the
+        safety filter (``safety.filter_input``: torque box, the first-step damper ``rows``, and a
+        brake that never adds energy)."""
         c, n = self.config, self.n
         theta = q[3:] if np.all(np.isfinite(q)) else np.zeros(n)
         theta_dot = qd[3:] if np.all(np.isfinite(qd)) else np.zeros(n)
         if ev is None:
             ev = self.bm.evaluate(theta[None], theta_dot[None], np.zeros(1), dynamics=True)
         H0, c0 = ev['H'][0], ev['c'][0]
-        if self._plan_valid and self._plan_U is not None and self._plan_shift + 1 < c.Np:
+        brake_rates = None
+        if hint is not None:
+            u0 = hint
+            fb = FALLBACK_CODES['qp_iterate']
+            self.counters['fallback_qp_iterate'] += 1
+            self._plan_valid = False
+            self._dU = np.zeros(self.L.n_du)
+        elif self._plan_valid and self._plan_U is not None and self._plan_shift + 1 < c.Np:
             self._plan_shift += 1
             u0 = self._plan_U[self._plan_shift]
             fb = FALLBACK_CODES['shifted_plan']
@@ -674,24 +704,26 @@ class NmpcController:
                 fb = FALLBACK_CODES['zero_accel']
                 self.counters['fallback_zero_accel'] += 1
             else:
-                # brake: decelerate the joints within the torque limit
+                # brake: decelerate the joints within the torque limit, never adding energy
                 u0 = -theta_dot / max(c.h, 0.2)
                 fb = FALLBACK_CODES['brake']
                 self.counters['fallback_brake'] += 1
+                brake_rates = theta_dot
             self._safe_steps += 1
             self._dU = np.zeros(self.L.n_du)
-        tau = H0 @ u0 + c0
-        if not np.all(np.isfinite(tau)):
-            tau = np.zeros(n)
-        clamped = bool(np.any(np.abs(tau) > self.tau_max))
+        G, b = rows if rows is not None else (None, None)
+        tau_des = H0 @ u0 + c0
+        clamped = bool(np.any(~np.isfinite(tau_des)) or np.any(np.abs(tau_des) > self.tau_max))
         if clamped:
             self.counters['clamped'] += 1
-            tau = np.clip(tau, -self.tau_max, self.tau_max)
-        self._u_prev = np.linalg.solve(H0, tau - c0) if np.all(np.isfinite(H0)) else np.zeros(n)
-        if not np.all(np.isfinite(self._u_prev)):
-            self._u_prev = np.zeros(n)
+        safe = filter_input(u0, H0, c0, self.tau_max, G=G, b=b, brake_rates=brake_rates)
+        tau = safe.tau
+        if not np.all(np.isfinite(tau)):
+            tau = np.zeros(n)
+        self._u_prev = safe.u if np.all(np.isfinite(safe.u)) else np.zeros(n)
         return StepResult(tau=tau, u=self._u_prev.copy(), status=status, fallback=fb,
-                          solve_time_s=solve_time, iterations=int(iters), active_dampers=0,
+                          solve_time_s=solve_time, iterations=int(iters),
+                          active_dampers=0 if G is None else int(G.shape[0]),
                           min_predicted_clearance=math.nan, clamped=clamped,
                           predicted_ee=np.full((c.Np, 2), np.nan), osqp_status=int(osqp_status),
                           step_time_s=time.perf_counter() - t_start)
