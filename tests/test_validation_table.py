@@ -286,3 +286,41 @@ def test_node_parameter_invalid_value_names_it(node):
 def test_node_defaults_are_valid():
     for node, (specs, build, base) in _node_tables().items():
         build(dict(base))
+
+
+# ------------------------------------------------------------------ checks beyond single values
+def test_unknown_obstacle_key_lists_every_known_key():
+    bad = copy.deepcopy(PAPER)
+    bad['obstacles'] = [{'id': 0, 'radius': 0.1, 'speed': 3.0, 'motion': {'type': 'paper'}}]
+    with pytest.raises(ConfigError) as exc:
+        scenario_from_dict(bad)
+    assert exc.value.name == 'obstacles[0].speed'
+    assert 'motion' in str(exc.value) and 'radius' in str(exc.value)
+
+
+@pytest.mark.parametrize('start, word', [([1.0, 0.0], 'overlaps'), ([1.14, 0.0], 'within d_uf')])
+def test_obstacle_on_the_arm_at_t0_is_refused_naming_it(start, word):
+    from ffsm_graph.scenario_params import node_parameters
+    scn_dict = copy.deepcopy(PAPER)
+    def still(at):
+        return {'type': 'constant_velocity', 'start': at, 'velocity': [0.0, 0.0]}
+    far = {'id': 0, 'radius': 0.1, 'motion': still([-2.0, 2.0])}
+    near = {'id': 1, 'radius': 0.1, 'motion': still(start)}      # the EE starts at r(0) = (1, 0)
+    scn_dict['obstacles'] = [far, near]
+    with pytest.raises(ConfigError) as exc:
+        node_parameters(scenario_from_dict(scn_dict))
+    assert exc.value.name == 'obstacles[1]' and word in str(exc.value)
+    scn_dict['obstacles'] = [far]
+    node_parameters(scenario_from_dict(scn_dict))          # the far one alone is fine
+
+
+def test_reference_beyond_the_reach_warns_but_is_accepted():
+    from ffsm_graph.scenario_params import node_parameters, reach_warnings
+    assert reach_warnings(scenario_from_dict(copy.deepcopy(PAPER))) == []
+    big = copy.deepcopy(PAPER)
+    big['leader']['trajectory'] = {'type': 'ellipse', 'center': [0.0, 0.0], 'a': 1.0, 'b': 3.0,
+                                   'omega': 1.0}
+    scn = scenario_from_dict(big)
+    node_parameters(scn)
+    (w,) = reach_warnings(scn)
+    assert 'leaves the workspace' in w

@@ -199,6 +199,9 @@ def run_scenario(scn: Scenario, out: Path, *, domain: int | None = None, discove
     mode = scn.run['mode']
     graph, recorder = build_graph(scn, bag_dir)
     say = (lambda s: print(f'ffsm run: {s}', file=progress_stream, flush=True))
+    from ffsm_graph.scenario_params import reach_warnings
+    for w in reach_warnings(scn):
+        say('warning: ' + w)
     say(f'scenario {scn.name} ({mode}, {duration:g} s simulated) -> {out}')
     t_wall0 = time.monotonic()
     code = 1

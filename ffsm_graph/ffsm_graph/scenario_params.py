@@ -21,7 +21,8 @@ import numpy as np
 from ffsm_graph.paramspec import ParamSpec
 from ffsm_model.errors import ConfigError
 
-__all__ = ['node_parameters', 'sim_scenario_specs', 'initial_theta', 'initial_theta_dot']
+__all__ = ['node_parameters', 'sim_scenario_specs', 'initial_theta', 'initial_theta_dot', 'check_start_clear',
+           'reach_warnings']
 
 #: simulator parameters a scenario's ``sim:`` section may set (the rest comes from other sections)
 SIM_SCENARIO_KEYS = ('substeps', 'tau_max', 'command_timeout_s', 'lockstep_wait_for', 'lockstep_resend_s',
@@ -93,6 +94,52 @@ def initial_theta_dot(scn, theta: list[float]) -> list[float]:
     return [float(x) for x in sol]
 
 
+def check_start_clear(scn, theta0: list[float]) -> None:
+    """Raise ConfigError naming the obstacle if one is closer to the arm or base than the
+    controller's ``d_uf`` at t = 0 (the run would start inside the unsafe zone, or in contact)."""
+    if not scn.obstacles:
+        return
+    from ffsm_model import model as fm
+    from ffsm_nmpc_node.closed_loop import true_clearance
+    from obstacle_node.motions import obstacle_states, obstacles_from_list
+    model = fm.model_from_dict(scn.model)
+    q0 = fm.configuration_at_rest(model, np.asarray(theta0, float), float(scn.initial_state['psi0']))
+    states, _ = obstacle_states(obstacles_from_list(scn.obstacles), 0.0)
+    d_uf = float(scn.controller.get('d_uf', 0.05))
+    for i, row in enumerate(states):
+        d = true_clearance(model, q0, row[None, :])
+        if d <= d_uf:
+            what = 'overlaps the arm or base' if d <= 0 else f'is within d_uf = {d_uf} m of the arm or base'
+            raise ConfigError(f'obstacles[{i}]', f'{what} at t = 0 (clearance {d:.3f} m at the initial '
+                              'configuration): the run would start in collision; move the obstacle or '
+                              'the initial state', row[:2].tolist())
+
+
+def reach_warnings(scn, step_s: float = 0.05) -> list[str]:
+    """Warnings for a reference that leaves the workspace: |r(t) - CoM| beyond the arm's reach from
+    the (fixed, zero-momentum) system centre of mass, anywhere in [0, duration] (sampled every
+    ``step_s``). Not an error: the controller then tracks as close as it can."""
+    from ffsm_model import model as fm
+    from virtual_leader.trajectories import trajectory_from_dict
+    model = fm.model_from_dict(scn.model)
+    theta0 = np.asarray(initial_theta(scn), float)
+    q0 = fm.configuration_at_rest(model, theta0, float(scn.initial_state['psi0']))
+    com = fm.system_com(model, q0)
+    # the farthest any configuration puts the EE from the CoM: every barycentric vector aligned
+    from ffsm_nmpc_node.barycentric import BarycentricModel
+    reach = float(np.abs(BarycentricModel(model).W[-1]).sum())
+    traj = trajectory_from_dict(scn.leader['trajectory'], base_dir=scn.base_dir or None)
+    t = np.arange(0.0, float(scn.run['duration_s']) + 1e-9, step_s)
+    r = np.array([np.asarray(traj.position(float(tk)), float) for tk in t])
+    far = np.linalg.norm(r - com, axis=1) > reach
+    if not far.any():
+        return []
+    k = np.flatnonzero(far)
+    return [f'the reference leaves the workspace: |r(t) - CoM| up to {np.linalg.norm(r - com, axis=1).max():.3f} m '
+            f'> reach {reach:.3f} m on {100.0 * far.mean():.0f} % of the run (first at t = {t[k[0]]:.2f} s); '
+            'the end effector will trail it there']
+
+
 def node_parameters(scn) -> dict[str, dict[str, Any]]:
     """Parameter dicts keyed by node name: ffsm_sim, virtual_leader, obstacle_node, ffsm_nmpc,
     ffsm_recorder (the recorder's ``out`` is filled in by the caller if it differs from
@@ -105,6 +152,7 @@ def node_parameters(scn) -> dict[str, dict[str, Any]]:
     model = _model_params(scn.model)
 
     theta0 = initial_theta(scn)
+    check_start_clear(scn, theta0)
     sim = dict(model)
     sim.update({k: v for k, v in scn.sim.items() if not (k == 'tau_max' and not v)})
     sim.setdefault('tau_max', list(scn.controller['tau_max']))

@@ -207,6 +207,10 @@ def _canonical_obstacle(d: Any, index: int, where: str) -> dict[str, Any]:
     if not isinstance(d, Mapping):
         raise ConfigError(where, 'expected a mapping with radius and motion', d)
     d = dict(d)
+    known = [s.name for s in OBSTACLE_SPECS] + ['motion']
+    for key in d:
+        if key not in known:
+            raise ConfigError(f'{where}.{key}', 'unknown parameter; known: ' + ', '.join(known), d[key])
     motion = _canonical_motion(d.pop('motion', None), f'{where}.motion')
     d.setdefault('id', index)
     out = validate_params(OBSTACLE_SPECS, d, prefix=where + '.')
