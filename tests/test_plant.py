@@ -138,3 +138,42 @@ def test_plant_step_and_errors():
         Plant(m, 0.0, 10)
     with pytest.raises(ConfigError, match='substeps'):
         Plant(m, 0.001, 0)
+
+
+def test_plant_step_bitwise_equal_to_rk4_step():
+    """Plant.step's constant-torque path (_rk4_constant, lean solve) is the reference rk4_step loop
+    bit for bit, over a long run with changing torques."""
+    from ffsm_sim.plant import Plant, rk4_step
+    model = fm.FfsmModel()
+    rng = np.random.default_rng(3)
+    q0 = fm.configuration_at_rest(model, np.array([0.4, -0.7]))
+    qd0 = np.concatenate([fm.base_velocity(model, q0, np.array([0.3, -0.2])), [0.3, -0.2]])
+    plant = Plant(model, 0.001, 10, q0, qd0)
+    x = np.concatenate([q0, qd0, [0.0]])
+    for k in range(300):
+        tau = rng.normal(size=2) * 2.0
+        plant.step(tau)
+        for i in range(10):
+            x = rk4_step(model, x, k * 0.01 + i * 0.001, 0.001, tau)
+        q, qd = plant.state
+        assert q.tobytes() == x[:5].tobytes() and qd.tobytes() == x[5:10].tobytes(), k
+        assert plant.work == float(x[-1])
+
+
+def test_lean_solve_same_as_linalg_solve():
+    """forward_dynamics_single(lean_solve=True): bit for bit the np.linalg.solve result, and for a
+    non-finite state (the gufunc's result is not finite: np.linalg.solve decides) the same output."""
+    model = fm.FfsmModel()
+    rng = np.random.default_rng(4)
+    for _ in range(50):
+        q, qd, tau = rng.normal(size=5), rng.normal(size=5), rng.normal(size=2)
+        a = fm.forward_dynamics_single(model, q, qd, tau)
+        with np.errstate(invalid='ignore'):
+            b = fm.forward_dynamics_single(model, q, qd, tau, lean_solve=True)
+        assert a.tobytes() == b.tobytes()
+    q = np.full(5, np.nan)
+    with np.errstate(invalid='ignore'):
+        ref = fm.forward_dynamics_single(model, q, np.zeros(5), np.zeros(2))
+        out = fm.forward_dynamics_single(model, q, np.zeros(5), np.zeros(2), lean_solve=True)
+    assert out.shape == (5,) and not np.all(np.isfinite(out))
+    assert np.array_equal(out, ref, equal_nan=True)

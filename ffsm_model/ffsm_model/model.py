@@ -545,7 +545,15 @@ def _single_constants(model: FfsmModel):
     return cached
 
 
-def forward_dynamics_single(model: FfsmModel, q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> np.ndarray:
+try:                                    # the gufunc np.linalg.solve calls for a 1-D right-hand side
+    from numpy.linalg import _umath_linalg as _ul
+    _SOLVE1 = _ul.solve1
+except (ImportError, AttributeError):   # pragma: no cover - another numpy layout
+    _SOLVE1 = None
+
+
+def forward_dynamics_single(model: FfsmModel, q: np.ndarray, qd: np.ndarray, tau: np.ndarray,
+                            lean_solve: bool = False) -> np.ndarray:
     """:func:`forward_dynamics` for one state, without input checks (the plant's inner loop).
 
     The same Newton-Euler projection as :func:`mass_matrix` / :func:`coriolis_vector` (module
@@ -555,6 +563,10 @@ def forward_dynamics_single(model: FfsmModel, q: np.ndarray, qd: np.ndarray, tau
     Parameters
     ----------
     q, qd : (3+n,) float arrays; tau : (n,) [N m]. Not checked.
+    lean_solve : call the LAPACK gufunc of ``np.linalg.solve`` directly (the same computation, bit
+        for bit, without the wrapper's checks and ``errstate``: ~3 of its ~4 us). For a caller that
+        has set ``np.errstate(invalid='ignore')`` around its loop (the plant's RK4); a result that is not finite is computed again with
+        ``np.linalg.solve``, so a singular or non-finite M raises LinAlgError as before.
 
     Returns
     -------
@@ -602,6 +614,10 @@ def forward_dynamics_single(model: FfsmModel, q: np.ndarray, qd: np.ndarray, tau
     M += C
     rhs = -(JtW @ acc)
     rhs[3:] += tau
+    if lean_solve and _SOLVE1 is not None:
+        r = _SOLVE1(M, rhs, signature='dd->d')
+        if r.dtype == np.float64 and np.isfinite(r).all():
+            return r
     return np.linalg.solve(M, rhs)
 
 

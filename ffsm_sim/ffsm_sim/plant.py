@@ -59,6 +59,34 @@ def rk4_step(model: FfsmModel, x: np.ndarray, t: float, h: float,
     return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
+def _rk4_constant(model: FfsmModel, x: np.ndarray, h: float, k: int, tau: np.ndarray) -> np.ndarray:
+    """``k`` steps of :func:`rk4_step` with a constant torque, bit for bit the same arithmetic
+    (``tests/test_plant.py`` compares them), with less per-step Python: no torque-function check,
+    the derivative assembled with one concatenate, and the lean LAPACK call of
+    ``forward_dynamics_single`` under one ``errstate`` for the whole period (the plant's 40
+    forward-dynamics calls per 10 ms period are most of the simulator's own CPU)."""
+    dof = model.dof
+    fd = forward_dynamics_single
+    half, sixth = 0.5 * h, h / 6.0
+
+    def deriv(x: np.ndarray) -> np.ndarray:
+        qd = x[dof:2 * dof]
+        return np.concatenate((qd, fd(model, x[:dof], qd, tau, lean_solve=True),
+                               (float(np.dot(tau, qd[3:])),)))
+
+    # invalid='ignore': a singular M makes the gufunc flag 'invalid' (np.linalg.solve turns that into
+    # LinAlgError, which the fallback in forward_dynamics_single still raises); the one behaviour
+    # difference is that an 'invalid value' RuntimeWarning of a diverged (NaN) state is not printed
+    with np.errstate(invalid='ignore'):
+        for _ in range(k):
+            k1 = deriv(x)
+            k2 = deriv(x + half * k1)
+            k3 = deriv(x + half * k2)
+            k4 = deriv(x + h * k3)
+            x = x + sixth * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return x
+
+
 class Plant:
     """The full base + arm system integrated with fixed-step RK4.
 
@@ -145,8 +173,11 @@ class Plant:
         k = self.substeps if period is None else max(1, math.ceil(T / self.dt_substep - 1e-9))
         h = T / k
         x, t0 = self._x, self.t
-        for i in range(k):
-            x = rk4_step(self.model, x, t0 + i * h, h, tau)
+        if callable(tau):
+            for i in range(k):
+                x = rk4_step(self.model, x, t0 + i * h, h, tau)
+        else:
+            x = _rk4_constant(self.model, x, h, k, tau)
         self._x = x
         self.t = t0 + T
         return self.state
