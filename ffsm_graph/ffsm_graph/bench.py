@@ -36,7 +36,8 @@ class BenchOptions:
     """What to run.
 
     Attributes:
-        quick: the short variant (< 1 min): fewer steps, a short peer run.
+        quick: the short variant (about 30 s on an idle 2-core machine; must stay under a minute):
+            fewer controller steps, short peer, tracking and graph runs (every section is still run).
         peer: run the CasADi + IPOPT peer (installs casadi if missing).
         graph: run the node-graph figures (lockstep, realtime).
         np_list: prediction horizons of the Np sweep (Nc = Np / 2, one obstacle).
@@ -45,6 +46,11 @@ class BenchOptions:
         warmup: control steps run before measuring (cold start transient, first OSQP setup).
         track_t_end: simulated time of the tracking runs (ours and the peer) [s]; the RMS window
             is the second lap ``[2 pi, 4 pi)`` when it fits, else the second half of the run.
+        track_T: input-increment weight ``T`` of our controller in the tracking run (the only
+            setting there that differs from the defaults, see :func:`bench_tracking`).
+        peer_obstacle_steps: steps of the peer's one-obstacle timing run.
+        lockstep_s: simulated duration of the lockstep graph run [s] (None: the paper scenario's).
+        profile_steps: controller steps replayed under the profiler.
         realtime_s: wall duration of the realtime graph run [s].
         substeps: plant RK4 substeps per control period (1 ms at h = 0.01 s).
     """
@@ -56,7 +62,11 @@ class BenchOptions:
     grid_steps: int = 600
     warmup: int = 50
     track_t_end: float = 4.0 * math.pi
+    track_T: float = 1.0e-4
     realtime_s: float = 60.0
+    peer_obstacle_steps: int = 300
+    lockstep_s: float | None = None
+    profile_steps: int = 300
     substeps: int = 10
     h: float = 0.01
     profile: bool = True
@@ -64,7 +74,13 @@ class BenchOptions:
     @staticmethod
     def for_mode(quick: bool, **kw: Any) -> 'BenchOptions':
         if quick:
-            base = dict(quick=True, grid_steps=100, warmup=20, track_t_end=1.0, realtime_s=5.0)
+            # measured (load 2-2.5): 58 s with 100 + 20 grid steps, 1 s tracking, 50 peer obstacle
+            # steps, 2 s lockstep, 5 s realtime. What costs: the Np = 80 and 20-obstacle grid rows
+            # (50-80 ms a step at the cold start), the peer (75-100 ms a step, NLP build 1.5-4.5 s)
+            # and the graph start-up (5-8 s per run, not shortened here); the figures of the quick
+            # run only show that every part works (the grid measures the start transient)
+            base = dict(quick=True, grid_steps=20, warmup=5, track_t_end=0.3, realtime_s=2.0,
+                        peer_obstacle_steps=10, lockstep_s=1.0, profile_steps=30)
             base.update(kw)
             return BenchOptions(**base)
         return BenchOptions(**kw)
@@ -298,14 +314,24 @@ def bench_controller_grid(model: Any, opts: BenchOptions, log: Log) -> dict[str,
 
 
 def bench_tracking(model: Any, opts: BenchOptions, log: Log) -> dict[str, Any]:
-    """Our controller (Np = 20, Nc = Np / 2 as in the grid, other parameters at their defaults) in
-    closed loop: RMS and simulated s per wall s. (The default Nc = 5 holds the input over the last 15
-    steps: measured 0.0116 mm second-lap RMS instead of 0.0003 mm, `python -m ffsm_nmpc_node.closed_loop
-    --Nc 5|10`.)"""
+    """Our controller in closed loop on the circle (no obstacle): RMS and simulated s per wall s.
+
+    Settings: Np = 20, Nc = Np / 2 (as in the grid), ``T = opts.track_T`` (1e-4), every other
+    parameter at its default. Why T: on this task the second-lap RMS is set by how fast the
+    controller rejects its own model error (the prediction holds the joint acceleration u over a
+    period, the plant holds the torque H u + c: about 0.8 um one-step EE prediction error, RMS),
+    and the default T = 1e-2 on the input increments makes that rejection slow. Measured on this
+    loop (2 laps, window [2 pi, 4 pi)): T = 1e-2 -> 5.9 um, 1e-3 -> 3.1 um, 1e-4 -> 1.7 um,
+    1e-6 -> 1.8 um; the OSQP tolerances (1e-4 .. 1e-8), polishing, torque_stride and Q_terminal
+    change nothing (an exact dense solve of the same QP gives the same RMS). The default stays
+    1e-2: with obstacles near the arm T = 1e-4 needs about 1.8x the OSQP iterations (mean 29 -> 52
+    after the start) for no gain in accuracy there.
+    """
     _, config_from_dict, _ = _controller_api()
     K = int(round(opts.track_t_end / opts.h))
-    cfg = {'h': opts.h, 'Np': 20, 'Nc': 10}
-    log(f'  our closed loop: {K} steps ({opts.track_t_end:.2f} s simulated), Np=20, Nc=10, other defaults')
+    cfg = {'h': opts.h, 'Np': 20, 'Nc': 10, 'T': float(opts.track_T)}
+    log(f'  our closed loop: {K} steps ({opts.track_t_end:.2f} s simulated), Np=20, Nc=10, '
+        f'T={opts.track_T:g}, other defaults')
     loop = _Loop(model, cfg, opts.h, opts.substeps)
     t0 = time.perf_counter()
     rec = loop.run(K, np.zeros((0, 5)))
@@ -409,7 +435,7 @@ def bench_peer(model: Any, opts: BenchOptions, log: Log) -> dict[str, Any]:
                    f'max_iter {cfg.max_iter}; exact Hessian, MUMPS, CasADi SX virtual machine (no codegen)',
     }
     # the peer with one obstacle near the arm (timing only; the constraint is active part of the time)
-    k_obs = min(50 if opts.quick else 300, max(5, K))
+    k_obs = min(int(opts.peer_obstacle_steps), max(5, K))
     peer.reset()
     obs = obstacles_near_arm(1)
     run_o = pi.run_peer_closed_loop(peer, k_obs * opts.h, x0=x0, model=model,
@@ -536,7 +562,7 @@ def bench_graph(opts: BenchOptions, log: Log) -> dict[str, Any]:
     out: dict[str, Any] = {'available': True, 'scenario': scn.source, 'notes': []}
     tmp = Path(tempfile.mkdtemp(prefix='ffsm-bench-'))
     try:
-        lock_s = 2.0 if opts.quick else float(scn.run['duration_s'])
+        lock_s = float(scn.run['duration_s']) if opts.lockstep_s is None else float(opts.lockstep_s)
         runs = [('lockstep', scn.with_overrides(mode='lockstep', duration_s=lock_s)),
                 ('realtime', scn.with_overrides(mode='realtime', duration_s=float(opts.realtime_s)))]
         for name, sc in runs:
@@ -758,8 +784,12 @@ def run_benchmarks(opts: BenchOptions, log: Log = print, command: str = '') -> d
                  'plant': f'ffsm_sim.plant.Plant, full dynamics, RK4 {opts.substeps} substeps per period'},
     }
 
+    section_s: dict[str, float] = {}
+    res['section_wall_s'] = section_s
+
     def guarded(key: str, fn: Callable[[], dict[str, Any]]) -> None:
         log(f'[{key}]')
+        t_sec = time.perf_counter()
         try:
             res[key] = fn()
         except ImportError as exc:
@@ -769,6 +799,7 @@ def run_benchmarks(opts: BenchOptions, log: Log = print, command: str = '') -> d
             res[key] = {'available': False, 'reason': f'error: {type(exc).__name__}: {exc}',
                         'traceback': traceback.format_exc(limit=6)}
             log(f'  {key}: FAILED {type(exc).__name__}: {exc}')
+        section_s[key] = time.perf_counter() - t_sec
 
     guarded('plant', lambda: bench_plant(model, opts, log))
     guarded('controller', lambda: bench_controller_grid(model, opts, log))
@@ -792,17 +823,20 @@ def run_benchmarks(opts: BenchOptions, log: Log = print, command: str = '') -> d
             'rms_ratio': ours['rms_mm'] / peer['rms_mm'] if peer['rms_mm'] > 0 else None,
             'rms_window_s': ours['rms_window_s'],
             'note': 'same task, same plant, same initial state, Np = 20 for both; ours with Nc = 10 (= Np / 2, '
-                    'as in the grid; the peer has all Np inputs free) and the other defaults; step ratio = '
+                    f"as in the grid; the peer has all Np inputs free), T = {opts.track_T:g} (bench_tracking) "
+                    'and the other defaults; step ratio = '
                     'peer / ours, rms ratio = ours / peer',
         }
     else:
         res['comparison'] = {'reason': 'needs both our closed loop and the peer'}
     if opts.profile and res.get('controller', {}).get('available'):
         log('[profile]')
+        t_sec = time.perf_counter()
         try:
-            res['profile'] = profile_controller(model, opts, steps=100 if opts.quick else 300)
+            res['profile'] = profile_controller(model, opts, steps=int(opts.profile_steps))
         except Exception as exc:
             res['profile'] = {'available': False, 'reason': f'error: {type(exc).__name__}: {exc}'}
+        section_s['profile'] = time.perf_counter() - t_sec
     res['targets'] = evaluate_targets(res)
     res['duration_s'] = time.perf_counter() - t_start
     try:
