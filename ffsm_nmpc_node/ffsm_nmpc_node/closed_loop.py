@@ -209,7 +209,8 @@ def _timing_main(argv: list[str] | None = None) -> None:
     percentiles (wall and thread CPU time), OSQP iterations and fallbacks -- a measurement, not a
     test (figures depend on the machine and its load; the CPU time is the less load-sensitive one).
 
-    ``--obstacle none`` (default): the no-obstacle circle, second lap only. ``--obstacle paper``: the
+    ``--obstacle none`` (default): the no-obstacle circle, two laps, figures over the whole second lap
+    [2 pi, 4 pi) (the same window as ``./ffsm bench``). ``--obstacle paper``: the
     paper's obstacle (``obstacle_node.motions`` preset ``paper``) over both encounters (to T2 + 2.5 s),
     clearance measured at every plant substep.
     """
@@ -220,9 +221,10 @@ def _timing_main(argv: list[str] | None = None) -> None:
     ap.add_argument('--obstacle', choices=('none', 'paper'), default='none')
     ap.add_argument('--Np', type=int, default=20)
     ap.add_argument('--Nc', type=int, default=5)
+    ap.add_argument('--T', type=float, default=NmpcConfig.T, help='input-increment weight T')
     args = ap.parse_args(argv)
     model = fm.default_model()
-    cfg = NmpcConfig(Np=args.Np, Nc=min(args.Nc, args.Np))
+    cfg = NmpcConfig(Np=args.Np, Nc=min(args.Nc, args.Np), T=args.T)
     ctrl = NmpcController(model, cfg)
     cpu: list[float] = []
     step = ctrl.step
@@ -250,10 +252,10 @@ def _timing_main(argv: list[str] | None = None) -> None:
         print(f'paper obstacle, 0 .. {t_end:.2f} s: min clearance {log.clearance.min():.4f} m '
               f'(d_uf {cfg.d_uf} m); {"; ".join(enc)}; final EE error {log.err[-1] * 1e3:.4f} mm')
     else:
-        log = run_closed_loop(model, cfg, 2 * math.pi + 1.0, controller=ctrl)
+        log = run_closed_loop(model, cfg, 4 * math.pi, controller=ctrl)
         sel = log.t >= 2 * math.pi
         rms, mx = second_lap_error(log)
-        print(f'second lap: EE RMS {rms * 1e3:.4f} mm, max {mx * 1e3:.4f} mm')
+        print(f'second lap [2 pi, 4 pi): EE RMS {rms * 1e3:.5f} mm, max {mx * 1e3:.5f} mm')
     st, so = 1e3 * log.step_time[sel], 1e3 * log.solve_time[sel]
     sc = 1e3 * np.asarray(cpu)[sel]
     it = log.iterations[sel]
