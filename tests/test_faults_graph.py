@@ -485,5 +485,7 @@ def test_simulator_killed_commands_stop_then_resume_after_time_reset(ros_domain)
     assert periods <= RESUME_PERIODS, periods
     assert diag['time_resets'] == '1', diag['time_resets']
     assert diag['step_exceptions'] == '0' and diag['torque_non_finite'] == '0'
-    assert len(err1) >= 100 and err1.max() < max(5e-3, 2 * err0.max()), (err0.max(), err1.max())
+    # the same stretch of the reference as run 1 (the later part of run 2 nears the obstacle)
+    same = t1 <= t0.max() + 1e-9
+    assert len(err1) >= 100 and err1[same].max() < max(5e-3, 2 * err0.max()), (err0.max(), err1[same].max())
     assert cl.min() >= d_uf
