@@ -66,6 +66,13 @@ _OSQP_STATUS = {
     'dual infeasible': 'dual_infeasible', 'dual infeasible inaccurate': 'dual_infeasible',
 }
 _INF = np.inf
+_BRAKE_SHARE = 0.5     # share of a body's torque-limited deceleration the damper activation assumes
+_BRAKE_FLOOR = 0.05    # [m/s^2] lower bound of that deceleration
+# activation distance at least the torque-limited stopping distance (_stopping_distance). Off: on
+# low_torque_brake (tau_max 3) it removes the collision (min clearance -0.0995 -> +0.061 m) but on
+# the paper scenario the earlier activation costs 18 -> 87 fallbacks and 32 -> 79 mm free error
+# (pure loop, 2026-12-15); to become a config parameter once that trade-off is settled
+_CAPACITY_ACTIVATION = False
 
 
 @dataclass
@@ -217,7 +224,12 @@ class NmpcController:
         idx = np.flatnonzero(np.tile(finite, Np))
         self._bound_lo = np.tile(lo, Np)[idx]
         self._bound_hi = np.tile(hi, Np)[idx]
-        damp_steps = np.arange(1, Np + 1, c.damper_stride)
+        # damper rows at every step 1..Nc (the states the free inputs move one by one), then every
+        # damper_stride-th step of the held input and the last step: like the torque rows, the rows
+        # of consecutive held-input steps are nearly parallel, and a near-degenerate active set of
+        # them is what keeps ADMM at its iteration cap (docs/controller.md, "Damper rows")
+        damp_steps = np.unique(np.concatenate([np.arange(1, min(Nc, Np) + 1),
+                                               np.arange(Nc, Np + 1, c.damper_stride), [Np]]))
         n_bodies = n + 1
         n_damp = c.max_obstacles * n_bodies * len(damp_steps)
         tau_steps = np.unique(np.concatenate([np.arange(min(Nc, Np)),
@@ -579,9 +591,17 @@ class NmpcController:
         dd_u = dd_dX.reshape(nd, m, B, c.Np * 2 * n) @ self._Th
         speed = np.sqrt(obs[:, 2] * obs[:, 2] + obs[:, 3] * obs[:, 3])   # (m,)
         xi_e = np.maximum(c.xi, c.closing_gain * speed)
-        D_e = np.maximum(c.d_if - d_u, xi_e ** 2 / c.brake_accel)
+        # activation distance: the damper lets a body approach at xi_e and stops it over D_e, a
+        # deceleration xi_e^2 / D_e <= brake_accel; and D_e is at least the distance the body,
+        # closing in at its current speed, needs to stop with the deceleration its torques can give
+        # (_stopping_distance): a weak arm starts avoiding earlier
+        D_e = np.maximum(c.d_if - d_u, xi_e ** 2 / c.brake_accel)[:, None]            # (m, 1)
+        if _CAPACITY_ACTIVATION:
+            D_e = np.maximum(D_e, self._stopping_distance(ev, cl, steps[0], obs, Xall[steps[0], n:]))      # (m, B)
+        else:
+            D_e = np.broadcast_to(D_e, cl.d.shape[1:])
         dnom = cl.d
-        act = dnom <= (d_u + D_e)[None, :, None]
+        act = dnom <= (d_u + D_e)[None]
         dmin = float(dnom.min())
         dnom_flat = np.transpose(dnom, (1, 2, 0)).reshape(-1)
         dd_u_flat = np.transpose(dd_u, (1, 2, 0, 3)).reshape(-1, L.n_du)
@@ -593,6 +613,25 @@ class NmpcController:
         def dlin(dU: np.ndarray) -> float:
             return float(np.min(dnom_flat + dd_u_flat @ (dU - dU_nom)))
         return nact, dmin, dlin
+
+    def _stopping_distance(self, ev, cl, step, obs, thd) -> np.ndarray:
+        """(m, B) distance [m] each body needs to stop closing in on each obstacle at horizon ``step``:
+        ``v^2 / a`` with ``v`` the closing speed ``-d_dot`` and ``a`` a share ``_BRAKE_SHARE`` of the
+        deceleration the torque limits can give its nearest point away from the obstacle.
+
+        With ``theta_ddot = H^-1 (tau - c)`` the normal acceleration of the point is ``-g (tau - c)``,
+        ``g = nv^T J_g H^-1``; over the torque box its worst-case reach is ``sum |g_i| tau_max_i -
+        |g c|`` (the bias may work against it; the velocity-product terms of ``J_g`` are left out).
+        ``thd`` (n,) the joint rates at ``step``. ``v^2 / a`` (not ``v^2 / 2a``): the damper's exponential approach decelerates hardest at
+        activation, ``xi^2 / D``, with ``xi >= v`` there.
+        """
+        H, cb = ev['H'][step], ev['c'][step]
+        nrm = cl.normal[0]
+        nJ = np.einsum('mbx,mbxk->mbk', nrm, cl.jg[0])                   # (m, B, n)
+        g = np.linalg.solve(H, nJ.reshape(-1, self.n).T).T.reshape(nJ.shape)   # nJ H^-1 (H sym.)
+        cap = np.maximum(_BRAKE_SHARE * (np.abs(g) @ self.tau_max - np.abs(g @ cb)), _BRAKE_FLOOR)
+        v = np.maximum(nJ @ thd - np.einsum('mbx,mx->mb', nrm, obs[:, 2:4]), 0.0)   # -d_dot
+        return v * v / cap
 
     def _active_damper_rows(self, A, lo, qv, ev, cl, act, ks, dd_dX, obs, ob, psi_all, Xall, Dpsi,
                             dU_nom, xi_e, D_e, d_u) -> None:
@@ -631,7 +670,7 @@ class NmpcController:
         nJ = np.einsum('jmbx,jmbxk->jmbk', nrm, jg)               # (nk, m, B, n)
         vo = np.einsum('jmbx,mx->jmb', nrm, obs[:, 2:4])
         ddot_nom = vo - np.einsum('jmbk,jk->jmb', nJ, thd)
-        gain = (xi_e / D_e)[None, :, None]                         # (1, m, 1)
+        gain = (xi_e[:, None] / D_e)[None]                         # (1, m, B)
         row_x = gain[..., None, None] * dd_dX[ks]                 # (nk, m, B, Np, 2n)
         ik = np.arange(nk)
         row_x[ik, :, :, sk - 1, n:] -= nJ
