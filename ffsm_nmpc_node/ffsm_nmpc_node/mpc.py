@@ -66,6 +66,7 @@ _OSQP_STATUS = {
     'dual infeasible': 'dual_infeasible', 'dual infeasible inaccurate': 'dual_infeasible',
 }
 _INF = np.inf
+_EPS_PRIM_INF = None   # OSQP primal-infeasibility tolerance (None: OSQP's default)
 _BRAKE_SHARE = 0.5     # share of a body's torque-limited deceleration the damper activation assumes
 _BRAKE_FLOOR = 0.05    # [m/s^2] lower bound of that deceleration
 # activation distance at least the torque-limited stopping distance (_stopping_distance). Off: on
@@ -264,11 +265,15 @@ class NmpcController:
         # (Eq. 12-21) and mapped with D.
         Dm = np.eye(L.n_du) - np.eye(L.n_du, k=-n)
         self._D = Dm
-        # torque rows: u_j = U_{min(j, Nc-1)} (one block per row)
-        Psi_t = self.cm.Psi[L.tau_steps].reshape(len(L.tau_steps) * n, L.n_du)
+        # torque rows: tau_j = H_j U_{min(j, Nc-1)} + c_j, the whole (n x n) block (H couples the
+        # joints: a diagonal-only pattern would silently drop H's off-diagonal terms when the
+        # values are written into the fixed CSC pattern)
+        nt = len(L.tau_steps)
+        Psi_t = self.cm.Psi[L.tau_steps].reshape(nt * n, L.n_du)
         self._Psi_t = Psi_t
         PsiD = Psi_t @ Dm
-        Amask[L.rows_tau, :L.n_du] = np.abs(PsiD) > 0.5
+        blk = np.abs(PsiD).reshape(nt, n, c.Nc, n).max(axis=(1, 3)) > 0.5        # (nt, Nc)
+        Amask[L.rows_tau, :L.n_du] = np.repeat(np.repeat(blk, n, axis=0), n, axis=1)
         Th = self._Th
         ThD = Th @ Dm
         Amask[L.rows_bounds, :L.n_du] = np.abs(ThD[L.bound_state_idx]) > 1e-15
@@ -319,6 +324,8 @@ class NmpcController:
                                   check_termination=c.osqp_check_termination)
         if c.osqp_time_limit > 0:
             kw['time_limit'] = c.osqp_time_limit
+        if _EPS_PRIM_INF is not None:
+            kw['eps_prim_inf'] = _EPS_PRIM_INF
         self._solver.setup(P=P, q=np.zeros(nz), A=A, l=l, u=u, **kw)
 
     def reset(self) -> None:
@@ -504,7 +511,7 @@ class NmpcController:
         z = res.x
         ok = z is not None and np.isfinite(z).all()
         if ok and status_name in ('max_iter_reached', 'time_limit_reached'):
-            ok = res.info.prim_res <= 1e-3
+            ok = self._primal_residual(Au, z, lo, hi) <= 1e-3
             if ok:
                 self.counters['max_iter_accepted'] += 1
         elif status_name not in ('solved', 'solved_inaccurate'):
@@ -516,7 +523,7 @@ class NmpcController:
                 hint = Dm[:n] @ z[:nu] - wv[:n] + u_prev      # the iterate's u_0 (not converged)
             return self._fallback(q, qd, t_start, status, res.info.iter, res.info.status_val,
                                   solve_time, ev=ev, rows=self._first_step_rows(A, lo_du, u_prev, active),
-                                  hint=hint)
+                                  hint=hint, shaped=int(shaped.sum()))
         z = z.copy()
         z[:nu] = Dm @ z[:nu] - wv
         dU = z[:L.n_du]
@@ -546,6 +553,18 @@ class NmpcController:
                           clamped=clamped, predicted_ee=Y, osqp_status=int(res.info.status_val),
                           step_time_s=time.perf_counter() - t_start, mode=MODE_CODES[mode],
                           max_slack=float(slack.max()) if slack.size else 0.0, shaped_points=int(shaped.sum()))
+
+    def _primal_residual(self, A, z, lo, hi) -> float:
+        """Largest constraint violation of the iterate ``z`` in the rows' own units: N m (torque),
+        rad and rad/s (joint bounds), m/s (dampers and slacks). OSQP's ``prim_res`` measures the
+        slack rows ``s~ >= 0`` in the scaled slack units ``s / slack_scale``, 1/slack_scale (1e3)
+        times stricter than the damper rows they relax; an iterate whose only residual is a slack
+        of -1e-6 m/s is as feasible as a converged one."""
+        r = A @ z
+        v = np.maximum(np.maximum(lo - r, r - hi), 0.0)
+        rs = self.L.rows_slack
+        v[rs] *= self.config.slack_scale
+        return float(v.max()) if v.size else 0.0
 
     # ------------------------------------------------------------------ dampers
     def _damper_rows(self, A, lo, Pd, qv, ev, psi_all, offset, Xall, Dpsi, dU_nom, obs, mode):
@@ -711,7 +730,7 @@ class NmpcController:
         return G.copy(), b[keep] + G @ u_prev
 
     def _fallback(self, q, qd, t_start, status, iters, osqp_status, solve_time=0.0, ev=None,
-                  rows=None, hint=None) -> StepResult:
+                  rows=None, hint=None, shaped: int = 0) -> StepResult:
         """The QP's unconverged iterate (``hint``) if there is one, else the shifted previous plan,
         else zero joint acceleration, then braking; the desired acceleration then goes through the
         safety filter (``safety.filter_input``: torque box, the first-step damper ``rows``, and a
@@ -765,4 +784,4 @@ class NmpcController:
                           active_dampers=0 if G is None else int(G.shape[0]),
                           min_predicted_clearance=math.nan, clamped=clamped,
                           predicted_ee=np.full((c.Np, 2), np.nan), osqp_status=int(osqp_status),
-                          step_time_s=time.perf_counter() - t_start)
+                          step_time_s=time.perf_counter() - t_start, shaped_points=shaped)

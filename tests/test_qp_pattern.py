@@ -1,0 +1,74 @@
+"""The QP that OSQP solves is the QP the controller builds (pure, no ROS).
+
+The controller writes its dense QP data into fixed CSC patterns (``_A_pattern``, ``_P_pattern``);
+an entry of the dense data outside the pattern would be dropped silently and OSQP would solve a
+different problem (it did: the torque rows kept only the diagonal of H).
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ffsm_model import model as fm
+from ffsm_nmpc_node.closed_loop import initial_configuration
+from ffsm_nmpc_node.config import NmpcConfig
+from ffsm_nmpc_node.mpc import NmpcController
+
+MODEL = fm.default_model()
+
+
+def _state(thd):
+    q0 = initial_configuration(MODEL, (1.0, 0.3))
+    qd0 = np.zeros(MODEL.dof)
+    qd0[3:] = thd
+    qd0[:3] = fm.base_velocity(MODEL, q0, qd0[3:])
+    return q0, qd0
+
+
+@pytest.mark.parametrize('cfg', [NmpcConfig(), NmpcConfig(Np=12, Nc=4, torque_stride=1, damper_stride=3,
+                                                          max_obstacles=2),
+                                 NmpcConfig(theta_min=(-3.0,), theta_max=(3.0,), theta_dot_max=(2.0,))])
+@pytest.mark.parametrize('mode', ['track', 'brake'])
+def test_dense_qp_lies_inside_the_solver_patterns(cfg, mode):
+    ctrl = NmpcController(MODEL, cfg)
+    ctrl.record_qp = True
+    q0, qd0 = _state([0.8, -1.1])
+    ee = fm.end_effector_position(MODEL, q0)
+    R = ee + 0.01 * np.arange(1, cfg.Np + 1)[:, None] * np.array([0.0, 1.0])
+    obs = np.array([[ee[0] + 0.25, ee[1] + 0.1, -0.2, 0.0, 0.1],
+                    [ee[0] - 0.5, ee[1] - 0.3, 0.0, 0.1, 0.1]])
+    for k in range(3):
+        ctrl.step(0.01 * k, q0, qd0, R, obs, mode=mode)
+        qp = ctrl.last_qp
+        Au, Pu = qp['Au'], qp['Pu']
+        A = ctrl._A_pattern.copy()
+        A.data = Au[ctrl._A_rows, ctrl._A_cols]
+        assert np.array_equal(A.toarray(), Au), 'dense A has entries outside the CSC pattern'
+        P = ctrl._P_pattern.copy()
+        P.data = Pu[ctrl._P_rows, ctrl._P_cols]
+        assert np.array_equal(P.toarray(), np.triu(Pu)), 'dense P has entries outside the CSC pattern'
+        # the torque rows carry the coupling of H (off-diagonal inertia) in the solver's matrix
+        H0 = ctrl.bm.evaluate(q0[3:][None], qd0[3:][None], np.zeros(1), dynamics=True)['H'][0]
+        n = MODEL.n
+        assert abs(H0[0, 1]) > 1e-3
+        np.testing.assert_allclose(A.toarray()[ctrl.L.rows_tau][:n, :n], H0, rtol=1e-9, atol=1e-12)
+
+
+def test_acceptance_residual_is_in_the_rows_units():
+    """A slack row's violation counts in m/s (times slack_scale), every other row as is."""
+    cfg = NmpcConfig(slack_scale=1e-3)
+    ctrl = NmpcController(MODEL, cfg)
+    L = ctrl.L
+    nz = L.n_du + L.n_s
+    A = np.zeros((L.n_rows, nz))
+    lo = np.full(L.n_rows, -np.inf)
+    hi = np.full(L.n_rows, np.inf)
+    z = np.zeros(nz)
+    r_s = L.rows_slack.start
+    A[r_s, L.n_du] = 1.0
+    lo[r_s] = 0.0
+    z[L.n_du] = -0.5                      # s~ = -0.5: a slack of -0.5e-3 m/s
+    assert ctrl._primal_residual(A, z, lo, hi) == pytest.approx(0.5e-3)
+    A[0, 0] = 1.0                         # a torque row violated by 0.2 N m
+    hi[0] = -0.2
+    assert ctrl._primal_residual(A, z, lo, hi) == pytest.approx(0.2)
