@@ -72,3 +72,25 @@ def test_acceptance_residual_is_in_the_rows_units():
     A[0, 0] = 1.0                         # a torque row violated by 0.2 N m
     hi[0] = -0.2
     assert ctrl._primal_residual(A, z, lo, hi) == pytest.approx(0.2)
+
+
+def test_held_input_torque_rows_cannot_make_the_qp_infeasible():
+    """Fast joints and a small torque limit: the held input u_{Nc-1} cannot meet the torque box at
+    all its later steps (c_j changes along the horizon); those rows are soft, the QP stays feasible
+    and the applied torque is within the limits."""
+    cfg = NmpcConfig(tau_max=(0.5,), torque_stride=1, osqp_max_iter=20000)
+    ctrl = NmpcController(MODEL, cfg)
+    ctrl.record_qp = True
+    q0, qd0 = _state([6.0, -9.0])
+    ee = fm.end_effector_position(MODEL, q0)
+    R = np.tile(ee, (cfg.Np, 1))
+    res = ctrl.step(0.0, q0, qd0, R)
+    assert res.status in (0, 1), res
+    assert res.fallback == 0
+    assert np.all(np.abs(res.tau) <= 0.5 + 1e-9)
+    # the free-input rows (steps < Nc) hold as hard rows
+    qp = ctrl.last_qp
+    L = ctrl.L
+    free = np.setdiff1d(np.arange(L.rows_tau.start, L.rows_tau.stop), L.held_tau_rows)
+    assert len(free) == cfg.Nc * MODEL.n and len(L.held_tau_rows) > 0
+    assert np.all(qp['Au'][L.held_tau_rows][:, L.n_du + L.n_s:].min(axis=1) == -1.0)

@@ -67,6 +67,7 @@ _OSQP_STATUS = {
 }
 _INF = np.inf
 _EPS_PRIM_INF = None   # OSQP primal-infeasibility tolerance (None: OSQP's default)
+_HELD_TAU_WEIGHT = 1.0e4   # [1/(N m)^2] cost of a held-input torque row's violation e
 _BRAKE_SHARE = 0.5     # share of a body's torque-limited deceleration the damper activation assumes
 _BRAKE_FLOOR = 0.05    # [m/s^2] lower bound of that deceleration
 # activation distance at least the torque-limited stopping distance (_stopping_distance). Off: on
@@ -194,6 +195,8 @@ class _Layout:
     n_bodies: int
     n_obs: int
     tau_steps: np.ndarray            # horizon steps j (0..Np-1) that carry torque rows
+    held_tau_rows: np.ndarray        # torque rows of the held input (steps j >= Nc): soft
+    nz: int                          # decision vector length n_du + n_s + len(held_tau_rows)
 
 
 class NmpcController:
@@ -241,8 +244,14 @@ class NmpcController:
         rows_bounds = slice(r0, r0 + len(idx)); r0 += len(idx)
         rows_damp = slice(r0, r0 + n_damp); r0 += n_damp
         rows_slack = slice(r0, r0 + n_damp); r0 += n_damp
+        # the held input u_{Nc-1} meets the torque box at several later steps with other H_j, c_j:
+        # those rows can contradict each other (fast joints: large c_j), which made the whole QP
+        # primal infeasible; each gets a free torque error e (l <= H_j u + c_j - e <= u) with a
+        # quadratic cost _HELD_TAU_WEIGHT e^2 (a predicted torque, only u_0 is applied)
+        held = rows_tau.start + np.flatnonzero(np.repeat(tau_steps >= Nc, n))
         self.L = _Layout(n_du, n_damp, rows_tau, rows_bounds, rows_damp, rows_slack, r0, idx,
-                         damp_steps, n_bodies, c.max_obstacles, tau_steps)
+                         damp_steps, n_bodies, c.max_obstacles, tau_steps, held,
+                         n_du + n_damp + len(held))
         # per-step constants (the same values the step used to rebuild each time)
         jj = np.arange(1, Np + 1)
         self._jj = jj
@@ -258,7 +267,7 @@ class NmpcController:
     # ------------------------------------------------------------------ setup
     def _build_patterns(self) -> None:
         L, c, n = self.L, self.config, self.n
-        nz = L.n_du + L.n_s
+        nz = L.nz
         Amask = np.zeros((L.n_rows, nz), bool)
         # The QP is solved in the absolute inputs U = [u_0 .. u_{Nc-1}] (better conditioned for
         # ADMM than the increments): dU = D U - w, w = [u(k-1), 0, ..]. Everything is built in dU
@@ -290,6 +299,10 @@ class NmpcController:
         Pmask = np.zeros((nz, nz), bool)
         Pmask[:L.n_du, :L.n_du] = np.triu(np.ones((L.n_du, L.n_du), bool))
         Pmask[L.n_du + ds, L.n_du + ds] = True
+        de = L.n_du + L.n_s + np.arange(len(L.held_tau_rows))
+        Amask[L.held_tau_rows, de] = True
+        Pmask[de, de] = True
+        self._held_cols = de
         self._Amask, self._Pmask = Amask, Pmask
         A = sp.csc_matrix(Amask.astype(float))
         A.sort_indices()
@@ -305,11 +318,12 @@ class NmpcController:
         self._A_dense[L.rows_bounds, :L.n_du] = Th[L.bound_state_idx]   # dU-space (mapped per step)
         self._A_dense[L.rows_damp.start + ds, L.n_du + ds] = 1.0
         self._A_dense[L.rows_slack.start + ds, L.n_du + ds] = 1.0
+        self._A_dense[L.held_tau_rows, self._held_cols] = -1.0
         self._A_u = self._A_dense.copy()
 
     def _setup_solver(self) -> None:
         c, L = self.config, self.L
-        nz = L.n_du + L.n_s
+        nz = L.nz
         P = self._P_pattern.copy()
         P.data = np.where(self._P_rows == self._P_cols, 1.0, 0.0)
         A = self._A_pattern.copy()
@@ -423,7 +437,7 @@ class NmpcController:
         Gy_x = Cy.reshape(2 * c.Np, c.Np * 2 * n)
         Gy = Gy_x @ self._Th                                       # (2Np, n_du)
         # ---- cost
-        nz = L.n_du + L.n_s
+        nz = L.nz
         Pd = np.zeros((nz, nz))
         qv = np.zeros(nz)
         if mode == 'brake':
@@ -440,6 +454,7 @@ class NmpcController:
             GQ = Gy.T * wq2
             Pd[:L.n_du, :L.n_du] = GQ @ Gy + self._T_eye
             qv[:L.n_du] = GQ @ e
+        Pd[self._held_cols, self._held_cols] = _HELD_TAU_WEIGHT
         # ---- constraints
         A = self._A_dense
         lo = np.full(L.n_rows, -_INF)
@@ -546,7 +561,7 @@ class NmpcController:
         self._safe_steps = 0
         Y = (Y_nom.ravel() + Gy @ (dU - dU_nom)).reshape(c.Np, 2)
         dmin_lin = dlin_fn(dU) if dlin_fn is not None else dmin
-        slack = c.slack_scale * z[L.n_du:]
+        slack = c.slack_scale * z[L.n_du:L.n_du + L.n_s]
         return StepResult(tau=tau, u=u0, status=status, fallback=FALLBACK_CODES['none'],
                           solve_time_s=solve_time, iterations=int(res.info.iter),
                           active_dampers=int(active), min_predicted_clearance=float(dmin_lin),
