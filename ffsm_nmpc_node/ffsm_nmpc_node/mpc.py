@@ -66,15 +66,17 @@ _OSQP_STATUS = {
     'dual infeasible': 'dual_infeasible', 'dual infeasible inaccurate': 'dual_infeasible',
 }
 _INF = np.inf
-_EPS_PRIM_INF = None   # OSQP primal-infeasibility tolerance (None: OSQP's default)
-_HELD_TAU_WEIGHT = 1.0e4   # [1/(N m)^2] cost of a held-input torque row's violation e
-_BRAKE_SHARE = 0.5     # share of a body's torque-limited deceleration the damper activation assumes
+# [1/(N m)^2] cost of a held-input torque row's violation e (pure loop, at-cap steps on the review
+# scenario s01 (torque-saturated catch-up): 1e4 -> 242, 1e2 -> 26, 1 -> 13; the diagonal-only
+# torque pattern before had 0 there, but solved a problem without the coupling of H)
+_HELD_TAU_WEIGHT = 1.0e2
+_BRAKE_SHARE = 1.0     # share of a body's torque-limited deceleration the damper activation assumes
 _BRAKE_FLOOR = 0.05    # [m/s^2] lower bound of that deceleration
-# activation distance at least the torque-limited stopping distance (_stopping_distance). Off: on
-# low_torque_brake (tau_max 3) it removes the collision (min clearance -0.0995 -> +0.061 m) but on
-# the paper scenario the earlier activation costs 18 -> 87 fallbacks and 32 -> 79 mm free error
-# (pure loop, 2026-12-15); to become a config parameter once that trade-off is settled
-_CAPACITY_ACTIVATION = False
+# activation distance at least the torque-limited stopping distance (_stopping_distance). Pure
+# loop: low_torque_brake (tau_max 3) min clearance -0.100 -> +0.188 m; paper unchanged (clearance
+# 0.083 m, blocked peak error 272 mm). With _BRAKE_SHARE 0.5 the paper detour grew (392 mm) and
+# its fallbacks 9 -> 71. A candidate config parameter.
+_CAPACITY_ACTIVATION = True
 
 
 @dataclass
@@ -338,8 +340,6 @@ class NmpcController:
                                   check_termination=c.osqp_check_termination)
         if c.osqp_time_limit > 0:
             kw['time_limit'] = c.osqp_time_limit
-        if _EPS_PRIM_INF is not None:
-            kw['eps_prim_inf'] = _EPS_PRIM_INF
         self._solver.setup(P=P, q=np.zeros(nz), A=A, l=l, u=u, **kw)
 
     def reset(self) -> None:
