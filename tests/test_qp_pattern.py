@@ -12,6 +12,7 @@ import pytest
 from ffsm_model import model as fm
 from ffsm_nmpc_node.closed_loop import initial_configuration
 from ffsm_nmpc_node.config import NmpcConfig
+from ffsm_nmpc_node import mpc
 from ffsm_nmpc_node.mpc import NmpcController
 
 MODEL = fm.default_model()
@@ -94,3 +95,38 @@ def test_held_input_torque_rows_cannot_make_the_qp_infeasible():
     free = np.setdiff1d(np.arange(L.rows_tau.start, L.rows_tau.stop), L.held_tau_rows)
     assert len(free) == cfg.Nc * MODEL.n and len(L.held_tau_rows) > 0
     assert np.all(qp['Au'][L.held_tau_rows][:, L.n_du + L.n_s:].min(axis=1) == -1.0)
+
+
+def test_stopping_distance_from_the_torque_box():
+    """The activation's stopping distance is v^2 / a with v the closing speed and a the worst-case
+    normal deceleration the torque box gives (checked against the box corners), and a weaker arm
+    (smaller tau_max) needs a longer distance."""
+    from itertools import product
+
+    from ffsm_nmpc_node.dampers import clearances
+
+    q0, qd0 = _state([0.6, -0.9])
+    th, thd = q0[3:], qd0[3:]
+    out = {}
+    for tmax in (10.0, 3.0):
+        ctrl = NmpcController(MODEL, NmpcConfig(tau_max=(tmax,)))
+        ev = ctrl.bm.evaluate(th[None], thd[None], np.zeros(1), dynamics=True, with_a=True)
+        ee = fm.end_effector_position(MODEL, q0) - q0[0:2] + ev['points'][0, 0]   # CoM frame
+        obs = np.array([[ee[0] + 0.3, ee[1] + 0.2, -0.3, 0.1, 0.1]])
+        cl = clearances({k: ev[k] for k in ('points', 'dpoints', 'corners', 'a')},
+                        np.array([q0[2]]), obs[None, :, [0, 1, 4]])
+        D = ctrl._stopping_distance(ev, cl, 0, obs, thd)                   # (m, B)
+        H, c = ev['H'][0], ev['c'][0]
+        for b in range(MODEL.n + 1):
+            nv, jg = cl.normal[0, 0, b], cl.jg[0, 0, b]
+            v = max(float(nv @ jg @ thd - nv @ obs[0, 2:4]), 0.0)
+            g = nv @ jg @ np.linalg.inv(H)
+            corners = [-(g @ (np.array(s) * tmax - c)) for s in product((-1.0, 1.0), repeat=MODEL.n)]
+            best = max(corners)                  # largest normal acceleration away from the obstacle
+            a = float(np.abs(g) @ np.full(MODEL.n, tmax) - abs(g @ c))
+            assert a <= best + 1e-9              # worst case over the bias sign
+            a_used = max(mpc._BRAKE_SHARE * a, mpc._BRAKE_FLOOR)
+            assert D[0, b] == pytest.approx(v * v / a_used, rel=1e-9, abs=1e-15)
+        out[tmax] = D
+    moving = out[10.0] > 0
+    assert moving.any() and np.all(out[3.0][moving] > out[10.0][moving])
