@@ -107,6 +107,15 @@ def _moving_state():
     return q0, qd0
 
 
+def held_torque(q0, qd0, u, h):
+    """The torque the controller applies for u at its first step (no previous plan: the nominal
+    next state is theta + h theta_dot, theta_dot): the mean of H u + c at the period's two ends."""
+    th, thd = q0[3:], qd0[3:]
+    H0, c0 = fm.reduced_dynamics_terms(MODEL, th, thd)
+    H1, c1 = fm.reduced_dynamics_terms(MODEL, th + h * thd, thd)
+    return 0.5 * ((H0 + H1) @ u + c0 + c1)
+
+
 def test_unconstrained_qp_equals_the_closed_form_solution():
     """No active constraint: OSQP's dU equals -M^-1 theta/2 of Eq. (16) (here -P^-1 q)."""
     cfg = NmpcConfig(tau_max=(1e6,), osqp_eps_abs=1e-10, osqp_eps_rel=1e-10, osqp_max_iter=20000)
@@ -122,8 +131,7 @@ def test_unconstrained_qp_equals_the_closed_form_solution():
     dU_closed = np.linalg.solve(qp['P'][:nu, :nu], -qp['q'][:nu])
     u0 = dU_closed[:2]                                  # u_prev = 0 at the first step
     assert np.allclose(res.u, u0, rtol=1e-6, atol=1e-8)
-    H, c = fm.reduced_dynamics_terms(MODEL, q0[3:], qd0[3:])
-    assert np.allclose(res.tau, H @ u0 + c, rtol=1e-6, atol=1e-8)
+    assert np.allclose(res.tau, held_torque(q0, qd0, u0, cfg.h), rtol=1e-6, atol=1e-8)
 
 
 def test_torque_limits_are_general_linear_constraints_and_output_is_clamped():
@@ -133,9 +141,8 @@ def test_torque_limits_are_general_linear_constraints_and_output_is_clamped():
     R = np.tile(fm.end_effector_position(MODEL, q0) + [0.0, 0.3], (cfg.Np, 1))   # far: saturates
     res = ctrl.step(0.0, q0, qd0, R, None)
     assert np.all(np.isfinite(res.tau)) and np.all(np.abs(res.tau) <= 0.5 + 1e-12)
-    H, c = fm.reduced_dynamics_terms(MODEL, q0[3:], qd0[3:])
     if res.fallback == FALLBACK_CODES['none'] and not res.clamped:
-        assert np.allclose(res.tau, H @ res.u + c, atol=1e-9)
+        assert np.allclose(res.tau, held_torque(q0, qd0, res.u, cfg.h), atol=1e-9)
     assert np.max(np.abs(res.tau)) > 0.4                 # the limit is reached (it binds)
 
 

@@ -52,7 +52,10 @@ def test_dense_qp_lies_inside_the_solver_patterns(cfg, mode):
         H0 = ctrl.bm.evaluate(q0[3:][None], qd0[3:][None], np.zeros(1), dynamics=True)['H'][0]
         n = MODEL.n
         assert abs(H0[0, 1]) > 1e-3
-        np.testing.assert_allclose(A.toarray()[ctrl.L.rows_tau][:n, :n], H0, rtol=1e-9, atol=1e-12)
+        # (the mean of H at the period's two ends: within 1 % of H at its start, and symmetric)
+        blk = A.toarray()[ctrl.L.rows_tau][:n, :n]
+        assert abs(blk[0, 1]) > 1e-3 and blk[0, 1] == pytest.approx(blk[1, 0], rel=1e-12)
+        np.testing.assert_allclose(blk, H0, rtol=1e-2, atol=1e-2 * np.abs(H0).max())
 
 
 def test_acceptance_residual_is_in_the_rows_units():

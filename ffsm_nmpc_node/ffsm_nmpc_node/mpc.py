@@ -461,7 +461,10 @@ class NmpcController:
         hi = np.full(L.n_rows, _INF)
         nt = len(L.tau_steps)
         if c.relinearize:
-            H, cc = ev['H'][L.tau_steps], ev['c'][L.tau_steps]    # at the torque-row states
+            # the torque held over period j: the mean of H, c at its two ends (as applied below)
+            ts = L.tau_steps
+            H = 0.5 * (ev['H'][ts] + ev['H'][ts + 1])
+            cc = 0.5 * (ev['c'][ts] + ev['c'][ts + 1])
         else:
             H, cc = np.broadcast_to(ev['H'][0], (nt, n, n)), np.broadcast_to(ev['c'][0], (nt, n))
         # tau_j = H_j (u_prev + Psi_j dU) + c_j
@@ -543,7 +546,10 @@ class NmpcController:
         z[:nu] = Dm @ z[:nu] - wv
         dU = z[:L.n_du]
         u0 = u_prev + dU[:n]
-        tau = ev['H'][0] @ u0 + ev['c'][0]
+        # the plant holds the torque over the period, the prediction holds u: the torque of the mean
+        # of H and c at the period's two ends (the next state on the nominal) makes the period's mean
+        # acceleration u0 to second order (measured: second-lap RMS 1.64 -> 0.85 um at T = 1e-4)
+        tau = 0.5 * ((ev['H'][0] + ev['H'][1]) @ u0 + ev['c'][0] + ev['c'][1])
         clamped = bool((np.abs(tau) > self.tau_max * (1 + 1e-9)).any())
         if clamped:
             self.counters['clamped'] += 1
