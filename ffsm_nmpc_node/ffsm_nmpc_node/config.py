@@ -58,7 +58,8 @@ NMPC_PARAMS: tuple[ParamSpec, ...] = (
               'obstacle speed [1]', min=1.0),
     ParamSpec('max_obstacles', 'int', 1, 'obstacles handled per step (fixed QP size; the nearest '
               'ones are kept)', min=0, max=16),
-    ParamSpec('damper_stride', 'int', 1, 'damper rows at every damper_stride-th horizon step',
+    ParamSpec('damper_stride', 'int', 1, 'damper rows at every step j < Nc (the free inputs), then at '
+              'every damper_stride-th step of the held input and at the last step (1: every step)',
               min=1, max=50),
     ParamSpec('torque_stride', 'int', 5, 'torque rows at every step j < Nc (the free inputs), then '
               'at every torque_stride-th step of the held input and at the last step (near-parallel '

@@ -25,7 +25,7 @@ ffsm_nmpc:
     brake_accel: 2.0                      # relative deceleration the arm can safely achieve along an obstacle normal, sets the activation distance [m/s^2]
     closing_gain: 1.5                     # the damper gain is at least closing_gain times the obstacle speed [1]
     max_obstacles: 1                      # obstacles handled per step (fixed QP size; the nearest ones are kept)
-    damper_stride: 1                      # damper rows at every damper_stride-th horizon step
+    damper_stride: 1                      # damper rows at j < Nc, then every damper_stride-th step of the held input and the last [steps]
     torque_stride: 5                      # torque rows at j < Nc, then every torque_stride-th step of the held input and the last [steps]
     slack_weight_soft: 100000.0           # linear penalty on a damper slack between d_sr and the activation distance [s/m]
     slack_weight_hard: 1000000000.0       # linear penalty on a damper slack below d_sr (exact penalty: the row holds whenever it can) [s/m]
