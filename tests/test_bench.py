@@ -186,3 +186,34 @@ def test_bag_timing_known_answer(tmp_path):
     states = {k * 10 * ms: t0 + 2 * ms * k for k in range(6)}
     _write_bag(tmp_path / 'bag2', states, {})
     assert bench.bag_timing(tmp_path / 'bag2', 0.01)['sim_s_per_wall_s'] == pytest.approx(5.0)
+
+
+def test_sim_realtime_diagnostics_takes_the_newest_simulator_status(tmp_path):
+    """The realtime figures measured at the simulator come from its newest /diagnostics status
+    (other nodes' statuses and non-numeric values are ignored)."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from ffsm_graph.bench import sim_realtime_diagnostics
+    store = get_typestore(Stores.ROS2_JAZZY)
+    ty = store.types
+    Header, Time = ty['std_msgs/msg/Header'], ty['builtin_interfaces/msg/Time']
+    Arr, St, KV = (ty['diagnostic_msgs/msg/DiagnosticArray'], ty['diagnostic_msgs/msg/DiagnosticStatus'],
+                   ty['diagnostic_msgs/msg/KeyValue'])
+
+    def status(hw: str, vals: dict[str, str]):
+        return St(level=0, name=hw, message='ok', hardware_id=hw,
+                  values=[KV(key=k, value=v) for k, v in vals.items()])
+
+    msgs = [[status('ffsm_sim', {'missed_periods': '7', 'cmd_latency_p99_ms': '9.5'})],
+            [status('ffsm_sim', {'missed_periods': '12', 'cmd_latency_p99_ms': '4.25', 'late_ticks': 'n/a',
+                                 'mode': 'realtime'})],
+            [status('ffsm_nmpc', {'missed_periods': '99'})]]
+    bag = tmp_path / 'bag'
+    with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        c = w.add_connection('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', typestore=store)
+        for i, sts in enumerate(msgs):
+            m = Arr(header=Header(stamp=Time(sec=i, nanosec=0), frame_id=''), status=sts)
+            w.write(c, i * 10**9, bytes(store.serialize_cdr(m, 'diagnostic_msgs/msg/DiagnosticArray')))
+    got = sim_realtime_diagnostics(bag)
+    assert got == {'missed_periods': 12.0, 'cmd_latency_p99_ms': 4.25}

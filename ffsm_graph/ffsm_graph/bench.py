@@ -458,6 +458,39 @@ def _header_stamp_ns(raw: bytes) -> int:
     return sec * 1_000_000_000 + nsec
 
 
+def sim_realtime_diagnostics(bag_dir: Any) -> dict[str, Any]:
+    """The simulator's own realtime figures: its newest ``/diagnostics`` status in the bag
+    (``hardware_id`` ffsm_sim): command arrival at the simulator minus the state stamp
+    (``cmd_latency_p50_ms`` / ``_p99_ms`` / ``_max_ms`` over the newest 10000 states), ``missed_periods``
+    (ticks at which the command for the previous state had not arrived), ``commands_late``,
+    ``late_ticks``, ``zero_torque_timeouts``, ``tick_p99_ms``. Empty if the bag holds none."""
+    from pathlib import Path
+
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    from ffsm_graph import topics as T
+    store = get_typestore(Stores.ROS2_JAZZY)
+    newest: dict[str, str] = {}
+    with Reader(Path(bag_dir)) as reader:
+        conns = [c for c in reader.connections if c.topic == T.TOPIC_DIAGNOSTICS]
+        for conn, _, raw in reader.messages(connections=conns):
+            msg = store.deserialize_cdr(bytes(raw), conn.msgtype)
+            for st in msg.status:
+                if st.hardware_id == 'ffsm_sim':
+                    newest = {kv.key: kv.value for kv in st.values}
+    keys = ('cmd_latency_p50_ms', 'cmd_latency_p99_ms', 'cmd_latency_max_ms', 'cmd_latency_n', 'missed_periods',
+            'commands_late', 'late_ticks', 'zero_torque_timeouts', 'tick_p50_ms', 'tick_p99_ms', 'tick_max_ms')
+    out: dict[str, Any] = {}
+    for k in keys:
+        if k in newest:
+            try:
+                out[k] = float(newest[k])
+            except ValueError:
+                continue
+    return out
+
+
 def bag_timing(bag_dir: Any, period_s: float) -> dict[str, Any]:
     """Timing figures of a recorded run from its bag.
 
@@ -586,6 +619,8 @@ def bench_graph(opts: BenchOptions, log: Log) -> dict[str, Any]:
             if name == 'realtime':
                 fig['missed_periods'] = (fig.get('unanswered_states', 0) + fig.get('late_commands', 0)
                                          if 'states' in fig and fig.get('states', 0) >= 2 else None)
+                if (bag / 'metadata.yaml').exists():
+                    fig['at_sim'] = sim_realtime_diagnostics(bag)
             else:   # lockstep stamps are simulated time: only the recorder-side delay means something
                 fig.pop('latency_ms', None)
                 fig.pop('late_commands', None)
@@ -594,9 +629,12 @@ def bench_graph(opts: BenchOptions, log: Log) -> dict[str, Any]:
         shutil.rmtree(tmp, ignore_errors=True)
     out['notes'].append('lockstep: sim s / wall s between the first and the last state in the bag (startup and '
                         'shutdown excluded)')
-    out['notes'].append('realtime latency: recorder receive time of /ffsm/torque_cmd minus its header stamp (the '
-                        'state stamp, wall clock); the simulator does not log arrival times, the recorder '
-                        'subscribes to the same topic; missed periods = states never answered + commands later '
+    out['notes'].append('realtime at the simulator: its own /diagnostics (the newest in the bag): arrival of the '
+                        'first command for a state minus that state stamp (taken at the start of the tick, before '
+                        'the plant integrates and the state is published), over the newest 10000 states; missed '
+                        'periods = ticks at which the command for the previous state had not arrived')
+    out['notes'].append('realtime, recorder view: recorder receive time of /ffsm/torque_cmd minus its header stamp '
+                        '(the state stamp, wall clock); missed periods = states never answered + commands later '
                         'than one period')
     return out
 
@@ -760,10 +798,15 @@ def evaluate_targets(res: dict[str, Any]) -> list[dict[str, Any]]:
     reason = graph.get('reason', 'not run')
     v = lock.get('sim_s_per_wall_s')
     put('lockstep', v, 10.0, 'x', None if v is None else v >= 10.0, '' if v is not None else reason)
-    v = rt.get('missed_periods')
-    put('realtime_missed', v, 0, '', None if v is None else v == 0, '' if v is not None else reason)
-    v = (rt.get('latency_ms') or {}).get('p99')
-    put('realtime_latency', v, 3.0, 'ms', None if v is None else v <= 3.0, '' if v is not None else reason)
+    at_sim = rt.get('at_sim') or {}
+    v = at_sim.get('missed_periods', rt.get('missed_periods'))
+    note = (f"at the simulator (its diagnostics); recorder view: {rt.get('missed_periods')}"
+            if 'missed_periods' in at_sim else 'recorder view')
+    put('realtime_missed', v, 0, '', None if v is None else v == 0, note if v is not None else reason)
+    v = at_sim.get('cmd_latency_p99_ms', (rt.get('latency_ms') or {}).get('p99'))
+    note = (f"at the simulator: arrival minus state stamp; recorder view p99 "
+            f"{_f((rt.get('latency_ms') or {}).get('p99'))} ms" if 'cmd_latency_p99_ms' in at_sim else 'recorder view')
+    put('realtime_latency', v, 3.0, 'ms', None if v is None else v <= 3.0, note if v is not None else reason)
     return out
 
 
@@ -936,9 +979,17 @@ def _sections(res: dict[str, Any]) -> list[tuple[str, list[str], list[list[Any]]
     if graph.get('available'):
         lock, rt = graph.get('lockstep', {}), graph.get('realtime', {})
         lat = rt.get('latency_ms', {})
+        at = rt.get('at_sim') or {}
         rows = [['lockstep, sim s / wall s', _f(lock.get('sim_s_per_wall_s'), '.2f')],
-                ['realtime: missed periods', _f(rt.get('missed_periods'), 'd')],
-                ['realtime latency p50 / p99 / max ms',
+                ['realtime at the simulator: missed periods / commands later than a period',
+                 f"{_f(at.get('missed_periods'), '.0f')} / {_f(at.get('commands_late'), '.0f')}"],
+                ['realtime at the simulator: latency state stamp -> command arrival p50 / p99 / max ms',
+                 f"{_f(at.get('cmd_latency_p50_ms'))} / {_f(at.get('cmd_latency_p99_ms'))} / "
+                 f"{_f(at.get('cmd_latency_max_ms'))}"],
+                ['realtime at the simulator: timer ticks late (> 1.5 periods), tick interval p99 ms',
+                 f"{_f(at.get('late_ticks'), '.0f')}, {_f(at.get('tick_p99_ms'))}"],
+                ['realtime, recorder view: missed periods', _f(rt.get('missed_periods'), 'd')],
+                ['realtime, recorder view: latency p50 / p99 / max ms',
                  f"{_f(lat.get('p50'))} / {_f(lat.get('p99'))} / {_f(lat.get('max'))}"]]
         secs.append(('Node graph', ['quantity', 'value'], rows, graph.get('notes', [])))
     else:
