@@ -159,11 +159,22 @@ class _Progress:
                 if row['t_s'] >= 1.0:
                     self.max_err = max(self.max_err, self.err)
 
-    def recorder_missing(self, recorder: str) -> list[str]:
-        """Graph topics (of ffsm_graph.topics) that have a publisher but no subscription of ``recorder``."""
+    def recorder_missing(self, recorder: str, recorded: tuple[str, ...] = ()) -> list[str]:
+        """Graph topics (of ffsm_graph.topics; only ``recorded`` if given) whose publishing node
+        (``TopicInfo.publisher``) is not seen yet as a publisher, or that the ``recorder`` does not
+        subscribe yet. Waiting for the publisher too matters: a node that starts late (a loaded
+        machine) would otherwise have its first messages published before the recorder matched it."""
+        graph_nodes = (NODE_SIM, NODE_NMPC, NODE_LEADER, NODE_OBSTACLES)
         missing = []
         for info in T.TOPICS:
-            if info.name == T.TOPIC_START or not self.node.get_publishers_info_by_topic(info.name):
+            if info.name == T.TOPIC_START or (recorded and info.name not in recorded):
+                continue
+            pubs = self.node.get_publishers_info_by_topic(info.name)
+            if info.publisher in graph_nodes:
+                if not any(p.node_name == info.publisher for p in pubs):
+                    missing.append(f'{info.name} (no publisher {info.publisher} yet)')
+                    continue
+            elif not pubs:
                 continue
             subs = self.node.get_subscriptions_info_by_topic(info.name)
             if not any(s.node_name == recorder for s in subs):
@@ -219,10 +230,12 @@ def run_scenario(scn: Scenario, out: Path, *, domain: int | None = None, discove
         progress = _Progress(launcher.env)
         if mode == 'lockstep':
             t_gate = time.monotonic()
-            missing = progress.recorder_missing(NODE_RECORDER)
+            recorded = tuple(scn.recording['topics'])
+            missing = progress.recorder_missing(NODE_RECORDER, recorded)
             while missing and time.monotonic() - t_gate < 20.0:
                 time.sleep(0.1)
-                missing = progress.recorder_missing(NODE_RECORDER)
+                missing = progress.recorder_missing(NODE_RECORDER, recorded)
+            time.sleep(0.2)      # every endpoint is seen here: the recorder's own matching follows
             if missing:
                 say(f'warning: the recorder has not subscribed to {", ".join(missing)} after 20 s; starting anyway')
             progress.open_run()
