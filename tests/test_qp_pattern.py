@@ -112,7 +112,7 @@ def test_stopping_distance_from_the_torque_box():
     th, thd = q0[3:], qd0[3:]
     out = {}
     for tmax in (10.0, 3.0):
-        ctrl = NmpcController(MODEL, NmpcConfig(tau_max=(tmax,)))
+        ctrl = NmpcController(MODEL, NmpcConfig(tau_max=(tmax,), stopping_decel_share=0.7))
         ev = ctrl.bm.evaluate(th[None], thd[None], np.zeros(1), dynamics=True, with_a=True)
         ee = fm.end_effector_position(MODEL, q0) - q0[0:2] + ev['points'][0, 0]   # CoM frame
         obs = np.array([[ee[0] + 0.3, ee[1] + 0.2, -0.3, 0.1, 0.1]])
@@ -128,7 +128,7 @@ def test_stopping_distance_from_the_torque_box():
             best = max(corners)                  # largest normal acceleration away from the obstacle
             a = float(np.abs(g) @ np.full(MODEL.n, tmax) - abs(g @ c))
             assert a <= best + 1e-9              # worst case over the bias sign
-            a_used = max(mpc._BRAKE_SHARE * a, mpc._BRAKE_FLOOR)
+            a_used = max(ctrl.config.stopping_decel_share * a, mpc._BRAKE_FLOOR)
             assert D[0, b] == pytest.approx(v * v / a_used, rel=1e-9, abs=1e-15)
         out[tmax] = D
     moving = out[10.0] > 0

@@ -56,6 +56,11 @@ NMPC_PARAMS: tuple[ParamSpec, ...] = (
               'an obstacle normal, sets the activation distance [m/s^2]', min=0.0, exclusive_min=True),
     ParamSpec('closing_gain', 'float', 1.5, 'the damper gain is at least closing_gain times the '
               'obstacle speed [1]', min=1.0),
+    ParamSpec('stopping_activation', 'bool', True, "damper activation distance at least each body's "
+              'torque-limited stopping distance (closing speed^2 over the deceleration its torques can '
+              'give along the obstacle normal): weak arms start avoiding earlier'),
+    ParamSpec('stopping_decel_share', 'float', 1.0, 'share of that torque-limited deceleration the '
+              'stopping distance assumes [1]', min=0.0, exclusive_min=True, max=1.0),
     ParamSpec('max_obstacles', 'int', 1, 'obstacles handled per step (fixed QP size; the nearest '
               'ones are kept)', min=0, max=16),
     ParamSpec('damper_stride', 'int', 1, 'damper rows at every step j < Nc (the free inputs), then at '
@@ -64,6 +69,9 @@ NMPC_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('torque_stride', 'int', 5, 'torque rows at every step j < Nc (the free inputs), then '
               'at every torque_stride-th step of the held input and at the last step (near-parallel '
               'rows of the held input slow the QP down) [steps]', min=1, max=200),
+    ParamSpec('held_torque_weight', 'float', 1.0e2, 'the torque rows of the held input (steps >= Nc) '
+              'are soft: quadratic cost of their violation [1/(N m)^2] (the rows of the free inputs are '
+              'hard)', min=0.0, exclusive_min=True),
     ParamSpec('slack_weight_soft', 'float', 1.0e5, 'linear penalty on a damper slack between d_sr '
               'and the activation distance (0: purely quadratic) [s/m]', min=0.0),
     ParamSpec('slack_weight_hard', 'float', 1.0e9, 'linear penalty on a damper slack below d_sr '
@@ -132,9 +140,12 @@ class NmpcConfig:
     damper_margin: float = 0.01
     brake_accel: float = 2.0
     closing_gain: float = 1.5
+    stopping_activation: bool = True
+    stopping_decel_share: float = 1.0
     max_obstacles: int = 1
     damper_stride: int = 1
     torque_stride: int = 5
+    held_torque_weight: float = 1.0e2
     slack_weight_soft: float = 1.0e5
     slack_weight_hard: float = 1.0e9
     slack_quadratic: float = 1.0e4

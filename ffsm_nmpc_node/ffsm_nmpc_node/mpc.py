@@ -66,17 +66,12 @@ _OSQP_STATUS = {
     'dual infeasible': 'dual_infeasible', 'dual infeasible inaccurate': 'dual_infeasible',
 }
 _INF = np.inf
-# [1/(N m)^2] cost of a held-input torque row's violation e (pure loop, at-cap steps on the review
-# scenario s01 (torque-saturated catch-up): 1e4 -> 242, 1e2 -> 26, 1 -> 13; the diagonal-only
-# torque pattern before had 0 there, but solved a problem without the coupling of H)
-_HELD_TAU_WEIGHT = 1.0e2
-_BRAKE_SHARE = 1.0     # share of a body's torque-limited deceleration the damper activation assumes
-_BRAKE_FLOOR = 0.05    # [m/s^2] lower bound of that deceleration
-# activation distance at least the torque-limited stopping distance (_stopping_distance). Pure
-# loop: low_torque_brake (tau_max 3) min clearance -0.100 -> +0.188 m; paper unchanged (clearance
-# 0.083 m, blocked peak error 272 mm). With _BRAKE_SHARE 0.5 the paper detour grew (392 mm) and
-# its fallbacks 9 -> 71. A candidate config parameter.
-_CAPACITY_ACTIVATION = True
+# Measured for the parameters held_torque_weight (config): pure loop, at-cap steps on the review
+# scenario s01 (torque-saturated catch-up): 1e4 -> 242, 1e2 -> 26, 1 -> 13 (the diagonal-only torque
+# pattern before had 0 there, but solved a problem without the coupling of H); stopping_activation:
+# low_torque_brake (tau_max 3) min clearance -0.100 -> +0.188 m, paper unchanged (clearance 0.083 m,
+# blocked peak error 272 mm); stopping_decel_share 0.5: the paper detour grew (392 mm), fallbacks 9 -> 71.
+_BRAKE_FLOOR = 0.05    # [m/s^2] lower bound of the torque-limited deceleration
 
 
 @dataclass
@@ -249,7 +244,7 @@ class NmpcController:
         # the held input u_{Nc-1} meets the torque box at several later steps with other H_j, c_j:
         # those rows can contradict each other (fast joints: large c_j), which made the whole QP
         # primal infeasible; each gets a free torque error e (l <= H_j u + c_j - e <= u) with a
-        # quadratic cost _HELD_TAU_WEIGHT e^2 (a predicted torque, only u_0 is applied)
+        # quadratic cost held_torque_weight e^2 (a predicted torque, only u_0 is applied)
         held = rows_tau.start + np.flatnonzero(np.repeat(tau_steps >= Nc, n))
         self.L = _Layout(n_du, n_damp, rows_tau, rows_bounds, rows_damp, rows_slack, r0, idx,
                          damp_steps, n_bodies, c.max_obstacles, tau_steps, held,
@@ -454,7 +449,7 @@ class NmpcController:
             GQ = Gy.T * wq2
             Pd[:L.n_du, :L.n_du] = GQ @ Gy + self._T_eye
             qv[:L.n_du] = GQ @ e
-        Pd[self._held_cols, self._held_cols] = _HELD_TAU_WEIGHT
+        Pd[self._held_cols, self._held_cols] = c.held_torque_weight
         # ---- constraints
         A = self._A_dense
         lo = np.full(L.n_rows, -_INF)
@@ -636,7 +631,7 @@ class NmpcController:
         # closing in at its current speed, needs to stop with the deceleration its torques can give
         # (_stopping_distance): a weak arm starts avoiding earlier
         D_e = np.maximum(c.d_if - d_u, xi_e ** 2 / c.brake_accel)[:, None]            # (m, 1)
-        if _CAPACITY_ACTIVATION:
+        if c.stopping_activation:
             D_e = np.maximum(D_e, self._stopping_distance(ev, cl, steps[0], obs, Xall[steps[0], n:]))      # (m, B)
         else:
             D_e = np.broadcast_to(D_e, cl.d.shape[1:])
@@ -656,7 +651,7 @@ class NmpcController:
 
     def _stopping_distance(self, ev, cl, step, obs, thd) -> np.ndarray:
         """(m, B) distance [m] each body needs to stop closing in on each obstacle at horizon ``step``:
-        ``v^2 / a`` with ``v`` the closing speed ``-d_dot`` and ``a`` a share ``_BRAKE_SHARE`` of the
+        ``v^2 / a`` with ``v`` the closing speed ``-d_dot`` and ``a`` a share ``stopping_decel_share`` of the
         deceleration the torque limits can give its nearest point away from the obstacle.
 
         With ``theta_ddot = H^-1 (tau - c)`` the normal acceleration of the point is ``-g (tau - c)``,
@@ -669,7 +664,8 @@ class NmpcController:
         nrm = cl.normal[0]
         nJ = np.einsum('mbx,mbxk->mbk', nrm, cl.jg[0])                   # (m, B, n)
         g = np.linalg.solve(H, nJ.reshape(-1, self.n).T).T.reshape(nJ.shape)   # nJ H^-1 (H sym.)
-        cap = np.maximum(_BRAKE_SHARE * (np.abs(g) @ self.tau_max - np.abs(g @ cb)), _BRAKE_FLOOR)
+        cap = np.maximum(self.config.stopping_decel_share * (np.abs(g) @ self.tau_max - np.abs(g @ cb)),
+                         _BRAKE_FLOOR)
         v = np.maximum(nJ @ thd - np.einsum('mbx,mx->mb', nrm, obs[:, 2:4]), 0.0)   # -d_dot
         return v * v / cap
 

@@ -24,9 +24,12 @@ ffsm_nmpc:
     damper_margin: 0.01                   # extra clearance the damper keeps above d_uf (covers the discretisation between steps) [m]
     brake_accel: 2.0                      # relative deceleration the arm can safely achieve along an obstacle normal, sets the activation distance [m/s^2]
     closing_gain: 1.5                     # the damper gain is at least closing_gain times the obstacle speed [1]
+    stopping_activation: true             # damper activation at least each body's torque-limited stopping distance (weak arms avoid earlier)
+    stopping_decel_share: 1.0             # share of that torque-limited deceleration the stopping distance assumes [1]
     max_obstacles: 1                      # obstacles handled per step (fixed QP size; the nearest ones are kept)
     damper_stride: 1                      # damper rows at j < Nc, then every damper_stride-th step of the held input and the last [steps]
     torque_stride: 5                      # torque rows at j < Nc, then every torque_stride-th step of the held input and the last [steps]
+    held_torque_weight: 100.0             # torque rows of the held input (steps >= Nc) are soft: cost of their violation [1/(N m)^2]
     slack_weight_soft: 100000.0           # linear penalty on a damper slack between d_sr and the activation distance [s/m]
     slack_weight_hard: 1000000000.0       # linear penalty on a damper slack below d_sr (exact penalty: the row holds whenever it can) [s/m]
     slack_quadratic: 10000.0              # quadratic penalty on every damper slack (conditioning) [s^2/m^2]
