@@ -13,7 +13,7 @@ from ffsm_model import model as fm
 from ffsm_nmpc_node.closed_loop import initial_configuration
 from ffsm_nmpc_node.config import NmpcConfig
 from ffsm_nmpc_node import mpc
-from ffsm_nmpc_node.mpc import NmpcController
+from ffsm_nmpc_node.mpc import STATUS_CODES, NmpcController
 
 MODEL = fm.default_model()
 
@@ -133,3 +133,28 @@ def test_stopping_distance_from_the_torque_box():
         out[tmax] = D
     moving = out[10.0] > 0
     assert moving.any() and np.all(out[3.0][moving] > out[10.0][moving])
+
+
+def test_reduced_qp_gives_the_full_qps_answer_while_no_damper_row_is_active():
+    """No damper row active (the obstacle is far): the reduced QP (no damper and slack rows) and the
+    full QP have the same minimiser; with an active row the full QP is solved."""
+    cfg = NmpcConfig(osqp_eps_abs=1e-10, osqp_eps_rel=1e-10, osqp_max_iter=50000)
+    q0, qd0 = _state([0.8, -1.1])
+    ee = fm.end_effector_position(MODEL, q0)
+    R = ee + 0.01 * np.arange(1, cfg.Np + 1)[:, None] * np.array([0.0, 1.0])
+    far = np.array([[ee[0] + 3.0, ee[1] + 3.0, 0.0, 0.0, 0.1]])
+    red, full = NmpcController(MODEL, cfg), NmpcController(MODEL, cfg)
+    assert red._solver_red is not None
+    full._solver_red = None                       # always the full QP
+    for k in range(3):
+        a = red.step(0.01 * k, q0, qd0, R, far)
+        b = full.step(0.01 * k, q0, qd0, R, far)
+        assert a.active_dampers == 0 and a.status == STATUS_CODES['solved'] == b.status
+        np.testing.assert_allclose(a.tau, b.tau, rtol=1e-6, atol=1e-7)
+        np.testing.assert_allclose(a.predicted_ee, b.predicted_ee, atol=1e-8)
+    near = np.array([[ee[0] + 0.2, ee[1] + 0.05, -0.2, 0.0, 0.1]])
+    calls = []
+    orig = red._solver.solve
+    red._solver.solve = lambda **kw: calls.append(1) or orig(**kw)
+    res = red.step(0.03, q0, qd0, R, near)
+    assert res.active_dampers > 0 and calls == [1]

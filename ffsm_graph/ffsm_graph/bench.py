@@ -46,8 +46,10 @@ class BenchOptions:
         warmup: control steps run before measuring (cold start transient, first OSQP setup).
         track_t_end: simulated time of the tracking runs (ours and the peer) [s]; the RMS window
             is the second lap ``[2 pi, 4 pi)`` when it fits, else the second half of the run.
-        track_T: input-increment weight ``T`` of our controller in the tracking run (the only
-            setting there that differs from the defaults, see :func:`bench_tracking`).
+        track_T: input-increment weight ``T`` of our controller in the tracking run (see
+            :func:`bench_tracking`).
+        track_eps: OSQP ``eps_abs`` = ``eps_rel`` of our controller in the tracking run (the
+            default 1e-6 is looser than the peer's IPOPT ``tol`` 1e-8; see :func:`bench_tracking`).
         peer_obstacle_steps: steps of the peer's one-obstacle timing run.
         lockstep_s: simulated duration of the lockstep graph run [s] (None: the paper scenario's).
         profile_steps: controller steps replayed under the profiler.
@@ -63,6 +65,7 @@ class BenchOptions:
     warmup: int = 50
     track_t_end: float = 4.0 * math.pi
     track_T: float = 1.0e-4
+    track_eps: float = 1.0e-7
     realtime_s: float = 60.0
     peer_obstacle_steps: int = 300
     lockstep_s: float | None = None
@@ -326,12 +329,19 @@ def bench_tracking(model: Any, opts: BenchOptions, log: Log) -> dict[str, Any]:
     change nothing (an exact dense solve of the same QP gives the same RMS). The default stays
     1e-2: with obstacles near the arm T = 1e-4 needs about 1.8x the OSQP iterations (mean 29 -> 52
     after the start) for no gain in accuracy there.
+
+    Tolerance (``opts.track_eps``, 1e-7): since the torque is computed from both ends of the period
+    (mpc.py) the model error no longer dominates at T = 1e-4 and the OSQP tolerance does. Measured
+    on this loop (reduced QP, 2026-12-15): eps 1e-6 -> 1.60 um, 1e-7 -> 0.65 um (the peer's IPOPT
+    runs at tol 1e-8). The step times of the comparison are those of this run, so the cost of the
+    tighter tolerance is in the speed ratio too.
     """
     _, config_from_dict, _ = _controller_api()
     K = int(round(opts.track_t_end / opts.h))
-    cfg = {'h': opts.h, 'Np': 20, 'Nc': 10, 'T': float(opts.track_T)}
+    cfg = {'h': opts.h, 'Np': 20, 'Nc': 10, 'T': float(opts.track_T),
+           'osqp_eps_abs': float(opts.track_eps), 'osqp_eps_rel': float(opts.track_eps)}
     log(f'  our closed loop: {K} steps ({opts.track_t_end:.2f} s simulated), Np=20, Nc=10, '
-        f'T={opts.track_T:g}, other defaults')
+        f'T={opts.track_T:g}, OSQP eps {opts.track_eps:g}, other defaults')
     loop = _Loop(model, cfg, opts.h, opts.substeps)
     t0 = time.perf_counter()
     rec = loop.run(K, np.zeros((0, 5)))
@@ -866,7 +876,8 @@ def run_benchmarks(opts: BenchOptions, log: Log = print, command: str = '') -> d
             'rms_ratio': ours['rms_mm'] / peer['rms_mm'] if peer['rms_mm'] > 0 else None,
             'rms_window_s': ours['rms_window_s'],
             'note': 'same task, same plant, same initial state, Np = 20 for both; ours with Nc = 10 (= Np / 2, '
-                    f"as in the grid; the peer has all Np inputs free), T = {opts.track_T:g} (bench_tracking) "
+                    f"as in the grid; the peer has all Np inputs free), T = {opts.track_T:g} and OSQP eps "
+                    f"{opts.track_eps:g} (bench_tracking) "
                     'and the other defaults; step ratio = '
                     'peer / ours, rms ratio = ours / peer',
         }

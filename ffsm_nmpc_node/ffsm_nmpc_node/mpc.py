@@ -317,6 +317,20 @@ class NmpcController:
         self._A_dense[L.rows_slack.start + ds, L.n_du + ds] = 1.0
         self._A_dense[L.held_tau_rows, self._held_cols] = -1.0
         self._A_u = self._A_dense.copy()
+        # the reduced QP: the same without the damper and slack rows and the slacks, solved while no
+        # damper row is active (the same minimiser: an inactive row is free, its slack's cost is
+        # quadratic only, so every slack is 0); its KKT system is about half the size
+        ck = np.concatenate([np.arange(L.n_du), L.n_du + L.n_s + np.arange(len(L.held_tau_rows))])
+        rk = np.arange(L.rows_bounds.stop)               # torque and bound rows come first
+        self._red_cols, self._red_rows = ck, rk
+        Ar = sp.csc_matrix(Amask[np.ix_(rk, ck)].astype(float))
+        Ar.sort_indices()
+        Pr = sp.csc_matrix(Pmask[np.ix_(ck, ck)].astype(float))
+        Pr.sort_indices()
+        # flat indices into the full dense matrices, column-major like the CSC data
+        self._Ar_flat = rk[Ar.indices] * nz + ck[np.repeat(np.arange(ck.size), np.diff(Ar.indptr))]
+        self._Pr_flat = ck[Pr.indices] * nz + ck[np.repeat(np.arange(ck.size), np.diff(Pr.indptr))]
+        self._Ar_pattern, self._Pr_pattern = Ar, Pr
 
     def _setup_solver(self) -> None:
         c, L = self.config, self.L
@@ -336,6 +350,15 @@ class NmpcController:
         if c.osqp_time_limit > 0:
             kw['time_limit'] = c.osqp_time_limit
         self._solver.setup(P=P, q=np.zeros(nz), A=A, l=l, u=u, **kw)
+        self._solver_red = None
+        if L.n_s:
+            ck, rk = self._red_cols, self._red_rows
+            Pr = self._Pr_pattern.copy()
+            Pr.data = np.where(self._Pr_flat // nz == self._Pr_flat % nz, 1.0, 0.0)
+            Ar = self._Ar_pattern.copy()
+            Ar.data = self._A_dense.ravel()[self._Ar_flat] + 0.0
+            self._solver_red = osqp.OSQP()
+            self._solver_red.setup(P=Pr, q=np.zeros(ck.size), A=Ar, l=l[rk], u=u[rk], **kw)
 
     def reset(self) -> None:
         """Forget the plan and the counters (a new run)."""
@@ -505,23 +528,35 @@ class NmpcController:
             Au[L.rows_damp, sl] *= sig
         if self.record_qp:
             self.last_qp.update(Pu=Pu.copy(), qu=qv.copy(), Au=Au.copy(), lu=lo.copy(), uu=hi.copy())
-        Pd_list = Pu[self._P_rows, self._P_cols]
-        A_list = Au[self._A_rows, self._A_cols]
-        if not (np.isfinite(Pd_list).all() and np.isfinite(qv).all() and np.isfinite(A_list).all()
-                and not np.isnan(lo).any() and not np.isnan(hi).any()):
+        reduced = self._solver_red is not None and active == 0
+        if reduced:
+            ck, rk = self._red_cols, self._red_rows
+            Pd_list = Pu.ravel()[self._Pr_flat]
+            A_list = Au.ravel()[self._Ar_flat]
+            q_s, lo_s, hi_s = qv[ck], lo[rk], hi[rk]
+        else:
+            Pd_list = Pu[self._P_rows, self._P_cols]
+            A_list = Au[self._A_rows, self._A_cols]
+            q_s, lo_s, hi_s = qv, lo, hi
+        if not (np.isfinite(Pd_list).all() and np.isfinite(q_s).all() and np.isfinite(A_list).all()
+                and not np.isnan(lo_s).any() and not np.isnan(hi_s).any()):
             return self._fallback(q, qd, t_start, STATUS_CODES['non_finite'], 0, 0, ev=ev)
-        # ---- solve
+        # ---- solve (the reduced QP while no damper row is active)
         t_solve = time.perf_counter()
-        s = self._solver
-        s.update(q=qv, l=lo, u=hi, Px=Pd_list, Ax=A_list)
+        s = self._solver_red if reduced else self._solver
+        s.update(q=q_s, l=lo_s, u=hi_s, Px=Pd_list, Ax=A_list)
         z0 = np.zeros(nz)
         z0[:nu] = (u_prev[None, :] + np.cumsum(dU_nom.reshape(c.Nc, n), axis=0)).ravel()
-        s.warm_start(x=z0)
+        s.warm_start(x=z0[ck] if reduced else z0)
         res = s.solve(raise_error=False)
         solve_time = time.perf_counter() - t_solve
         status_name = _OSQP_STATUS.get(res.info.status, 'other_failure')
         status = STATUS_CODES[status_name]
         z = res.x
+        if reduced and z is not None:
+            z_full = np.zeros(nz)
+            z_full[ck] = z
+            z = z_full
         ok = z is not None and np.isfinite(z).all()
         if ok and status_name in ('max_iter_reached', 'time_limit_reached'):
             ok = self._primal_residual(Au, z, lo, hi) <= 1e-3
