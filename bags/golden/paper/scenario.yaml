@@ -55,9 +55,12 @@ controller:
   damper_margin: 0.01
   brake_accel: 2.0
   closing_gain: 1.5
+  stopping_activation: true
+  stopping_decel_share: 1.0
   max_obstacles: 1
   damper_stride: 1
   torque_stride: 5
+  held_torque_weight: 100.0
   slack_weight_soft: 100000.0
   slack_weight_hard: 1000000000.0
   slack_quadratic: 10000.0
