@@ -33,7 +33,6 @@ import argparse
 import io
 import json
 import shutil
-import struct
 import sys
 import tempfile
 import time
@@ -41,6 +40,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from ffsm_graph.cdr import header_stamp_ns
 
 __all__ = ['lockstep_stages', 'realtime_from_bag', 'sim_diagnostics', 'profile_run', 'plant_step_cost',
            'read_bag_times', 'ProcSampler']
@@ -56,13 +57,6 @@ def _stats(a: Any) -> dict[str, float]:
         return {'n': 0}
     return {'n': int(a.size), 'mean': float(a.mean()), 'p50': float(np.percentile(a, 50)),
             'p90': float(np.percentile(a, 90)), 'p99': float(np.percentile(a, 99)), 'max': float(a.max())}
-
-
-def _cdr_stamp(raw: bytes) -> int:
-    """``header.stamp`` (or Clock.clock) of a CDR message that starts with it [ns]."""
-    endian = '<' if raw[1] in (1, 3) else '>'
-    sec, nsec = struct.unpack_from(endian + 'iI', raw, 4)
-    return sec * 1_000_000_000 + nsec
 
 
 def read_bag_times(bag_dir: Any) -> dict[str, Any]:
@@ -90,7 +84,7 @@ def read_bag_times(bag_dir: Any) -> dict[str, Any]:
                     labels = msg.layout.dim[0].label.split(',')
                     stamp = int(round(float(msg.data[labels.index('t_s')]) * 1e9))
                 else:
-                    stamp = _cdr_stamp(raw)
+                    stamp = header_stamp_ns(raw)
                 first[conn.topic].setdefault(stamp, int(log_ns))
             elif conn.topic == '/nmpc/step_info':
                 msg = ts.deserialize_cdr(raw, conn.msgtype)

@@ -460,14 +460,6 @@ def bench_peer(model: Any, opts: BenchOptions, log: Log) -> dict[str, Any]:
 # --------------------------------------------------------------------------------------------
 # the graph
 
-def _header_stamp_ns(raw: bytes) -> int:
-    """``header.stamp`` of a CDR-serialised message that starts with a std_msgs/Header [ns]."""
-    import struct
-    endian = '<' if raw[1] in (1, 3) else '>'
-    sec, nsec = struct.unpack_from(endian + 'iI', raw, 4)
-    return sec * 1_000_000_000 + nsec
-
-
 def sim_realtime_diagnostics(bag_dir: Any) -> dict[str, Any]:
     """The simulator's own realtime figures: its newest ``/diagnostics`` status in the bag
     (``hardware_id`` ffsm_sim): command arrival at the simulator minus the state stamp
@@ -518,12 +510,13 @@ def bag_timing(bag_dir: Any, period_s: float) -> dict[str, Any]:
     from rosbags.rosbag2 import Reader
 
     from ffsm_graph import topics as T
+    from ffsm_graph.cdr import header_stamp_ns
     states: dict[int, int] = {}
     cmds: dict[int, int] = {}
     with Reader(Path(bag_dir)) as reader:
         conns = [c for c in reader.connections if c.topic in (T.TOPIC_JOINT_STATES, T.TOPIC_TORQUE_CMD)]
         for conn, log_ns, raw in reader.messages(connections=conns):
-            stamp = _header_stamp_ns(bytes(raw))
+            stamp = header_stamp_ns(bytes(raw))
             target = states if conn.topic == T.TOPIC_JOINT_STATES else cmds
             target.setdefault(stamp, int(log_ns))       # first copy (lockstep may re-send a tick)
     if len(states) < 2:
