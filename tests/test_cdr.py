@@ -26,6 +26,19 @@ STAMPS = [0, 1, 999_999_999, 1_000_000_000, 10_000_000, 123_456_789_012, 2**31 *
 FRAMES = ['', 'w', 'wo', 'wor', 'world', 'base_link', 'a_frame_with_9', 'ü-frame']
 
 
+def encode_both_paddings(encode) -> tuple[bytes, bytes]:
+    """``encode()`` with the encoder's alignment padding as zeros and as 0xff bytes (what the padding
+    holds must not matter to anything compared)."""
+    zeros = encode()
+    saved = cdr._PAD
+    try:
+        cdr._PAD = b'\xff' * 8
+        ones = encode()
+    finally:
+        cdr._PAD = saved
+    return zeros, ones
+
+
 class _Expect:
     """``_ser(msg) == encoded`` compares our encoding of msg (a zero-argument callable) with rclpy's."""
 
@@ -34,13 +47,7 @@ class _Expect:
 
     def __eq__(self, encode) -> bool:
         ref = bytes(serialize_message(self.msg))
-        ours = encode()
-        saved = cdr._PAD
-        try:
-            cdr._PAD = b'\xff' * 8
-            ours_ff = encode()
-        finally:
-            cdr._PAD = saved
+        ours, ours_ff = encode_both_paddings(encode)
         # serialize_message's buffer may be longer than the message: its size estimate aligns an
         # empty float64 sequence for its elements, the serializer does not (the wire bytes end
         # where ours do: test_golden_bag_messages); the tail is never read (deserialization below)
@@ -228,13 +235,7 @@ def test_golden_bag_messages():
             else:
                 msg = deserialize_message(raw, types[topic])
                 ours = lambda topic=topic, msg=msg: enc(topic, msg)  # noqa: E731
-            a = ours()
-            saved = cdr._PAD
-            try:
-                cdr._PAD = b'\xff' * 8
-                b = ours()
-            finally:
-                cdr._PAD = saved
+            a, b = encode_both_paddings(ours)
             # the DDS layer pads the payload to a multiple of 4 (PointCloud2 ends with a bool)
             assert len(raw) == len(a) + (-len(a) % 4), (topic, len(a), len(raw))
             assert not any(raw[len(a):]), topic
