@@ -49,7 +49,7 @@ def eval_kwargs_from_scenario(scn: Any) -> dict[str, Any]:
     """evaluate()/analyse() keyword arguments from a ``ffsm_graph.scenario.Scenario``."""
     from ffsm_model.model import model_from_dict
     kw: dict[str, Any] = {}
-    model = model_from_dict(scn.model) if scn.model else None
+    model = model_from_dict(scn.plant_model) if scn.model else None   # the true (plant) geometry
     kw['model'] = model
     ctl = scn.controller or {}
     if ctl.get('tau_max') is not None:

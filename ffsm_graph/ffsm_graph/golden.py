@@ -159,7 +159,7 @@ def record(scenario: str, out: Path, echo: bool = False) -> dict[str, Any]:
     res = run_scenario(scn, out, echo=echo)
     if res['code'] != 0 or not res.get('metrics'):
         raise RuntimeError(f'the run of {scenario} failed (exit {res["code"]}); see {out}/logs')
-    save_trajectory(out / 'trajectory.npz', trajectory_from_bag(out / 'bag', model_from_dict(scn.model)))
+    save_trajectory(out / 'trajectory.npz', trajectory_from_bag(out / 'bag', model_from_dict(scn.plant_model)))
     return res['metrics']
 
 

@@ -20,6 +20,10 @@ dotted key, e.g. ``controller.Np`` or ``leader.dropouts.windows[1]``)::
     obstacles: [...]                # obstacle_node.motions: [{id, radius, motion: {type, ...}}]; [] for none
     controller: {...}               # ffsm_nmpc_node.config.NMPC_PARAMS names (h, Np, Nc, Q, T, tau_max, ...)
     sim: {...}                      # ffsm_sim.params names (substeps, command_timeout_s, ...)
+      model: {...}                  # the PLANT's model where it differs from the controller's
+                                    # (model mismatch): the keys of ``model:``, merged over it;
+                                    # links by index, each link dict partial ({m: 3.45}); the
+                                    # canonical form holds the whole plant model, or {} (= model)
     run:
       mode: lockstep | realtime
       duration_s: 14.0              # [s] of simulated time
@@ -50,7 +54,7 @@ import yaml
 from ffsm_graph.paramspec import ParamSpec, validate_params
 from ffsm_model.errors import ConfigError
 
-__all__ = ['Scenario', 'load_scenario', 'scenario_from_dict', 'SECTIONS', 'RUN_SPECS', 'SCENARIO_DIR',
+__all__ = ['Scenario', 'load_scenario', 'scenario_from_dict', 'merge_model', 'SECTIONS', 'RUN_SPECS', 'SCENARIO_DIR',
            'list_scenarios', 'resolve_scenario']
 
 SCENARIO_DIR = Path(__file__).resolve().parents[2] / 'ros2_ws' / 'scenarios'
@@ -134,6 +138,11 @@ class Scenario:
 
     # ---- derived quantities used by the runner and evaluation
     @property
+    def plant_model(self) -> dict[str, Any]:
+        """The simulator's model dict: ``sim.model`` when the scenario sets a mismatch, else ``model``."""
+        return copy.deepcopy(self.sim.get('model') or self.model)
+
+    @property
     def period_s(self) -> float:
         return float(self.run['period_s'])
 
@@ -174,9 +183,48 @@ def _validate_controller(d: Any, period_s: float) -> dict[str, Any]:
     return values
 
 
-def _validate_sim(d: Any) -> dict[str, Any]:
+def merge_model(base: Mapping[str, Any], override: Any, where: str = 'sim.model') -> dict[str, Any]:
+    """``override`` (a partial model dict) merged over the canonical model dict ``base``: top-level
+    keys replace, ``links`` merge by index (a partial link dict replaces only the keys it gives; a
+    longer list adds links, which must then be complete). Validated; errors name ``<where>.<key>``."""
+    from ffsm_model.model import model_from_dict, model_to_dict
+    over = _mapping(override, where)
+    out = copy.deepcopy(dict(base))
+    for k, v in over.items():
+        if k != 'links':
+            out[k] = v
+            continue
+        if isinstance(v, (str, bytes)) or not isinstance(v, (list, tuple)) or not v:
+            raise ConfigError(f'{where}.links', 'expected a non-empty list of partial link mappings', v)
+        links = [dict(lk) for lk in out.get('links', [])]
+        for i, lk in enumerate(v):
+            if not isinstance(lk, Mapping):
+                raise ConfigError(f'{where}.links[{i}]', 'expected a mapping with some of a, b, m, I', lk)
+            if i < len(links):
+                links[i].update(lk)
+            else:
+                links.append(dict(lk))
+        out['links'] = links
+    try:
+        return model_to_dict(model_from_dict(out))
+    except ConfigError as exc:
+        name = exc.name[len('model.'):] if exc.name.startswith('model.') else exc.name
+        msg = str(exc)
+        msg = msg[len(exc.name) + 2:] if msg.startswith(exc.name + ': ') else msg
+        raise ConfigError(f'{where}.{name}', msg) from None
+
+
+def _validate_sim(d: Any, model: Mapping[str, Any]) -> dict[str, Any]:
     from ffsm_graph.scenario_params import sim_scenario_specs
-    return validate_params(sim_scenario_specs(), _mapping(d, 'sim'), prefix='sim.')
+    d = _mapping(d, 'sim')
+    plant = d.pop('model', None)
+    values = validate_params(sim_scenario_specs(), d, prefix='sim.')
+    merged = merge_model(model, plant) if plant else {}
+    if merged and merged['links'] and len(merged['links']) != len(model['links']):
+        raise ConfigError('sim.model.links', f'the plant needs the controller model\'s {len(model["links"])} '
+                          f'links, got {len(merged["links"])}')
+    values['model'] = {} if merged == dict(model) else merged
+    return values
 
 
 def _check_against_model(controller: dict[str, Any], sim: dict[str, Any], n: int) -> None:
@@ -224,9 +272,10 @@ def scenario_from_dict(d: Mapping[str, Any], source: str = '', base_dir: str | P
     leader = _validate_leader(d.get('leader'), base_dir)
     obstacles = _validate_obstacles(d.get('obstacles'))
     controller = _validate_controller(d.get('controller'), run['period_s'])
-    sim = _validate_sim(d.get('sim'))
+    model_d = model_to_dict(model)
+    sim = _validate_sim(d.get('sim'), model_d)
     _check_against_model(controller, sim, model.n)
-    return Scenario(name=name, description=description, model=model_to_dict(model), initial_state=init,
+    return Scenario(name=name, description=description, model=model_d, initial_state=init,
                     leader=leader, obstacles=obstacles, controller=controller, sim=sim, run=run,
                     recording=recording, evaluation=evaluation, source=str(source), base_dir=str(base_dir))
 

@@ -7,7 +7,8 @@ quantities are set once in the scenario and propagated here:
 - ``run.period_s``  -> simulator ``control_period_s``, controller ``h``, leader ``preview_dt``
   (unless the leader section sets it);
 - ``run.mode``      -> simulator ``mode``; ``use_sim_time`` = (mode == lockstep) for every node;
-- ``model``         -> the model parameters of the simulator and the controller (same names);
+- ``model``         -> the model parameters of the controller, and of the simulator unless
+  ``sim.model`` gives the plant a different one (model mismatch; same names);
 - ``initial_state`` -> the simulator's ``initial_theta`` / ``initial_psi0`` (IK onto r(0) at rest
   when ``theta`` is not given);
 - ``controller.tau_max`` -> the simulator's actuator limit unless ``sim.tau_max`` is given.
@@ -58,7 +59,7 @@ def initial_theta(scn) -> list[float]:
     from ffsm_model.model import model_from_dict
     from ffsm_nmpc_node.closed_loop import initial_configuration
     from virtual_leader.trajectories import trajectory_from_dict
-    model = model_from_dict(scn.model)
+    model = model_from_dict(scn.plant_model)      # the simulator places the real arm
     traj = trajectory_from_dict(scn.leader.get('trajectory'), 'leader.trajectory', base_dir=scn.base_dir or None)
     r0 = np.asarray(traj.position(0.0), float)
     elbow = 1 if scn.initial_state['elbow'] == 'up' else -1
@@ -81,7 +82,7 @@ def initial_theta_dot(scn, theta: list[float]) -> list[float]:
         return [0.0] * n
     from ffsm_model import model as fm
     from virtual_leader.trajectories import trajectory_from_dict
-    model = fm.model_from_dict(scn.model)
+    model = fm.model_from_dict(scn.plant_model)
     traj = trajectory_from_dict(scn.leader.get('trajectory'), 'leader.trajectory', base_dir=scn.base_dir or None)
     v0 = np.asarray(traj.velocity(0.0), float)
     q0 = fm.configuration_at_rest(model, theta, float(scn.initial_state['psi0']))
@@ -102,7 +103,7 @@ def check_start_clear(scn, theta0: list[float]) -> None:
     from ffsm_model import model as fm
     from ffsm_nmpc_node.closed_loop import true_clearance
     from obstacle_node.motions import obstacle_states, obstacles_from_list
-    model = fm.model_from_dict(scn.model)
+    model = fm.model_from_dict(scn.plant_model)
     q0 = fm.configuration_at_rest(model, np.asarray(theta0, float), float(scn.initial_state['psi0']))
     states, _ = obstacle_states(obstacles_from_list(scn.obstacles), 0.0)
     d_uf = float(scn.controller.get('d_uf', 0.05))
@@ -121,7 +122,7 @@ def reach_warnings(scn, step_s: float = 0.05) -> list[str]:
     ``step_s``). Not an error: the controller then tracks as close as it can."""
     from ffsm_model import model as fm
     from virtual_leader.trajectories import trajectory_from_dict
-    model = fm.model_from_dict(scn.model)
+    model = fm.model_from_dict(scn.plant_model)
     theta0 = np.asarray(initial_theta(scn), float)
     q0 = fm.configuration_at_rest(model, theta0, float(scn.initial_state['psi0']))
     com = fm.system_com(model, q0)
@@ -153,8 +154,8 @@ def node_parameters(scn) -> dict[str, dict[str, Any]]:
 
     theta0 = initial_theta(scn)
     check_start_clear(scn, theta0)
-    sim = dict(model)
-    sim.update({k: v for k, v in scn.sim.items() if not (k == 'tau_max' and not v)})
+    sim = _model_params(scn.plant_model)
+    sim.update({k: v for k, v in scn.sim.items() if k != 'model' and not (k == 'tau_max' and not v)})
     sim.setdefault('tau_max', list(scn.controller['tau_max']))
     sim.update({'mode': scn.run['mode'], 'control_period_s': period,
                 'initial_theta': theta0, 'initial_theta_dot': initial_theta_dot(scn, theta0),

@@ -112,6 +112,7 @@ class ClosedLoopLog:
     clamped: np.ndarray
     counters: dict
     q: np.ndarray           # (K, 3+n)
+    qd: np.ndarray | None = None   # (K, 3+n) velocity at t [m/s, rad/s]
 
 
 def run_closed_loop(model: fm.FfsmModel, config: NmpcConfig, duration: float,
@@ -119,7 +120,8 @@ def run_closed_loop(model: fm.FfsmModel, config: NmpcConfig, duration: float,
                     link_up: Callable[[float], bool] | None = None, q0: np.ndarray | None = None,
                     substeps: int = 5, check_substeps: bool = False,
                     controller: NmpcController | None = None, qd0: np.ndarray | None = None,
-                    noise: Callable[[int], np.ndarray] | None = None) -> ClosedLoopLog:
+                    noise: Callable[[int], np.ndarray] | None = None, plant_model: fm.FfsmModel | None = None,
+                    leader=None) -> ClosedLoopLog:
     """Run the controller against the RK4 plant for ``duration`` [s].
 
     Parameters
@@ -134,14 +136,20 @@ def run_closed_loop(model: fm.FfsmModel, config: NmpcConfig, duration: float,
         1..Np), like the leader's measurement noise; None: exact.
     substeps : plant RK4 substeps per control period.
     check_substeps : also measure the clearance at every substep.
+    plant_model : the plant's model when it differs from the controller's ``model`` (model
+        mismatch); None: the same. The clearance is measured on the plant's geometry.
+    leader : an object with ``tick(t_ns) -> LeaderTick`` (``virtual_leader.params.LeaderCore``): what
+        the leader node publishes at each tick (its preview length, dropouts and noise), replacing
+        ``reference`` / ``link_up`` / ``noise``; the logged reference is its true position.
     """
     from ffsm_sim.plant import Plant   # harness only
 
     c = config
     h = c.h
+    pm = model if plant_model is None else plant_model
     if q0 is None:
-        q0 = initial_configuration(model, reference(0.0))
-    plant = Plant(model, dt_substep=h / substeps, substeps=substeps, q0=q0, qd0=qd0)
+        q0 = initial_configuration(pm, reference(0.0))
+    plant = Plant(pm, dt_substep=h / substeps, substeps=substeps, q0=q0, qd0=qd0)
     ctrl = controller or NmpcController(model, c)
     reft = ReferenceTracker(c)
     obst = ObstacleTracker(c)
@@ -149,36 +157,45 @@ def run_closed_loop(model: fm.FfsmModel, config: NmpcConfig, duration: float,
     n = model.n
     rec = {k: [] for k in ('t', 'ee', 'ref', 'tau', 'status', 'fallback', 'clearance', 'lambda_cf',
                            'predictor', 'mode', 'active_dampers', 'step_time', 'solve_time',
-                           'iterations', 'clamped', 'q')}
+                           'iterations', 'clamped', 'q', 'qd')}
     q, qd = plant.state
     clear_prev = math.inf
     for k in range(K):
         t = k * h
-        if link_up is None or link_up(t):
+        if leader is not None:
+            lt = leader.tick(int(round(t * 1e9)))
+            if lt.publish:
+                reft.on_pose(t, lt.pose)
+                reft.on_preview(np.asarray(lt.preview_ns, float) * 1e-9, lt.preview)
+            r_true = np.asarray(lt.position, float)
+        elif link_up is None or link_up(t):
             times = t + h * np.arange(1, c.Np + 1)
             pts = np.array([reference(s) for s in np.concatenate([[t], times])])
             if noise is not None:
                 pts = pts + noise(k)
             reft.on_pose(t, pts[0])
             reft.on_preview(times, pts[1:])
+        if leader is None:
+            r_true = reference(t)
         obs_true = obstacles(t) if obstacles is not None else np.zeros((0, 5))
         obst.update(t, obs_true)
         R, lam, info = reft.horizon(t, t + h * np.arange(1, c.Np + 1))
         mode = 'brake' if info.degraded else 'track'
         res = ctrl.step(t, q, qd, R, obst.current(t), mode=mode)
-        ee = fm.end_effector_position(model, q)
-        cl = min(true_clearance(model, q, obs_true), clear_prev)
-        rec['t'].append(t); rec['ee'].append(ee); rec['ref'].append(reference(t))
+        ee = fm.end_effector_position(pm, q)
+        cl = min(true_clearance(pm, q, obs_true), clear_prev)
+        rec['t'].append(t); rec['ee'].append(ee); rec['ref'].append(r_true)
         rec['tau'].append(res.tau); rec['status'].append(res.status); rec['fallback'].append(res.fallback)
         rec['clearance'].append(cl); rec['lambda_cf'].append(lam); rec['predictor'].append(info.predictor)
         rec['mode'].append(res.mode); rec['active_dampers'].append(res.active_dampers)
         rec['step_time'].append(res.step_time_s); rec['solve_time'].append(res.solve_time_s)
         rec['iterations'].append(res.iterations); rec['clamped'].append(res.clamped); rec['q'].append(q)
+        rec['qd'].append(qd)
         if check_substeps and obstacles is not None:
             clear_prev = math.inf
             for i in range(substeps):
                 plant.step(res.tau, period=h / substeps)
-                clear_prev = min(clear_prev, true_clearance(model, plant.q, obstacles(t + (i + 1) * h / substeps)))
+                clear_prev = min(clear_prev, true_clearance(pm, plant.q, obstacles(t + (i + 1) * h / substeps)))
             q, qd = plant.state
         else:
             q, qd = plant.step(res.tau)
