@@ -216,7 +216,12 @@ def _graph_trace(scn, work_dir: str | None):
         raise RuntimeError(f'graph run of {scn.name} failed (exit {res["code"]}); logs in {out / "logs"}')
     run = load_run(out / 'bag', fm.model_from_dict(scn.plant_model))
     ref, obst = scenario_functions(scn)
-    return trace_from_run(run, ref, obst, scn.period_s)
+    tr = trace_from_run(run, ref, obst, scn.period_s)
+    # the pure loop's ticks: t_k = k h for t_k < duration (the graph also records the final state)
+    keep = tr.t < float(scn.run['duration_s']) - 0.5 * scn.period_s
+    for f in ('t', 'q', 'ref', 'tau', 'obstacles', 'link_up', 'cf', 'status', 'fallback', 'step_ms'):
+        setattr(tr, f, getattr(tr, f)[keep])
+    return tr
 
 
 def _worker(args: tuple) -> dict[str, Any]:
@@ -256,7 +261,7 @@ def _executor(workers: int, scheduler: str | None):
         from dask.distributed import wait as dwait
         if scheduler == 'local':
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=40)
+                                   dashboard_address=':0', silence_logs=40)
             client = Client(cluster)
         else:
             cluster, client = None, Client(scheduler)
