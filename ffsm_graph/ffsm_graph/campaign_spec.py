@@ -175,9 +175,10 @@ def _aim_point(rng, aim: str, ref_xy: np.ndarray, model, elbow: int) -> np.ndarr
 def _obstacle(rng, sec: dict[str, Any], i: int, traj, duration: float, model, elbow: int,
               q0: np.ndarray | None, d_uf: float) -> dict[str, Any]:
     """One obstacle. The motion's free angle (direction of a crossing, centre side of an orbit)
-    is drawn up to ``START_TRIES`` times until the obstacle starts clear of the initial arm by
-    d_uf (conditioning documented in campaigns/README.md); a draw that stays in conflict is kept
-    and the campaign's screen counts it as unavoidable."""
+    and, for ``free`` obstacles, the aim point are drawn up to ``START_TRIES`` times until the
+    obstacle starts clear of the initial arm by d_uf and its whole path stays clear of the initial
+    base rectangle by d_uf (conditioning documented in docs/campaign.md); a draw that stays in
+    conflict is kept and the campaign's screen counts it as unavoidable."""
     w = f'obstacles[{i}]'
     radius = sample(rng, sec.get('radius', [0.05, 0.15]), w + '.radius')
     speed = sample(rng, sec.get('speed', [0.1, 0.5]), w + '.speed')
@@ -209,7 +210,8 @@ def _obstacle(rng, sec: dict[str, Any], i: int, traj, duration: float, model, el
             m = {'type': 'circular', 'center': centre.tolist(), 'radius': R, 'omega': omega, 'phase': phase}
         else:
             raise ConfigError(w + '.motion', 'unknown motion; known: crossing, orbit, static', motion)
-        if q0 is None or _start_clearance(model, q0, p0, radius) > d_uf:
+        if q0 is None or (_start_clearance(model, q0, p0, radius) > d_uf
+                          and _base_clearance(model, q0, m, radius, duration) > d_uf):
             break
     return {'id': i, 'radius': radius, 'motion': m,
             '_draw': {'aim': aim, 'motion': motion, 'speed': 0.0 if motion == 'static' else speed,
@@ -223,6 +225,19 @@ def _start_clearance(model, q0: np.ndarray, p: np.ndarray, radius: float) -> flo
     from ffsm_graph.campaign_metrics import body_clearances
     row = np.array([[[p[0], p[1], 0.0, 0.0, radius]]])
     return float(body_clearances(model, q0[None, :], row).min())
+
+
+def _base_clearance(model, q0: np.ndarray, motion: dict[str, Any], radius: float, duration: float) -> float:
+    """Smallest distance of the obstacle's path over [0, duration] to the base rectangle at q0 [m]."""
+    from ffsm_graph.campaign_metrics import body_clearances
+    from obstacle_node.motions import motion_from_dict
+    mo = motion_from_dict(motion)
+    t = np.linspace(0.0, duration, int(duration / 0.05) + 1)
+    p = np.asarray(mo.position(t), float).reshape(-1, 2)
+    rows = np.zeros((t.size, 1, 5))
+    rows[:, 0, 0:2] = p
+    rows[:, 0, 4] = radius
+    return float(body_clearances(model, np.tile(q0, (t.size, 1)), rows)[:, 0, 0].min())
 
 
 def _initial_q(model, traj, elbow: int, psi0: float) -> np.ndarray | None:
