@@ -130,6 +130,8 @@ class SymbolicModel:
     * ``H(theta) -> (n, n)`` generalized inertia [kg m^2] (Eq. 3)
     * ``c(theta, theta_dot) -> (n,)`` generalized Coriolis/centrifugal torque [N m] (Eq. 3)
     * ``a(theta) -> (n,)`` base attitude rate per joint rate, ``psi0_dot = a . theta_dot`` [-]
+    * ``W_psi(theta) -> (W00 (1,), W0 (n,))`` the base-attitude row of the CoM-frame inertia:
+      angular momentum about the system CoM ``L = W00 psi0_dot + W0 . theta_dot`` [kg m^2]
     * ``ee(psi0, theta) -> (2,)`` end-effector position in ``world`` [m]
     * ``joints(psi0, theta) -> (2, n+1)`` joints 1..n and the EE tip in ``world`` [m]
     * ``base(psi0, theta) -> (2,)`` base CoM in ``world`` [m]
@@ -215,6 +217,9 @@ class SymbolicModel:
         self.H = ca.Function('H', [th], [H], ['theta'], ['H'])
         self.c = ca.Function('c', [th, thd], [c], ['theta', 'theta_dot'], ['c'])
         self.a = ca.Function('a', [th], [a_vec], ['theta'], ['a'])
+        # the base-attitude row of W: angular momentum about the CoM = W00 psi0_dot + W0 . theta_dot
+        # (ffsm_graph.avoidability uses it for a non-zero angular momentum, Routh's reduction)
+        self.W_psi = ca.Function('W_psi', [th], [W00, W0.T], ['theta'], ['W00', 'W0'])
         self.ee = ca.Function('ee', [psi, th], [joints_w[-1]], ['psi0', 'theta'], ['ee'])
         self.joints = ca.Function('joints', [psi, th], [ca.horzcat(*joints_w)], ['psi0', 'theta'],
                                   ['joints'])
