@@ -419,13 +419,14 @@ def _dyn(model: fm.FfsmModel) -> _Dyn:
     return d
 
 
-def _nlp(model: fm.FfsmModel, N: int, m: int, dt: float, max_cpu_time: float, max_iter: int) -> _Nlp:
-    key = (model, N, m, round(dt, 12), float(max_cpu_time), int(max_iter))
+def _nlp(model: fm.FfsmModel, N: int, m: int, dt: float, max_cpu_time: float, max_iter: int,
+         expand: bool) -> _Nlp:
+    key = (model, N, m, round(dt, 12), float(max_cpu_time), int(max_iter), bool(expand))
     p = _NLP_CACHE.get(key)
     if p is None:
         if len(_NLP_CACHE) > 16:
             _NLP_CACHE.clear()
-        p = _NLP_CACHE[key] = _Nlp(_dyn(model), N, m, dt, max_cpu_time, max_iter)
+        p = _NLP_CACHE[key] = _Nlp(_dyn(model), N, m, dt, max_cpu_time, max_iter, expand)
     return p
 
 
@@ -566,7 +567,8 @@ def check_avoidability(model: fm.FfsmModel, q0: np.ndarray, qd0: np.ndarray, t0:
                        seed: int = 0, recorded_tau: np.ndarray | None = None, margin: float = 0.002,
                        phase2: bool = True, plant_substep: float = 0.002,
                        max_cpu_time: float = 20.0, max_iter: int = 400, max_phase2: int = 2,
-                       plant_model: fm.FfsmModel | None = None) -> AvoidabilityResult:
+                       plant_model: fm.FfsmModel | None = None,
+                       expand: bool = True) -> AvoidabilityResult:
     """Decide whether a motion keeping clearance >= ``d_uf`` over ``[t0, t0 + duration]`` existed,
     and find the one closest to the reference (module docstring for the method).
 
@@ -591,6 +593,9 @@ def check_avoidability(model: fm.FfsmModel, q0: np.ndarray, qd0: np.ndarray, t0:
     plant_substep : RK4 step of the verification plant [s].
     max_cpu_time, max_iter : IPOPT limits per solve [s], [-].
     plant_model : the plant to verify on, when it differs from ``model`` (plant mismatch).
+    expand : build the NLP as one SX graph (IPOPT iterations ~3x cheaper; the build, ~15 s of CPU
+        for N = 100, is done once per process and (model, N, m, dt) and cached); False builds in
+        ~0.3 s and solves slower.
 
     Returns
     -------
@@ -633,7 +638,7 @@ def check_avoidability(model: fm.FfsmModel, q0: np.ndarray, qd0: np.ndarray, t0:
                               'v_com': vcom.tolist(), 'model_state_error_m': base_err,
                               'phase1': [], 'phase2': [], 'build_time_s': 0.0}
     tb = time.perf_counter()
-    nlp = _nlp(model, N, m, dt, max_cpu_time, max_iter)
+    nlp = _nlp(model, N, m, dt, max_cpu_time, max_iter, expand)
     detail['build_time_s'] = time.perf_counter() - tb
 
     P = np.zeros(nlp.np)
@@ -706,8 +711,9 @@ def check_avoidability(model: fm.FfsmModel, q0: np.ndarray, qd0: np.ndarray, t0:
             break                                      # enough starting points for phase 2
         tried += 1
         w0 = pack(Xg, Xmg, Ug, 0.0)
-        if not m:
-            continue
+        if not m:                                      # nothing to avoid: any motion will do
+            motions.append((f'guess:{kind}', verify(Ug)))
+            break
         w0[nlp.i_z] = float(np.min(np.asarray(nlp.eval_C(w0, P)).ravel()))
         v0 = verify(Ug)
         if v0.ok:                                      # the guess itself is a verified motion
@@ -736,20 +742,23 @@ def check_avoidability(model: fm.FfsmModel, q0: np.ndarray, qd0: np.ndarray, t0:
     # ---- phase 2: the collision-free motion closest to the reference
     best2: tuple[str, VerifiedMotion] | None = None
     if phase2 and (feasible or m == 0):
+        # the tracking guess first (IPOPT from the reference's neighbourhood finds the small detour
+        # even when the guess collides), then the distinct feasible phase-1 motions, closest to the
+        # reference first (EE paths within 2 cm of a chosen one count as the same)
+        track = next((g for g in guesses if g[0] == 'track'), guesses[0])
+        starts: list[tuple[str, np.ndarray, float]] = [(track[0] + '(guess)', pack(*track[1:], 0.0), margin)]
+        chosen_paths: list[np.ndarray] = []
         if m:
-            # the distinct feasible motions, closest to the reference first (EE paths within 2 cm
-            # of a chosen one are the same homotopy for this purpose)
-            starts: list[tuple[str, np.ndarray, float]] = []
-            chosen_paths: list[np.ndarray] = []
+            tv = next((v for name, v in motions if name == 'guess:' + track[0]), None)
+            if tv is not None:
+                chosen_paths.append(fm.end_effector_position(plant, tv.q))
             for kind, w1, marg, v1 in sorted(feasible, key=lambda f: f[3].max_deviation):
                 ee = fm.end_effector_position(plant, v1.q)
                 if any(np.max(np.linalg.norm(ee - c, axis=1)) < 0.02 for c in chosen_paths):
                     continue
                 chosen_paths.append(ee)
                 starts.append((kind, w1, marg))
-            starts = starts[:max(1, int(max_phase2))]
-        else:
-            starts = [(kinds[0], pack(*guesses[0][1:], 0.0), margin)]
+        starts = starts[:max(1, int(max_phase2))]
         for kind, w1, marg in starts:
             w0 = w1.copy()
             w0[nlp.i_z] = math.sqrt(max(float(np.max(np.asarray(nlp.eval_dev2(w0, P)))), 0.0))
@@ -764,6 +773,9 @@ def check_avoidability(model: fm.FfsmModel, q0: np.ndarray, qd0: np.ndarray, t0:
                     if best2 is None or v.max_deviation < best2[1].max_deviation:
                         best2 = (kind, v)
                     break
+                if info.get('model_min_clearance', math.inf) < d_uf + marg - 1e-6 \
+                        or info['dyn_violation'] > 1e-6:
+                    break                              # the optimiser itself found no motion
                 marg *= 2.0
                 w0 = w
 
