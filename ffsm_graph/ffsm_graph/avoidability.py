@@ -700,6 +700,24 @@ def check_avoidability(model: fm.FfsmModel, q0: np.ndarray, qd0: np.ndarray, t0:
         info.update(verified_clearance=v.min_clearance, verified_deviation=v.max_deviation, ok=v.ok)
         return info
 
+    def solve_verified(phase: int, kind: str, w0: np.ndarray, marg: float):
+        """Solve and replay on the plant; when the optimiser's motion keeps d_uf + margin but the
+        plant disagrees, solve again with twice the margin (at most twice). Returns the last
+        ``(w, VerifiedMotion, margin)``."""
+        for _attempt in range(3):
+            w, info = solve(phase, w0, marg)
+            info['guess'] = kind
+            v = verify(unpack(w)[1])
+            detail[f'phase{phase}'].append(record(info, v))
+            motions.append((f'phase{phase}:{kind}', v))
+            reached = info.get('model_min_clearance', math.inf) >= d_uf + marg - 1e-6 \
+                and info['dyn_violation'] < 1e-6
+            if v.ok or not reached:                    # verified, or the optimiser found no motion
+                break
+            marg *= 2.0                                # the plant disagrees: keep more margin
+            w0 = w
+        return w, v, marg
+
     # ---- phase 1: feasibility from every guess
     kinds = _guess_order(int(n_guesses), recorded_tau is not None, model.n)
     guesses = _guesses(dyn, kinds, x0, L, com_nodes, t_nodes, ref_nodes, dt, tmax, recorded_tau, seed)
@@ -722,22 +740,9 @@ def check_avoidability(model: fm.FfsmModel, q0: np.ndarray, qd0: np.ndarray, t0:
             motions.append((f'guess:{kind}', v0))
             feasible.append((kind, w0, margin, v0))
             continue
-        marg = margin
-        for _attempt in range(3):
-            w, info = solve(1, w0, marg)
-            info['guess'] = kind
-            _, U = unpack(w)
-            v = verify(U)
-            detail['phase1'].append(record(info, v))
-            motions.append((f'phase1:{kind}', v))
-            reached = info['z'] >= d_uf + marg - 1e-6 and info['dyn_violation'] < 1e-6
-            if v.ok:
-                feasible.append((kind, w, marg, v))
-                break
-            if not reached:
-                break                                  # the optimiser itself found no motion
-            marg *= 2.0                                # the plant disagrees: keep more margin
-            w0 = w
+        w, v, marg = solve_verified(1, kind, w0, margin)
+        if v.ok:
+            feasible.append((kind, w, marg, v))
 
     # ---- phase 2: the collision-free motion closest to the reference
     best2: tuple[str, VerifiedMotion] | None = None
@@ -762,22 +767,9 @@ def check_avoidability(model: fm.FfsmModel, q0: np.ndarray, qd0: np.ndarray, t0:
         for kind, w1, marg in starts:
             w0 = w1.copy()
             w0[nlp.i_z] = math.sqrt(max(float(np.max(np.asarray(nlp.eval_dev2(w0, P)))), 0.0))
-            for _attempt in range(3):
-                w, info = solve(2, w0, marg)
-                info['guess'] = kind
-                _, U = unpack(w)
-                v = verify(U)
-                detail['phase2'].append(record(info, v))
-                motions.append((f'phase2:{kind}', v))
-                if v.ok:
-                    if best2 is None or v.max_deviation < best2[1].max_deviation:
-                        best2 = (kind, v)
-                    break
-                if info.get('model_min_clearance', math.inf) < d_uf + marg - 1e-6 \
-                        or info['dyn_violation'] > 1e-6:
-                    break                              # the optimiser itself found no motion
-                marg *= 2.0
-                w0 = w
+            _, v, _ = solve_verified(2, kind, w0, marg)
+            if v.ok and (best2 is None or v.max_deviation < best2[1].max_deviation):
+                best2 = (kind, v)
 
     ok = [(name, v) for name, v in motions if v.ok]
     best_clear = max((v.min_clearance for _, v in motions), default=-math.inf)
