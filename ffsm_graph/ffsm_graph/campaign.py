@@ -82,22 +82,33 @@ def _finite(x: Any) -> Any:
     return x
 
 
+AVOID_LEAD_S = 1.0          # the check starts this long before the clearance minimum [s]
+AVOID_WINDOW_S = 2.5        # and looks this far ahead (1.5 s past the minimum) [s]
+AVOID_DT = 0.02             # torque hold of the optimised motion [s]
+
+
 def _avoidability(scn, tr, row: dict[str, Any], cfg) -> dict[str, Any]:
-    """The long-horizon check from a second before the clearance minimum (pure traces only)."""
+    """The long-horizon check (:mod:`ffsm_graph.avoidability`) from ``AVOID_LEAD_S`` before the
+    clearance minimum: the optimiser uses the controller's model (its NLP is built once per
+    process and obstacle count), every motion it finds is verified on the plant's model."""
     from ffsm_graph import avoidability
     from ffsm_graph.scenario_loop import scenario_functions
     from ffsm_model import model as fm
     ref, obst = scenario_functions(scn)
-    k_min = int(np.argmin(np.abs(tr.t - row['min_clearance_time_s'])))
     h = float(tr.t[1] - tr.t[0])
-    k0 = max(0, k_min - int(round(1.0 / h)))
+    k_min = int(np.argmin(np.abs(tr.t - row['min_clearance_time_s'])))
+    k0 = max(0, k_min - int(round(AVOID_LEAD_S / h)))
     qd = tr.qd if tr.qd is not None else np.gradient(tr.q, h, axis=0)
     n = tr.q.shape[1] - 3
+    stride = max(1, int(round(AVOID_DT / h)))
+    rec_tau = tr.tau[k0::stride][:int(round(AVOID_WINDOW_S / AVOID_DT))]
     res = avoidability.check_avoidability(
-        fm.model_from_dict(scn.plant_model), tr.q[k0], qd[k0], float(tr.t[k0]), 2.5,
-        lambda t: ref(float(t)), obst, _tau_limits(cfg, n), float(cfg.d_uf))
+        fm.model_from_dict(scn.model), tr.q[k0], qd[k0], float(tr.t[k0]), AVOID_WINDOW_S,
+        lambda t: ref(float(t)), obst, _tau_limits(cfg, n), float(cfg.d_uf), dt=AVOID_DT,
+        recorded_tau=rec_tau, plant_model=fm.model_from_dict(scn.plant_model))
     return {'avoidability': res.verdict, 'avoid_best_clearance_m': res.best_clearance_m,
-            'avoid_min_deviation_m': res.min_deviation_m, 'avoid_t0_s': res.t0, 'avoid_solve_s': res.solve_time_s}
+            'avoid_min_deviation_m': res.min_deviation_m, 'avoid_t0_s': res.t0, 'avoid_solve_s': res.solve_time_s,
+            'avoid_reason': res.reason}
 
 
 def _tau_limits(cfg, n: int) -> np.ndarray:
