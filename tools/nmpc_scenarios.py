@@ -115,9 +115,9 @@ def run(path, name_filter: list[str]) -> None:
     print(f'{sc.name}: {log.t[-1] + h:.1f} s, min clearance {log.clearance.min():.4f} m (d_uf {cfg.d_uf}), '
           f'torques finite {bool(np.all(np.isfinite(log.tau)))}, |tau| max {np.abs(log.tau).max():.3f}; '
           f'step CPU [ms] p50 {np.percentile(cpu_ms, 50):.2f} p99 {np.percentile(cpu_ms, 99):.2f}; '
-          f'OSQP it p50 {np.median(it):.0f} p99 {np.percentile(it, 99):.0f}, at cap '
-          f'{int(np.sum(it >= cfg.osqp_max_iter))}; fallbacks {cn["fallback_shifted_plan"]}/'
-          f'{cn["fallback_zero_accel"]}/{cn["fallback_brake"]} (shifted/zero/brake); '
+          f'QP it p50 {np.median(it):.0f} p99 {np.percentile(it, 99):.0f}, at cap '
+          f'{int(np.sum(log.status == 2))}; fallbacks {cn["fallback_qp_iterate"]}/{cn["fallback_shifted_plan"]}/'
+          f'{cn["fallback_zero_accel"]}/{cn["fallback_brake"]} (iterate/shifted/zero/brake); '
           f'err after {settle} s: blocked peak {tr["peak_blocked_mm"]:.1f} mm, free max '
           f'{tr["max_free_mm"]:.3f} mm, recovery [s] {[round(r, 2) for r in tr["recovery_s"]]}, '
           f'last 1 s max {log.err[late].max() * 1e3:.3f} mm; CF steps {int(np.sum(log.lambda_cf > 0))}',

@@ -13,9 +13,10 @@ from typing import Any, Mapping
 from ffsm_graph.paramspec import ParamSpec, validate_params
 from ffsm_model.errors import ConfigError
 
-__all__ = ['NMPC_PARAMS', 'NmpcConfig', 'config_from_dict', 'PREDICTOR_TYPES']
+__all__ = ['NMPC_PARAMS', 'NmpcConfig', 'config_from_dict', 'PREDICTOR_TYPES', 'QP_SOLVERS']
 
 PREDICTOR_TYPES = ('poly', 'circle', 'hold')
+QP_SOLVERS = ('daqp', 'osqp')
 
 _INF = math.inf
 
@@ -83,10 +84,13 @@ NMPC_PARAMS: tuple[ParamSpec, ...] = (
               'then does not fight the dampers; false: the raw reference)'),
     ParamSpec('ref_clearance', 'float', 0.12, 'clearance between the shaped EE reference and an '
               'obstacle disc [m]', min=0.0),
-    ParamSpec('slack_scale', 'float', 1.0e-3, 'the QP carries the damper slacks in scaled units s / '
-              'slack_scale (same problem; keeps the large exact-penalty weights from dominating '
-              "OSQP's cost scaling) [1]", min=0.0, exclusive_min=True, max=1.0),
-    # --- OSQP
+    ParamSpec('slack_scale', 'float', 1.0e-3, 'qp_solver osqp: the QP carries the damper slacks in '
+              'scaled units s / slack_scale (same problem; keeps the large exact-penalty weights from '
+              "dominating OSQP's cost scaling) [1]", min=0.0, exclusive_min=True, max=1.0),
+    # --- QP solver
+    ParamSpec('qp_solver', 'str', 'daqp', 'QP solver: daqp (dense dual active set, exact; PIQP as its '
+              'bounded-time backstop) or osqp (ADMM, the former solver)', choices=QP_SOLVERS),
+    # --- OSQP (qp_solver: osqp)
     ParamSpec('osqp_max_iter', 'int', 1000, 'OSQP iteration limit per solve', min=1, max=100000),
     ParamSpec('osqp_time_limit', 'float', 0.0, 'OSQP wall-time limit per solve [s] (0: none; '
               'nonzero makes runs depend on the machine load)', min=0.0),
@@ -152,6 +156,7 @@ class NmpcConfig:
     ref_shaping: bool = True
     ref_clearance: float = 0.12
     slack_scale: float = 1.0e-3
+    qp_solver: str = 'daqp'
     osqp_max_iter: int = 1000
     osqp_adaptive_rho_interval: int = 25
     osqp_time_limit: float = 0.0

@@ -1,0 +1,372 @@
+"""The QP of one control step (Eq. 17): decision vector, row layout and the solver backends (pure,
+no rclpy).
+
+    layout = QpLayout.build(n, Np, Nc, ...)            # once, at controller setup
+    qp = assemble(layout, ...)                         # per step: the rows and columns that matter
+    sol = backend.solve(qp, z0)                        # DaqpBackend (default) / OsqpBackend
+
+**Decision vector** (full layout, ``QpLayout``; docs/controller.md, "The QP", is the same table)::
+
+    z = [ U  (Nc n)      absolute joint accelerations u_0 .. u_{Nc-1} [rad/s^2], u held after Nc
+          e  (n_e)       torque error of each held-input torque row (steps >= Nc) [N m]
+          s  (n_s)       one exact-penalty slack per (obstacle, body) pair [m/s] ]
+
+**Rows**, in this order (``l <= A z <= u``):
+
+1. torque, ``tau_min <= H_j u_j + c_j (- e) <= tau_max`` at the steps ``tau_steps`` (every step
+   ``j < Nc``, then every ``torque_stride``-th step of the held input and the last one); the rows of
+   the free inputs are hard, those of the held input carry their own ``e`` (cost
+   ``held_torque_weight e^2``);
+2. the finite joint-position and joint-rate bounds of the stacked state (Eq. 20);
+3. velocity dampers (Eq. 21), row ``(o B + b) nd + k`` for obstacle ``o``, body ``b`` and damper step
+   ``damp_steps[k]``: ``g z + s_(o,b) >= lb``;
+4. ``s >= 0``, one row per slack.
+
+Cost ``1/2 z' P z + q' z``; a slack's cost is ``slack_quadratic s^2 / 2 + w s`` with ``w`` the
+exact-penalty weight (``slack_weight_hard`` when the pair's nominal clearance is below ``d_sr``, else
+``slack_weight_soft``): whenever the damper rows can hold, the optimum has ``s = 0`` and is the
+hard-constrained optimum; when they cannot, the slack is the pair's largest violation over the horizon.
+
+Per step only the rows that can bind are passed to the solver (:func:`assemble`): a damper row whose
+nominal clearance is beyond its activation distance has ``l = -inf`` and is dropped with the
+pairs' slacks that carry no active row (their optimum is 0). The
+compact QP is dense and small (Nc n + n_e + active pairs columns), which is what a dense active-set
+solver wants.
+
+Backends (``qp_solver``): ``daqp`` (default) -- DAQP, a dual active-set solver that solves these
+QPs exactly (``primal_tol`` 1e-9, cold start: measured faster than a warm start from the previous
+active set, docs/controller.md), with PIQP (interior point, bounded iteration count) as the backstop
+when DAQP reports anything but optimal; ``osqp`` -- OSQP (ADMM), the former solver, kept selectable.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from ffsm_nmpc_node.config import QP_SOLVERS
+
+__all__ = ['QpLayout', 'Qp', 'QpSolution', 'assemble', 'objective', 'violation', 'make_backend',
+           'DaqpBackend', 'OsqpBackend', 'PiqpBackend', 'reference_solution', 'QP_SOLVERS']
+
+_BIG = 1e30          # DAQP's infinity
+
+
+@dataclass(frozen=True)
+class QpLayout:
+    """Index ranges of the decision vector and the constraint rows (module docstring)."""
+    n: int
+    Np: int
+    Nc: int
+    tau_steps: np.ndarray         # horizon steps j (0..Np-1) with torque rows
+    held_rows: np.ndarray         # row indices (into all rows) of the held-input torque rows
+    bound_state_idx: np.ndarray   # indices into the stacked state X (Np 2n) with finite bounds
+    damp_steps: np.ndarray        # horizon steps j (1..Np) with damper rows
+    n_obs: int                    # obstacles handled per step
+    n_bodies: int                 # links 1..n and the base
+    cols_u: slice
+    cols_e: slice
+    cols_s: slice
+    rows_tau: slice
+    rows_bounds: slice
+    rows_damp: slice
+    rows_slack: slice
+
+    @property
+    def nz(self) -> int:
+        return self.cols_s.stop
+
+    @property
+    def n_rows(self) -> int:
+        return self.rows_slack.stop
+
+    @property
+    def n_u(self) -> int:
+        return self.cols_u.stop
+
+    @property
+    def n_pairs(self) -> int:
+        return self.n_obs * self.n_bodies
+
+    def damper_row(self, obstacle, body, k):
+        """Row index of the damper of ``obstacle``, ``body`` at damper step index ``k``."""
+        return self.rows_damp.start + (obstacle * self.n_bodies + body) * len(self.damp_steps) + k
+
+    @classmethod
+    def build(cls, n: int, Np: int, Nc: int, torque_stride: int, damper_stride: int, n_obs: int,
+              bound_state_idx: np.ndarray) -> QpLayout:
+        tau_steps = np.unique(np.concatenate([np.arange(min(Nc, Np)),
+                                              np.arange(Nc - 1, Np, torque_stride), [Np - 1]]))
+        damp_steps = np.unique(np.concatenate([np.arange(1, min(Nc, Np) + 1),
+                                               np.arange(Nc, Np + 1, damper_stride), [Np]]))
+        n_bodies = n + 1
+        held_rows = np.flatnonzero(np.repeat(tau_steps >= Nc, n))
+        n_u, n_e, n_s = Nc * n, len(held_rows), n_obs * n_bodies
+        r = np.cumsum([0, len(tau_steps) * n, len(bound_state_idx), n_s * len(damp_steps), n_s])
+        return cls(n, Np, Nc, tau_steps, held_rows, np.asarray(bound_state_idx), damp_steps, n_obs,
+                   n_bodies, slice(0, n_u), slice(n_u, n_u + n_e), slice(n_u + n_e, n_u + n_e + n_s),
+                   slice(r[0], r[1]), slice(r[1], r[2]), slice(r[2], r[3]), slice(r[3], r[4]))
+
+
+@dataclass
+class Qp:
+    """``min 1/2 z' P z + q' z  s.t.  l <= A z <= u`` (dense); ``cols`` / ``rows`` map the compact
+    problem's columns / rows to the full layout's (``cols`` None: the full problem)."""
+    P: np.ndarray
+    q: np.ndarray
+    A: np.ndarray
+    l: np.ndarray
+    u: np.ndarray
+    cols: np.ndarray | None = None
+    rows: np.ndarray | None = None
+    slack_cols: np.ndarray | None = None   # compact columns that are damper slacks
+
+    def expand(self, z: np.ndarray, nz: int) -> np.ndarray:
+        """The compact solution in the full decision vector (dropped columns are 0)."""
+        if self.cols is None:
+            return z
+        full = np.zeros(nz)
+        full[self.cols] = z
+        return full
+
+
+class QpSolution(NamedTuple):
+    z: np.ndarray | None        # compact solution (None: no answer)
+    status: str                 # a key of mpc.STATUS_CODES
+    iterations: int
+    solve_time_s: float
+    raw_status: int             # the solver's own status / exit flag
+    backend: str
+
+
+def assemble(layout: QpLayout, P_u: np.ndarray, q_u: np.ndarray, A_tau: np.ndarray, l_tau: np.ndarray,
+             u_tau: np.ndarray, held_weight: float, A_bnd: np.ndarray, l_bnd: np.ndarray,
+             u_bnd: np.ndarray, damp_rows: np.ndarray, damp_pairs: np.ndarray, G: np.ndarray,
+             lb: np.ndarray, pair_weight: np.ndarray, slack_quadratic: float) -> Qp:
+    """The compact QP of one step in the layout's order, from its blocks in the input coordinates U.
+
+    P_u (n_u, n_u), q_u (n_u,): the input part of the cost; A_tau (n_tau, n_u), l_tau, u_tau: all
+    torque rows; A_bnd, l_bnd, u_bnd: the state-bound rows; damp_rows (r,) their full-layout row
+    indices, damp_pairs (r,) their (obstacle, body) pair, G (r, n_u), lb (r,): the active damper rows
+    ``G U + s_pair >= lb``; pair_weight (n_pairs,) the exact-penalty weight of each pair's slack.
+    Only the pairs with an active row get a slack column and a ``s >= 0`` row (module docstring).
+    """
+    L = layout
+    n_u, n_e = L.n_u, L.cols_e.stop - L.cols_e.start
+    used = np.unique(damp_pairs)
+    n_p = used.size
+    nz = n_u + n_e + n_p
+    nt, nb, nr = A_tau.shape[0], A_bnd.shape[0], G.shape[0]
+    m = nt + nb + nr + n_p
+    P = np.zeros((nz, nz))
+    P[:n_u, :n_u] = P_u
+    ie = np.arange(n_u, n_u + n_e)
+    P[ie, ie] = held_weight
+    isl = np.arange(n_u + n_e, nz)
+    P[isl, isl] = slack_quadratic
+    q = np.zeros(nz)
+    q[:n_u] = q_u
+    q[isl] = pair_weight[used]
+    A = np.zeros((m, nz))
+    l = np.empty(m)
+    u = np.empty(m)
+    A[:nt, :n_u] = A_tau
+    A[L.held_rows, ie] = -1.0
+    l[:nt], u[:nt] = l_tau, u_tau
+    r0 = nt
+    A[r0:r0 + nb, :n_u] = A_bnd
+    l[r0:r0 + nb], u[r0:r0 + nb] = l_bnd, u_bnd
+    r0 += nb
+    A[r0:r0 + nr, :n_u] = G
+    A[r0 + np.arange(nr), n_u + n_e + np.searchsorted(used, damp_pairs)] = 1.0
+    l[r0:r0 + nr], u[r0:r0 + nr] = lb, np.inf
+    r0 += nr
+    A[r0 + np.arange(n_p), isl] = 1.0
+    l[r0:], u[r0:] = 0.0, np.inf
+    cols = np.concatenate([np.arange(n_u + n_e), L.cols_s.start + used])
+    rows = np.concatenate([np.arange(nt), L.rows_bounds.start + np.arange(nb), damp_rows,
+                           L.rows_slack.start + used])
+    return Qp(P, q, A, l, u, cols, rows, isl)
+
+
+def objective(qp: Qp, z: np.ndarray) -> float:
+    return float(0.5 * z @ qp.P @ z + qp.q @ z)
+
+
+def violation(qp: Qp, z: np.ndarray) -> float:
+    """Largest violation of ``l <= A z <= u``, in the rows' own units (N m, rad, rad/s, m/s)."""
+    if not qp.A.shape[0]:
+        return 0.0
+    r = qp.A @ z
+    return float(np.max(np.maximum(np.maximum(qp.l - r, r - qp.u), 0.0)))
+
+
+# ------------------------------------------------------------------------------------ backends
+
+class DaqpBackend:
+    """DAQP (dual active set, exact): ``primal_tol`` 1e-9 (its default 1e-6 left objective gaps of
+    several units on these QPs); ``warm``: start from the rows that were active in the previous solve
+    (by full-layout row index) -- measured slower than a cold start here, off by default."""
+    name = 'daqp'
+
+    def __init__(self, primal_tol: float = 1e-9, iter_limit: int = 2000, warm: bool = False) -> None:
+        import daqp
+        self._daqp = daqp
+        self.primal_tol, self.iter_limit, self.warm = primal_tol, iter_limit, warm
+        self._active_rows = np.zeros(0, np.int64)
+
+    def solve(self, qp: Qp, z0: np.ndarray | None = None) -> QpSolution:
+        m = qp.A.shape[0]
+        sense = np.zeros(m, np.int32)
+        if self.warm and qp.rows is not None and self._active_rows.size:
+            sense[np.isin(qp.rows, self._active_rows)] = 1
+        bu = np.where(np.isfinite(qp.u), qp.u, _BIG)
+        bl = np.where(np.isfinite(qp.l), qp.l, -_BIG)
+        t0 = time.perf_counter()
+        x, _, flag, info = self._daqp.solve(np.ascontiguousarray(qp.P), np.ascontiguousarray(qp.q),
+                                            np.ascontiguousarray(qp.A), bu, bl, sense,
+                                            primal_tol=self.primal_tol, iter_limit=self.iter_limit)
+        dt = time.perf_counter() - t0
+        flag = int(flag)
+        if self.warm and qp.rows is not None:
+            lam = np.asarray(info['lam'])
+            self._active_rows = qp.rows[np.abs(lam) > 0] if lam.size == m else np.zeros(0, np.int64)
+        status = {1: 'solved', 2: 'solved', -1: 'primal_infeasible', -3: 'dual_infeasible',
+                  -4: 'max_iter_reached'}.get(flag, 'other_failure')
+        z = np.asarray(x, float) if status == 'solved' else None
+        return QpSolution(z, status, int(info['iterations']), dt, flag, self.name)
+
+
+class PiqpBackend:
+    """PIQP (proximal interior point, dense): the bounded-time backstop of DAQP (``max_iter``
+    interior-point iterations of one n x n factorisation each)."""
+    name = 'piqp'
+
+    def __init__(self, eps: float = 1e-9, max_iter: int = 60) -> None:
+        import piqp
+        self._piqp = piqp
+        self.eps, self.max_iter = eps, max_iter
+
+    def solve(self, qp: Qp, z0: np.ndarray | None = None) -> QpSolution:
+        piqp = self._piqp
+        s = piqp.DenseSolver()
+        s.settings.eps_abs = self.eps
+        s.settings.eps_rel = self.eps
+        s.settings.max_iter = self.max_iter
+        s.settings.verbose = False
+        A = np.asfortranarray(qp.A) if qp.A.shape[0] else None
+        t0 = time.perf_counter()
+        s.setup(np.asfortranarray(qp.P), qp.q, None, None, A,
+                qp.l if A is not None else None, qp.u if A is not None else None)
+        st = s.solve()
+        dt = time.perf_counter() - t0
+        status = ('solved' if st == piqp.PIQP_SOLVED else 'max_iter_reached'
+                  if st == piqp.PIQP_MAX_ITER_REACHED else 'primal_infeasible'
+                  if st == piqp.PIQP_PRIMAL_INFEASIBLE else 'dual_infeasible'
+                  if st == piqp.PIQP_DUAL_INFEASIBLE else 'other_failure')
+        z = np.array(s.result.x, float)
+        return QpSolution(z if np.isfinite(z).all() else None, status, int(s.result.info.iter), dt,
+                          int(st.value) if hasattr(st, 'value') else int(st), self.name)
+
+
+_OSQP_STATUS = {
+    'solved': 'solved', 'solved inaccurate': 'solved_inaccurate',
+    'maximum iterations reached': 'max_iter_reached', 'run time limit reached': 'time_limit_reached',
+    'primal infeasible': 'primal_infeasible', 'primal infeasible inaccurate': 'primal_infeasible',
+    'dual infeasible': 'dual_infeasible', 'dual infeasible inaccurate': 'dual_infeasible',
+}
+
+
+class OsqpBackend:
+    """OSQP (ADMM) on the same QP, set up per step (the compact QP's size changes), warm-started from
+    ``z0``. The damper slacks are carried in scaled units ``s / slack_scale`` (the exact-penalty
+    weights would otherwise dominate OSQP's cost scaling, docs/controller.md). An ADMM iterate at
+    the cap is returned with status ``max_iter_reached``: the caller decides whether to use it."""
+    name = 'osqp'
+
+    def __init__(self, config: Any) -> None:
+        import osqp
+        import scipy.sparse as sp
+        self._osqp, self._sp = osqp, sp
+        c = config
+        self.kw: dict[str, Any] = dict(
+            verbose=False, eps_abs=c.osqp_eps_abs, eps_rel=c.osqp_eps_rel, max_iter=c.osqp_max_iter,
+            rho=c.osqp_rho, warm_starting=True, polishing=c.osqp_polish, adaptive_rho=True,
+            adaptive_rho_interval=c.osqp_adaptive_rho_interval,
+            check_termination=c.osqp_check_termination)
+        if c.osqp_time_limit > 0:
+            self.kw['time_limit'] = c.osqp_time_limit
+        self.slack_scale = c.slack_scale
+
+    def solve(self, qp: Qp, z0: np.ndarray | None = None) -> QpSolution:
+        sp = self._sp
+        nz = qp.P.shape[0]
+        d = np.ones(nz)
+        if qp.slack_cols is not None:
+            d[qp.slack_cols] = self.slack_scale          # z = D z~
+        P = qp.P * d[:, None] * d[None, :]
+        A = qp.A * d[None, :]
+        solver = self._osqp.OSQP()
+        t0 = time.perf_counter()
+        solver.setup(P=sp.triu(P, format='csc'), q=qp.q * d, A=sp.csc_matrix(A),
+                     l=qp.l, u=qp.u, **self.kw)
+        if z0 is not None:
+            solver.warm_start(x=z0 / d)
+        res = solver.solve(raise_error=False)
+        dt = time.perf_counter() - t0
+        status = _OSQP_STATUS.get(res.info.status, 'other_failure')
+        z = None
+        if res.x is not None and np.all(np.isfinite(res.x)):
+            z = np.asarray(res.x) * d
+        return QpSolution(z, status, int(res.info.iter), dt, int(res.info.status_val), self.name)
+
+
+def make_backend(name: str, config: Any):
+    """The backend of ``qp_solver`` (``QP_SOLVERS``)."""
+    if name == 'daqp':
+        return DaqpBackend()
+    if name == 'osqp':
+        return OsqpBackend(config)
+    raise ValueError(f'unknown qp_solver {name!r} (one of {", ".join(QP_SOLVERS)})')
+
+
+def reference_solution(qp: Qp, tol: float = 1e-7) -> np.ndarray:
+    """A high-accuracy solution, independent of DAQP and OSQP, for tests: PIQP at 1e-10, then the
+    equality-constrained KKT system of the rows it finds active (within ``tol``) solved exactly."""
+    sol = PiqpBackend(eps=1e-10, max_iter=500).solve(qp)
+    if sol.z is None:
+        raise RuntimeError(f'reference solve failed: {sol.status}')
+    z = sol.z
+    if not qp.A.shape[0]:
+        return np.linalg.solve(qp.P, -qp.q)
+    r = qp.A @ z
+    scale = np.maximum(1.0, np.abs(r))
+    lo_act = np.isfinite(qp.l) & (np.abs(r - qp.l) <= tol * scale)
+    hi_act = np.isfinite(qp.u) & (np.abs(r - qp.u) <= tol * scale) & ~lo_act
+    act = np.flatnonzero(lo_act | hi_act)
+    b = np.where(lo_act, qp.l, qp.u)[act]
+    Aa = qp.A[act]
+    # independent active rows only (a degenerate vertex can carry more active rows than columns)
+    if act.size:
+        _, R_, piv = __import__('scipy.linalg', fromlist=['qr']).qr(Aa.T, pivoting=True, mode='economic')
+        rank = int(np.sum(np.abs(np.diag(R_)) > 1e-10 * max(1.0, abs(R_[0, 0]))))
+        keep = np.sort(piv[:rank])
+        Aa, b = Aa[keep], b[keep]
+    nz, na = qp.P.shape[0], Aa.shape[0]
+    K = np.zeros((nz + na, nz + na))
+    K[:nz, :nz] = qp.P
+    K[:nz, nz:] = Aa.T
+    K[nz:, :nz] = Aa
+    x = np.linalg.solve(K, np.concatenate([-qp.q, b]))[:nz]
+    # keep the polished point only if it is at least as good (feasible and not worse)
+    if violation(qp, x) <= max(violation(qp, z), 1e-9) and objective(qp, x) <= objective(qp, z) + 1e-9 * (
+            1 + abs(objective(qp, z))):
+        return x
+    return z
+
+
+def is_finite_qp(qp: Qp) -> bool:
+    return bool(np.isfinite(qp.P).all() and np.isfinite(qp.q).all() and np.isfinite(qp.A).all()
+                and not np.isnan(qp.l).any() and not np.isnan(qp.u).any())
