@@ -77,7 +77,7 @@ def _rollout_constraint(ctrl, q0, qd0, dU, u_prev, obs, step, body, gain, d_u):
 
 
 def test_damper_rows_of_the_qp_are_the_linearised_damper():
-    """Each active QP row ``A dU + s >= l`` is ``d_dot + gain (d - d_u) >= -s`` linearised about
+    """Each active QP row ``G dU + s >= lb`` is ``d_dot + gain (d - d_u) >= -s`` linearised about
     the nominal: value and gradient against a nonlinear rollout (psi0 integrated)."""
     cfg = NmpcConfig(Np=10, Nc=4, d_if=2.0, d_sr=0.1, xi=0.5)
     ctrl = NmpcController(MODEL, cfg)
@@ -90,9 +90,9 @@ def test_damper_rows_of_the_qp_are_the_linearised_damper():
     obs = np.array([[ee[0] + 0.35, ee[1] + 0.1, -0.4, 0.0, 0.1]])
     R = np.tile(ee, (cfg.Np, 1))
     ctrl.step(0.0, q0, qd0, R, obs)
-    qp = ctrl.last_qp
+    damp = ctrl.last_qp['damp']
     L = ctrl.L
-    nu = L.n_du
+    nu = L.n_u
     d_u = cfg.d_uf + cfg.damper_margin
     xi_e = max(cfg.xi, cfg.closing_gain * 0.4)
     D_e = max(cfg.d_if - d_u, xi_e ** 2 / cfg.brake_accel)
@@ -103,16 +103,17 @@ def test_damper_rows_of_the_qp_are_the_linearised_damper():
     checked = 0
     for body in range(MODEL.n + 1):
         for k in (0, 4, nd - 1):
-            row = L.rows_damp.start + body * nd + k
-            if not np.isfinite(qp['l'][row]):
+            hit = np.flatnonzero(damp.rows == L.damper_row(0, body, k))
+            if not hit.size:
                 continue
+            i = int(hit[0])
             step = L.damp_steps[k]
-            g_lin = lambda dU: qp['A'][row, :nu] @ dU - qp['l'][row]  # noqa: E731
+            g_lin = lambda dU: damp.G[i] @ dU - damp.lb[i]  # noqa: E731
             g_true = lambda dU: _rollout_constraint(ctrl, q0, qd0, dU, np.zeros(2), obs, step, body, gain, d_u)  # noqa: E731
             assert g_lin(dU0) == pytest.approx(g_true(dU0), abs=1e-6)
             direction = rng.normal(size=nu)
             eps = 1e-4
             fd = (g_true(dU0 + eps * direction) - g_true(dU0 - eps * direction)) / (2 * eps)
-            assert qp['A'][row, :nu] @ direction == pytest.approx(fd, rel=1e-3, abs=1e-6)
+            assert damp.G[i] @ direction == pytest.approx(fd, rel=1e-3, abs=1e-6)
             checked += 1
     assert checked >= 6

@@ -1,6 +1,6 @@
 """Faults injected into the pure controller core, closed loop against the RK4 plant (no ROS).
 
-- solver failures during an obstacle encounter: OSQP's result replaced by "primal infeasible" (no
+- solver failures during an obstacle encounter: the QP solver's result (and its backstop's) replaced by "primal infeasible" (no
   solution) on every other step, and by a whole 5-step outage, around the closest approach. The
   fallback is used for each (shifted plan, then zero acceleration / brake), counted
   (``qp_failed``, ``fallback_*``) and recorded (``status``/``fallback`` of the step), every torque is
@@ -14,8 +14,6 @@ meet the end effector on the first lap (t = 3 s) to keep the runs short.
 from __future__ import annotations
 
 import math
-from types import SimpleNamespace
-
 import numpy as np
 
 from ffsm_model import model as fm
@@ -38,19 +36,25 @@ def obstacle(t: float) -> np.ndarray:
 
 
 def inject_failures(ctrl: NmpcController, fail_steps: set[int]) -> list[int]:
-    """Replace OSQP's answer by 'primal infeasible' (x = None) on the given step numbers."""
-    real = ctrl._solver.solve
+    """Replace the solver's answer (and its backstop's) by 'primal infeasible' (no solution) on the
+    given step numbers."""
     hit: list[int] = []
 
-    def solve(*args, **kwargs):
-        res = real(*args, **kwargs)
-        k = ctrl.counters['steps'] - 1
-        if k in fail_steps:
-            hit.append(k)
-            return SimpleNamespace(x=None, info=SimpleNamespace(status='primal infeasible', iter=res.info.iter,
-                                                                status_val=3, prim_res=math.inf))
-        return res
-    ctrl._solver.solve = solve
+    def failing(backend):
+        real = backend.solve
+
+        def solve(*args, **kwargs):
+            res = real(*args, **kwargs)
+            k = ctrl.counters['steps'] - 1
+            if k in fail_steps:
+                if not hit or hit[-1] != k:
+                    hit.append(k)
+                return res._replace(z=None, status='primal_infeasible', raw_status=-1)
+            return res
+        backend.solve = solve
+    failing(ctrl.solver)
+    if ctrl.backstop is not None:
+        failing(ctrl.backstop)
     return hit
 
 

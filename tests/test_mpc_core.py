@@ -117,8 +117,8 @@ def held_torque(q0, qd0, u, h):
 
 
 def test_unconstrained_qp_equals_the_closed_form_solution():
-    """No active constraint: OSQP's dU equals -M^-1 theta/2 of Eq. (16) (here -P^-1 q)."""
-    cfg = NmpcConfig(tau_max=(1e6,), osqp_eps_abs=1e-10, osqp_eps_rel=1e-10, osqp_max_iter=20000)
+    """No active constraint: the QP's dU equals -M^-1 theta/2 of Eq. (16) (here -P^-1 q)."""
+    cfg = NmpcConfig(tau_max=(1e6,))
     ctrl = NmpcController(MODEL, cfg)
     ctrl.record_qp = True
     q0, qd0 = _moving_state()
@@ -127,8 +127,7 @@ def test_unconstrained_qp_equals_the_closed_form_solution():
     res = ctrl.step(0.0, q0, qd0, R, None)
     assert res.status == STATUS_CODES['solved'] and res.fallback == FALLBACK_CODES['none']
     qp = ctrl.last_qp
-    nu = ctrl.L.n_du
-    dU_closed = np.linalg.solve(qp['P'][:nu, :nu], -qp['q'][:nu])
+    dU_closed = np.linalg.solve(qp['P_du'], -qp['q_du'])
     u0 = dU_closed[:2]                                  # u_prev = 0 at the first step
     assert np.allclose(res.u, u0, rtol=1e-6, atol=1e-8)
     assert np.allclose(res.tau, held_torque(q0, qd0, u0, cfg.h), rtol=1e-6, atol=1e-8)
@@ -210,7 +209,7 @@ def test_reference_shaping_off_or_far_leaves_the_qp_unchanged():
         ctrl.record_qp = True
         res = ctrl.step(0.0, q0, qd0, R, obs_far)
         assert res.shaped_points == 0
-        out[shaping] = ctrl.last_qp['q'][:ctrl.L.n_du]
+        out[shaping] = ctrl.last_qp['q_du']
     assert np.allclose(out[True], out[False])
     obs_on = np.array([[R[10, 0], R[10, 1] + 0.02, 0.0, 0.0, 0.05]])
     ctrl = NmpcController(MODEL, NmpcConfig())

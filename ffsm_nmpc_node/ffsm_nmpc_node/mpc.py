@@ -190,12 +190,12 @@ class _Nominal:
 
 @dataclass
 class _Dampers:
-    """The active damper rows of one step, in the increments dU: ``G (dU) + s_pair >= lb``."""
+    """The active damper rows of one step, in the increments dU: ``G dU + s >= lb``."""
     rows: np.ndarray        # (r,) full-layout row indices
     pairs: np.ndarray       # (r,) (obstacle, body) pair index
     G: np.ndarray           # (r, Nc n)
     lb: np.ndarray          # (r,)
-    pair_weight: np.ndarray  # (n_pairs,) exact-penalty weight of each pair's slack [s/m]
+    weight: np.ndarray      # (r,) exact-penalty weight of each row's slack [s/m]
     min_clearance: float    # smallest nominal clearance at the damper steps [m] (inf: none)
     dlin: Any = None        # dU -> smallest linearised clearance [m]
 
@@ -415,7 +415,7 @@ class NmpcController:
         P_u = Dm.T @ P_du @ Dm
         q_u = Dm.T @ (q_du - P_du @ wv)
         return assemble(L, P_u, q_u, A_tau_u, l_tau, u_tau, c.held_torque_weight, A_b, l_b, u_b,
-                        damp.rows, damp.pairs, G_u, lb_u, damp.pair_weight, c.slack_quadratic)
+                        damp.rows, G_u, lb_u, damp.weight, c.slack_quadratic)
 
     def _solve(self, qp: Qp, nom: _Nominal) -> tuple[QpSolution, str]:
         """Solve; DAQP's backstop (PIQP) on anything but optimal; an iterate at the cap (OSQP, PIQP)
@@ -492,10 +492,10 @@ class NmpcController:
 
     # ------------------------------------------------------------------ dampers (Eq. 21)
     def _dampers(self, nom: _Nominal, obs: np.ndarray) -> _Dampers:
-        """The active damper rows (Eq. 21) in dU, their lower bounds and the pairs' slack weights."""
+        """The active damper rows (Eq. 21) in dU, their lower bounds and the rows' slack weights."""
         c, L, n = self.config, self.L, self.n
         none = _Dampers(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, L.n_u)), np.zeros(0),
-                        np.zeros(L.n_pairs), math.inf, None)
+                        np.zeros(0), math.inf, None)
         if L.n_pairs == 0 or obs.shape[0] == 0:
             return none
         ev, psi_all, Xall, Dpsi, dU_nom = nom.ev, nom.psi_all, nom.X, nom.Dpsi, nom.dU_nom
@@ -540,18 +540,14 @@ class NmpcController:
             Dps = Dpsi[sk - 1][:, None, None, :, :]                 # (nk, 1, 1, Np, 2n)
             dd_dX = cl.dd_dpsi[ks][..., None, None] * Dps           # (nk, m, B, Np, 2n)
             dd_dX[np.arange(ks.size), :, :, sk - 1, :n] += cl.dd_dtheta[ks]
-            rows_idx, pairs, G, lb = self._active_damper_rows(nom, cl, act, ks, dd_dX, obs, ob, xi_e, D_e, d_u)
+            rows_idx, pairs, G, lb, hard = self._active_damper_rows(nom, cl, act, ks, dd_dX, obs, ob, xi_e,
+                                                                    D_e, d_u)
             dd_u_all = dd_dX.reshape(ks.size, m, B, c.Np * 2 * n) @ self._Th     # (nk, m, B, n_u)
         else:
             rows_idx, pairs = np.zeros(0, np.int64), np.zeros(0, np.int64)
-            G, lb = np.zeros((0, L.n_u)), np.zeros(0)
-        # exact-penalty weight per (obstacle, body) pair: hard if any of its active rows is below d_sr
-        w = np.zeros(L.n_pairs)
-        if pairs.size:
-            hard = np.zeros(L.n_pairs, bool)
-            jk, om, bb = np.nonzero(act[ks])
-            np.logical_or.at(hard, om * B + bb, dnom[ks][jk, om, bb] <= c.d_sr)
-            w[pairs] = np.where(hard[pairs], c.slack_weight_hard, c.slack_weight_soft)
+            G, lb, hard = np.zeros((0, L.n_u)), np.zeros(0), np.zeros(0, bool)
+        # exact-penalty weight per row: hard below d_sr (nominal clearance)
+        w = np.where(hard, c.slack_weight_hard, c.slack_weight_soft)
         d_act = dnom[ks] if ks.size else None
 
         def dlin(dU: np.ndarray) -> float:
@@ -585,8 +581,8 @@ class NmpcController:
         return v * v / cap
 
     def _active_damper_rows(self, nom: _Nominal, cl, act, ks, dd_dX, obs, ob, xi_e, D_e, d_u):
-        """The active damper rows of the damper steps ``steps[ks]``: ``(rows, pairs, G, lb)`` with
-        ``G dU + s_pair >= lb`` (full-layout row index, pair index, (r, n_u), (r,))."""
+        """The active damper rows of the damper steps ``steps[ks]``: ``(rows, pairs, G, lb, hard)``
+        with ``G dU + s >= lb`` (full-layout row index, pair index, (r, n_u), (r,), below d_sr)."""
         c, L, n = self.config, self.L, self.n
         ev, psi_all, Xall, Dpsi, dU_nom = nom.ev, nom.psi_all, nom.X, nom.Dpsi, nom.dU_nom
         steps = L.damp_steps
@@ -644,7 +640,9 @@ class NmpcController:
         lb = -const + row_u @ dU_nom                              # row_u dU + s >= lb
         pairs = om * B + bb
         rows = L.rows_damp.start + pairs * nd + ks[jk]
-        return rows, pairs, row_u, lb
+        hard = cl.d[ks][jk, om, bb] <= c.d_sr
+        o = np.argsort(rows)                                      # the layout's row order
+        return rows[o], pairs[o], row_u[o], lb[o], hard[o]
 
     # ------------------------------------------------------------------ fallbacks
     def _first_step_rows(self, damp: _Dampers, u_prev: np.ndarray):

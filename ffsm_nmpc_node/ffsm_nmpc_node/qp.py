@@ -9,7 +9,7 @@ no rclpy).
 
     z = [ U  (Nc n)      absolute joint accelerations u_0 .. u_{Nc-1} [rad/s^2], u held after Nc
           e  (n_e)       torque error of each held-input torque row (steps >= Nc) [N m]
-          s  (n_s)       one exact-penalty slack per (obstacle, body) pair [m/s] ]
+          s  (n_s)       one exact-penalty slack per damper row [m/s] ]
 
 **Rows**, in this order (``l <= A z <= u``):
 
@@ -19,17 +19,19 @@ no rclpy).
    ``held_torque_weight e^2``);
 2. the finite joint-position and joint-rate bounds of the stacked state (Eq. 20);
 3. velocity dampers (Eq. 21), row ``(o B + b) nd + k`` for obstacle ``o``, body ``b`` and damper step
-   ``damp_steps[k]``: ``g z + s_(o,b) >= lb``;
+   ``damp_steps[k]``: ``g z + s_r >= lb`` (``s_r`` the row's own slack, same index);
 4. ``s >= 0``, one row per slack.
 
 Cost ``1/2 z' P z + q' z``; a slack's cost is ``slack_quadratic s^2 / 2 + w s`` with ``w`` the
 exact-penalty weight (``slack_weight_hard`` when the pair's nominal clearance is below ``d_sr``, else
 ``slack_weight_soft``): whenever the damper rows can hold, the optimum has ``s = 0`` and is the
-hard-constrained optimum; when they cannot, the slack is the pair's largest violation over the horizon.
+hard-constrained optimum; when they cannot, only the rows that cannot hold give way (an L1 penalty
+per row: one slack shared by a pair's rows over the horizon let an infeasible row at the end of
+the horizon relax the first steps' rows by the same amount, measured 0.8 m/s on a torque-saturated
+approach).
 
 Per step only the rows that can bind are passed to the solver (:func:`assemble`): a damper row whose
-nominal clearance is beyond its activation distance has ``l = -inf`` and is dropped with the
-pairs' slacks that carry no active row (their optimum is 0). The
+nominal clearance is beyond its activation distance is dropped with its slack (its optimum is 0). The
 compact QP is dense and small (Nc n + n_e + active pairs columns), which is what a dense active-set
 solver wants.
 
@@ -90,6 +92,10 @@ class QpLayout:
     def n_pairs(self) -> int:
         return self.n_obs * self.n_bodies
 
+    @property
+    def n_damp(self) -> int:
+        return self.rows_damp.stop - self.rows_damp.start
+
     def damper_row(self, obstacle, body, k):
         """Row index of the damper of ``obstacle``, ``body`` at damper step index ``k``."""
         return self.rows_damp.start + (obstacle * self.n_bodies + body) * len(self.damp_steps) + k
@@ -103,8 +109,8 @@ class QpLayout:
                                                np.arange(Nc, Np + 1, damper_stride), [Np]]))
         n_bodies = n + 1
         held_rows = np.flatnonzero(np.repeat(tau_steps >= Nc, n))
-        n_u, n_e, n_s = Nc * n, len(held_rows), n_obs * n_bodies
-        r = np.cumsum([0, len(tau_steps) * n, len(bound_state_idx), n_s * len(damp_steps), n_s])
+        n_u, n_e, n_s = Nc * n, len(held_rows), n_obs * n_bodies * len(damp_steps)
+        r = np.cumsum([0, len(tau_steps) * n, len(bound_state_idx), n_s, n_s])
         return cls(n, Np, Nc, tau_steps, held_rows, np.asarray(bound_state_idx), damp_steps, n_obs,
                    n_bodies, slice(0, n_u), slice(n_u, n_u + n_e), slice(n_u + n_e, n_u + n_e + n_s),
                    slice(r[0], r[1]), slice(r[1], r[2]), slice(r[2], r[3]), slice(r[3], r[4]))
@@ -143,23 +149,22 @@ class QpSolution(NamedTuple):
 
 def assemble(layout: QpLayout, P_u: np.ndarray, q_u: np.ndarray, A_tau: np.ndarray, l_tau: np.ndarray,
              u_tau: np.ndarray, held_weight: float, A_bnd: np.ndarray, l_bnd: np.ndarray,
-             u_bnd: np.ndarray, damp_rows: np.ndarray, damp_pairs: np.ndarray, G: np.ndarray,
-             lb: np.ndarray, pair_weight: np.ndarray, slack_quadratic: float) -> Qp:
+             u_bnd: np.ndarray, damp_rows: np.ndarray, G: np.ndarray, lb: np.ndarray,
+             row_weight: np.ndarray, slack_quadratic: float) -> Qp:
     """The compact QP of one step in the layout's order, from its blocks in the input coordinates U.
 
     P_u (n_u, n_u), q_u (n_u,): the input part of the cost; A_tau (n_tau, n_u), l_tau, u_tau: all
-    torque rows; A_bnd, l_bnd, u_bnd: the state-bound rows; damp_rows (r,) their full-layout row
-    indices, damp_pairs (r,) their (obstacle, body) pair, G (r, n_u), lb (r,): the active damper rows
-    ``G U + s_pair >= lb``; pair_weight (n_pairs,) the exact-penalty weight of each pair's slack.
-    Only the pairs with an active row get a slack column and a ``s >= 0`` row (module docstring).
+    torque rows; A_bnd, l_bnd, u_bnd: the state-bound rows; damp_rows (r,) the full-layout row
+    indices of the active damper rows, G (r, n_u), lb (r,): ``G U + s >= lb``; row_weight (r,) the
+    exact-penalty weight of each row's slack. Only the active rows get a slack column and a
+    ``s >= 0`` row (module docstring).
     """
     L = layout
     n_u, n_e = L.n_u, L.cols_e.stop - L.cols_e.start
-    used = np.unique(damp_pairs)
-    n_p = used.size
-    nz = n_u + n_e + n_p
-    nt, nb, nr = A_tau.shape[0], A_bnd.shape[0], G.shape[0]
-    m = nt + nb + nr + n_p
+    nr = G.shape[0]
+    nz = n_u + n_e + nr
+    nt, nb = A_tau.shape[0], A_bnd.shape[0]
+    m = nt + nb + 2 * nr
     P = np.zeros((nz, nz))
     P[:n_u, :n_u] = P_u
     ie = np.arange(n_u, n_u + n_e)
@@ -168,7 +173,7 @@ def assemble(layout: QpLayout, P_u: np.ndarray, q_u: np.ndarray, A_tau: np.ndarr
     P[isl, isl] = slack_quadratic
     q = np.zeros(nz)
     q[:n_u] = q_u
-    q[isl] = pair_weight[used]
+    q[isl] = row_weight
     A = np.zeros((m, nz))
     l = np.empty(m)
     u = np.empty(m)
@@ -180,14 +185,15 @@ def assemble(layout: QpLayout, P_u: np.ndarray, q_u: np.ndarray, A_tau: np.ndarr
     l[r0:r0 + nb], u[r0:r0 + nb] = l_bnd, u_bnd
     r0 += nb
     A[r0:r0 + nr, :n_u] = G
-    A[r0 + np.arange(nr), n_u + n_e + np.searchsorted(used, damp_pairs)] = 1.0
+    A[r0 + np.arange(nr), isl] = 1.0
     l[r0:r0 + nr], u[r0:r0 + nr] = lb, np.inf
     r0 += nr
-    A[r0 + np.arange(n_p), isl] = 1.0
+    A[r0 + np.arange(nr), isl] = 1.0
     l[r0:], u[r0:] = 0.0, np.inf
-    cols = np.concatenate([np.arange(n_u + n_e), L.cols_s.start + used])
+    damp_idx = damp_rows - L.rows_damp.start
+    cols = np.concatenate([np.arange(n_u + n_e), L.cols_s.start + damp_idx])
     rows = np.concatenate([np.arange(nt), L.rows_bounds.start + np.arange(nb), damp_rows,
-                           L.rows_slack.start + used])
+                           L.rows_slack.start + damp_idx])
     return Qp(P, q, A, l, u, cols, rows, isl)
 
 

@@ -1,0 +1,238 @@
+"""The QP layer (ffsm_nmpc_node/qp.py): layout, the QP the controller builds, and both backends
+against an independent high-accuracy reference (pure, no ROS).
+
+- the compact QP is in the documented layout (torque rows with the coupling of H, held-input rows
+  with their own torque error, damper rows with their pair's slack, ``s >= 0``);
+- DAQP (default) and OSQP solve the same QPs, taken from steps of the controller with active damper
+  rows, saturated torques and conflicting rows; each answer is compared with the reference
+  (PIQP at 1e-10 polished on its active set): objective gap and constraint violation;
+- the backstop (PIQP) answers when DAQP does not; the torque is finite and within the limits.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ffsm_model import model as fm
+from ffsm_model.errors import ConfigError
+from ffsm_nmpc_node import mpc, qp as qpm
+from ffsm_nmpc_node.closed_loop import initial_configuration
+from ffsm_nmpc_node.config import NmpcConfig, config_from_dict
+from ffsm_nmpc_node.mpc import STATUS_CODES, NmpcController
+
+MODEL = fm.default_model()
+
+
+def _state(thd, at=(1.0, 0.3)):
+    q0 = initial_configuration(MODEL, at)
+    qd0 = np.zeros(MODEL.dof)
+    qd0[3:] = thd
+    qd0[:3] = fm.base_velocity(MODEL, q0, qd0[3:])
+    return q0, qd0
+
+
+def _qps(cfg: NmpcConfig, steps: int = 3) -> list[qpm.Qp]:
+    """QPs of the controller: obstacles near the arm (active damper rows, a conflicting pair), a
+    reference pulling into the obstacle, torque-saturated fast joints."""
+    out = []
+    cases = [([0.0, 0.0], (0.25, 0.1, -0.2, 0.0, 0.1), 1), ([0.3, -0.4], (0.3, 0.1, 0.0, 0.0, 0.1), 1), ([2.0, -3.0], (0.15, 0.0, -0.3, 0.1, 0.1), 2),
+             ([0.0, 0.0], (0.12, 0.02, 0.0, 0.0, 0.05), 2), ([-1.5, 2.5], (-0.2, 0.15, 0.3, 0.0, 0.12), 1),
+             ([0.8, -1.1], (0.25, 0.1, -0.2, 0.0, 0.1), 2)]
+    for thd, o, m in cases:
+        ctrl = NmpcController(MODEL, cfg)
+        ctrl.record_qp = True
+        q0, qd0 = _state(thd)
+        ee = fm.end_effector_position(MODEL, q0)
+        obs = np.array([[ee[0] + o[0], ee[1] + o[1], o[2], o[3], o[4]],
+                        [ee[0] - 0.5, ee[1] - 0.3, 0.0, 0.1, 0.1]])[:m]
+        R = np.tile(obs[0, :2], (cfg.Np, 1))             # the reference on the obstacle
+        for k in range(steps):
+            ctrl.step(0.01 * k, q0, qd0, R, obs)
+            out.append(ctrl.last_qp['qp'])
+    return out
+
+
+QP_CFG = NmpcConfig(max_obstacles=2)
+
+
+@pytest.fixture(scope='module')
+def qps():
+    return _qps(QP_CFG)
+
+
+def test_compact_qp_is_in_the_documented_layout(qps):
+    L = NmpcController(MODEL, QP_CFG).L
+    n, nt = MODEL.n, len(L.tau_steps)
+    assert L.cols_u == slice(0, QP_CFG.Nc * n) and L.cols_e.start == L.cols_u.stop
+    assert L.cols_s.stop - L.cols_s.start == QP_CFG.max_obstacles * (n + 1) * len(L.damp_steps) == L.n_damp
+    assert L.rows_tau.stop == L.rows_bounds.start and L.rows_damp.stop == L.rows_slack.start
+    assert L.damper_row(1, 2, 3) == L.rows_damp.start + (1 * 3 + 2) * len(L.damp_steps) + 3
+    with_dampers = 0
+    for qp in qps:
+        nz = qp.P.shape[0]
+        assert np.all(np.diff(qp.rows) > 0) and np.all(np.diff(qp.cols) > 0)   # layout order kept
+        assert np.array_equal(qp.rows[:nt * n], np.arange(nt * n))
+        # the held-input torque rows carry their own error column (-1), the free ones none
+        e_cols = np.arange(L.cols_e.start, L.cols_e.stop)
+        A_e = qp.A[:nt * n][:, e_cols]
+        assert np.array_equal(np.flatnonzero(A_e.min(axis=1) == -1.0), L.held_rows)
+        # torque rows: the coupling of H is there (off-diagonal inertia)
+        assert abs(qp.A[0, 1]) > 1e-3
+        # every damper row has a 1 in the column of its own slack, and every slack its s >= 0 row
+        damp = (qp.rows >= L.rows_damp.start) & (qp.rows < L.rows_damp.stop)
+        slack_rows = qp.rows >= L.rows_slack.start
+        if damp.any():
+            with_dampers += 1
+            idx = qp.rows[damp] - L.rows_damp.start
+            col = np.searchsorted(qp.cols, L.cols_s.start + idx)
+            assert np.all(qp.cols[col] == L.cols_s.start + idx)
+            assert np.all(qp.A[np.flatnonzero(damp)][:, qp.slack_cols] == np.eye(idx.size))
+            assert np.array_equal(qp.rows[slack_rows] - L.rows_slack.start, idx)
+            assert np.all(qp.l[slack_rows] == 0.0) and qp.slack_cols.size == idx.size
+        assert qp.slack_cols.size == 0 or qp.slack_cols[-1] == nz - 1
+    assert with_dampers >= 6
+
+
+def _check(qp, sol, ref, gap_rel, viol):
+    f_ref = qpm.objective(qp, ref)
+    assert sol.z is not None, sol
+    gap = abs(qpm.objective(qp, sol.z) - f_ref) / max(1.0, abs(f_ref))
+    v = qpm.violation(qp, sol.z)
+    assert gap <= gap_rel and v <= viol, (sol.backend, sol.status, gap, v)
+    return gap, v
+
+
+def test_daqp_and_osqp_match_the_reference_on_the_same_qps(qps):
+    daqp = qpm.DaqpBackend()
+    # OSQP with 10x the shipped iteration limit: near the answer, not on it (ADMM on these
+    # exact-penalty QPs; 100k iterations at eps 1e-9 converged on 1 of 12 of them)
+    osqp = qpm.OsqpBackend(NmpcConfig(osqp_max_iter=10000))
+    worst = {'daqp': [0.0, 0.0], 'osqp': [0.0, 0.0]}
+    osqp_ok, conflicts = 0, 0
+    for qp in qps:
+        ref = qpm.reference_solution(qp)
+        assert qpm.violation(qp, ref) <= 1e-7
+        d = daqp.solve(qp)
+        assert d.status == 'solved'
+        g, v = _check(qp, d, ref, 1e-8, 1e-8)
+        worst['daqp'] = [max(worst['daqp'][0], g), max(worst['daqp'][1], v)]
+        conflicts += bool(qp.slack_cols.size and np.max(ref[qp.slack_cols]) > 1e-6)
+        o = osqp.solve(qp)
+        osqp_ok += o.status in ('solved', 'solved_inaccurate')
+        g, v = _check(qp, o, ref, 1e-3, 1e-2)
+        worst['osqp'] = [max(worst['osqp'][0], g), max(worst['osqp'][1], v)]
+    print(f'\n[qp] {len(qps)} QPs ({conflicts} with conflicting damper rows): worst (relative '
+          f'objective gap, violation) {worst}; OSQP converged on {osqp_ok}')
+    assert 0 < conflicts < len(qps)
+
+
+def test_daqp_is_exact_where_the_dampers_conflict():
+    """Two obstacles pressing the arm from both sides: the slacks are positive, and DAQP still
+    meets the reference (the exact-penalty optimum)."""
+    ctrl = NmpcController(MODEL, NmpcConfig(max_obstacles=2))
+    ctrl.record_qp = True
+    q0, qd0 = _state([3.0, -3.0])
+    ee = fm.end_effector_position(MODEL, q0)
+    obs = np.array([[ee[0] + 0.08, ee[1], -1.0, 0.0, 0.05], [ee[0] - 0.08, ee[1], 1.0, 0.0, 0.05]])
+    res = ctrl.step(0.0, q0, qd0, np.tile(ee, (20, 1)), obs)
+    assert res.status == STATUS_CODES['solved'] and res.max_slack > 1e-3
+    qp = ctrl.last_qp['qp']
+    ref = qpm.reference_solution(qp)
+    _check(qp, qpm.DaqpBackend().solve(qp), ref, 1e-8, 1e-8)
+
+
+def test_backstop_answers_when_daqp_does_not():
+    ctrl = NmpcController(MODEL, NmpcConfig())
+    real = ctrl.solver.solve
+    ctrl.solver.solve = lambda qp, z0=None: real(qp, z0)._replace(z=None, status='max_iter_reached')
+    q0, qd0 = _state([0.8, -1.1])
+    ee = fm.end_effector_position(MODEL, q0)
+    obs = np.array([[ee[0] + 0.25, ee[1] + 0.1, -0.2, 0.0, 0.1]])
+    R = ee + 0.01 * np.arange(1, 21)[:, None] * np.array([0.0, 1.0])
+    ref = NmpcController(MODEL, NmpcConfig())
+    for k in range(3):
+        a = ctrl.step(0.01 * k, q0, qd0, R, obs)
+        b = ref.step(0.01 * k, q0, qd0, R, obs)
+        assert a.status == STATUS_CODES['solved'] and a.fallback == 0
+        np.testing.assert_allclose(a.tau, b.tau, rtol=1e-6, atol=1e-6)
+    assert ctrl.counters['backstop_used'] == 3
+
+
+@pytest.mark.parametrize('solver', ['daqp', 'osqp'])
+def test_torque_is_finite_and_within_limits_for_both_backends(solver):
+    rng = np.random.default_rng(5)
+    cfg = NmpcConfig(qp_solver=solver, tau_max=(2.0,), max_obstacles=2)
+    ctrl = NmpcController(MODEL, cfg)
+    for k in range(12):
+        q0, qd0 = _state(rng.normal(scale=3.0, size=2), at=tuple(rng.uniform(-1.0, 1.0, 2) * 0.8 + [0.2, 0.0]))
+        ee = fm.end_effector_position(MODEL, q0)
+        obs = np.column_stack([ee + rng.normal(scale=0.15, size=(2, 2)), rng.normal(scale=0.5, size=(2, 2)),
+                               np.full(2, 0.08)])
+        res = ctrl.step(0.01 * k, q0, qd0, ee + rng.normal(scale=0.2, size=(20, 2)), obs)
+        assert np.all(np.isfinite(res.tau)) and np.all(np.abs(res.tau) <= 2.0)
+
+
+def test_qp_solver_is_a_validated_parameter():
+    assert NmpcConfig().qp_solver == 'daqp'
+    assert config_from_dict({'qp_solver': 'osqp'}).qp_solver == 'osqp'
+    with pytest.raises(ConfigError, match='qp_solver'):
+        config_from_dict({'qp_solver': 'quadprog'})
+    assert isinstance(NmpcController(MODEL, NmpcConfig(qp_solver='osqp')).solver, qpm.OsqpBackend)
+
+
+def test_violation_is_in_the_rows_units():
+    qp = qpm.Qp(np.eye(2), np.zeros(2), np.array([[1.0, 0.0], [0.0, 2.0]]), np.array([0.0, -np.inf]),
+                np.array([np.inf, 1.0]))
+    assert qpm.violation(qp, np.array([-0.5, 0.0])) == pytest.approx(0.5)
+    assert qpm.violation(qp, np.array([0.0, 0.6])) == pytest.approx(0.2)
+
+
+def test_held_input_torque_rows_cannot_make_the_qp_infeasible():
+    """Fast joints and a small torque limit: the held input u_{Nc-1} cannot meet the torque box at
+    all its later steps (c_j changes along the horizon); those rows are soft, the QP stays feasible
+    and the applied torque is within the limits."""
+    cfg = NmpcConfig(tau_max=(0.5,), torque_stride=1)
+    ctrl = NmpcController(MODEL, cfg)
+    ctrl.record_qp = True
+    q0, qd0 = _state([6.0, -9.0])
+    ee = fm.end_effector_position(MODEL, q0)
+    res = ctrl.step(0.0, q0, qd0, np.tile(ee, (cfg.Np, 1)))
+    assert res.status == STATUS_CODES['solved'] and res.fallback == 0
+    assert np.all(np.abs(res.tau) <= 0.5 + 1e-9)
+    L = ctrl.L
+    assert len(L.tau_steps) * MODEL.n - len(L.held_rows) == cfg.Nc * MODEL.n and len(L.held_rows) > 0
+
+
+def test_stopping_distance_from_the_torque_box():
+    """The activation's stopping distance is v^2 / a with v the closing speed and a the worst-case
+    normal deceleration the torque box gives (checked against the box corners), and a weaker arm
+    (smaller tau_max) needs a longer distance."""
+    from itertools import product
+
+    from ffsm_nmpc_node.dampers import clearances
+
+    q0, qd0 = _state([0.6, -0.9])
+    th, thd = q0[3:], qd0[3:]
+    out = {}
+    for tmax in (10.0, 3.0):
+        ctrl = NmpcController(MODEL, NmpcConfig(tau_max=(tmax,), stopping_decel_share=0.7))
+        ev = ctrl.bm.evaluate(th[None], thd[None], np.zeros(1), dynamics=True, with_a=True)
+        ee = fm.end_effector_position(MODEL, q0) - q0[0:2] + ev['points'][0, 0]   # CoM frame
+        obs = np.array([[ee[0] + 0.3, ee[1] + 0.2, -0.3, 0.1, 0.1]])
+        cl = clearances({k: ev[k] for k in ('points', 'dpoints', 'corners', 'a')},
+                        np.array([q0[2]]), obs[None, :, [0, 1, 4]])
+        D = ctrl._stopping_distance(ev, cl, 0, obs, thd)                   # (m, B)
+        H, c = ev['H'][0], ev['c'][0]
+        for b in range(MODEL.n + 1):
+            nv, jg = cl.normal[0, 0, b], cl.jg[0, 0, b]
+            v = max(float(nv @ jg @ thd - nv @ obs[0, 2:4]), 0.0)
+            g = nv @ jg @ np.linalg.inv(H)
+            corners = [-(g @ (np.array(s) * tmax - c)) for s in product((-1.0, 1.0), repeat=MODEL.n)]
+            best = max(corners)                  # largest normal acceleration away from the obstacle
+            a = float(np.abs(g) @ np.full(MODEL.n, tmax) - abs(g @ c))
+            assert a <= best + 1e-9              # worst case over the bias sign
+            a_used = max(ctrl.config.stopping_decel_share * a, mpc._BRAKE_FLOOR)
+            assert D[0, b] == pytest.approx(v * v / a_used, rel=1e-9, abs=1e-15)
+        out[tmax] = D
+    moving = out[10.0] > 0
+    assert moving.any() and np.all(out[3.0][moving] > out[10.0][moving])
