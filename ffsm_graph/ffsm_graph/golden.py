@@ -30,7 +30,8 @@ from typing import Any
 import numpy as np
 
 __all__ = ['GOLDEN_DIR', 'TOLERANCES', 'trajectory_from_bag', 'save_trajectory', 'load_trajectory',
-           'compare_metrics', 'compare_trajectories', 'avoidance_intervals', 'Mismatch', 'add_arguments', 'main']
+           'compare_metrics', 'compare_trajectories', 'avoidance_intervals', 'pure_loop_trajectory', 'Mismatch',
+           'add_arguments', 'main']
 
 ROOT = Path(__file__).resolve().parents[2]
 GOLDEN_DIR = ROOT / 'bags' / 'golden'
@@ -135,6 +136,41 @@ def compare_trajectories(golden: dict[str, np.ndarray], actual: dict[str, np.nda
             out.append(Mismatch(f'end-effector path, {what} (worst at t = {t[k]:.2f} s)', 0.0, float(d[k]),
                                 f'{tol:g} m'))
     return out
+
+
+def pure_loop_trajectory(scenario: str = 'paper', perturb: float = 0.0,
+                         controller: dict[str, Any] | None = None) -> dict[str, np.ndarray]:
+    """``{'t', 'ee'}`` of the scenario in the pure closed loop (controller core + RK4 plant, no ROS;
+    ``tools/nmpc_scenarios.py`` runs the same loop), with every joint angle of the initial state moved
+    by ``perturb`` [rad] and the ``controller`` parameters overridden (sensitivity and degraded-run
+    checks of the golden tolerances)."""
+    from ffsm_graph.scenario import load_scenario, resolve_scenario
+    from ffsm_graph.scenario_params import initial_theta, initial_theta_dot
+    from ffsm_model import model as fm
+    from ffsm_nmpc_node.closed_loop import run_closed_loop
+    from ffsm_nmpc_node.config import config_from_dict
+    from obstacle_node.motions import obstacle_states, obstacles_from_list
+    from virtual_leader.dropouts import dropouts_from_dict, noise_offsets
+    from virtual_leader.trajectories import trajectory_from_dict
+    sc = load_scenario(resolve_scenario(scenario))
+    model = fm.model_from_dict(sc.model)
+    cfg = config_from_dict({**sc.controller, **(controller or {})})
+    traj = trajectory_from_dict(sc.leader['trajectory'], base_dir=sc.base_dir or None)
+    drop = dropouts_from_dict(sc.leader.get('dropouts'))
+    nz = sc.leader.get('noise') or {}
+    std, seed = float(nz.get('std', 0.0)), int(nz.get('seed', 0))
+    obs = obstacles_from_list(sc.obstacles)
+    h = cfg.h
+    theta0 = np.asarray(initial_theta(sc), float) + perturb
+    thd0 = initial_theta_dot(sc, theta0)
+    q0 = fm.configuration_at_rest(model, theta0, float(sc.initial_state['psi0']))
+    qd0 = np.concatenate([fm.base_velocity(model, q0, np.asarray(thd0)), thd0])
+    log = run_closed_loop(model, cfg, float(sc.run['duration_s']),
+                          reference=lambda t: np.asarray(traj.position(t), float),
+                          obstacles=(lambda t: obstacle_states(obs, t)[0]) if obs else None,
+                          link_up=lambda t: bool(drop.link_up(int(round(t / h)), t)), q0=q0, qd0=qd0,
+                          noise=(lambda k: noise_offsets(seed, k, std, (cfg.Np + 1, 2))) if std > 0 else None)
+    return {'t': np.asarray(log.t, float), 'ee': np.asarray(log.ee, float)}
 
 
 def avoidance_intervals(metrics: dict[str, Any]) -> list[tuple[float, float]]:

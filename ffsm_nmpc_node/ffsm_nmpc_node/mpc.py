@@ -531,33 +531,22 @@ class NmpcController:
         dnom = cl.d                                                 # (nd, m, B)
         act = dnom <= (d_u + D_e)[None]
         dmin = float(dnom.min())
-        # d d_j / d X (Np*2n) at the active steps: theta_j slot + psi sensitivity
+        if not act.any():
+            return _Dampers(none.rows, none.pairs, none.G, none.lb, none.weight, dmin, None)
+        # only the obstacles with an active row and the damper steps with one go on (the cost of
+        # the rows then follows the active rows, not the obstacles in view)
+        oa = np.flatnonzero(act.any(axis=(0, 2)))
         ks = np.flatnonzero(act.any(axis=(1, 2)))
-        B = L.n_bodies
-        dd_u_all = None
-        if ks.size:
-            sk = steps[ks]
-            Dps = Dpsi[sk - 1][:, None, None, :, :]                 # (nk, 1, 1, Np, 2n)
-            dd_dX = cl.dd_dpsi[ks][..., None, None] * Dps           # (nk, m, B, Np, 2n)
-            dd_dX[np.arange(ks.size), :, :, sk - 1, :n] += cl.dd_dtheta[ks]
-            rows_idx, pairs, G, lb, hard = self._active_damper_rows(nom, cl, act, ks, dd_dX, obs, ob, xi_e,
-                                                                    D_e, d_u)
-            dd_u_all = dd_dX.reshape(ks.size, m, B, c.Np * 2 * n) @ self._Th     # (nk, m, B, n_u)
-        else:
-            rows_idx, pairs = np.zeros(0, np.int64), np.zeros(0, np.int64)
-            G, lb, hard = np.zeros((0, L.n_u)), np.zeros(0), np.zeros(0, bool)
+        sub = BodyClearance(*(f[ks][:, oa] for f in cl))
+        rows_idx, pairs, G, lb, d_r, Gd = self._active_damper_rows(
+            nom, sub, act[ks][:, oa], ks, oa, obs[oa], ob[ks][:, oa], xi_e[oa], D_e[oa], d_u)
         # exact-penalty weight per row: hard below d_sr (nominal clearance)
-        w = np.where(hard, c.slack_weight_hard, c.slack_weight_soft)
-        d_act = dnom[ks] if ks.size else None
+        w = np.where(d_r <= c.d_sr, c.slack_weight_hard, c.slack_weight_soft)
+        rest = float(dnom[~act].min()) if (~act).any() else math.inf
 
         def dlin(dU: np.ndarray) -> float:
-            # smallest linearised clearance over the steps with an active row, and the nominal
-            # clearance elsewhere (those rows are far from binding)
-            if dd_u_all is None:
-                return dmin
-            lin = d_act + dd_u_all @ (dU - dU_nom)
-            rest = np.delete(dnom, ks, axis=0)
-            return float(min(lin.min(), rest.min() if rest.size else math.inf))
+            # smallest linearised clearance of the active rows; the nominal one of the others
+            return float(min(np.min(d_r + Gd @ (dU - dU_nom)), rest))
         return _Dampers(rows_idx, pairs, G, lb, w, dmin, dlin)
 
     def _stopping_distance(self, ev, cl, step, obs, thd) -> np.ndarray:
@@ -580,9 +569,14 @@ class NmpcController:
         v = np.maximum(nJ @ thd - np.einsum('mbx,mx->mb', nrm, obs[:, 2:4]), 0.0)   # -d_dot
         return v * v / cap
 
-    def _active_damper_rows(self, nom: _Nominal, cl, act, ks, dd_dX, obs, ob, xi_e, D_e, d_u):
-        """The active damper rows of the damper steps ``steps[ks]``: ``(rows, pairs, G, lb, hard)``
-        with ``G dU + s >= lb`` (full-layout row index, pair index, (r, n_u), (r,), below d_sr)."""
+    def _active_damper_rows(self, nom: _Nominal, cl: BodyClearance, act, ks, oa, obs, ob, xi_e, D_e, d_u):
+        """The active damper rows: ``cl``, ``act`` (nk, ma, B), ``obs``, ``ob``, ``xi_e``, ``D_e`` of
+        the damper steps ``steps[ks]`` and the obstacles ``oa`` with an active row.
+
+        Returns ``(rows, pairs, G, lb, d, Gd)``: full-layout row index, (obstacle, body) pair index,
+        ``G dU + s >= lb`` ((r, n_u), (r,)), the nominal clearance of each row [m] and its gradient
+        ``d d / d dU`` (r, n_u), in the layout's row order.
+        """
         c, L, n = self.config, self.L, self.n
         ev, psi_all, Xall, Dpsi, dU_nom = nom.ev, nom.psi_all, nom.X, nom.Dpsi, nom.dU_nom
         steps = L.damp_steps
@@ -607,42 +601,45 @@ class NmpcController:
         psib = np.empty((nk, n + 1))
         psib[:] = psi_s[:, None]
         psib[:, n] = psi_s + eps
-        clb = clearances(evb, psib, np.broadcast_to(ob[ks][:, None], (nk, n + 1) + ob.shape[1:]))
+        clb = clearances(evb, psib, np.broadcast_to(ob[:, None], (nk, n + 1) + ob.shape[1:]))
         # contiguous copies: the same memory layout (and so the same reduction order) as separate calls
         clp, clq = (BodyClearance(*(np.ascontiguousarray(f[:, sel]) for f in clb))
                     for sel in (slice(0, n), n))
-        nrm, jg = cl.normal[ks], cl.jg[ks]
-        # velocity part: d_dot = nv^T (v_o - Jg theta_dot)
-        thd = Xall[sk, n:]                                        # (nk, n)
-        nJ = np.einsum('jmbx,jmbxk->jmbk', nrm, jg)               # (nk, m, B, n)
-        vo = np.einsum('jmbx,mx->jmb', nrm, obs[:, 2:4])
-        ddot_nom = vo - np.einsum('jmbk,jk->jmb', nJ, thd)
-        gain = (xi_e[:, None] / D_e)[None]                         # (1, m, B)
-        # d_dot's own dependence on theta_j and psi_j (normal and J_g move): forward differences
-        ddot_p = (np.einsum('jpmbx,mx->jpmb', clp.normal, obs[:, 2:4])
-                  - np.einsum('jpmbx,jpmbxk,jk->jpmb', clp.normal, clp.jg, thd))      # (nk, n, m, B)
-        dddot_dth = np.moveaxis((ddot_p - ddot_nom[:, None]) / eps, 1, -1)        # (nk, m, B, n)
-        ddot_q = (np.einsum('jmbx,mx->jmb', clq.normal, obs[:, 2:4])
-                  - np.einsum('jmbx,jmbxk,jk->jmb', clq.normal, clq.jg, thd))
-        dddot_dpsi = (ddot_q - ddot_nom) / eps
         # only the active (step, obstacle, body) rows from here on
-        ak = act[ks]                                              # (nk, m, B)
-        jk, om, bb = np.nonzero(ak)
-        s1 = sk[jk] - 1
-        # row . dX = gain dd/dX - nJ (theta_dot_j slot) + d d_dot / d psi_j Dpsi_j + d d_dot / d theta_j
-        row_x = gain[0, om, bb][:, None, None] * dd_dX[jk, om, bb]           # (r, Np, 2n)
+        jk, om, bb = np.nonzero(act)
         r_ = np.arange(jk.size)
-        row_x[r_, s1, n:] -= nJ[jk, om, bb]
-        row_x += dddot_dpsi[jk, om, bb][:, None, None] * Dpsi[s1]
-        row_x[r_, s1, :n] += dddot_dth[jk, om, bb]
-        row_u = row_x.reshape(jk.size, c.Np * 2 * n) @ self._Th   # (r, n_u)
-        const = ddot_nom[jk, om, bb] + gain[0, om, bb] * (cl.d[ks][jk, om, bb] - d_u)
+        s1 = sk[jk] - 1                                           # horizon index of the row's state
+        thd = Xall[sk, n:][jk]                                    # (r, n)
+        vo_ = obs[om, 2:4]                                        # (r, 2)
+        nrm, jg = cl.normal[jk, om, bb], cl.jg[jk, om, bb]        # (r, 2), (r, 2, n)
+        # velocity part: d_dot = nv^T (v_o - Jg theta_dot)
+        nJ = np.einsum('rx,rxk->rk', nrm, jg)                     # (r, n)
+        ddot_nom = np.einsum('rx,rx->r', nrm, vo_) - np.einsum('rk,rk->r', nJ, thd)
+        # d_dot's own dependence on theta_j and psi_j (normal and J_g move): forward differences
+        pn, pj = clp.normal[jk, :, om, bb], clp.jg[jk, :, om, bb]  # (r, n, 2), (r, n, 2, n)
+        ddot_p = np.einsum('rpx,rx->rp', pn, vo_) - np.einsum('rpx,rpxk,rk->rp', pn, pj, thd)
+        dddot_dth = (ddot_p - ddot_nom[:, None]) / eps            # (r, n)
+        qn, qj = clq.normal[jk, om, bb], clq.jg[jk, om, bb]
+        ddot_q = np.einsum('rx,rx->r', qn, vo_) - np.einsum('rx,rxk,rk->r', qn, qj, thd)
+        dddot_dpsi = (ddot_q - ddot_nom) / eps
+        # clearance gradient d d_j / d X: theta_j slot + psi sensitivity
+        dd_dX = cl.dd_dpsi[jk, om, bb][:, None, None] * Dpsi[s1]   # (r, Np, 2n)
+        dd_dX[r_, s1, :n] += cl.dd_dtheta[jk, om, bb]
+        gain = xi_e[om] / D_e[om, bb]                              # (r,)
+        # row . dX = gain dd/dX - nJ (theta_dot_j slot) + d d_dot / d psi_j Dpsi_j + d d_dot / d theta_j
+        row_x = gain[:, None, None] * dd_dX + dddot_dpsi[:, None, None] * Dpsi[s1]
+        row_x[r_, s1, n:] -= nJ
+        row_x[r_, s1, :n] += dddot_dth
+        nX = c.Np * 2 * n
+        both = np.concatenate([row_x.reshape(-1, nX), dd_dX.reshape(-1, nX)]) @ self._Th
+        row_u, Gd = both[:jk.size], both[jk.size:]                # (r, n_u) each
+        d_r = cl.d[jk, om, bb]
+        const = ddot_nom + gain * (d_r - d_u)                     # row . dX + const + s >= 0
         lb = -const + row_u @ dU_nom                              # row_u dU + s >= lb
-        pairs = om * B + bb
+        pairs = oa[om] * B + bb
         rows = L.rows_damp.start + pairs * nd + ks[jk]
-        hard = cl.d[ks][jk, om, bb] <= c.d_sr
         o = np.argsort(rows)                                      # the layout's row order
-        return rows[o], pairs[o], row_u[o], lb[o], hard[o]
+        return rows[o], pairs[o], row_u[o], lb[o], d_r[o], Gd[o]
 
     # ------------------------------------------------------------------ fallbacks
     def _first_step_rows(self, damp: _Dampers, u_prev: np.ndarray):
