@@ -146,9 +146,15 @@ def shape_reference(R: np.ndarray, obs: np.ndarray, ee: np.ndarray, shoulder: np
     tj = h * np.arange(1, Np + 1)
     moved = np.zeros(Np, bool)
     for _ in range(2):
-        for o in obs:
+        # the discs that hold a reference point, all at once; only those are worked on below
+        cen = obs[:, None, 0:2] + tj[None, :, None] * obs[:, None, 2:4]          # (m, Np, 2)
+        rel_all = R[None] - cen
+        rho_all = obs[:, 4] + clearance
+        hit = np.flatnonzero((np.einsum('mij,mij->mi', rel_all, rel_all) < (rho_all * rho_all)[:, None]).any(axis=1))
+        for i in hit:
+            o = obs[i]
             rho = float(o[4]) + clearance
-            cj = o[None, 0:2] + tj[:, None] * o[None, 2:4]
+            cj = cen[i]
             rel = R - cj
             inside = np.einsum('ij,ij->i', rel, rel) < rho * rho
             if not inside.any():

@@ -224,24 +224,46 @@ class DaqpBackend:
         self._active_rows = np.zeros(0, np.int64)
 
     def solve(self, qp: Qp, z0: np.ndarray | None = None) -> QpSolution:
-        m = qp.A.shape[0]
+        # DAQP takes bounds on its first ms variables as simple bounds (no row in its factorisation):
+        # the slacks go first and their ``s >= 0`` rows become those bounds
+        nz = qp.P.shape[0]
+        sc = qp.slack_cols if qp.slack_cols is not None else np.zeros(0, np.int64)
+        ns = sc.size
+        if ns:
+            perm = np.concatenate([sc, np.setdiff1d(np.arange(nz), sc)])
+            gen = np.arange(qp.A.shape[0] - ns)                  # the s >= 0 rows are the last ns
+            H = qp.P[np.ix_(perm, perm)]
+            f = qp.q[perm]
+            A = qp.A[np.ix_(gen, perm)]
+            bu = np.concatenate([np.full(ns, _BIG), qp.u[gen]])
+            bl = np.concatenate([np.zeros(ns), qp.l[gen]])
+            rows = None if qp.rows is None else np.concatenate([qp.rows[-ns:], qp.rows[gen]])
+        else:
+            perm, H, f, A, bu, bl, rows = None, qp.P, qp.q, qp.A, qp.u, qp.l, qp.rows
+        bu = np.where(np.isfinite(bu), bu, _BIG)
+        bl = np.where(np.isfinite(bl), bl, -_BIG)
+        m = bu.size
         sense = np.zeros(m, np.int32)
-        if self.warm and qp.rows is not None and self._active_rows.size:
-            sense[np.isin(qp.rows, self._active_rows)] = 1
-        bu = np.where(np.isfinite(qp.u), qp.u, _BIG)
-        bl = np.where(np.isfinite(qp.l), qp.l, -_BIG)
+        if self.warm and rows is not None and self._active_rows.size:
+            sense[np.isin(rows, self._active_rows)] = 1
         t0 = time.perf_counter()
-        x, _, flag, info = self._daqp.solve(np.ascontiguousarray(qp.P), np.ascontiguousarray(qp.q),
-                                            np.ascontiguousarray(qp.A), bu, bl, sense,
+        x, _, flag, info = self._daqp.solve(np.ascontiguousarray(H), np.ascontiguousarray(f),
+                                            np.ascontiguousarray(A), bu, bl, sense,
                                             primal_tol=self.primal_tol, iter_limit=self.iter_limit)
         dt = time.perf_counter() - t0
         flag = int(flag)
-        if self.warm and qp.rows is not None:
+        if self.warm and rows is not None:
             lam = np.asarray(info['lam'])
-            self._active_rows = qp.rows[np.abs(lam) > 0] if lam.size == m else np.zeros(0, np.int64)
+            self._active_rows = rows[np.abs(lam) > 0] if lam.size == m else np.zeros(0, np.int64)
         status = {1: 'solved', 2: 'solved', -1: 'primal_infeasible', -3: 'dual_infeasible',
                   -4: 'max_iter_reached'}.get(flag, 'other_failure')
-        z = np.asarray(x, float) if status == 'solved' else None
+        z = None
+        if status == 'solved':
+            z = np.empty(nz)
+            if perm is None:
+                z[:] = x
+            else:
+                z[perm] = x
         return QpSolution(z, status, int(info['iterations']), dt, flag, self.name)
 
 
