@@ -4,7 +4,9 @@
   opens it, decodes every message and finds the counts of metadata.yaml;
 - a fresh lockstep run of the same scenario reproduces the golden metrics and the golden
   end-effector / joint trajectory within ffsm_graph.golden's stated tolerances;
-- the comparison itself rejects a degraded run (known answers on perturbed copies).
+- the comparison itself rejects a degraded run (known answers on perturbed copies);
+- the tolerances are wide enough for any CPU / BLAS (a 1e-12 rad perturbation of the initial state,
+  pure loop, stays 100x inside them) and narrow enough for a degraded controller (pure loop).
 
 Update the golden run on purpose with ``./ffsm golden update`` (README, "Regression").
 """
@@ -75,17 +77,50 @@ def test_comparison_accepts_the_golden_run_and_rejects_degraded_copies():
     free = int(np.flatnonzero(t > avoid[-1][1] + 1.0)[0])       # a tick of free tracking
     near = int(np.flatnonzero(t >= avoid[0][0])[0])               # a tick inside an avoidance interval
     bumped = {k: v.copy() for k, v in traj.items()}
-    bumped['ee'][free] += [5e-5, 0.0]                              # 0.05 mm off while tracking freely
+    bumped['ee'][free] += [5e-6, 0.0]                              # 5 um off while tracking freely
     assert [x.what.split(' (')[0] for x in golden.compare_trajectories(traj, bumped, avoid)] == \
         ['end-effector path, free tracking']
     bumped = {k: v.copy() for k, v in traj.items()}
-    bumped['ee'][near] += [2e-3, 0.0]                              # 2 mm during avoidance: allowed
+    bumped['ee'][near] += [5e-6, 0.0]                              # 5 um during avoidance: allowed
     assert golden.compare_trajectories(traj, bumped, avoid) == []
-    bumped['ee'][near] += [6e-3, 0.0]                              # 8 mm: not
+    bumped['ee'][near] += [2e-5, 0.0]                              # 25 um: not
     assert len(golden.compare_trajectories(traj, bumped, avoid)) == 1
     cf = json.loads(json.dumps(m))
     cf['cf_events'][0]['max_error_m'] += 0.01
     assert [x.what for x in golden.compare_metrics(m, cf)] == ['cf_events[0].max_error_m']
+
+
+@pytest.fixture(scope='module')
+def pure_paper():
+    return golden.pure_loop_trajectory('paper')
+
+
+@pytest.mark.slow
+@needs_golden
+def test_a_1e_12_perturbation_stays_within_the_golden_tolerances(pure_paper):
+    """The tolerances cover what the last bits of a CPU / BLAS can do: every initial joint angle
+    moved by 1e-12 rad (far more than a rounding difference) stays within them, by a wide margin."""
+    m, _ = _golden_copy()
+    avoid = golden.avoidance_intervals(m)
+    for eps in (1e-12, -1e-12):
+        other = golden.pure_loop_trajectory('paper', perturb=eps)
+        assert golden.compare_trajectories(pure_paper, other, avoid) == []
+        d = np.linalg.norm(pure_paper['ee'] - other['ee'], axis=1).max()
+        print(f'\n[golden] initial state {eps:+g} rad: EE path moves by at most {d:.2e} m')
+        assert d < 0.01 * golden.TRAJECTORY_EE_TOL_M
+
+
+@pytest.mark.slow
+@needs_golden
+def test_the_golden_tolerances_reject_a_degraded_controller(pure_paper):
+    """A controller change (the input weight T doubled; the predictor of the CF windows switched to
+    hold) is caught by the same comparison."""
+    m, _ = _golden_copy()
+    avoid = golden.avoidance_intervals(m)
+    for change in ({'T': 2.0e-2}, {'predictor': 'hold'}):
+        bad = golden.compare_trajectories(pure_paper, golden.pure_loop_trajectory('paper', controller=change),
+                                          avoid)
+        assert bad and bad[0].what.startswith('end-effector path'), change
 
 
 @pytest.mark.ros

@@ -8,13 +8,18 @@ that the regression tests apply to a fresh run (pure; no rclpy).
 ``metrics.json`` (``./ffsm eval`` output) and ``trajectory.npz`` (per control tick: ``t`` [s],
 ``q`` (K, 3+n) [m, m, rad, rad...], ``ee`` (K, 2) [m], from the simulator's topics).
 
-Tolerances (``TOLERANCES``, ``TRAJECTORY_*``): outside the obstacle-avoidance intervals a fresh
-lockstep run reproduces the golden end-effector path to about 1e-6 m (measured: <= 1.1e-6 m), and the
-comparison allows 1e-5 m there; during avoidance the QP runs at its iteration cap (a degenerate
-problem, docs/controller.md), where differences of 1e-9 m (a message that reached the controller
-one tick later, a different BLAS) grow to about 1.5 mm, so inside those intervals (the golden run's
-``avoidance_events``, padded by 0.5 s) the path must stay within 5 mm. Any change of the controller's
-behaviour (a weight, a constraint, the predictor) moves the free-tracking path by far more than 1e-5 m.
+Tolerances (``TOLERANCES``, ``TRAJECTORY_*``), derived from the measured sensitivity of the loop
+(pure loop of the paper scenario, ``pure_loop_trajectory``; DAQP solves every QP exactly, so the loop
+is no longer chaotic): moving every initial joint angle by 1e-12 rad moves the end-effector path by at
+most 4.8e-12 m in free tracking and 2.5e-11 m during avoidance (a gain of about 25); by 1e-9 rad, at
+most 1.3e-9 m (linear). The largest discontinuity an exact active-set solve adds is its primal
+tolerance (1e-9): with that gain, 2.5e-8 m. A different CPU / BLAS changes the last bits
+(1e-16 relative), far below that. The trajectory tolerances are 1e-6 m in free tracking (40x the
+solver-tolerance response) and 1e-5 m inside the avoidance intervals (the golden run's
+``avoidance_events``, padded by 0.5 s: near-degenerate active sets); ``tests/test_golden_regression.py``
+checks that a 1e-12 perturbation stays within them and that a degraded controller does not. Before
+(OSQP at its iteration cap in the avoidance) a last-bit difference grew to 2 mm in free tracking
+and 18 mm during avoidance on another CPU.
 """
 from __future__ import annotations
 
@@ -47,8 +52,8 @@ TOLERANCES: dict[str, tuple[float, float]] = {
     'torque_saturation_fraction': (0.01, 0.0),
 }
 #: per-tick end-effector deviation allowed [m]: free tracking / inside an avoidance interval
-TRAJECTORY_EE_TOL_M = 1e-5
-TRAJECTORY_EE_AVOID_TOL_M = 5e-3
+TRAJECTORY_EE_TOL_M = 1e-6
+TRAJECTORY_EE_AVOID_TOL_M = 1e-5
 #: avoidance intervals of the golden run are padded by this much on both sides [s]
 AVOIDANCE_PAD_S = 0.5
 CF_MAX_ERROR_TOL = (5e-4, 0.02)

@@ -30,12 +30,13 @@ ffsm_nmpc:
     damper_stride: 1                      # damper rows at j < Nc, then every damper_stride-th step of the held input and the last [steps]
     torque_stride: 5                      # torque rows at j < Nc, then every torque_stride-th step of the held input and the last [steps]
     held_torque_weight: 100.0             # torque rows of the held input (steps >= Nc) are soft: cost of their violation [1/(N m)^2]
-    slack_weight_soft: 100000.0           # linear penalty on a damper slack between d_sr and the activation distance [s/m]
+    slack_weight_soft: 100000.0           # linear penalty on a damper row's slack between d_sr and the activation distance [s/m]
     slack_weight_hard: 1000000000.0       # linear penalty on a damper slack below d_sr (exact penalty: the row holds whenever it can) [s/m]
     slack_quadratic: 10000.0              # quadratic penalty on every damper slack (conditioning) [s^2/m^2]
     ref_shaping: true                     # reference shaping: horizon points of the EE reference inside an obstacle disc inflated by ref_clearance are moved to its boundary
     ref_clearance: 0.12                   # clearance between the shaped EE reference and an obstacle disc [m]
-    slack_scale: 0.001                    # the QP carries the damper slacks in scaled units s / slack_scale (keeps the exact-penalty weights out of OSQP's cost scaling) [1]
+    slack_scale: 0.001                    # qp_solver osqp: the QP carries the damper slacks in scaled units s / slack_scale (keeps the exact-penalty weights out of OSQP's cost scaling) [1]
+    qp_solver: daqp                       # QP solver: daqp (dense dual active set, exact; PIQP as its bounded-time backstop) or osqp (ADMM, the former solver)
     osqp_max_iter: 1000                   # OSQP iteration limit per solve
     osqp_time_limit: 0.0                  # OSQP wall-time limit per solve [s] (0: none; nonzero makes runs depend on the machine load)
     osqp_eps_abs: 1.0e-06                  # OSQP absolute tolerance
