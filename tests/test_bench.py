@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 TOP_KEYS = {'schema', 'command', 'quick', 'date', 'machine', 'options', 'task', 'plant', 'controller',
             'closed_loop', 'peer', 'comparison', 'graph', 'targets', 'duration_s'}
 MACHINE_KEYS = {'cpu_model', 'cpu_count', 'cpus_usable', 'python', 'numpy', 'numpy_blas', 'osqp', 'casadi'}
-CONFIG_KEYS = {'Np', 'Nc', 'obstacles', 'obstacles_in_qp', 'steps', 'step_ms', 'solve_ms', 'build_ms',
+CONFIG_KEYS = {'Np', 'Nc', 'obstacles', 'obstacles_in_qp', 'qp_solver', 'steps', 'step_ms', 'solve_ms', 'build_ms',
                'build_share', 'breakdown_source', 'osqp_iterations', 'active_dampers_mean',
                'fallback_steps', 'statuses'}
 STAT_KEYS = {'n', 'median', 'p99', 'max'}
@@ -33,8 +33,11 @@ def _check_result(res: dict, with_peer: bool) -> None:
     ctrl = res['controller']
     assert ctrl.get('available'), ctrl.get('reason')
     opts = res['options']
-    want = {(Np, 1) for Np in opts['np_list']} | {(20, m) for m in opts['obstacle_counts']}
-    assert {(r['Np'], r['obstacles']) for r in ctrl['configs']} == want
+    d = ctrl['default_solver']
+    assert d == 'daqp'
+    want = ({(Np, 1, d) for Np in opts['np_list']} | {(20, m, d) for m in opts['obstacle_counts']}
+            | {(20, m, o) for o in opts['other_solvers'] for m in opts['solver_obstacle_counts']})
+    assert {(r['Np'], r['obstacles'], r['qp_solver']) for r in ctrl['configs']} == want
     for r in ctrl['configs']:
         assert CONFIG_KEYS <= set(r), CONFIG_KEYS - set(r)
         assert r['Nc'] == r['Np'] // 2

@@ -61,6 +61,9 @@ class BenchOptions:
     graph: bool = True
     np_list: tuple[int, ...] = (10, 20, 40, 80)
     obstacle_counts: tuple[int, ...] = (0, 1, 5, 20)
+    # the other QP backends, side by side with the default one at Np = 20 (qp_solver)
+    other_solvers: tuple[str, ...] = ('osqp',)
+    solver_obstacle_counts: tuple[int, ...] = (1, 5, 20)
     grid_steps: int = 600
     warmup: int = 50
     track_t_end: float = 4.0 * math.pi
@@ -272,13 +275,19 @@ def bench_controller_grid(model: Any, opts: BenchOptions, log: Log) -> dict[str,
     """Step cost for the Np sweep (1 obstacle) and the obstacle sweep (Np = 20)."""
     _, _, specs = _controller_api()
     cap = _spec_max(specs, 'max_obstacles')
-    configs: list[tuple[int, int]] = [(Np, 1) for Np in opts.np_list]
-    configs += [(20, m) for m in opts.obstacle_counts if (20, m) not in configs]
+    default = _default_solver(specs)
+    configs: list[tuple[int, int, str]] = [(Np, 1, default) for Np in opts.np_list]
+    configs += [(20, m, default) for m in opts.obstacle_counts if (20, m, default) not in configs]
+    if default is not None:
+        configs += [(20, m, other) for other in opts.other_solvers if other != default
+                    for m in opts.solver_obstacle_counts]
     rows = []
-    for Np, m in configs:
+    for Np, m, solver in configs:
         in_qp = m if cap is None else int(min(m, cap))
         cfg = {'h': opts.h, 'Np': Np, 'Nc': max(1, Np // 2), 'max_obstacles': in_qp}
-        log(f'  controller Np={Np:3d} Nc={cfg["Nc"]:3d} obstacles={m:2d} ({opts.grid_steps} steps)')
+        if solver is not None:
+            cfg['qp_solver'] = solver
+        log(f'  controller Np={Np:3d} Nc={cfg["Nc"]:3d} obstacles={m:2d} solver={solver} ({opts.grid_steps} steps)')
         loop = _Loop(model, cfg, opts.h, opts.substeps)
         obs = obstacles_near_arm(m)
         loop.run(opts.warmup, obs, record=False)
@@ -291,7 +300,7 @@ def bench_controller_grid(model: Any, opts: BenchOptions, log: Log) -> dict[str,
         for s in rec['status']:
             statuses[s] = statuses.get(s, 0) + 1
         rows.append({
-            'Np': Np, 'Nc': cfg['Nc'], 'obstacles': m, 'obstacles_in_qp': in_qp,
+            'Np': Np, 'Nc': cfg['Nc'], 'obstacles': m, 'obstacles_in_qp': in_qp, 'qp_solver': solver,
             'steps': int(opts.grid_steps), 'warmup': int(opts.warmup),
             'step_ms': _stats_ms(step), 'solve_ms': _stats_ms(solve[np.isfinite(solve)]),
             'build_ms': _stats_ms(build[np.isfinite(build)]),
@@ -302,8 +311,9 @@ def bench_controller_grid(model: Any, opts: BenchOptions, log: Log) -> dict[str,
             'plant_step_ms': _stats_ms(rec['plant_s']),
             'tracking_error_mm': _stats(rec['err'] * 1e3),
         })
-    np_rows = [r for r in rows if r['obstacles'] == 1 and r['Np'] in opts.np_list]
-    ob_rows = [r for r in rows if r['Np'] == 20 and r['obstacles'] in opts.obstacle_counts]
+    main = [r for r in rows if r['qp_solver'] == default]
+    np_rows = [r for r in main if r['obstacles'] == 1 and r['Np'] in opts.np_list]
+    ob_rows = [r for r in main if r['Np'] == 20 and r['obstacles'] in opts.obstacle_counts]
     growth = {
         'Np_exponent': growth_exponent([r['Np'] for r in np_rows], [r['step_ms']['median'] for r in np_rows]),
         'Np_points': [[r['Np'], r['step_ms']['median']] for r in np_rows],
@@ -313,7 +323,20 @@ def bench_controller_grid(model: Any, opts: BenchOptions, log: Log) -> dict[str,
         'obstacle_cap_in_qp': cap,
         'method': 'least-squares slope of log(median step) vs log(Np) / log(obstacles), zero obstacles excluded',
     }
-    return {'available': True, 'configs': rows, 'growth': growth}
+    return {'available': True, 'configs': rows, 'growth': growth, 'default_solver': default}
+
+
+def _default_solver(specs: Sequence[Any]) -> str | None:
+    for s in specs:
+        if s.name == 'qp_solver':
+            return str(s.default)
+    return None
+
+
+def _main_rows(ctrl: dict[str, Any]) -> list[dict[str, Any]]:
+    """The grid rows of the default QP backend (the targets and growth fits use these)."""
+    d = ctrl.get('default_solver')
+    return [r for r in ctrl.get('configs', []) if r.get('qp_solver') == d]
 
 
 def bench_tracking(model: Any, opts: BenchOptions, log: Log) -> dict[str, Any]:
@@ -760,7 +783,7 @@ def evaluate_targets(res: dict[str, Any]) -> list[dict[str, Any]]:
 
     ctrl = res.get('controller', {})
     row = None
-    for r in ctrl.get('configs', []):
+    for r in _main_rows(ctrl):
         if r['Np'] == 20 and r['obstacles'] == 1:
             row = r
     if row:
@@ -788,7 +811,7 @@ def evaluate_targets(res: dict[str, Any]) -> list[dict[str, Any]]:
         if v is not None:
             xs = {p[0] for p in g.get(pts, [])}
             axis = 'Np' if tid == 'growth_Np' else 'obstacles'
-            fb = [(r[axis], r['fallback_steps'] / max(r['steps'], 1)) for r in ctrl.get('configs', [])
+            fb = [(r[axis], r['fallback_steps'] / max(r['steps'], 1)) for r in _main_rows(ctrl)
                   if r[axis] in xs and (r['obstacles'] == 1 if axis == 'Np' else r['Np'] == 20)]
             bad = [f'{x}: {f:.0%}' for x, f in fb if f > 0.05]
             if bad:
@@ -921,8 +944,9 @@ def _sections(res: dict[str, Any]) -> list[tuple[str, list[str], list[list[Any]]
     if ctrl.get('available'):
         rows = []
         for r in ctrl['configs']:
-            rows.append([r['Np'], r['Nc'], f"{r['obstacles']}" + ('' if r['obstacles_in_qp'] == r['obstacles']
-                                                                  else f" ({r['obstacles_in_qp']} in QP)"),
+            rows.append([r.get('qp_solver') or '-', r['Np'], r['Nc'],
+                         f"{r['obstacles']}" + ('' if r['obstacles_in_qp'] == r['obstacles']
+                                                else f" ({r['obstacles_in_qp']} in QP)"),
                          _f(r['step_ms']['median']), _f(r['step_ms']['p99']), _f(r['step_ms']['max']),
                          _f(r['solve_ms'].get('median')), _f(r['build_share'], '.0%'),
                          _f(r['osqp_iterations'].get('median'), '.0f'), _f(r['osqp_iterations'].get('max'), '.0f'),
@@ -935,7 +959,7 @@ def _sections(res: dict[str, Any]) -> list[tuple[str, list[str], list[list[Any]]
             notes.append(f"the controller keeps at most {g['obstacle_cap_in_qp']:.0f} obstacles in the QP "
                          "(NmpcConfig.max_obstacles range); extra ones are dropped by distance")
         secs.append(('Controller step (single thread, closed loop on the paper circle, obstacles on a 1.3 m ring)',
-                     ['Np', 'Nc', 'obst', 'p50 ms', 'p99 ms', 'max ms', 'solve p50', 'build', 'iter p50',
+                     ['solver', 'Np', 'Nc', 'obst', 'p50 ms', 'p99 ms', 'max ms', 'solve p50', 'build', 'iter p50',
                       'iter max', 'dampers', 'fallbacks'], rows, notes))
     else:
         secs.append(('Controller step', [], [], [ctrl.get('reason', 'not run')]))
