@@ -72,6 +72,8 @@ def machine_info() -> dict[str, Any]:
         'blas_thread_env': _blas_threads(),
         'scipy': _version('scipy'),
         'osqp': _version('osqp'),
+        'daqp': _version('daqp'),
+        'piqp': _version('piqp'),
         'casadi': _version('casadi'),
     }
 
@@ -83,4 +85,4 @@ def format_machine(info: dict[str, Any]) -> str:
             f"load {load}, {info['platform']}\n"
             f"Python {info['python']} ({info['python_impl']}), numpy {info['numpy']} "
             f"[{info['numpy_blas']}], scipy {info['scipy']}, osqp {info['osqp']}, "
-            f"casadi {info['casadi'] or 'not installed'}")
+            f"daqp {info.get('daqp')}, piqp {info.get('piqp')}, casadi {info['casadi'] or 'not installed'}")
