@@ -67,6 +67,7 @@ controller:
   ref_shaping: true
   ref_clearance: 0.12
   slack_scale: 0.001
+  qp_solver: daqp
   osqp_max_iter: 1000
   osqp_time_limit: 0.0
   osqp_eps_abs: 1.0e-06

@@ -3,20 +3,20 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 13632069213
+    nanoseconds: 34768371004
   files:
   - duration:
-      nanoseconds: 13632069213
-    message_count: 12808
+      nanoseconds: 34768371004
+    message_count: 12895
     path: bag.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797367020731021168
-  message_count: 12808
+      nanoseconds_since_epoch: 1797536384553914718
+  message_count: 12895
   relative_file_paths:
   - bag.mcap
   ros_distro: rosbags
   starting_time:
-    nanoseconds_since_epoch: 1797367020731021168
+    nanoseconds_since_epoch: 1797536384553914718
   storage_identifier: mcap
   topics_with_message_count:
   - message_count: 1301
@@ -42,7 +42,7 @@ rosbag2_bagfile_information:
       type: rosgraph_msgs/msg/Clock
       type_description_hash: 
         RIHS01_692f7a66e93a3c83e71765d033b60349ba68023a8c689a79e48078bcb5c58564
-  - message_count: 53
+  - message_count: 139
     topic_metadata:
       name: /diagnostics
       offered_qos_profiles:
@@ -172,29 +172,6 @@ rosbag2_bagfile_information:
       type: visualization_msgs/msg/MarkerArray
       type_description_hash: 
         RIHS01_86cb8800b6fb05b5eff1abd7a56f62a5641d3ae9a1c29e78e67e704f1d067dcf
-  - message_count: 1301
-    topic_metadata:
-      name: /ffsm/torque_cmd
-      offered_qos_profiles:
-      - avoid_ros_namespace_conventions: false
-        deadline:
-          nsec: 854775807
-          sec: 9223372036
-        depth: 0
-        durability: volatile
-        history: unknown
-        lifespan:
-          nsec: 854775807
-          sec: 9223372036
-        liveliness: automatic
-        liveliness_lease_duration:
-          nsec: 854775807
-          sec: 9223372036
-        reliability: reliable
-      serialization_format: cdr
-      type: sensor_msgs/msg/JointState
-      type_description_hash: 
-        RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
   - message_count: 131
     topic_metadata:
       name: /obstacles/markers
@@ -309,7 +286,30 @@ rosbag2_bagfile_information:
       type: rcl_interfaces/msg/Log
       type_description_hash: 
         RIHS01_e28ce254ca8abc06abf92773b74602cdbf116ed34fbaf294fb9f81da9f318eac
-  - message_count: 259
+  - message_count: 1301
+    topic_metadata:
+      name: /ffsm/torque_cmd
+      offered_qos_profiles:
+      - avoid_ros_namespace_conventions: false
+        deadline:
+          nsec: 854775807
+          sec: 9223372036
+        depth: 0
+        durability: volatile
+        history: unknown
+        lifespan:
+          nsec: 854775807
+          sec: 9223372036
+        liveliness: automatic
+        liveliness_lease_duration:
+          nsec: 854775807
+          sec: 9223372036
+        reliability: reliable
+      serialization_format: cdr
+      type: sensor_msgs/msg/JointState
+      type_description_hash: 
+        RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
+  - message_count: 260
     topic_metadata:
       name: /nmpc/predicted_path
       offered_qos_profiles:
