@@ -8,13 +8,18 @@ that the regression tests apply to a fresh run (pure; no rclpy).
 ``metrics.json`` (``./ffsm eval`` output) and ``trajectory.npz`` (per control tick: ``t`` [s],
 ``q`` (K, 3+n) [m, m, rad, rad...], ``ee`` (K, 2) [m], from the simulator's topics).
 
-Tolerances (``TOLERANCES``, ``TRAJECTORY_*``): outside the obstacle-avoidance intervals a fresh
-lockstep run reproduces the golden end-effector path to about 1e-6 m (measured: <= 1.1e-6 m), and the
-comparison allows 1e-5 m there; during avoidance the QP runs at its iteration cap (a degenerate
-problem, docs/controller.md), where differences of 1e-9 m (a message that reached the controller
-one tick later, a different BLAS) grow to about 1.5 mm, so inside those intervals (the golden run's
-``avoidance_events``, padded by 0.5 s) the path must stay within 5 mm. Any change of the controller's
-behaviour (a weight, a constraint, the predictor) moves the free-tracking path by far more than 1e-5 m.
+Tolerances (``TOLERANCES``, ``TRAJECTORY_*``), derived from the measured sensitivity of the loop
+(pure loop of the paper scenario, ``pure_loop_trajectory``; DAQP solves every QP exactly, so the loop
+is no longer chaotic): moving every initial joint angle by 1e-12 rad moves the end-effector path by at
+most 4.8e-12 m in free tracking and 2.5e-11 m during avoidance (a gain of about 25); by 1e-9 rad, at
+most 1.3e-9 m (linear). The largest discontinuity an exact active-set solve adds is its primal
+tolerance (1e-9): with that gain, 2.5e-8 m. A different CPU / BLAS changes the last bits
+(1e-16 relative), far below that. The trajectory tolerances are 1e-6 m in free tracking (40x the
+solver-tolerance response) and 1e-5 m inside the avoidance intervals (the golden run's
+``avoidance_events``, padded by 0.5 s: near-degenerate active sets); ``tests/test_golden_regression.py``
+checks that a 1e-12 perturbation stays within them and that a degraded controller does not. Before
+(OSQP at its iteration cap in the avoidance) a last-bit difference grew to 2 mm in free tracking
+and 18 mm during avoidance on another CPU.
 """
 from __future__ import annotations
 
@@ -30,7 +35,8 @@ from typing import Any
 import numpy as np
 
 __all__ = ['GOLDEN_DIR', 'TOLERANCES', 'trajectory_from_bag', 'save_trajectory', 'load_trajectory',
-           'compare_metrics', 'compare_trajectories', 'avoidance_intervals', 'Mismatch', 'add_arguments', 'main']
+           'compare_metrics', 'compare_trajectories', 'avoidance_intervals', 'pure_loop_trajectory', 'Mismatch',
+           'add_arguments', 'main']
 
 ROOT = Path(__file__).resolve().parents[2]
 GOLDEN_DIR = ROOT / 'bags' / 'golden'
@@ -46,8 +52,8 @@ TOLERANCES: dict[str, tuple[float, float]] = {
     'torque_saturation_fraction': (0.01, 0.0),
 }
 #: per-tick end-effector deviation allowed [m]: free tracking / inside an avoidance interval
-TRAJECTORY_EE_TOL_M = 1e-5
-TRAJECTORY_EE_AVOID_TOL_M = 5e-3
+TRAJECTORY_EE_TOL_M = 1e-6
+TRAJECTORY_EE_AVOID_TOL_M = 1e-5
 #: avoidance intervals of the golden run are padded by this much on both sides [s]
 AVOIDANCE_PAD_S = 0.5
 CF_MAX_ERROR_TOL = (5e-4, 0.02)
@@ -135,6 +141,41 @@ def compare_trajectories(golden: dict[str, np.ndarray], actual: dict[str, np.nda
             out.append(Mismatch(f'end-effector path, {what} (worst at t = {t[k]:.2f} s)', 0.0, float(d[k]),
                                 f'{tol:g} m'))
     return out
+
+
+def pure_loop_trajectory(scenario: str = 'paper', perturb: float = 0.0,
+                         controller: dict[str, Any] | None = None) -> dict[str, np.ndarray]:
+    """``{'t', 'ee'}`` of the scenario in the pure closed loop (controller core + RK4 plant, no ROS;
+    ``tools/nmpc_scenarios.py`` runs the same loop), with every joint angle of the initial state moved
+    by ``perturb`` [rad] and the ``controller`` parameters overridden (sensitivity and degraded-run
+    checks of the golden tolerances)."""
+    from ffsm_graph.scenario import load_scenario, resolve_scenario
+    from ffsm_graph.scenario_params import initial_theta, initial_theta_dot
+    from ffsm_model import model as fm
+    from ffsm_nmpc_node.closed_loop import run_closed_loop
+    from ffsm_nmpc_node.config import config_from_dict
+    from obstacle_node.motions import obstacle_states, obstacles_from_list
+    from virtual_leader.dropouts import dropouts_from_dict, noise_offsets
+    from virtual_leader.trajectories import trajectory_from_dict
+    sc = load_scenario(resolve_scenario(scenario))
+    model = fm.model_from_dict(sc.model)
+    cfg = config_from_dict({**sc.controller, **(controller or {})})
+    traj = trajectory_from_dict(sc.leader['trajectory'], base_dir=sc.base_dir or None)
+    drop = dropouts_from_dict(sc.leader.get('dropouts'))
+    nz = sc.leader.get('noise') or {}
+    std, seed = float(nz.get('std', 0.0)), int(nz.get('seed', 0))
+    obs = obstacles_from_list(sc.obstacles)
+    h = cfg.h
+    theta0 = np.asarray(initial_theta(sc), float) + perturb
+    thd0 = initial_theta_dot(sc, theta0)
+    q0 = fm.configuration_at_rest(model, theta0, float(sc.initial_state['psi0']))
+    qd0 = np.concatenate([fm.base_velocity(model, q0, np.asarray(thd0)), thd0])
+    log = run_closed_loop(model, cfg, float(sc.run['duration_s']),
+                          reference=lambda t: np.asarray(traj.position(t), float),
+                          obstacles=(lambda t: obstacle_states(obs, t)[0]) if obs else None,
+                          link_up=lambda t: bool(drop.link_up(int(round(t / h)), t)), q0=q0, qd0=qd0,
+                          noise=(lambda k: noise_offsets(seed, k, std, (cfg.Np + 1, 2))) if std > 0 else None)
+    return {'t': np.asarray(log.t, float), 'ee': np.asarray(log.ee, float)}
 
 
 def avoidance_intervals(metrics: dict[str, Any]) -> list[tuple[float, float]]:
