@@ -35,9 +35,13 @@ def test_cramer_fit_equals_least_squares_at_K5_with_scaled_time(N):
     assert tau[0] == 0.0 and tau[-1] == pytest.approx(1.0)
     V = tau[:, None] ** np.arange(6)
     ls = np.linalg.lstsq(V, r, rcond=None)[0]
-    assert np.max(np.abs(V @ coef - V @ ls)) < 1e-10
-    assert np.max(np.abs(coef - ls)) < 1e-9
     assert np.isfinite(cond) and cond > 1.0
+    # normal equations + Cramer: forward error ~ cond(M) eps (the lstsq reference is far better,
+    # ~ sqrt(cond(M)) eps). Measured on two machines: at most 0.1 cond(M) eps |.|, N = 10..100;
+    # the bound allows (K + 1) cond(M) eps |.| (a machine- and BLAS-independent margin of ~50x)
+    eps = np.finfo(float).eps
+    assert np.max(np.abs(V @ coef - V @ ls)) <= 6 * cond * eps * np.max(np.abs(V @ ls))
+    assert np.max(np.abs(coef - ls)) <= 6 * cond * eps * np.max(np.abs(ls))
 
 
 def test_raw_seconds_would_be_singular_the_scaled_fit_is_not():

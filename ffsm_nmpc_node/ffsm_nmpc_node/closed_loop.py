@@ -22,7 +22,7 @@ from ffsm_model.geometry import polygon_circle_distance, segment_circle_distance
 from ffsm_nmpc_node.config import NmpcConfig
 from ffsm_nmpc_node.mpc import NmpcController
 from ffsm_nmpc_node.obstacles import ObstacleTracker
-from ffsm_nmpc_node.reference import ReferenceTracker
+from ffsm_nmpc_node.reference import ReferenceTracker, end_effector_state
 
 __all__ = ['initial_configuration', 'circle', 'true_clearance', 'ClosedLoopLog', 'run_closed_loop',
            'second_lap_error', 'LinearObstacle', 'on_reference_velocity']
@@ -163,7 +163,7 @@ def run_closed_loop(model: fm.FfsmModel, config: NmpcConfig, duration: float,
             reft.on_preview(times, pts[1:])
         obs_true = obstacles(t) if obstacles is not None else np.zeros((0, 5))
         obst.update(t, obs_true)
-        R, lam, info = reft.horizon(t, t + h * np.arange(1, c.Np + 1))
+        R, lam, info = reft.horizon(t, t + h * np.arange(1, c.Np + 1), ee=end_effector_state(model, q, qd))
         mode = 'brake' if info.degraded else 'track'
         res = ctrl.step(t, q, qd, R, obst.current(t), mode=mode)
         ee = fm.end_effector_position(model, q)

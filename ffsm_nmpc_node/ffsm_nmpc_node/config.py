@@ -15,7 +15,7 @@ from ffsm_model.errors import ConfigError
 
 __all__ = ['NMPC_PARAMS', 'NmpcConfig', 'config_from_dict', 'PREDICTOR_TYPES']
 
-PREDICTOR_TYPES = ('poly', 'circle', 'hold')
+PREDICTOR_TYPES = ('auto', 'poly', 'circle', 'conic', 'fourier', 'cv', 'ca', 'hold')  # predictor.PREDICTOR_KINDS
 
 _INF = math.inf
 
@@ -111,6 +111,21 @@ NMPC_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('predictor_N', 'int', 40, 'samples N of the fit window', min=1, max=10000),
     ParamSpec('max_prediction_horizon', 'float', 3.0, 'longest CF that is bridged by the predictor; '
               'beyond it the arm is brought to rest [s]', min=0.0, exclusive_min=True),
+    ParamSpec('predictor_history', 'float', 8.0, 'received reference kept for the auto predictor '
+              '(its long-window models: circle, conic, Fourier) [s]', min=0.0, exclusive_min=True,
+              max=600.0),
+    ParamSpec('predictor_holdout', 'float', 1.0, 'auto predictor: newest part of the history held '
+              'out to score the candidate models (at most a quarter of the history) [s]', min=0.0,
+              exclusive_min=True),
+    ParamSpec('prediction_trust_max', 'float', 0.1, "brake when the predictor's trust bound at the "
+              'end of the horizon exceeds this (auto predictor; inf: never) [m]', min=0.0,
+              exclusive_min=True, allow_inf=True),
+    ParamSpec('rejoin', 'bool', True, 'after a CF, rejoin the reference along a cubic that meets '
+              'it at the earliest future point reachable with rejoin_accel (false: chase r(t))'),
+    ParamSpec('rejoin_accel', 'float', 1.0, 'peak EE acceleration of the rejoin cubic [m/s^2]',
+              min=0.0, exclusive_min=True),
+    ParamSpec('rejoin_threshold', 'float', 0.005, 'a CF ends with a rejoin only if the EE is '
+              'farther than this from the reference [m]', min=0.0),
     # --- obstacle tracking
     ParamSpec('obstacle_timeout', 'float', 0.05, 'obstacle state older than this is extrapolated '
               'with a growing margin [s]', min=0.0, exclusive_min=True),
@@ -167,6 +182,12 @@ class NmpcConfig:
     predictor_K: int = 5
     predictor_N: int = 40
     max_prediction_horizon: float = 3.0
+    predictor_history: float = 8.0
+    predictor_holdout: float = 1.0
+    prediction_trust_max: float = 0.1
+    rejoin: bool = True
+    rejoin_accel: float = 1.0
+    rejoin_threshold: float = 0.005
     obstacle_timeout: float = 0.05
     obstacle_margin_rate: float = 0.2
 

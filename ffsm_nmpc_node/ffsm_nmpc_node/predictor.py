@@ -12,20 +12,41 @@
   prediction is exact for a reference moving uniformly on a circle and stays bounded for any
   horizon (a polynomial diverges like ``t^K``). When the samples are nearly collinear (radius over
   ``max_radius`` or an ill-conditioned fit) it falls back to a straight line (poly, K = 1).
+- ``cv`` / ``ca``: constant velocity / constant acceleration (a degree 1 / 2 polynomial by least
+  squares on the newest ``short_window`` seconds).
+- ``conic``: the direct least-squares ellipse (Fitzgibbon's fit in the stable form of Halir and
+  Flusser) and a constant rate of the eccentric anomaly: exact on ``c + Rot [a cos(w t + p), b
+  sin(w t + p)]`` (circles included).
+- ``fourier``: a truncated Fourier series in time per axis, each axis with its own fundamental
+  (grid search and golden-section refinement of the frequency, the coefficients by least squares),
+  one or two harmonics: exact on circles, ellipses, Lissajous curves and figure-eights.
+- ``auto``: model selection (:func:`select_model`) among all of the above: each candidate is fitted
+  on the older part of the history and scored on the newest ``holdout`` seconds (the out-of-sample
+  residual, RMS); the simplest candidate within 15 % of the best wins and is refitted on all
+  samples. Every fit is a Huber-weighted least-squares fit (one reweighting pass: pose noise and
+  glitches), and ``auto`` also reports a *trust bound* growing with the extrapolation time (the
+  noise level plus the held-out residual grown quadratically, see :class:`FittedModel`).
 
-Every predictor returns ``Prediction(xy (M, 2), cond, code)``.
+Every predictor returns ``Prediction(xy (M, 2), cond, code, bound (M,))``; ``bound`` [m] is NaN for
+the kinds that give none (all but ``auto``).
 """
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ['Prediction', 'normal_equations', 'cramer_solve', 'fit_polynomial', 'predict',
-           'predict_hold', 'predict_poly', 'predict_circle', 'PREDICTOR_CODES']
+__all__ = ['Prediction', 'FittedModel', 'normal_equations', 'cramer_solve', 'fit_polynomial',
+           'predict', 'predict_hold', 'predict_poly', 'predict_circle', 'fit_model', 'select_model',
+           'PREDICTOR_CODES', 'PREDICTOR_KINDS', 'AUTO_CANDIDATES']
 
-PREDICTOR_CODES = {'none': 0, 'hold': 1, 'poly': 2, 'circle': 3, 'circle_line_fallback': 4}
-"""``predictor`` column of /nmpc/step_info: 0 = leader reference in use (no CF)."""
+PREDICTOR_CODES = {'none': 0, 'hold': 1, 'poly': 2, 'circle': 3, 'circle_line_fallback': 4,
+                   'cv': 5, 'ca': 6, 'conic': 7, 'fourier': 8, 'preview': 9}
+"""``predictor`` column of /nmpc/step_info: 0 = leader reference in use (no CF); ``preview`` = the
+last received preview, used first during a CF (``ReferenceTracker``)."""
+
+PREDICTOR_KINDS = ('auto', 'poly', 'circle', 'conic', 'fourier', 'cv', 'ca', 'hold')
 
 _MAX_POLY_COND = 1e14     # normal matrix beyond this: the fit is rounding noise, use a lower degree
 
@@ -34,6 +55,7 @@ class Prediction(NamedTuple):
     xy: np.ndarray        # (M, 2) predicted reference [m]
     cond: float           # condition number of the fit (nan for hold)
     code: int             # PREDICTOR_CODES value
+    bound: np.ndarray | None = None   # (M,) trust bound [m] (``auto`` only; None otherwise)
 
 
 def normal_equations(tau: np.ndarray, r: np.ndarray, K: int) -> tuple[np.ndarray, np.ndarray]:
@@ -138,14 +160,378 @@ def predict_circle(t: np.ndarray, r: np.ndarray, t_query: np.ndarray,
     return Prediction(xy, cond, PREDICTOR_CODES['circle'])
 
 
-def predict(kind: str, t: np.ndarray, r: np.ndarray, t_query: np.ndarray, K: int = 5) -> Prediction:
-    """Dispatch on ``kind`` in ``('poly', 'circle', 'hold')``."""
+
+# ----------------------------------------------------------------------------- model-selecting predictor
+#
+# Every model below is fitted by weighted least squares to samples t (n,) [s], r (n, 2) [m] with
+# weights w (n,) and returns a function ``tq (M,) [s] -> (M, 2) [m]``, or None when the samples do
+# not determine it. ``_robust`` adds one Huber reweighting pass.
+
+_HUBER_K = 2.0             # Huber threshold in units of the robust residual scale (1.4826 x MAD)
+_MIN_SPAN = 1e-6           # [s] samples spanning less than this determine no rate
+_MAX_FIT_POINTS = 240      # long-window fits use at most this many samples (evenly thinned)
+_SELECT_TOL = 0.15         # the simplest candidate within 15 % of the best held-out residual wins
+_SELECT_ATOL = 1e-6       # [m] ... and within 1 um (noise-free data: rounding differences)
+_OMEGA_GRID = np.geomspace(0.05, 8.0, 120)    # [rad/s] candidate fundamentals of the Fourier fit
+AUTO_CANDIDATES = ('cv', 'ca', 'circle', 'conic', 'fourier1', 'fourier2', 'poly')
+"""Candidates of ``auto`` in order of complexity (``fourierM``: M harmonics)."""
+
+
+def _wlstsq(A: np.ndarray, b: np.ndarray, w: np.ndarray | None) -> np.ndarray:
+    """Weighted least squares ``min sum_i w_i |A_i x - b_i|^2`` (columns scaled for conditioning)."""
+    if w is not None:
+        s = np.sqrt(w)
+        A = A * s[:, None]
+        b = b * (s[:, None] if b.ndim == 2 else s)
+    cs = np.linalg.norm(A, axis=0)
+    cs[~(cs > 0)] = 1.0
+    x = np.linalg.lstsq(A / cs, b, rcond=None)[0]
+    return x / (cs[:, None] if x.ndim == 2 else cs)
+
+
+def _huber_weights(res: np.ndarray) -> np.ndarray:
+    """Huber weights (n,) from the residual norms (n,) [m]."""
+    scale = 1.4826 * float(np.median(np.abs(res - np.median(res))))
+    scale = max(scale, 1e-9 * (1.0 + float(np.max(np.abs(res)))), 1e-12)
+    a = np.abs(res) / (_HUBER_K * scale)
+    return np.where(a <= 1.0, 1.0, 1.0 / np.maximum(a, 1.0))
+
+
+def _line_model(t, r, w, K):
+    """Per-axis degree-K polynomial in shifted, scaled time by weighted least squares."""
+    K = int(min(K, len(t) - 1))
+    if K < 0 or (K > 0 and not t[-1] - t[0] > _MIN_SPAN):
+        return None
+    t_end, scale = float(t[-1]), max(float(t[-1] - t[0]), _MIN_SPAN)
+    coef = _wlstsq(((t - t_end) / scale)[:, None] ** np.arange(K + 1), r, w)
+    return lambda tq: (((np.asarray(tq, float) - t_end) / scale)[:, None] ** np.arange(K + 1)) @ coef
+
+
+def _angle_model(t, r, w, centre, V, axes):
+    """Points on the ellipse ``centre + V diag(axes) [cos E, sin E]``: E(t) fitted by a line."""
+    u = ((r - centre) @ V) / axes
+    ang = np.unwrap(np.arctan2(u[:, 1], u[:, 0]))
+    t_end, scale = float(t[-1]), max(float(t[-1] - t[0]), _MIN_SPAN)
+    c0, c1 = _wlstsq(np.column_stack([np.ones_like(t), (t - t_end) / scale]), ang, w)
+
+    def f(tq):
+        phi = c0 + c1 * (np.asarray(tq, float) - t_end) / scale
+        return centre + (np.column_stack([np.cos(phi), np.sin(phi)]) * axes) @ V.T
+    return f
+
+
+def _normalised(r, w):
+    mu = np.average(r, axis=0, weights=w)
+    span = float(np.ptp(r, axis=0).max())
+    return mu, span
+
+
+def _circle_model(t, r, w):
+    """Weighted Kasa circle + constant turn rate; None if (nearly) collinear."""
+    if len(t) < 4 or not t[-1] - t[0] > _MIN_SPAN:
+        return None
+    mu, span = _normalised(r, w)
+    if not span > 0:
+        return None
+    xs, ys = ((r - mu) / span).T
+    D, E, F = _wlstsq(np.column_stack([xs, ys, np.ones_like(xs)]), -(xs * xs + ys * ys), w)
+    rad2 = D * D / 4 + E * E / 4 - F
+    if not (np.isfinite(rad2) and 0 < rad2 < 1e4):          # radius > 100 x the data span: a line
+        return None
+    centre = mu + span * np.array([-D / 2, -E / 2])
+    rad = float(np.sqrt(np.average(np.sum((r - centre) ** 2, axis=1), weights=w)))
+    return _angle_model(t, r, w, centre, np.eye(2), np.array([rad, rad]))
+
+
+def _conic_model(t, r, w):
+    """Direct least-squares ellipse + constant rate of the eccentric anomaly; None if the best
+    conic is no (reasonable) ellipse."""
+    if len(t) < 6 or not t[-1] - t[0] > _MIN_SPAN:
+        return None
+    mu, span = _normalised(r, w)
+    if not span > 0:
+        return None
+    x, y = ((r - mu) / span).T
+    s = np.sqrt(w)[:, None]
+    D1 = np.column_stack([x * x, x * y, y * y]) * s
+    D2 = np.column_stack([x, y, np.ones_like(x)]) * s
+    S1, S2, S3 = D1.T @ D1, D1.T @ D2, D2.T @ D2
+    if not np.linalg.cond(S3) < 1e12:
+        return None
+    T = -np.linalg.solve(S3, S2.T)
+    M = S1 + S2 @ T
+    M = np.array([M[2] / 2, -M[1], M[0] / 2])                 # C1^-1 M (ellipse constraint matrix)
+    _, vec = np.linalg.eig(M)
+    vec = np.real(vec)
+    ok = 4 * vec[0] * vec[2] - vec[1] ** 2 > 0
+    if np.sum(ok) != 1:
+        return None
+    A, B, C = vec[:, ok][:, 0]
+    Dd, Ee, Ff = T @ vec[:, ok][:, 0]
+    Qm = np.array([[A, B / 2], [B / 2, C]])
+    c0 = np.linalg.solve(2 * Qm, [-Dd, -Ee])
+    F0 = Ff + 0.5 * (Dd * c0[0] + Ee * c0[1])
+    lam, V = np.linalg.eigh(Qm)
+    ax2 = -F0 / lam
+    if not (np.all(np.isfinite(ax2)) and np.all(ax2 > 0)) or ax2.max() > 400 * ax2.min() \
+            or ax2.max() > 1e4:
+        return None                                           # hyperbola / very thin / huge
+    return _angle_model(t, r, w, mu + span * c0, V, span * np.sqrt(ax2))
+
+
+def _fourier_design(om: float, s: np.ndarray, harmonics: int) -> np.ndarray:
+    cols = [np.ones_like(s)]
+    for m in range(1, harmonics + 1):
+        cols += [np.cos(m * om * s), np.sin(m * om * s)]
+    return np.column_stack(cols)
+
+
+def _fourier_axis(s, x, w, harmonics, span):
+    """``x(s) = c + sum_m a_m cos(m w s) + b_m sin(m w s)``: the fundamental w by a grid search and
+    a golden-section refinement of the least-squares residual. Returns (coefficients, w) or None."""
+    def cost(om):
+        A = _fourier_design(om, s, harmonics)
+        c = _wlstsq(A, x, w)
+        return float(np.sum(w * (A @ c - x) ** 2)), c
+    # the data must cover at least a quarter of the slowest period (else: a polynomial trend)
+    grid = _OMEGA_GRID[_OMEGA_GRID * span >= np.pi / 2]
+    if grid.size < 3:
+        return None
+    # the grid in one batch: residual of each normal-equation solve (G, p, p)
+    m = np.arange(1, harmonics + 1)
+    arg = grid[:, None, None] * m[None, None, :] * s[None, :, None]          # (G, n, H)
+    A = np.concatenate([np.ones(arg.shape[:2] + (1,)), np.cos(arg), np.sin(arg)], axis=2)
+    Aw = A * w[None, :, None]
+    G = np.einsum('gni,gnj->gij', Aw, A) + 1e-12 * np.eye(A.shape[2])
+    c = np.linalg.solve(G, np.einsum('gni,n->gi', Aw, x)[..., None])[..., 0]
+    k = int(np.argmin(np.einsum('gn,n->g', (np.einsum('gni,gi->gn', A, c) - x) ** 2, w)))
+    lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
+    g = (math.sqrt(5.0) - 1.0) / 2.0
+    a, b = hi - g * (hi - lo), lo + g * (hi - lo)
+    fa, fb = cost(a)[0], cost(b)[0]
+    for _ in range(20):            # bracket / 1.6e4: relative accuracy of w ~ 3e-6
+        if fa < fb:
+            hi, b, fb = b, a, fa
+            a = hi - g * (hi - lo)
+            fa = cost(a)[0]
+        else:
+            lo, a, fa = a, b, fb
+            b = lo + g * (hi - lo)
+            fb = cost(b)[0]
+    om = 0.5 * (lo + hi)
+    return cost(om)[1], om
+
+
+def _fourier_model(t, r, w, harmonics):
+    """Truncated Fourier series in time, each axis with its own fundamental."""
+    if len(t) < 4 * harmonics + 4 or not t[-1] - t[0] > _MIN_SPAN:
+        return None
+    t_end, span = float(t[-1]), float(t[-1] - t[0])
+    fits = [_fourier_axis(t - t_end, r[:, j], w, harmonics, span) for j in range(2)]
+    if fits[0] is None or fits[1] is None:
+        return None
+
+    def f(tq):
+        s = np.asarray(tq, float) - t_end
+        return np.column_stack([_fourier_design(om, s, harmonics) @ c for c, om in fits])
+    return f
+
+
+def _fit(name: str, t: np.ndarray, r: np.ndarray, w: np.ndarray, K: int):
+    if name == 'cv':
+        return _line_model(t, r, w, 1)
+    if name == 'ca':
+        return _line_model(t, r, w, 2)
+    if name == 'circle':
+        return _circle_model(t, r, w)
+    if name == 'conic':
+        return _conic_model(t, r, w)
+    if name.startswith('fourier'):
+        return _fourier_model(t, r, w, int(name[7:] or 1))
+    if name == 'poly':       # the paper's Cramer fit (unweighted, as in the paper)
+        return lambda tq: predict_poly(t, r, np.asarray(tq, float), K).xy
+    raise ValueError(f'unknown model {name!r}')
+
+
+def _robust(name: str, t: np.ndarray, r: np.ndarray, K: int):
+    """Fit, then refit once with Huber weights from the residuals (``poly``: the plain fit)."""
+    ones = np.ones(len(t))
+    try:
+        with np.errstate(all='ignore'):
+            f = _fit(name, t, r, ones, K)
+            if f is None or name == 'poly':
+                return f
+            res = np.linalg.norm(f(t) - r, axis=1)
+            if not np.all(np.isfinite(res)):
+                return None
+            f2 = _fit(name, t, r, _huber_weights(res), K)
+    except (np.linalg.LinAlgError, ValueError, FloatingPointError):
+        return None
+    return f2 if f2 is not None else f
+
+
+def _window(name: str, t: np.ndarray, N: int, short_window: float) -> slice:
+    """The samples each model is fitted to: the paper's last N for ``poly``, the newest
+    ``short_window`` / 2.5 ``short_window`` seconds for ``cv`` / ``ca``, all for the others."""
+    n = len(t)
+    if name == 'poly':
+        return slice(max(n - N, 0), n)
+    if name in ('cv', 'ca'):
+        span = short_window * (1.0 if name == 'cv' else 2.5)
+        i = int(np.searchsorted(t, t[-1] - span - 1e-9))
+        return slice(min(i, max(n - (2 if name == 'cv' else 3), 0)), n)
+    return slice(0, n)
+
+
+def _thin(t: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """At most _MAX_FIT_POINTS samples, evenly strided, the newest always kept."""
+    stride = -(-len(t) // _MAX_FIT_POINTS)
+    if stride <= 1:
+        return t, r
+    idx = np.arange(len(t) - 1, -1, -stride)[::-1]
+    return t[idx], r[idx]
+
+
+class FittedModel:
+    """A fitted predictor: ``xy(tq)`` (M, 2) [m] and the trust bound ``bound(tq)`` (M,) [m].
+
+    ``bound(tq) = 2 sigma + e_out ((tq - t_end) / holdout)^2`` for tq after the last sample
+    ``t_end`` (``2 sigma`` before): sigma is the RMS residual of the final fit (the noise level),
+    e_out the out-of-sample error beyond noise (``sqrt(max(e^2 - sigma^2, 0))``, e the RMS error of
+    the holdout fit over the newest third of the holdout), grown quadratically with the
+    extrapolation time (a wrong acceleration, or a rate error that grows linearly, stays under it).
+    NaN when no holdout was scored (every kind except ``auto``).
+    """
+
+    def __init__(self, name: str, code: int, f, cond: float, t_end: float, sigma: float = math.nan,
+                 e_out: float = math.nan, holdout: float = math.nan,
+                 scores: dict[str, float] | None = None) -> None:
+        self.name, self.code, self._f, self.cond, self.t_end = name, code, f, cond, t_end
+        self.sigma, self.e_out, self.holdout = sigma, e_out, holdout
+        self.scores = scores or {}
+
+    def xy(self, tq) -> np.ndarray:
+        tq = np.asarray(tq, float).reshape(-1)
+        with np.errstate(all='ignore'):
+            out = np.asarray(self._f(tq), float).reshape(len(tq), 2)
+        return out
+
+    def bound(self, tq) -> np.ndarray:
+        tq = np.asarray(tq, float).reshape(-1)
+        if not (math.isfinite(self.sigma) and math.isfinite(self.e_out) and self.holdout > 0):
+            return np.full(len(tq), math.nan)
+        d = np.maximum(tq - self.t_end, 0.0) / self.holdout
+        return 2.0 * self.sigma + self.e_out * d * d
+
+    def prediction(self, tq) -> Prediction:
+        return Prediction(self.xy(tq), self.cond, self.code, self.bound(tq))
+
+
+def _hold_model(t: np.ndarray, r: np.ndarray) -> FittedModel:
+    last = np.asarray(r, float)[-1].copy()
+    return FittedModel('hold', PREDICTOR_CODES['hold'],
+                       lambda tq: np.broadcast_to(last, (len(tq), 2)).copy(), math.nan, float(t[-1]))
+
+
+def fit_model(kind: str, t: np.ndarray, r: np.ndarray, K: int = 5, N: int = 40,
+              short_window: float = 0.2, holdout: float = 1.0) -> FittedModel:
+    """Fit predictor ``kind`` (``PREDICTOR_KINDS``) to the samples t (n,) [s], r (n, 2) [m].
+
+    ``poly`` / ``circle`` / ``hold`` are exactly :func:`predict_poly` / :func:`predict_circle` /
+    :func:`predict_hold` on the last N samples; ``auto`` is :func:`select_model`. A model that the
+    samples do not determine falls back to hold (its code says so).
+    """
+    t = np.asarray(t, float).reshape(-1)
+    r = np.asarray(r, float).reshape(-1, 2)
     if len(t) == 0:
         raise ValueError('no samples to predict from')
+    if kind == 'auto':
+        return select_model(t, r, K=K, N=N, short_window=short_window, holdout=holdout)
+    if kind in ('poly', 'circle', 'hold'):
+        tn, rn = t[-N:], r[-N:]
+        fn = {'poly': lambda tq: predict_poly(tn, rn, tq, K),
+              'circle': lambda tq: predict_circle(tn, rn, tq),
+              'hold': lambda tq: predict_hold(tn, rn, tq)}[kind]
+        p0 = fn(np.array([t[-1]]))
+        return FittedModel(kind, p0.code, lambda tq: fn(tq).xy, p0.cond, float(t[-1]))
+    name = 'fourier2' if kind == 'fourier' else kind
+    if name not in AUTO_CANDIDATES:
+        raise ValueError(f'unknown predictor {kind!r}')
+    sl = _window(name, t, N, short_window)
+    tt, rr = _thin(t[sl], r[sl])
+    f = _robust(name, tt, rr, K)
+    if f is None or not np.all(np.isfinite(f(np.array([t[-1]])))):
+        return _hold_model(t, r)
+    return FittedModel(name, PREDICTOR_CODES[name.rstrip('12')], f, math.nan, float(t[-1]))
+
+
+def select_model(t: np.ndarray, r: np.ndarray, K: int = 5, N: int = 40, short_window: float = 0.2,
+                 holdout: float = 1.0, candidates: tuple[str, ...] = AUTO_CANDIDATES) -> FittedModel:
+    """Model selection by out-of-sample residual (the ``auto`` predictor).
+
+    The newest ``min(holdout, span / 4)`` seconds of the samples are held out; every candidate is
+    fitted (Huber-weighted least squares, its own window, see ``_window``) on the samples before
+    them and scored by the RMS distance of its prediction to the held-out samples. The simplest
+    candidate (order of ``candidates``) whose score is within ``_SELECT_TOL`` of the best is refitted
+    on all samples. The result's ``scores`` maps candidate -> held-out RMS [m] (inf: not
+    determined). Fewer than 8 samples before the holdout: constant velocity, no bound.
+    """
+    t = np.asarray(t, float).reshape(-1)
+    r = np.asarray(r, float).reshape(-1, 2)
+    span = float(t[-1] - t[0]) if len(t) else 0.0
+    V = min(holdout, 0.25 * span)
+    split = int(np.searchsorted(t, t[-1] - V + 1e-9)) if V > 0 else len(t)
+    if split < 8 or len(t) - split < 2:
+        m = fit_model('cv', t, r, K, N, short_window)
+        return m if m.name == 'cv' else _hold_model(t, r)
+    t_old, r_old = t[:split], r[:split]
+    t_new, r_new = t[split:], r[split:]
+    third = t_new >= t_new[-1] - V / 3 - 1e-9
+    scores: dict[str, float] = {}
+    tail: dict[str, float] = {}
+    for name in candidates:
+        sl = _window(name, t_old, N, short_window)
+        tt, rr = _thin(t_old[sl], r_old[sl])
+        f = _robust(name, tt, rr, K)
+        e = np.linalg.norm(f(t_new) - r_new, axis=1) if f is not None else np.array([np.inf])
+        ok = np.all(np.isfinite(e))
+        scores[name] = float(np.sqrt(np.mean(e ** 2))) if ok else math.inf
+        tail[name] = float(np.sqrt(np.mean(e[third] ** 2))) if ok else math.inf
+    best = min(scores.values())
+    order = [c for c in candidates if scores[c] <= (1.0 + _SELECT_TOL) * best + _SELECT_ATOL]
+    for name in order:
+        sl = _window(name, t, N, short_window)
+        tt, rr = _thin(t[sl], r[sl])
+        f = _robust(name, tt, rr, K)
+        if f is None:
+            continue
+        with np.errstate(all='ignore'):
+            res = np.linalg.norm(f(tt) - rr, axis=1)
+        if not np.all(np.isfinite(res)) or not np.all(np.isfinite(f(np.array([t[-1]])))):
+            continue
+        sigma = float(np.sqrt(np.mean(res ** 2)))
+        e_out = math.sqrt(max(tail[name] ** 2 - sigma ** 2, 0.0))
+        cond = math.nan
+        if name == 'poly':
+            cond = predict_poly(t[sl], r[sl], np.array([t[-1]]), K).cond
+        return FittedModel(name, PREDICTOR_CODES[name.rstrip('12')], f, cond, float(t[-1]),
+                           sigma, e_out, V, scores)
+    return _hold_model(t, r)
+
+
+def predict(kind: str, t: np.ndarray, r: np.ndarray, t_query: np.ndarray, K: int = 5) -> Prediction:
+    """Predict at ``t_query`` (M,) [s] with predictor ``kind`` (``PREDICTOR_KINDS``) from all the
+    samples t (n,) [s], r (n, 2) [m] (``poly`` / ``circle`` / ``hold`` / ``auto`` see the module
+    docstring; ``N`` is the number of samples given)."""
+    if len(t) == 0:
+        raise ValueError('no samples to predict from')
+    t_query = np.asarray(t_query, float)
     if kind == 'hold':
         return predict_hold(t, r, t_query)
     if kind == 'poly':
         return predict_poly(t, r, t_query, K)
     if kind == 'circle':
         return predict_circle(t, r, t_query)
+    if kind in PREDICTOR_KINDS:
+        return fit_model(kind, t, r, K, N=len(t)).prediction(t_query)
     raise ValueError(f'unknown predictor {kind!r}')
