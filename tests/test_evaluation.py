@@ -251,3 +251,53 @@ def test_eval_does_not_import_rclpy():
     code = ('import sys, ffsm_graph.evaluation, ffsm_graph.plots, ffsm_graph.report, ffsm_graph.cmd_eval, '
             'ffsm_graph.bagtools; sys.exit(1 if "rclpy" in sys.modules else 0)')
     assert subprocess.run([sys.executable, '-c', code], timeout=60).returncode == 0
+
+
+def _cf_run(link_up: np.ndarray, lam: np.ndarray | None, err: np.ndarray):
+    """A RunData on t = 0, 0.01, ..: reference (t, 0), EE (t, err), the given link / lambda rows."""
+    from ffsm_graph.evaluation import RunData
+    from ffsm_model.model import default_model
+    t = 0.01 * np.arange(link_up.size)
+    run = RunData(model=default_model())
+    run.gt_t = t
+    run.gt = {'t_s': t, 'x_m': t, 'y_m': np.zeros_like(t), 'link_up': link_up.astype(float)}
+    run.ee_t = t
+    run.ee_xy = np.column_stack([t, err])
+    if lam is not None:
+        run.step = {'t_s': t, 'lambda_cf': lam.astype(float)}
+    return run
+
+
+def test_cf_events_are_detected_outages_dropped_messages_counted_apart():
+    """Single lost messages (under cf_timeout) are dropped messages, not CF events; an outage the
+    controller detected is one event with start, end, max error and the recovery time."""
+    n = 1000
+    up = np.ones(n, bool)
+    up[[100, 205, 310, 311]] = False                   # isolated losses: no CF
+    up[400:600] = False                                # a 2 s outage, t = 4.00 .. 5.99
+    lam = np.zeros(n, bool)
+    lam[406:603] = True                                # detected at 4.06 s, cleared 3 messages later
+    err = np.full(n, 0.001)
+    err[400:600] = np.linspace(0.001, 0.04, 200)       # drifts to 40 mm during the outage
+    err[600:650] = 0.02                                # back under 10 mm at 6.50 s
+    err[700] = 0.012                                   # ... and once more over it at 7.00 s
+    m = analyse(_cf_run(up, lam, err)).metrics
+    assert len(m['cf_events']) == 1
+    ev = m['cf_events'][0]
+    assert ev['start_s'] == pytest.approx(4.0) and ev['end_s'] == pytest.approx(6.0)
+    assert ev['detected_s'] == pytest.approx(4.06) and ev['detection_delay_s'] == pytest.approx(0.06)
+    assert ev['max_error_m'] == pytest.approx(0.04)
+    assert ev['recovery_s'] == pytest.approx(1.01) and ev['recovered']    # under 10 mm from 7.01 s
+    assert ev['max_error_after_m'] == pytest.approx(0.02)
+    d = m['dropped_messages']
+    assert d['count'] == 204 and d['gaps'] == 4
+    assert d['longest_gap_s'] == pytest.approx(2.01)                      # 3.99 -> 6.00
+    assert d['fraction'] == pytest.approx(0.204)
+    # never recovered: recovery None
+    err[900:] = 0.05
+    ev = analyse(_cf_run(up, lam, err)).metrics['cf_events'][0]
+    assert ev['recovery_s'] is None and not ev['recovered']
+    # no controller records: outages longer than cf_timeout
+    evs = analyse(_cf_run(up, None, err), cf_timeout=0.05).metrics['cf_events']
+    assert [(e['start_s'], e['end_s']) for e in evs] == [(pytest.approx(4.0), pytest.approx(6.0))]
+    assert evs[0]['detected_s'] is None

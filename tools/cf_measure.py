@@ -3,8 +3,10 @@
     .venv/bin/python tools/cf_measure.py [--predictors auto circle poly] [--seeds 3] [--long]
 
 Randomized outages on four smooth reference families with no obstacle near: the paper circle
-(R 1 m, 1 rad/s), an ellipse (1.1 x 0.8 m, 0.8 rad/s), a 2:3 Lissajous curve and the figure-eight of
-the ``figure_eight_bursty`` scenario. Per (family, outage duration 2 s / 3 s, pose noise 0 / 2 mm,
+(R 1 m, 1 rad/s), an ellipse (1.1 x 0.9 m, 0.6 rad/s), a 2:3 Lissajous curve and a figure-eight,
+each tracked within 0.3 mm without an outage (the ellipse 1.1 x 0.8 m at 0.8 rad/s and the
+figure-eight of ``figure_eight_bursty`` saturate the 10 N m torques with no outage at all: 72 mm and
+25 mm, so they would measure the arm, not the predictor). Per (family, outage duration 2 s / 3 s, pose noise 0 / 2 mm,
 seed) one run with two outages: the first starts at a random time in [6, 7] s (the predictor has a
 history), the second 4-5 s after the first ends; the run ends 3 s after the second. The leader's
 noise (``virtual_leader.dropouts.noise_offsets``) is on the pose and on every preview point.
@@ -35,10 +37,10 @@ from virtual_leader.dropouts import DropoutSchedule, noise_offsets
 
 FAMILIES = {
     'circle': lambda: tj.circle(),
-    'ellipse': lambda: tj.ellipse(a=1.1, b=0.8, omega=0.8),
-    'lissajous': lambda: tj.lissajous(center=(0.9, 0.0), amplitude=(0.4, 0.5), omega=(0.6, 0.9),
+    'ellipse': lambda: tj.ellipse(a=1.1, b=0.9, omega=0.6),
+    'lissajous': lambda: tj.lissajous(center=(0.9, 0.0), amplitude=(0.3, 0.4), omega=(0.4, 0.6),
                                       phase=(0.0, 0.5)),
-    'figure_eight': lambda: tj.figure_eight(center=(1.15, 0.0), amplitude=(0.45, 0.35), omega=0.6),
+    'figure_eight': lambda: tj.figure_eight(center=(1.1, 0.0), amplitude=(0.4, 0.3), omega=0.5),
 }
 RECOVERED_M = 0.010
 

@@ -18,10 +18,18 @@ Stable metric keys (``METRIC_KEYS``; a key is ``None`` when the bag lacks the to
 ``settled_rms_error_m``        RMS of e(t) for t >= t_start + ``settle_s`` [m]
 ``second_lap_rms_error_m``     RMS of e(t) on [t_start + P, t_start + 2P), P = ``period_s`` [m]; None
                                if the run is shorter than two periods
-``cf_events``                  one dict per communication failure (leader's ``link_up`` = 0 in the
-                               ground truth): ``start_s end_s duration_s max_error_m rms_error_m
-                               detected_s detection_delay_s`` (the last two from the controller's
-                               ``lambda_cf``)
+``cf_events``                  one dict per communication failure the controller detected (its
+                               ``lambda_cf`` = 1 after ``cf_timeout``; a bag without step_info: an
+                               outage longer than ``cf_timeout``): ``start_s`` (first missing
+                               message), ``end_s`` (the message after which the CF cleared: the
+                               link's return), ``duration_s max_error_m rms_error_m`` (over
+                               [start, end]), ``detected_s detection_delay_s``, ``recovery_s``
+                               (from end_s until e(t) < ``recovered_m`` from then on to the next
+                               event or the end of the run; None: never), ``recovered``,
+                               ``max_error_after_m`` (from end_s to the next event / the end)
+``dropped_messages``           every lost leader message, CF or not: ``count fraction gaps``
+                               (runs of lost messages) ``longest_gap_s`` (longest time between
+                               two received messages [s])
 ``min_clearance_m``            min over obstacles and time of the surface distance between any
                                link segment or the base rectangle and the obstacle circle [m]
 ``min_clearance_time_s``       when it happened [s]
@@ -52,10 +60,13 @@ __all__ = ['METRIC_KEYS', 'DEFAULT_SETTLE_S', 'DEFAULT_PERIOD_S', 'RunData', 'An
            'analyse', 'evaluate', 'labelled_rows', 'pointcloud_fields']
 
 DEFAULT_SETTLE_S = 2.0
+DEFAULT_CF_TIMEOUT_S = 0.05          # NmpcConfig.cf_timeout
+DEFAULT_RECOVERED_M = 0.010          # recovery threshold of a CF event [m]
 DEFAULT_PERIOD_S = 2.0 * math.pi     # the paper's reference x_r = cos t, y_r = sin t
 
 METRIC_KEYS = (
     'rms_error_m', 'max_error_m', 'settled_rms_error_m', 'second_lap_rms_error_m', 'cf_events',
+    'dropped_messages',
     'min_clearance_m', 'min_clearance_time_s', 'obstacles', 'avoidance_events', 'collisions',
     'torque_saturation_fraction', 'solve_ms', 'step_ms', 'missed_periods', 'control_steps', 'fallbacks',
     'fallback_codes', 'status_codes', 'predictor',
@@ -370,7 +381,8 @@ def _jsonable(x: Any) -> Any:
 
 def analyse(run: RunData, *, settle_s: float = DEFAULT_SETTLE_S, period_s: float | None = DEFAULT_PERIOD_S,
             tau_max: float | Sequence[float] | None = None, d_uf: float | None = None,
-            d_if: float | None = None) -> Analysis:
+            d_if: float | None = None, cf_timeout: float = DEFAULT_CF_TIMEOUT_S,
+            recovered_m: float = DEFAULT_RECOVERED_M) -> Analysis:
     """Compute the metrics of a loaded run (see the module docstring for the keys).
 
     Parameters
@@ -381,6 +393,9 @@ def analyse(run: RunData, *, settle_s: float = DEFAULT_SETTLE_S, period_s: float
         (then the controller's ``clamped`` flag is used if recorded).
     d_uf, d_if : unsafe and influence distances of the velocity dampers [m] (Eq. 5), for the
         clearance plot and ``clearance_below_d_uf``; None = unknown.
+    cf_timeout : the controller's CF timeout [s]; used only when the bag has no ``lambda_cf``
+        (then an outage longer than this counts as a CF event).
+    recovered_m : error under which a CF event counts as recovered [m].
     """
     m: dict[str, Any] = dict.fromkeys(METRIC_KEYS)
     m.update(settle_s=settle_s, period_s=period_s, d_uf=d_uf, d_if=d_if, ee_source=run.ee_source,
@@ -406,25 +421,22 @@ def analyse(run: RunData, *, settle_s: float = DEFAULT_SETTLE_S, period_s: float
         if period_s and t1 - t0 >= 2.0 * period_s - 1e-9:
             m['second_lap_rms_error_m'] = _rms(err[(t >= t0 + period_s) & (t < t0 + 2.0 * period_s)])
 
-    # --- CF events from the leader's link_up column; detection from the controller's lambda_cf
+    # --- CF events: outages the controller detected (lambda_cf), with their recovery; the dropped
+    # messages (every link_up = 0 row of the ground truth) are counted separately
     cf_windows: list[tuple[float, float]] = []
     if run.gt_t.size and 'link_up' in run.gt:
-        down = run.gt['link_up'] < 0.5
-        lam_t = run.step.get('t_s')
-        lam = run.step.get('lambda_cf')
-        for i, j in _windows(run.gt_t, down):
-            start = float(run.gt_t[i])
-            end = float(run.gt_t[j]) if j < run.gt_t.size else float(run.gt_t[-1])
+        up = run.gt['link_up'] >= 0.5
+        m['dropped_messages'] = _dropped(run.gt_t, up)
+        events = _cf_events(run.gt_t, up, run.step.get('t_s'), run.step.get('lambda_cf'), cf_timeout)
+        for k, (start, end, det) in enumerate(events):
             cf_windows.append((start, end))
+            nxt = events[k + 1][0] if k + 1 < len(events) else math.inf
             sel = (t >= start) & (t <= end)
             ev: dict[str, Any] = {'start_s': start, 'end_s': end, 'duration_s': end - start,
                                   'max_error_m': float(np.max(err[sel])) if np.any(sel) else None,
-                                  'rms_error_m': _rms(err[sel]), 'detected_s': None, 'detection_delay_s': None}
-            if lam_t is not None and lam is not None:
-                hit = np.flatnonzero((lam_t >= start) & (lam_t <= end + 1e-9) & (lam >= 0.5))
-                if hit.size:
-                    ev['detected_s'] = float(lam_t[hit[0]])
-                    ev['detection_delay_s'] = float(lam_t[hit[0]] - start)
+                                  'rms_error_m': _rms(err[sel]),
+                                  'detected_s': det, 'detection_delay_s': None if det is None else det - start}
+            ev.update(_recovery(t, err, end, nxt, recovered_m))
             m['cf_events'].append(ev)
 
     # --- clearance per obstacle (surface distance from the base rectangle and every link segment)
@@ -520,6 +532,57 @@ def analyse(run: RunData, *, settle_s: float = DEFAULT_SETTLE_S, period_s: float
                     cf_windows=cf_windows, avoidance_times=avoid_times, tau_max=tmax, d_uf=d_uf, d_if=d_if)
 
 
+def _dropped(gt_t: np.ndarray, up: np.ndarray) -> dict[str, Any]:
+    """Dropped-message statistics of the leader's ground truth (``link_up`` per tick)."""
+    rx = gt_t[up]
+    return {'count': int(np.sum(~up)), 'fraction': float(np.mean(~up)) if up.size else None,
+            'gaps': len(_windows(gt_t, ~up)),
+            'longest_gap_s': float(np.max(np.diff(rx))) if rx.size >= 2 else None}
+
+
+def _cf_events(gt_t: np.ndarray, up: np.ndarray, lam_t: np.ndarray | None, lam: np.ndarray | None,
+               cf_timeout: float) -> list[tuple[float, float, float | None]]:
+    """(start, end, detected) [s] of each CF event (see the module docstring)."""
+    out: list[tuple[float, float, float | None]] = []
+    if lam_t is not None and lam is not None and lam_t.size:
+        for i, j in _windows(lam_t, lam >= 0.5):
+            det = float(lam_t[i])
+            before = np.flatnonzero(up & (gt_t < det - 1e-9))           # last message before it
+            k0 = int(before[-1]) + 1 if before.size else 0
+            start = float(gt_t[min(k0, gt_t.size - 1)])
+            if j >= lam_t.size:                                        # not cleared by the end
+                end = float(gt_t[-1])
+            else:
+                back = np.flatnonzero(~up & (gt_t < lam_t[j] - 1e-9))   # last lost message before
+                k1 = int(back[-1]) + 1 if back.size else 0
+                end = float(gt_t[min(k1, gt_t.size - 1)])
+            out.append((start, max(end, start), det))
+        return out
+    for i, j in _windows(gt_t, ~up):
+        start = float(gt_t[i])
+        end = float(gt_t[j]) if j < gt_t.size else float(gt_t[-1])
+        if end - start > cf_timeout + 1e-9:
+            out.append((start, end, None))
+    return out
+
+
+def _recovery(t: np.ndarray, err: np.ndarray, end: float, nxt: float, threshold: float) -> dict[str, Any]:
+    """Recovery after a CF event: from ``end`` until the error is under ``threshold`` for good
+    (up to the next event ``nxt`` or the end of the run)."""
+    sel = (t >= end - 1e-9) & (t < nxt - 1e-9)
+    if not np.any(sel):
+        return {'recovery_s': None, 'recovered': False, 'max_error_after_m': None}
+    ts, es = t[sel], err[sel]
+    bad = np.flatnonzero(es >= threshold)
+    if bad.size == 0:
+        rec: float | None = 0.0
+    elif bad[-1] + 1 < es.size:
+        rec = float(ts[bad[-1] + 1] - end)
+    else:
+        rec = None
+    return {'recovery_s': rec, 'recovered': rec is not None, 'max_error_after_m': float(np.max(es))}
+
+
 def _merge(windows: list[tuple[int, int]], t: np.ndarray, gap_s: float) -> list[tuple[int, int]]:
     """Merge index windows separated by less than ``gap_s`` [s] (a damper flickering on and off)."""
     out: list[tuple[int, int]] = []
@@ -534,11 +597,12 @@ def _merge(windows: list[tuple[int, int]], t: np.ndarray, gap_s: float) -> list[
 def evaluate(bag_dir: Path | str, *, settle_s: float = DEFAULT_SETTLE_S,
              period_s: float | None = DEFAULT_PERIOD_S, model: Any = None,
              tau_max: float | Sequence[float] | None = None, d_uf: float | None = None,
-             d_if: float | None = None) -> dict[str, Any]:
+             d_if: float | None = None, cf_timeout: float = DEFAULT_CF_TIMEOUT_S) -> dict[str, Any]:
     """Metrics of the run recorded in ``bag_dir`` (JSON-ready dict, keys ``METRIC_KEYS``).
 
     ``model`` defaults to ``default_model()``; pass the scenario's model when it differs. See
     :func:`analyse` for the other parameters.
     """
     run = load_run(bag_dir, model=model)
-    return analyse(run, settle_s=settle_s, period_s=period_s, tau_max=tau_max, d_uf=d_uf, d_if=d_if).metrics
+    return analyse(run, settle_s=settle_s, period_s=period_s, tau_max=tau_max, d_uf=d_uf, d_if=d_if,
+                   cf_timeout=cf_timeout).metrics

@@ -120,6 +120,9 @@ NMPC_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('prediction_trust_max', 'float', 0.1, "brake when the predictor's trust bound at the "
               'end of the horizon exceeds this (auto predictor; inf: never) [m]', min=0.0,
               exclusive_min=True, allow_inf=True),
+    ParamSpec('trusted_prediction_horizon', 'float', 10.0, 'longest CF bridged by a predictor that '
+              'reports a trust bound (auto) while the bound stays under prediction_trust_max; the '
+              'others stop at max_prediction_horizon [s]', min=0.0, exclusive_min=True),
     ParamSpec('rejoin', 'bool', True, 'after a CF, rejoin the reference along a cubic that meets '
               'it at the earliest future point reachable with rejoin_accel (false: chase r(t))'),
     ParamSpec('rejoin_accel', 'float', 1.0, 'peak EE acceleration of the rejoin cubic [m/s^2]',
@@ -185,6 +188,7 @@ class NmpcConfig:
     predictor_history: float = 8.0
     predictor_holdout: float = 1.0
     prediction_trust_max: float = 0.1
+    trusted_prediction_horizon: float = 10.0
     rejoin: bool = True
     rejoin_accel: float = 1.0
     rejoin_threshold: float = 0.005

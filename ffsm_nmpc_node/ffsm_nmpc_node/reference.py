@@ -20,8 +20,9 @@ time constant). ``auto`` fits the history of ``predictor_history`` seconds plus 
 reports a trust bound (``predictor.FittedModel.bound``); ``info.bound`` is its value at the last
 horizon time (0 inside the preview, NaN for predictors without a bound). The info says
 ``degraded`` -- the controller stops following the extrapolation and brings the arm to rest
-(``mode='brake'``) until the link returns -- when the CF has lasted longer than
-``max_prediction_horizon`` or the bound exceeds ``prediction_trust_max``.
+(``mode='brake'``) until the link returns -- when the bound exceeds ``prediction_trust_max``, or
+the CF has lasted longer than ``max_prediction_horizon`` (predictors without a bound) /
+``trusted_prediction_horizon`` (with one, ``auto``).
 
 Rejoin: when a CF clears with the end effector (``ee``: position and velocity, see
 :func:`end_effector_state`) farther than ``rejoin_threshold`` from the reference, the horizon
@@ -241,9 +242,11 @@ class ReferenceTracker:
         if self.cf:
             self._rejoin = self._rejoin_active = False
             R, code, cond, bound = self._reference(times)
-            if math.isfinite(bound) and bound > c.prediction_trust_max:
+            trusted = c.predictor == 'auto' and math.isfinite(bound)
+            if trusted and bound > c.prediction_trust_max:
                 self._trust_lost = True          # latched until the link returns
-            degraded = age > c.max_prediction_horizon or self._trust_lost
+            limit = c.trusted_prediction_horizon if trusted else c.max_prediction_horizon
+            degraded = self._trust_lost or age > limit
             return R, 1.0, ReferenceInfo(True, 1.0, code, cond, age, degraded, self.cf_events, bound)
         R, code, cond, _ = self._reference(times)
         if code == PREDICTOR_CODES['preview']:
