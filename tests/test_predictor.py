@@ -115,3 +115,176 @@ def test_obstacle_tracker_extrapolates_with_a_growing_margin():
     assert not ot.update(1.1, [[0.0, 0.0, math.nan, 0.0, 0.1]])
     assert not ot.update(1.1, [[0.0, 0.0, 0.1]])
     assert ot.rejected == {'bad_shape': 1, 'non_finite': 1}
+
+
+# ------------------------------------------------------------------ model-selecting predictor
+from virtual_leader import trajectories as tj  # noqa: E402
+
+H = 0.01
+T_HIST = 3.0 + H * np.arange(600)                      # 6 s of history at 100 Hz
+TQ = T_HIST[-1] + H * np.arange(1, 301)                # 3 s ahead
+FAMILIES = {
+    'line': (lambda t: np.column_stack([0.3 + 0.2 * t, -0.1 * t]), ('cv',)),
+    'parabola': (lambda t: np.column_stack([0.3 + 0.2 * t, 0.05 * t ** 2 - 0.4 * t]), ('ca',)),
+    'circle': (lambda t: tj.circle(center=(0.2, -0.1), radius=0.9, omega=0.8, phase=0.3).position(t),
+               ('circle',)),
+    'ellipse': (lambda t: tj.ellipse(center=(0.1, 0.2), a=1.1, b=0.7, omega=0.6, rotation=0.4).position(t),
+                ('conic',)),
+    'lissajous': (lambda t: tj.lissajous(center=(0.9, 0.0), amplitude=(0.3, 0.4), omega=(0.4, 0.6),
+                                         phase=(0.0, 0.5)).position(t), ('fourier1', 'fourier2')),
+    'figure_eight': (lambda t: tj.figure_eight(center=(1.1, 0.0), amplitude=(0.4, 0.3), omega=0.5).position(t),
+                     ('fourier1', 'fourier2')),
+}
+OWN = {'cv': ['line'], 'ca': ['line', 'parabola'], 'circle': ['circle', 'line'],   # (line fallback)
+       'conic': ['circle', 'ellipse'],
+       'fourier': ['circle', 'ellipse', 'lissajous', 'figure_eight']}
+
+
+def _err(kind, fam, t=T_HIST, tq=TQ, noise=0.0, seed=0):
+    f = FAMILIES[fam][0]
+    r = f(t) + np.random.default_rng(seed).normal(0.0, noise, (len(t), 2))
+    m = P.fit_model(kind, t, r)
+    return np.linalg.norm(m.xy(tq) - f(tq), axis=1), m
+
+
+@pytest.mark.parametrize('kind', list(OWN))
+def test_each_model_is_exact_on_its_family_and_bounded_elsewhere(kind):
+    for fam in FAMILIES:
+        e, m = _err(kind, fam)
+        assert np.all(np.isfinite(e))
+        if fam in OWN[kind]:
+            # exact up to rounding (the Fourier fit: up to its frequency search, measured 5e-6 m)
+            assert e.max() < (2e-5 if kind == 'fourier' else 1e-6), (kind, fam, e.max())
+        else:
+            assert 1e-4 < e.max() < 50.0, (kind, fam, e.max())   # wrong model: off, but finite
+
+
+@pytest.mark.parametrize('fam', list(FAMILIES))
+def test_selection_picks_the_family_and_predicts_3_s(fam):
+    e, m = _err('auto', fam)
+    assert m.name in FAMILIES[fam][1], (fam, m.name, m.scores)
+    assert e.max() < 1e-5
+    assert np.all(m.bound(TQ) < 1e-3)                  # exact fit: a tight bound
+    assert min(m.scores.values()) == m.scores[m.name] or \
+        m.scores[m.name] <= 1.15 * min(m.scores.values()) + 1e-6
+
+
+@pytest.mark.parametrize('fam', ['circle', 'ellipse', 'lissajous', 'figure_eight'])
+def test_selection_with_2_mm_noise(fam):
+    """2 mm pose noise on every sample: the right family (or an equivalent exact one), a few mm
+    after 2 s and 3 s, and the trust bound above the actual error."""
+    for seed in range(3):
+        e, m = _err('auto', fam, noise=0.002, seed=seed)
+        assert m.name in ('circle', 'conic', 'fourier1', 'fourier2'), (fam, m.name, m.scores)
+        assert e[199] < 0.010 and e.max() < 0.020, (fam, seed, e[199], e.max())
+        assert np.all(m.bound(TQ) >= e), (fam, seed)
+
+
+def test_huber_weights_ignore_a_glitch():
+    f = FAMILIES['ellipse'][0]
+    r = f(T_HIST)
+    r[450] += [0.5, -0.3]                              # one wild pose
+    for kind in ('conic', 'fourier', 'auto'):
+        m = P.fit_model(kind, T_HIST, r)
+        assert np.linalg.norm(m.xy(TQ) - f(TQ), axis=1).max() < 0.01, kind
+
+
+def test_too_little_history_falls_back_and_stays_finite():
+    t = np.array([0.0, 0.01, 0.02])
+    r = np.array([[0.0, 0.0], [0.01, 0.0], [0.02, 0.0]])
+    m = P.select_model(t, r)
+    assert m.name == 'cv' and np.allclose(m.xy([1.0]), [[1.0, 0.0]])
+    assert np.all(np.isnan(m.bound([1.0])))
+    assert np.allclose(P.fit_model('auto', t[:1], r[:1]).xy([5.0]), r[:1])   # one sample: held
+
+
+def test_hermite_rejoin_known_answers():
+    from ffsm_nmpc_node.reference import hermite_rejoin
+    # from rest to a fixed point 0.6 m away: a(0) = 6 d / T^2 -> T = sqrt(6 d / a_max) = 1.897 s
+    target = lambda s: np.tile([0.6, 0.0], (len(s), 1))  # noqa: E731
+    T, c = hermite_rejoin([0.0, 0.0], [0.0, 0.0], target, 0.0, 0.01, 1.0)
+    assert T == pytest.approx(math.sqrt(3.6), abs=0.011)
+    s = np.linspace(0, T, 50)[:, None]
+    p = c[0] + c[1] * s + c[2] * s ** 2 + c[3] * s ** 3
+    v = c[1] + 2 * c[2] * s + 3 * c[3] * s ** 2
+    a = 2 * c[2] + 6 * c[3] * s
+    assert np.allclose(p[-1], [0.6, 0.0]) and np.allclose(v[-1], 0.0, atol=1e-9)
+    assert np.max(np.linalg.norm(a, axis=1)) <= 1.0 + 1e-9
+    # a moving target met with its velocity, at a future point
+    target = lambda s: np.column_stack([0.5 * s + 0.3, 0 * s])  # noqa: E731
+    T, c = hermite_rejoin([0.0, 0.0], [0.0, 0.0], target, 0.0, 0.01, 2.0)
+    v_end = c[1] + 2 * c[2] * T + 3 * c[3] * T ** 2
+    p_end = c[0] + c[1] * T + c[2] * T ** 2 + c[3] * T ** 3
+    assert np.allclose(v_end, [0.5, 0.0]) and np.allclose(p_end, [0.5 * T + 0.3, 0.0])
+
+
+def _feed(tr, f, k0, k1, with_preview=True):
+    for k in range(k0, k1):
+        t = k * H
+        tr.on_pose(t, f(np.array([t]))[0])
+        if with_preview:
+            tp = t + H * np.arange(1, 21)
+            tr.on_preview(tp, f(tp))
+        tr.horizon(t, t + H * np.arange(1, 21))
+
+
+def test_tracker_uses_the_last_preview_first_then_the_prediction():
+    f = FAMILIES['figure_eight'][0]
+    tr = ReferenceTracker(NmpcConfig(predictor='hold'))     # a poor predictor: the preview must show
+    _feed(tr, f, 0, 300)
+    t_last = 2.99
+    t = t_last + 0.1                                        # in CF, 0.1 s after the last message
+    times = t + H * np.arange(1, 21)
+    R, lam, info = tr.horizon(t, times)
+    assert info.cf and lam == 1.0
+    inside = times <= t_last + 0.2 + 1e-9
+    assert np.allclose(R[inside], f(times[inside]), atol=1e-12)
+    assert info.predictor == P.PREDICTOR_CODES['hold']
+    # beyond the preview: the predictor, shifted to meet the preview's end continuously
+    assert np.linalg.norm(R[inside][-1] - R[~inside][0]) < 0.02
+
+
+def test_tracker_auto_bridges_a_long_outage_and_brakes_on_the_trust_bound():
+    cfg = NmpcConfig(predictor='auto', prediction_trust_max=0.05)
+    f = FAMILIES['ellipse'][0]
+    tr = ReferenceTracker(cfg)
+    _feed(tr, f, 0, 800)
+    for k in range(800, 1400):                             # 6 s outage: exact model, tight bound
+        t = k * H
+        R, lam, info = tr.horizon(t, t + H * np.arange(1, 21))
+        assert not info.degraded, (t, info)
+    assert np.max(np.linalg.norm(R - f(t + H * np.arange(1, 21)), axis=1)) < 1e-5
+    assert info.predictor == P.PREDICTOR_CODES['conic'] and info.bound < 1e-3
+    # a random walk: no model extrapolates it, the bound grows past prediction_trust_max -> brake
+    rng = np.random.default_rng(1)
+    walk = np.cumsum(rng.normal(0.0, 0.01, (800, 2)), axis=0)
+    tr = ReferenceTracker(cfg)
+    for k in range(800):
+        tr.on_pose(k * H, walk[k])
+    deg = [tr.horizon(k * H, k * H + H * np.arange(1, 21))[2] for k in range(800, 1100)]
+    first = next(i for i, d in enumerate(deg) if d.degraded)
+    assert deg[first].bound > 0.05 and first * H < cfg.max_prediction_horizon
+
+
+def test_tracker_rejoins_after_a_cf_along_a_cubic():
+    cfg = NmpcConfig(predictor='circle', rejoin_accel=1.0)
+    f = lambda t: tj.circle().position(t)  # noqa: E731
+    tr = ReferenceTracker(cfg)
+    _feed(tr, f, 0, 300)
+    for k in range(300, 500):
+        tr.horizon(k * H, k * H + H * np.arange(1, 21))
+    p0 = f(np.array([2.99]))[0]                             # the arm stopped where the link went down
+    got = []
+    for k in range(500, 505):
+        t = k * H
+        tr.on_pose(t, f(np.array([t]))[0])
+        tp = t + H * np.arange(1, 21)
+        tr.on_preview(tp, f(tp))
+        got.append(tr.horizon(t, tp, ee=(p0, np.zeros(2))))
+    R, lam, info = got[-1]
+    assert not info.cf and info.rejoin and tr.rejoins == 1
+    # the first horizon step starts from the EE at rest (a cubic: displacement ~ a h^2 / 2)
+    assert np.linalg.norm(R[0] - p0) < 1e-3
+    # without the EE state there is no rejoin: r(t) itself
+    R2, _, info2 = tr.horizon(5.04, 5.04 + H * np.arange(1, 21))
+    assert not info2.rejoin and np.allclose(R2, f(5.04 + H * np.arange(1, 21)), atol=1e-12)

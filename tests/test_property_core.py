@@ -136,7 +136,7 @@ def samples(draw):
 
 
 @settings(max_examples=200, deadline=None, database=None)
-@given(samples(), st.sampled_from(['poly', 'circle', 'hold']), st.integers(0, 12))
+@given(samples(), st.sampled_from(['poly', 'circle', 'hold', 'auto', 'conic', 'fourier', 'cv', 'ca']), st.integers(0, 12))
 def test_predictors_never_non_finite(smp, kind, K):
     t, r, tq = smp
     with np.errstate(all='ignore'):
@@ -149,7 +149,7 @@ def test_predictors_never_non_finite(smp, kind, K):
 @settings(max_examples=100, deadline=None, database=None)
 @given(samples(), st.lists(st.tuples(st.one_of(st.floats(-1e6, 1e6), bad),
                                      st.floats(allow_nan=True, allow_infinity=True)), max_size=5),
-       st.floats(0.0, 20.0), st.sampled_from(['poly', 'circle', 'hold']))
+       st.floats(0.0, 20.0), st.sampled_from(['poly', 'circle', 'hold', 'auto', 'conic', 'fourier', 'cv', 'ca']))
 def test_reference_tracker_horizon_finite(smp, junk, dt, kind):
     """Real samples interleaved with junk (NaN, Inf, out of order) -> horizon always finite."""
     t, r, _ = smp
