@@ -63,7 +63,7 @@ from ffsm_model.errors import ConfigError
 from ffsm_nmpc_node.mpc import PREDICTOR_CODES, NmpcController, step_info_labels, step_info_row
 from ffsm_nmpc_node.obstacles import ObstacleTracker
 from ffsm_nmpc_node.params import NODE_PARAMS, REJECT_REASONS, NodeConfig, check_values, node_config
-from ffsm_nmpc_node.reference import ReferenceInfo, ReferenceTracker
+from ffsm_nmpc_node.reference import ReferenceInfo, ReferenceTracker, end_effector_state
 
 __all__ = ['NmpcNode', 'main', 'NODE_NAME', 'decode_path_cdr']
 
@@ -513,7 +513,7 @@ class NmpcNode(Node):
             info = ReferenceInfo(False, 1.0, PREDICTOR_CODES['none'], math.nan, math.inf, True,
                                  self.ref.cf_events)
         else:
-            R, lam, info = self.ref.horizon(t, times)
+            R, lam, info = self.ref.horizon(t, times, ee=end_effector_state(cfg.model, q, qd))
         mode = 'brake' if info.degraded else 'track'
         if info.degraded:
             self.counters['brake_steps'] += 1
