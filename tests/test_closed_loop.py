@@ -64,8 +64,10 @@ def test_cf_windows_the_circle_predictor_keeps_the_error_under_2cm():
     assert errs['circle'] <= 0.02, errs
 
 
-def test_long_cf_brings_the_arm_to_rest_and_resumes():
-    cfg = NmpcConfig(max_prediction_horizon=0.5)
+@pytest.mark.parametrize('kw', [{'predictor': 'circle', 'max_prediction_horizon': 0.5},
+                                {'predictor': 'auto', 'trusted_prediction_horizon': 0.5}])
+def test_long_cf_brings_the_arm_to_rest_and_resumes(kw):
+    cfg = NmpcConfig(**kw)
     link_up = lambda t: not (5.0 <= t < 8.0)  # noqa: E731
     log = run_closed_loop(MODEL, cfg, 9.5, link_up=link_up)
     brake = log.mode == 1

@@ -267,7 +267,7 @@ def test_tracker_auto_bridges_a_long_outage_and_brakes_on_the_trust_bound():
 
 
 def test_tracker_rejoins_after_a_cf_along_a_cubic():
-    cfg = NmpcConfig(predictor='circle', rejoin_accel=1.0)
+    cfg = NmpcConfig(predictor='circle', rejoin=True, rejoin_accel=1.0)
     f = lambda t: tj.circle().position(t)  # noqa: E731
     tr = ReferenceTracker(cfg)
     _feed(tr, f, 0, 300)

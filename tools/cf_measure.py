@@ -132,6 +132,8 @@ def long_outage(args) -> None:
 
 def _kv(s: str):
     k, v = s.split('=', 1)
+    if v.lower() in ('true', 'false'):
+        return k, v.lower() == 'true'
     try:
         return k, int(v)
     except ValueError:

@@ -106,7 +106,8 @@ NMPC_PARAMS: tuple[ParamSpec, ...] = (
               min=0.0, exclusive_min=True),
     ParamSpec('cf_clear_count', 'int', 3, 'fresh reference messages needed to clear a CF '
               '(hysteresis)', min=1, max=1000),
-    ParamSpec('predictor', 'str', 'circle', 'reference predictor during CF', choices=PREDICTOR_TYPES),
+    ParamSpec('predictor', 'str', 'auto', 'reference predictor during CF (auto: model selection)',
+              choices=PREDICTOR_TYPES),
     ParamSpec('predictor_K', 'int', 5, 'polynomial degree K of Eq. (23)', min=0, max=12),
     ParamSpec('predictor_N', 'int', 40, 'samples N of the fit window', min=1, max=10000),
     ParamSpec('max_prediction_horizon', 'float', 3.0, 'longest CF that is bridged by the predictor; '
@@ -123,8 +124,10 @@ NMPC_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('trusted_prediction_horizon', 'float', 10.0, 'longest CF bridged by a predictor that '
               'reports a trust bound (auto) while the bound stays under prediction_trust_max; the '
               'others stop at max_prediction_horizon [s]', min=0.0, exclusive_min=True),
-    ParamSpec('rejoin', 'bool', True, 'after a CF, rejoin the reference along a cubic that meets '
-              'it at the earliest future point reachable with rejoin_accel (false: chase r(t))'),
+    ParamSpec('rejoin', 'bool', False, 'after a CF, rejoin the reference along a cubic that meets '
+              'it at the earliest future point reachable with rejoin_accel (false: chase r(t); off by '
+              'default: after a long brake the straight cubic cuts through the workspace, measured '
+              'worse than the chase, tools/cf_measure.py --long)'),
     ParamSpec('rejoin_accel', 'float', 1.0, 'peak EE acceleration of the rejoin cubic [m/s^2]',
               min=0.0, exclusive_min=True),
     ParamSpec('rejoin_threshold', 'float', 0.005, 'a CF ends with a rejoin only if the EE is '
@@ -181,7 +184,7 @@ class NmpcConfig:
     brake_weight: float = 1.0e3
     cf_timeout: float = 0.05
     cf_clear_count: int = 3
-    predictor: str = 'circle'
+    predictor: str = 'auto'
     predictor_K: int = 5
     predictor_N: int = 40
     max_prediction_horizon: float = 3.0
@@ -189,7 +192,7 @@ class NmpcConfig:
     predictor_holdout: float = 1.0
     prediction_trust_max: float = 0.1
     trusted_prediction_horizon: float = 10.0
-    rejoin: bool = True
+    rejoin: bool = False
     rejoin_accel: float = 1.0
     rejoin_threshold: float = 0.005
     obstacle_timeout: float = 0.05
