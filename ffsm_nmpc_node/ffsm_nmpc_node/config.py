@@ -15,7 +15,7 @@ from ffsm_model.errors import ConfigError
 
 __all__ = ['NMPC_PARAMS', 'NmpcConfig', 'config_from_dict', 'PREDICTOR_TYPES', 'QP_SOLVERS']
 
-PREDICTOR_TYPES = ('poly', 'circle', 'hold')
+PREDICTOR_TYPES = ('auto', 'poly', 'circle', 'conic', 'fourier', 'cv', 'ca', 'hold')  # predictor.PREDICTOR_KINDS
 QP_SOLVERS = ('daqp', 'osqp')
 
 _INF = math.inf
@@ -110,11 +110,32 @@ NMPC_PARAMS: tuple[ParamSpec, ...] = (
               min=0.0, exclusive_min=True),
     ParamSpec('cf_clear_count', 'int', 3, 'fresh reference messages needed to clear a CF '
               '(hysteresis)', min=1, max=1000),
-    ParamSpec('predictor', 'str', 'circle', 'reference predictor during CF', choices=PREDICTOR_TYPES),
+    ParamSpec('predictor', 'str', 'auto', 'reference predictor during CF (auto: model selection)',
+              choices=PREDICTOR_TYPES),
     ParamSpec('predictor_K', 'int', 5, 'polynomial degree K of Eq. (23)', min=0, max=12),
     ParamSpec('predictor_N', 'int', 40, 'samples N of the fit window', min=1, max=10000),
     ParamSpec('max_prediction_horizon', 'float', 3.0, 'longest CF that is bridged by the predictor; '
               'beyond it the arm is brought to rest [s]', min=0.0, exclusive_min=True),
+    ParamSpec('predictor_history', 'float', 8.0, 'received reference kept for the auto predictor '
+              '(its long-window models: circle, conic, Fourier) [s]', min=0.0, exclusive_min=True,
+              max=600.0),
+    ParamSpec('predictor_holdout', 'float', 1.0, 'auto predictor: newest part of the history held '
+              'out to score the candidate models (at most a quarter of the history) [s]', min=0.0,
+              exclusive_min=True),
+    ParamSpec('prediction_trust_max', 'float', 0.1, "brake when the predictor's trust bound at the "
+              'end of the horizon exceeds this (auto predictor; inf: never) [m]', min=0.0,
+              exclusive_min=True, allow_inf=True),
+    ParamSpec('trusted_prediction_horizon', 'float', 10.0, 'longest CF bridged by a predictor that '
+              'reports a trust bound (auto) while the bound stays under prediction_trust_max; the '
+              'others stop at max_prediction_horizon [s]', min=0.0, exclusive_min=True),
+    ParamSpec('rejoin', 'bool', False, 'after a CF, rejoin the reference along a cubic that meets '
+              'it at the earliest future point reachable with rejoin_accel (false: chase r(t); off by '
+              'default: after a long brake the straight cubic cuts through the workspace, measured '
+              'worse than the chase, tools/cf_measure.py --long)'),
+    ParamSpec('rejoin_accel', 'float', 1.0, 'peak EE acceleration of the rejoin cubic [m/s^2]',
+              min=0.0, exclusive_min=True),
+    ParamSpec('rejoin_threshold', 'float', 0.005, 'a CF ends with a rejoin only if the EE is '
+              'farther than this from the reference [m]', min=0.0),
     # --- obstacle tracking
     ParamSpec('obstacle_timeout', 'float', 0.05, 'obstacle state older than this is extrapolated '
               'with a growing margin [s]', min=0.0, exclusive_min=True),
@@ -168,10 +189,17 @@ class NmpcConfig:
     brake_weight: float = 1.0e3
     cf_timeout: float = 0.05
     cf_clear_count: int = 3
-    predictor: str = 'circle'
+    predictor: str = 'auto'
     predictor_K: int = 5
     predictor_N: int = 40
     max_prediction_horizon: float = 3.0
+    predictor_history: float = 8.0
+    predictor_holdout: float = 1.0
+    prediction_trust_max: float = 0.1
+    trusted_prediction_horizon: float = 10.0
+    rejoin: bool = False
+    rejoin_accel: float = 1.0
+    rejoin_threshold: float = 0.005
     obstacle_timeout: float = 0.05
     obstacle_margin_rate: float = 0.2
 
