@@ -119,7 +119,7 @@ def evaluate_index(spec_data: dict[str, Any], spec_source: str, index: int, mode
                    avoidability: bool = True, work_dir: str | None = None) -> dict[str, Any]:
     """Draw, run and measure scenario ``index``; returns ``{'row', 'detail', 'yaml'}`` (plain data:
     runs in a worker process or on a Dask worker)."""
-    from ffsm_graph.campaign_metrics import scenario_metrics, screen
+    from ffsm_graph.campaign_metrics import body_clearances, scenario_metrics, screen
     from ffsm_graph.campaign_spec import spec_from_dict
     from ffsm_graph.scenario import scenario_from_dict
     from ffsm_graph.scenario_loop import run_scenario_pure
@@ -169,15 +169,18 @@ def evaluate_index(spec_data: dict[str, Any], spec_source: str, index: int, mode
     if reasons:             # starts in conflict: ./ffsm run refuses it (check_start_clear)
         return done('unavoidable', ','.join(reasons))
     free = run_scenario_pure(scn, obstacles=False) if scn.obstacles else None
+    if free is not None:
+        obs_all = np.array([obst_fn(float(tk)) for tk in free.t])
+        reasons = screen(plant, q0, obs_all, float(cfg.d_uf), q_free=free.q)
+        if reasons:     # the obstacle-free arm's base meets an obstacle: counted, not run
+            detail['twin_base_clearance_m'] = float(body_clearances(plant, free.q, obs_all)[:, :, 0].min())
+            return done('unavoidable', ','.join(reasons))
     if mode == 'graph':
         tr = _graph_trace(scn, work_dir)
     else:
         tr = run_scenario_pure(scn)
     m = scenario_metrics(plant, tr, d_uf=float(cfg.d_uf), d_if=float(cfg.d_if), tau_max=_tau_limits(cfg, n),
                          settle_s=float(scn.evaluation['settle_s']), cf_timeout_s=float(cfg.cf_timeout), free=free)
-    if free is not None:
-        obs_all = np.array([obst_fn(float(tk)) for tk in free.t])
-        reasons = screen(plant, q0, obs_all, float(cfg.d_uf), q_free=free.q)
     detail.update({k: m[k] for k in ('min_clearance_per', 'status_counts', 'fallback_counts', 'outages', 'encounters')})
     for k in TABLE_COLUMNS:
         if k in m and k not in ('obstacles',):
@@ -194,8 +197,6 @@ def evaluate_index(spec_data: dict[str, Any], spec_source: str, index: int, mode
     row['avoid_recovery_max_s'] = max((e['recovery_1mm_s'] for e in m['encounters']), default=math.nan)
     below = m['min_clearance_m'] < float(cfg.d_uf)
     cls = 'collision' if m['collisions'] > 0 else ('below_d_uf' if below else 'safe')
-    if reasons:
-        return done('unavoidable', ','.join(reasons) + f' (ran: {cls})')
     if below and avoidability:
         if tr.qd is None:
             tr_av = run_scenario_pure(scn)

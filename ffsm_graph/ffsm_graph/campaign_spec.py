@@ -176,8 +176,9 @@ def _obstacle(rng, sec: dict[str, Any], i: int, traj, duration: float, model, el
               q0: np.ndarray | None, d_uf: float) -> dict[str, Any]:
     """One obstacle. The motion's free angle (direction of a crossing, centre side of an orbit)
     and, for ``free`` obstacles, the aim point are drawn up to ``START_TRIES`` times until the
-    obstacle starts clear of the initial arm by d_uf and its whole path stays clear of the initial
-    base rectangle by d_uf (conditioning documented in docs/campaign.md); a draw that stays in
+    obstacle starts clear of the initial arm by d_uf and its whole path stays clear, by d_uf, of the
+    disc the base sweeps when it rotates (plus ``BASE_DRIFT_M``) (conditioning documented in
+    docs/campaign.md); a draw that stays in
     conflict is kept and the campaign's screen counts it as unavoidable."""
     w = f'obstacles[{i}]'
     radius = sample(rng, sec.get('radius', [0.05, 0.15]), w + '.radius')
@@ -218,7 +219,7 @@ def _obstacle(rng, sec: dict[str, Any], i: int, traj, duration: float, model, el
                       'encounter_s': te, 'start_tries': tries}}
 
 
-START_TRIES = 8
+START_TRIES = 24
 
 
 def _start_clearance(model, q0: np.ndarray, p: np.ndarray, radius: float) -> float:
@@ -227,17 +228,20 @@ def _start_clearance(model, q0: np.ndarray, p: np.ndarray, radius: float) -> flo
     return float(body_clearances(model, q0[None, :], row).min())
 
 
+#: the base may drift and rotate (zero momentum) while the arm moves: the conditioning keeps an
+#: obstacle's path outside the disc swept by the rotating base rectangle, plus this drift margin [m]
+BASE_DRIFT_M = 0.05
+
+
 def _base_clearance(model, q0: np.ndarray, motion: dict[str, Any], radius: float, duration: float) -> float:
-    """Smallest distance of the obstacle's path over [0, duration] to the base rectangle at q0 [m]."""
-    from ffsm_graph.campaign_metrics import body_clearances
+    """Smallest distance of the obstacle's disc over [0, duration] to the disc that the base
+    rectangle sweeps rotating about its centre at q0, less the drift margin [m]."""
     from obstacle_node.motions import motion_from_dict
     mo = motion_from_dict(motion)
     t = np.linspace(0.0, duration, int(duration / 0.05) + 1)
     p = np.asarray(mo.position(t), float).reshape(-1, 2)
-    rows = np.zeros((t.size, 1, 5))
-    rows[:, 0, 0:2] = p
-    rows[:, 0, 4] = radius
-    return float(body_clearances(model, np.tile(q0, (t.size, 1)), rows)[:, 0, 0].min())
+    swept = 0.5 * math.hypot(*model.base_size) + BASE_DRIFT_M
+    return float(np.min(np.linalg.norm(p - q0[None, 0:2], axis=1)) - radius - swept)
 
 
 def _initial_q(model, traj, elbow: int, psi0: float) -> np.ndarray | None:
