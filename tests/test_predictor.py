@@ -198,26 +198,6 @@ def test_too_little_history_falls_back_and_stays_finite():
     assert np.allclose(P.fit_model('auto', t[:1], r[:1]).xy([5.0]), r[:1])   # one sample: held
 
 
-def test_hermite_rejoin_known_answers():
-    from ffsm_nmpc_node.reference import hermite_rejoin
-    # from rest to a fixed point 0.6 m away: a(0) = 6 d / T^2 -> T = sqrt(6 d / a_max) = 1.897 s
-    target = lambda s: np.tile([0.6, 0.0], (len(s), 1))  # noqa: E731
-    T, c = hermite_rejoin([0.0, 0.0], [0.0, 0.0], target, 0.0, 0.01, 1.0)
-    assert T == pytest.approx(math.sqrt(3.6), abs=0.011)
-    s = np.linspace(0, T, 50)[:, None]
-    p = c[0] + c[1] * s + c[2] * s ** 2 + c[3] * s ** 3
-    v = c[1] + 2 * c[2] * s + 3 * c[3] * s ** 2
-    a = 2 * c[2] + 6 * c[3] * s
-    assert np.allclose(p[-1], [0.6, 0.0]) and np.allclose(v[-1], 0.0, atol=1e-9)
-    assert np.max(np.linalg.norm(a, axis=1)) <= 1.0 + 1e-9
-    # a moving target met with its velocity, at a future point
-    target = lambda s: np.column_stack([0.5 * s + 0.3, 0 * s])  # noqa: E731
-    T, c = hermite_rejoin([0.0, 0.0], [0.0, 0.0], target, 0.0, 0.01, 2.0)
-    v_end = c[1] + 2 * c[2] * T + 3 * c[3] * T ** 2
-    p_end = c[0] + c[1] * T + c[2] * T ** 2 + c[3] * T ** 3
-    assert np.allclose(v_end, [0.5, 0.0]) and np.allclose(p_end, [0.5 * T + 0.3, 0.0])
-
-
 def _feed(tr, f, k0, k1, with_preview=True):
     for k in range(k0, k1):
         t = k * H
@@ -264,27 +244,3 @@ def test_tracker_auto_bridges_a_long_outage_and_brakes_on_the_trust_bound():
     deg = [tr.horizon(k * H, k * H + H * np.arange(1, 21))[2] for k in range(800, 1100)]
     first = next(i for i, d in enumerate(deg) if d.degraded)
     assert deg[first].bound > 0.05 and first * H < cfg.max_prediction_horizon
-
-
-def test_tracker_rejoins_after_a_cf_along_a_cubic():
-    cfg = NmpcConfig(predictor='circle', rejoin=True, rejoin_accel=1.0)
-    f = lambda t: tj.circle().position(t)  # noqa: E731
-    tr = ReferenceTracker(cfg)
-    _feed(tr, f, 0, 300)
-    for k in range(300, 500):
-        tr.horizon(k * H, k * H + H * np.arange(1, 21))
-    p0 = f(np.array([2.99]))[0]                             # the arm stopped where the link went down
-    got = []
-    for k in range(500, 505):
-        t = k * H
-        tr.on_pose(t, f(np.array([t]))[0])
-        tp = t + H * np.arange(1, 21)
-        tr.on_preview(tp, f(tp))
-        got.append(tr.horizon(t, tp, ee=(p0, np.zeros(2))))
-    R, lam, info = got[-1]
-    assert not info.cf and info.rejoin and tr.rejoins == 1
-    # the first horizon step starts from the EE at rest (a cubic: displacement ~ a h^2 / 2)
-    assert np.linalg.norm(R[0] - p0) < 1e-3
-    # without the EE state there is no rejoin: r(t) itself
-    R2, _, info2 = tr.horizon(5.04, 5.04 + H * np.arange(1, 21))
-    assert not info2.rejoin and np.allclose(R2, f(5.04 + H * np.arange(1, 21)), atol=1e-12)

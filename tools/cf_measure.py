@@ -15,8 +15,9 @@ Printed per family x duration x noise x predictor: max EE error during the outag
 over the outages) and the recovery time after the link returns (error under 10 mm from then on until
 the next outage or the end of the run; ``never`` counted separately): p50 / p90 / max.
 
-``--long``: the 6 s outage on the paper circle ([5, 11] s, run to 16 s): the time after the link's
-return until the error is under 1 mm and stays there.
+``--long``: the 6 s outage on the paper circle ([5, 11] s, run to 16 s; ``--outage`` / ``--after``
+change the 6 s / 5 s): the time after the link's return until the error is under 1 mm and stays
+there.
 
 Runs on the code importable as ``ffsm_nmpc_node`` (so ``PYTHONPATH=<old checkout>/ffsm_nmpc_node``
 measures an older version with the same script).
@@ -120,14 +121,16 @@ def long_outage(args) -> None:
     traj = FAMILIES['circle']()
     for pred in args.predictors:
         cfg = NmpcConfig(predictor=pred, **dict(args.extra))
-        res, log = measure_run(model, cfg, traj, ((5.0, 11.0),), 16.0, 0.0, 0, threshold=1e-3)
-        after = log.t >= 11.0
+        b = 5.0 + args.outage
+        res, log = measure_run(model, cfg, traj, ((5.0, b),), b + args.after, 0.0, 0, threshold=1e-3)
+        after = log.t >= b
         first = np.flatnonzero(after & (log.err < 1e-3))
-        t_first = float(log.t[first[0]] - 11.0) if first.size else math.inf
-        print(f'6 s outage on the paper circle, {pred}: max error during {res[0]["max_mm"]:.0f} mm; after '
+        t_first = float(log.t[first[0]] - b) if first.size else math.inf
+        print(f'{args.outage:g} s outage on the paper circle, {pred}: max error during {res[0]["max_mm"]:.0f} mm; after '
               f'the return: first under 1 mm at +{t_first:.2f} s, under 1 mm for good from '
               f'+{res[0]["recovery_s"]:.2f} s; max error in the last 2 s '
-              f'{1e3 * log.err[log.t >= 14.0].max():.3f} mm', flush=True)
+              f'{1e3 * log.err[log.t >= b + args.after - 2.0].max():.3f} mm; error at the return '
+              f'{1e3 * log.err[after][0]:.0f} mm', flush=True)
 
 
 def _kv(s: str):
@@ -150,7 +153,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument('--durations', nargs='+', type=float, default=[2.0, 3.0])
     ap.add_argument('--noise', nargs='+', type=float, default=[0.0, 0.002], help='pose noise std [m]')
     ap.add_argument('--seeds', type=int, default=3, help='runs per cell (two outages each)')
-    ap.add_argument('--long', action='store_true', help='only the 6 s outage on the paper circle')
+    ap.add_argument('--long', action='store_true', help='only the long outage on the paper circle')
+    ap.add_argument('--outage', type=float, default=6.0, help='--long: outage [5, 5 + this] s')
+    ap.add_argument('--after', type=float, default=5.0, help='--long: run this long after the outage [s]')
     ap.add_argument('--set', dest='extra', nargs='*', type=_kv, default=[],
                     help='extra controller parameters, key=value')
     args = ap.parse_args(argv)

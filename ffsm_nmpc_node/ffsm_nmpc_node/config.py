@@ -128,12 +128,13 @@ NMPC_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('trusted_prediction_horizon', 'float', 10.0, 'longest CF bridged by a predictor that '
               'reports a trust bound (auto) while the bound stays under prediction_trust_max; the '
               'others stop at max_prediction_horizon [s]', min=0.0, exclusive_min=True),
-    ParamSpec('rejoin', 'bool', False, 'after a CF, rejoin the reference along a cubic that meets '
-              'it at the earliest future point reachable with rejoin_accel (false: chase r(t); off by '
-              'default: after a long brake the straight cubic cuts through the workspace, measured '
-              'worse than the chase, tools/cf_measure.py --long)'),
-    ParamSpec('rejoin_accel', 'float', 1.0, 'peak EE acceleration of the rejoin cubic [m/s^2]',
-              min=0.0, exclusive_min=True),
+    ParamSpec('rejoin', 'bool', False, 'after a CF that braked (or left the EE farther than '
+              'rejoin_threshold from the reference), re-time the reference along the path from the '
+              "point nearest the arm until it catches up with real time (false: chase r(t))"),
+    ParamSpec('rejoin_accel', 'float', 1.0, 'rejoin: bound on the acceleration of the re-timing '
+              'along the path (|s\'\'| times the path speed) [m/s^2]', min=0.0, exclusive_min=True),
+    ParamSpec('rejoin_speed', 'float', 1.5, "rejoin: bound on the re-timed path's rate s' (times "
+              'the leader speed) while catching up', min=1.0, exclusive_min=True, max=10.0),
     ParamSpec('rejoin_threshold', 'float', 0.005, 'a CF ends with a rejoin only if the EE is '
               'farther than this from the reference [m]', min=0.0),
     # --- obstacle tracking
@@ -199,6 +200,7 @@ class NmpcConfig:
     trusted_prediction_horizon: float = 10.0
     rejoin: bool = False
     rejoin_accel: float = 1.0
+    rejoin_speed: float = 1.5
     rejoin_threshold: float = 0.005
     obstacle_timeout: float = 0.05
     obstacle_margin_rate: float = 0.2

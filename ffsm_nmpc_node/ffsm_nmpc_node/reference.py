@@ -44,10 +44,12 @@ import numpy as np
 from ffsm_nmpc_node.config import NmpcConfig
 from ffsm_nmpc_node.predictor import PREDICTOR_CODES, FittedModel, fit_model
 
-__all__ = ['ReferenceInfo', 'ReferenceTracker', 'end_effector_state', 'hermite_rejoin']
+__all__ = ['CatchUp', 'ReferenceInfo', 'ReferenceTracker', 'catch_up', 'end_effector_state']
 
 _JOIN_TAU = 0.5           # [s] time constant of the shift that joins the prediction to the preview
-_REJOIN_T_MAX = 6.0       # [s] longest rejoin considered
+_PATH_KEEP = 12.0         # [s] received reference kept for the rejoin's path
+_SEARCH_BACK = 1.0        # [s] the arm's nearest path point is searched from this before the outage
+_SEARCH_TIE = 0.01        # [m] local minima this close to the nearest: the one with the least lag
 _REFIT_S = 1.0            # [s] link up: an auto fit is reused for this much new data
 
 
@@ -60,7 +62,7 @@ class ReferenceInfo(NamedTuple):
     degraded: bool           # CF too long / prediction not trusted, or no reference yet: brake
     cf_events: int           # CF events declared so far
     bound: float = math.nan  # predictor's trust bound at the last horizon time [m] (nan: none)
-    rejoin: bool = False     # R is the rejoin cubic (after a CF)
+    rejoin: bool = False     # R is the re-timed path (rejoin after a CF)
 
 
 def end_effector_state(model, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -75,34 +77,64 @@ def end_effector_state(model, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray
     return p, v
 
 
-def hermite_rejoin(p0, v0, target, t0: float, h: float, a_max: float,
-                   t_max: float = _REJOIN_T_MAX) -> tuple[float, np.ndarray]:
-    """Earliest meeting time of a cubic Hermite rejoin with peak acceleration <= ``a_max``.
+class CatchUp(NamedTuple):
+    """Minimum-time time-scaling ``s(t)`` of a path (see :func:`catch_up`)."""
+    t0: float        # start [s]
+    sign: float      # +1: lag L = t - s decreases first (the arm is behind), -1: mirrored
+    x0: float        # mirrored initial lag [s]
+    v0: float        # mirrored initial lag rate
+    a: float         # |L''| bound [1/s]
+    vc: float        # mirrored cruise (or switching) lag rate (< 0)
+    t1: float        # end of the first bang [s after t0]
+    t2: float        # end of the cruise
+    T: float         # catch-up time: s(t) = t for t >= t0 + T
 
-    The cubic goes from (p0, v0) at t0 to (target(t0 + T), target'(t0 + T)); its acceleration is
-    linear in time, so its peak is at an end: ``a(0) = (6 dp - T (4 v0 + 2 v1)) / T^2``, ``a(T) =
-    (-6 dp + T (2 v0 + 4 v1)) / T^2``. T is searched on the grid h, 2h, .. t_max; if no T meets
-    ``a_max``, the one with the smallest peak. ``target`` : times (K,) -> (K, 2) [m].
+    def lag(self, t) -> tuple[np.ndarray, np.ndarray]:
+        """Lag ``L = t - s`` and its rate ``1 - s'`` at times ``t`` (M,)."""
+        u = np.clip(np.asarray(t, float).reshape(-1) - self.t0, 0.0, None)
+        a, v0, vc, t1, t2 = self.a, self.v0, self.vc, self.t1, self.t2
+        x1 = self.x0 + v0 * t1 - 0.5 * a * t1 ** 2
+        x2 = x1 + vc * (t2 - t1)
+        u1, u2, u3 = np.minimum(u, t1), np.clip(u - t1, 0.0, t2 - t1), np.clip(u - t2, 0.0, self.T - t2)
+        x = np.where(u < t1, self.x0 + v0 * u1 - 0.5 * a * u1 ** 2,
+                     np.where(u < t2, x1 + vc * u2, x2 + vc * u3 + 0.5 * a * u3 ** 2))
+        v = np.where(u < t1, v0 - a * u1, np.where(u < t2, vc, vc + a * u3))
+        done = u >= self.T
+        return self.sign * np.where(done, 0.0, x), self.sign * np.where(done, 0.0, v)
 
-    Returns (T [s], coefficients (4, 2): c0 + c1 s + c2 s^2 + c3 s^3, s = t - t0 in [0, T]).
+    def s(self, t) -> np.ndarray:
+        """Path time ``s(t)`` [s] at times ``t`` (M,) (``= t`` once caught up)."""
+        t = np.asarray(t, float).reshape(-1)
+        return t - self.lag(t)[0]
+
+
+def catch_up(t0: float, lag0: float, rate0: float, accel: float, rate_max: float) -> CatchUp:
+    """Minimum-time re-timing ``s(t)`` of a path that starts at path time ``s(t0) = t0 - lag0`` with
+    path rate ``s'(t0) = rate0`` and reaches ``s(t) = t`` (``s' = 1``) under ``|s''| <= accel``
+    [1/s] and ``0 <= s' <= rate_max`` (``rate_max > 1``).
+
+    The lag ``L = t - s`` is a double integrator (``L'' = -s''``) driven to ``(0, 0)`` in minimum
+    time with ``L'`` in ``[1 - rate_max, 1]``: bang-bang with one switch, or with a cruise at the
+    rate bound between the two bangs. Behind (``L`` above the switching curve ``L + L'|L'| / (2 a)
+    = 0``): ``s''`` is ``+accel`` first; ahead: ``-accel`` (mirrored: ``L -> -L``).
     """
-    p0 = np.asarray(p0, float)
-    v0 = np.asarray(v0, float)
-    T = h * np.arange(1, int(t_max / h) + 1)
-    dt = 0.5 * h
-    pm, p1, pp = target(t0 + T - dt), target(t0 + T), target(t0 + T + dt)
-    v1 = (pp - pm) / (2 * dt)
-    dp = p1 - p0
-    Tc = T[:, None]
-    a0 = (6 * dp - Tc * (4 * v0 + 2 * v1)) / Tc ** 2
-    a1 = (-6 * dp + Tc * (2 * v0 + 4 * v1)) / Tc ** 2
-    peak = np.maximum(np.linalg.norm(a0, axis=1), np.linalg.norm(a1, axis=1))
-    ok = np.flatnonzero(peak <= a_max)
-    k = int(ok[0]) if ok.size else int(np.argmin(peak))
-    Tk = float(T[k])
-    c2 = (3 * dp[k] - Tk * (2 * v0 + v1[k])) / Tk ** 2
-    c3 = (-2 * dp[k] + Tk * (v0 + v1[k])) / Tk ** 3
-    return Tk, np.stack([p0, v0, c2, c3])
+    if not (accel > 0 and rate_max > 1 and math.isfinite(lag0) and math.isfinite(rate0)):
+        raise ValueError(f'catch_up: need accel > 0, rate_max > 1, finite lag / rate '
+                         f'(accel {accel}, rate_max {rate_max}, lag {lag0}, rate {rate0})')
+    v = 1.0 - min(max(rate0, 0.0), rate_max)
+    x = float(lag0)
+    sign = 1.0 if x + v * abs(v) / (2 * accel) >= 0.0 else -1.0
+    x, v = sign * x, sign * v
+    w = rate_max - 1.0 if sign > 0 else 1.0      # |bound| on the mirrored lag rate, on the negative side
+    if x == 0.0 and v == 0.0:
+        return CatchUp(t0, sign, 0.0, 0.0, accel, 0.0, 0.0, 0.0, 0.0)
+    vs = -math.sqrt(max(accel * x + 0.5 * v * v, 0.0))
+    if -vs <= w:
+        t1 = (v - vs) / accel
+        return CatchUp(t0, sign, x, v, accel, vs, t1, t1, t1 - vs / accel)
+    t1 = (v + w) / accel
+    cruise = (x + (v * v - 2.0 * w * w) / (2.0 * accel)) / w
+    return CatchUp(t0, sign, x, v, accel, -w, t1, t1 + cruise, t1 + cruise + w / accel)
 
 
 class ReferenceTracker:
@@ -124,8 +156,14 @@ class ReferenceTracker:
         self._model_key: tuple | None = None
         self._trust_lost = False
         self._rejoin = False           # a CF has cleared: rejoin pending or active
-        self._rejoin_active = False
+        self._plan: CatchUp | None = None
+        self._hist_t: deque[float] = deque(maxlen=int(math.ceil(_PATH_KEEP / config.h)) + 1)
+        self._hist_r: deque[np.ndarray] = deque(maxlen=self._hist_t.maxlen)
+        self._cf_t_last: float | None = None   # newest stamp when the last CF was declared
+        self._gap = None                # (preview, fitted model) the CF's reference came from
+        self._cf_degraded = False       # the last CF braked
         self.rejoins = 0
+        self.last_plan: CatchUp | None = None
         self.rejected = {'non_finite': 0, 'out_of_order': 0}
 
     @property
@@ -143,6 +181,8 @@ class ReferenceTracker:
             return False
         self._t.append(float(t))
         self._r.append(xy)
+        self._hist_t.append(float(t))
+        self._hist_r.append(xy)
         if self.cf:
             self._fresh += 1
         return True
@@ -168,9 +208,13 @@ class ReferenceTracker:
             self.cf_events += 1
             self._fresh = 0
             self._trust_lost = False
+            self._cf_t_last = self.newest_stamp
+            self._gap = None
+            self._cf_degraded = False
+            self._rejoin, self._plan = False, None
         elif self.cf and age <= c.cf_timeout + 1e-9 and self._fresh >= c.cf_clear_count:
             self.cf = False
-            self._rejoin = c.rejoin
+            self._rejoin, self._plan = c.rejoin, None
         return age
 
     def _preview(self) -> tuple[np.ndarray, np.ndarray] | None:
@@ -206,12 +250,16 @@ class ReferenceTracker:
             self._model_key = key
         return self._model
 
-    def _reference(self, times: np.ndarray) -> tuple[np.ndarray, int, float, float]:
+    def _reference(self, times: np.ndarray, source=None) -> tuple[np.ndarray, int, float, float]:
         """Best reference at ``times`` from the received data: the preview where it reaches, the
-        predictor beyond (joined continuously). Returns (R, code, cond, bound at times[-1])."""
-        prev = self._preview()
+        predictor beyond (joined continuously). Returns (R, code, cond, bound at times[-1]).
+        ``source``: (preview, fitted model) to use instead of the current ones."""
+        if source is None:
+            prev, fitted = self._preview(), self._fitted
+        else:
+            prev, fitted = source[0], (lambda: source[1])
         if prev is None:
-            m = self._fitted()
+            m = fitted()
             b = m.bound(times[-1:])[0] if len(times) else math.nan
             return m.xy(times), m.code, m.cond, float(b)
         tp, rp = prev
@@ -219,7 +267,7 @@ class ReferenceTracker:
         beyond = times > tp[-1]
         if not np.any(beyond):
             return R, PREDICTOR_CODES['preview'], math.nan, 0.0
-        m = self._fitted()
+        m = fitted()
         shift = rp[-1] - m.xy(tp[-1:])[0]
         if not np.all(np.isfinite(shift)):
             shift = np.zeros(2)
@@ -240,13 +288,15 @@ class ReferenceTracker:
             return (np.zeros((len(times), 2)), 1.0,
                     ReferenceInfo(True, 1.0, PREDICTOR_CODES['none'], math.nan, math.inf, True, self.cf_events))
         if self.cf:
-            self._rejoin = self._rejoin_active = False
+            if self._gap is None and self._cf_t_last == self.newest_stamp:
+                self._gap = (self._preview(), self._fitted())     # what the outage is bridged with
             R, code, cond, bound = self._reference(times)
             trusted = c.predictor == 'auto' and math.isfinite(bound)
             if trusted and bound > c.prediction_trust_max:
                 self._trust_lost = True          # latched until the link returns
             limit = c.trusted_prediction_horizon if trusted else c.max_prediction_horizon
             degraded = self._trust_lost or age > limit
+            self._cf_degraded |= degraded
             return R, 1.0, ReferenceInfo(True, 1.0, code, cond, age, degraded, self.cf_events, bound)
         R, code, cond, _ = self._reference(times)
         if code == PREDICTOR_CODES['preview']:
@@ -257,28 +307,77 @@ class ReferenceTracker:
         return R, 0.0, ReferenceInfo(False, 0.0, code, cond, age, False, self.cf_events, math.nan,
                                      rejoin)
 
-    def _rejoin_shape(self, t_now: float, times: np.ndarray, R: np.ndarray, ee) -> tuple[np.ndarray, bool]:
+    def path(self, tau) -> np.ndarray:
+        """The leader's path at path times ``tau`` (M,) -> (M, 2) [m], for the rejoin: the received
+        poses (linearly interpolated, the last ``_PATH_KEEP`` s), the reference beyond the newest
+        (preview, then prediction), and inside the last outage's gap the reference the outage was
+        bridged with (its preview and prediction), shifted by a smoothstep from zero at the gap's
+        start to the first pose received after it (continuous at both ends)."""
+        tau = np.asarray(tau, float).reshape(-1)
+        out = np.empty((len(tau), 2))
+        if not self._hist_t:
+            out[:] = np.nan
+            return out
+        t = np.fromiter(self._hist_t, float)
+        r = np.array(self._hist_r)
+        hi = tau > t[-1]
+        if np.any(hi):
+            out[hi] = self._reference(tau[hi])[0]
+        lo = ~hi
+        out[lo] = np.column_stack([np.interp(tau[lo], t, r[:, 0]), np.interp(tau[lo], t, r[:, 1])])
+        tb = self._cf_t_last
+        if self._gap is not None and tb is not None:
+            i = int(np.searchsorted(t, tb, side='right'))
+            if i < len(t):
+                ta, ra = t[i], r[i]
+                g = (tau > tb) & (tau < ta)
+                if np.any(g):
+                    G = self._reference(np.append(tau[g], ta), self._gap)[0]
+                    w = np.clip((tau[g] - tb) / (ta - tb), 0.0, 1.0)
+                    w = w * w * (3.0 - 2.0 * w)
+                    out[g] = G[:-1] + w[:, None] * (ra - G[-1])
+        return out
+
+    def _plan_rejoin(self, t_now: float, p0: np.ndarray, v0: np.ndarray) -> CatchUp | None:
+        """Where on the path the arm is and the minimum-time re-timing from there (module
+        docstring); None when the arm is on the reference already."""
         c = self.config
+        err = float(np.linalg.norm(p0 - self._reference(np.array([t_now]))[0][0]))
+        if not (self._cf_degraded or err > c.rejoin_threshold):
+            return None
+        start = (self._cf_t_last if self._cf_t_last is not None else t_now) - _SEARCH_BACK
+        dt = 0.25 * c.h
+        grid = np.arange(start, t_now + c.Np * c.h + 0.5 * dt, dt)
+        P = self.path(grid)
+        d = np.linalg.norm(P - p0, axis=1)
+        if not np.all(np.isfinite(d)):
+            return None
+        dd = np.concatenate([[np.inf], d, [np.inf]])
+        minima = np.flatnonzero((dd[1:-1] <= dd[:-2]) & (dd[1:-1] <= dd[2:]))
+        minima = minima[d[minima] <= d.min() + _SEARCH_TIE]
+        k = int(minima[np.argmin(np.abs(t_now - grid[minima]))])
+        dP = np.gradient(P, dt, axis=0)                     # path velocity d rho / d tau [m/s]
+        speed = np.linalg.norm(dP, axis=1)
+        sp0 = max(float(speed[k]), 1e-9)
+        rate0 = float(np.dot(v0, dP[k])) / sp0 ** 2
+        alpha = c.rejoin_accel / max(float(speed[k:].max()), 1e-9)
+        plan = catch_up(t_now, t_now - float(grid[k]), rate0, alpha, c.rejoin_speed)
+        return plan if plan.T > c.h else None
+
+    def _rejoin_shape(self, t_now: float, times: np.ndarray, R: np.ndarray, ee) -> tuple[np.ndarray, bool]:
         p0 = np.asarray(ee[0], float).reshape(2)
         v0 = np.asarray(ee[1], float).reshape(2)
-        if not (np.all(np.isfinite(p0)) and np.all(np.isfinite(v0))):
-            return R, False
-
-        def target(s: np.ndarray) -> np.ndarray:
-            return self._reference(np.asarray(s, float))[0]
-        if not self._rejoin_active:
-            if np.linalg.norm(p0 - target(np.array([t_now]))[0]) <= c.rejoin_threshold:
-                self._rejoin = False             # close enough: no rejoin
+        if self._plan is None:
+            if not (np.all(np.isfinite(p0)) and np.all(np.isfinite(v0))):
                 return R, False
-            self._rejoin_active = True
+            self._plan = self._plan_rejoin(t_now, p0, v0)
+            if self._plan is None:
+                self._rejoin = False
+                return R, False
             self.rejoins += 1
-        T, coef = hermite_rejoin(p0, v0, target, t_now, c.h, c.rejoin_accel)
-        if T <= c.h + 1e-9:                      # met
-            self._rejoin = self._rejoin_active = False
+            self.last_plan = self._plan
+        if t_now >= self._plan.t0 + self._plan.T - 1e-9:      # caught up: s(t) = t from here
+            self._rejoin, self._plan = False, None
             return R, False
-        s = times - t_now
-        inside = s < T
-        sp = s[inside][:, None]
-        R = R.copy()
-        R[inside] = coef[0] + coef[1] * sp + coef[2] * sp ** 2 + coef[3] * sp ** 3
-        return R, True
+        s = self._plan.s(times)
+        return self.path(s), True
