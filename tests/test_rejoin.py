@@ -121,3 +121,25 @@ def test_no_rejoin_when_the_arm_is_on_the_reference_after_a_bridged_outage():
         R, _, info = tr.horizon(t, t + H * np.arange(1, 21), ee=(p, np.array([-p[1], p[0]])))
         assert not info.rejoin
     assert tr.rejoins == 0
+
+
+def test_closed_loop_recovers_under_1mm_within_the_catch_up_bound_after_a_brake():
+    """Paper circle, ``circle`` predictor braking 0.3 s into a 1 s outage: with the rejoin the EE is
+    under 1 mm for good by the catch-up time of the largest possible lag (the brake's start to the
+    link's return, the arm at rest: the re-timing is monotone in both) plus a settling time."""
+    from ffsm_model import model as fm
+    from ffsm_nmpc_node.closed_loop import on_reference_velocity, run_closed_loop, initial_configuration
+    # the default bounds (1 m/s^2, 1.5x): followable under the 10 N m limits (measured: 3x / 3 m/s^2
+    # are not, the arm falls behind its re-timed reference)
+    cfg = NmpcConfig(predictor='circle', max_prediction_horizon=0.3, rejoin=True)
+    model = fm.default_model()
+    a, b = 4.0, 5.0
+    q0 = initial_configuration(model, (1.0, 0.0))
+    qd0 = on_reference_velocity(model, q0, (0.0, 1.0))
+    log = run_closed_loop(model, cfg, b + 5.0, link_up=lambda t: not (a <= t < b), q0=q0, qd0=qd0)
+    assert log.err[(log.t > 3.0) & (log.t < a)].max() < 1e-3      # on the reference before
+    assert log.err[log.t >= b].max() > 0.05                         # the brake left it far behind
+    lag_max = b - (a + cfg.max_prediction_horizon)
+    bound = catch_up(0.0, lag_max, 0.0, cfg.rejoin_accel, cfg.rejoin_speed).T + 0.5
+    late = log.t >= b + bound
+    assert log.err[late].max() < 1e-3, (bound, log.err[late].max())

@@ -24,14 +24,17 @@ horizon time (0 inside the preview, NaN for predictors without a bound). The inf
 the CF has lasted longer than ``max_prediction_horizon`` (predictors without a bound) /
 ``trusted_prediction_horizon`` (with one, ``auto``).
 
-Rejoin: when a CF clears with the end effector (``ee``: position and velocity, see
-:func:`end_effector_state`) farther than ``rejoin_threshold`` from the reference, the horizon
-reference becomes, until the two meet, the cubic Hermite curve from the EE's position and velocity
-to the reference's position and velocity at the earliest meeting time T for which the cubic's peak
-acceleration stays within ``rejoin_accel`` (replanned every step from the measured EE state):
-the arm meets the reference at a future point of the preview (or of the prediction beyond it)
-with the reference's velocity, instead of chasing r(t) with an error the QP weights at 1e6 / m^2.
-Without ``ee`` (or ``rejoin: false``) the reference is r(t) as before.
+Rejoin (``rejoin``, off by default: measured no better than the chase, docs/cf_measurement.md): when
+a CF clears after a brake (or with the end effector, ``ee``: position and velocity, see
+:func:`end_effector_state`, farther than ``rejoin_threshold`` from the reference), the reference is
+re-timed along the leader's own path (:meth:`ReferenceTracker.path`: the received poses, the
+reference the outage was bridged with inside its gap, the preview / prediction beyond): from the
+path point nearest the arm (path time tau0, searched from ``_SEARCH_BACK`` before the outage to the
+end of the preview) and the arm's path rate, the minimum-time time-scaling ``s(t)``
+(:func:`catch_up`, ``|s''| <= rejoin_accel / max path speed``, ``0 <= s' <= rejoin_speed``) until
+``s(t) = t``; R = path(s(times)), planned once, after it r(t) exactly. The re-timed reference stays
+on the path; the controller (dampers included) is unchanged. Without ``ee`` (or ``rejoin: false``)
+the reference is r(t).
 """
 from __future__ import annotations
 
