@@ -411,9 +411,11 @@ def summarise(out: Path) -> dict[str, Any]:
     worst = sorted(with_obs, key=lambda r: _num(r['min_clearance_m']))[:10]
 
     def cf_table(key, bins):
+        """Per outage-length band, over the outages that began with the arm tracking (error under
+        5 mm over the 0.5 s before: the predictor's figure, not an untrackable reference's)."""
         tab = []
         for lo, hi in bins:
-            sel = [o for o in outages if lo <= _num(o['length_s']) < hi]
+            sel = [o for o in outages if lo <= _num(o['length_s']) < hi and o.get('tracking_before', True)]
             if key is not None:
                 sel = [o for o in sel if o.get('_noise') == key]
             errs = [_num(o['max_error_m']) for o in sel]
@@ -453,6 +455,7 @@ def summarise(out: Path) -> dict[str, Any]:
         'non_finite_ticks': sum(int(_num(r.get('non_finite')) or 0) for r in ran_all),
         'max_tau_ratio': _q([_num(r.get('max_tau_ratio')) for r in ran_all], 100),
         'cf_outages': len(outages),
+        'cf_outages_tracking_before': sum(1 for o in outages if o.get('tracking_before', True)),
         'cf_by_length': cf_table(None, bins),
         'cf_by_length_noise': {str(nz): cf_table(nz, bins) for nz in sorted({o['_noise'] for o in outages})},
         'cf_unrecovered': sum(1 for o in outages if not math.isfinite(_num(o['recovery_s']))),

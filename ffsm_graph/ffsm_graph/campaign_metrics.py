@@ -13,7 +13,9 @@ obstacle motion of the scenario, independently of what the controller believed:
   ``RECOVERY_WINDOW_S`` after it, and outside every encounter (see below) and the same window after;
 - per outage (the leader's link down for longer than the controller's timeout, as detected by the
   controller): max error during it, recovery time after the link returns (error back under
-  ``RECOVERED_M`` and staying there until the next disturbance or the end);
+  ``RECOVERED_M`` and staying there until the next disturbance or the end), the max error over the
+  ``BEFORE_S`` before it and whether the arm was tracking then (under ``TRACKED_BEFORE_M``: an arm
+  that cannot follow the reference under its torque limits is not the predictor's error);
 - per encounter (an obstacle within ``d_if`` of the obstacle-free twin run's arm, i.e. where the
   arm would have gone had it just tracked): the *needed* deviation ``max(0, d_uf - twin clearance)``
   (how far the tracking arm comes inside r + d_uf) and the *detour*, the largest distance between
@@ -37,6 +39,8 @@ __all__ = ['Trace', 'body_clearances', 'scenario_metrics', 'screen', 'RECOVERED_
 RECOVERED_M = 0.01          # CF recovery: error back under 10 mm [m]
 TRACKED_M = 1e-3            # avoidance recovery: back under 1 mm [m]
 RECOVERY_WINDOW_S = 2.0     # excluded from the undisturbed tracking figure after a disturbance [s]
+BEFORE_S = 0.5              # an outage's 'error before' is the max error over this long before it [s]
+TRACKED_BEFORE_M = 0.005    # ... and the arm was 'tracking' before it if that is under 5 mm [m]
 
 
 @dataclass
@@ -200,9 +204,12 @@ def scenario_metrics(model: fm.FfsmModel, tr: Trace, *, d_uf: float, d_if: float
             start -= 1
         nxt = cf_runs[n_o + 1][0] if n_o + 1 < len(cf_runs) else K
         rec = _recovery(t, err, j, nxt, RECOVERED_M) if j < K else math.inf
+        before = err[max(0, start - int(round(BEFORE_S / h))):start]
         outages.append({'start_s': float(t[start]), 'end_s': float(t[j - 1] + h), 'length_s': float((j - start) * h),
                         'max_error_m': float(err[start:j].max()), 'recovery_s': rec,
-                        'recovered': bool(math.isfinite(rec))})
+                        'recovered': bool(math.isfinite(rec)),
+                        'error_before_m': float(before.max()) if before.size else math.nan,
+                        'tracking_before': bool(before.size and before.max() < TRACKED_BEFORE_M)})
         stop = min(K, j + int(round(RECOVERY_WINDOW_S / h)))
         disturbed[start:stop] = True
     row['outages'] = outages

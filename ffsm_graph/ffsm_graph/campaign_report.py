@@ -179,7 +179,9 @@ def write_report(out: Path, s: dict[str, Any], results: list[dict[str, Any]]) ->
          f'| back under 1 mm within 2 s after an encounter | {_fmt(s["avoid_recovery_within_2s"], " %", 100, 1)} |', '',
          '## Communication failures', '',
          f'{s["cf_outages"]} detected outages, {s["cf_unrecovered"]} not back under 10 mm before the next '
-         'disturbance or the end.', '',
+         f'disturbance or the end. The tables use the {s.get("cf_outages_tracking_before", "")} outages that '
+         'began with the arm tracking (error under 5 mm over the 0.5 s before): the others measure a reference '
+         'the arm could not follow under its torque limit, not the predictor.', '',
          '| outage length [s] | outages | max error median / p90 / max [mm] | recovery p50 / p90 [s] | unrecovered |',
          '|---|---|---|---|---|']
     for b in s['cf_by_length']:

@@ -277,7 +277,7 @@ def _cf(rng, sec: dict[str, Any], duration: float) -> tuple[dict[str, Any], dict
         raise ConfigError('cf.random', 'one of none, bernoulli, gilbert_elliott', model)
     std = sample(rng, sec.get('noise_std', 0.0), 'cf.noise_std')
     noise = {'std': float(std), 'seed': int(rng.integers(1 << 30))}
-    return drop, noise, {'windows': len(windows), 'max_window_s': max(lengths, default=0.0) if windows else 0.0,
+    return drop, noise, {'windows': len(windows), 'max_window_s': max((b - a for a, b in windows), default=0.0),
                          'random': model, 'noise_std': float(std)}
 
 
