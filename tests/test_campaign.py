@@ -215,3 +215,34 @@ def test_graph_mode_gives_the_figures_of_the_pure_mode(tmp_path, ros_domain):
     if pure['obstacles']:
         assert graph['min_clearance_m'] == pytest.approx(pure['min_clearance_m'], abs=2e-3)
     assert graph['rms_error_m'] == pytest.approx(pure['rms_error_m'], rel=0.05, abs=1e-4)
+
+
+def test_a_killed_campaign_keeps_its_results_leaves_no_worker_and_resumes(tmp_path):
+    """SIGTERM to `./ffsm campaign --workers 2` once a scenario has landed: it stops at once (exit
+    130), no worker process is left (the suite's leftover check would fail the test), the finished
+    results are kept, and --resume runs only the rest to the same table as an uninterrupted run."""
+    import signal
+    import time
+    spec = tmp_path / 'tiny.yaml'
+    spec.write_text(yaml.safe_dump(tiny_spec(count=4)))
+    out = tmp_path / 'killed'
+    cmd = [sys.executable, '-m', 'ffsm_graph.cli', 'campaign', str(spec), '--out', str(out), '--workers', '2']
+    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    t0 = time.monotonic()
+    while not list((out / 'results').glob('*.json')) and time.monotonic() - t0 < 300 and p.poll() is None:
+        time.sleep(0.2)
+    assert p.poll() is None, 'the campaign ended before it could be interrupted'
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130, err[-2000:]
+    assert 'continue with --resume' in err
+    kept = {f.name: f.read_text() for f in (out / 'results').glob('*.json')}
+    assert 1 <= len(kept) < 4
+    r = subprocess.run(cmd + ['--resume'], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert f'({len(kept)} done already, {4 - len(kept)} to run)' in r.stderr
+    assert all((out / 'results' / name).read_text() == text for name, text in kept.items())
+    full = tmp_path / 'full'
+    assert subprocess.run(cmd[:-4] + ['--out', str(full), '--workers', '2'], capture_output=True,
+                          timeout=600).returncode == 0
+    assert _table(out) == _table(full)

@@ -236,6 +236,20 @@ def _graph_trace(scn, work_dir: str | None):
     return tr
 
 
+def _worker_init() -> None:
+    """A pool worker dies with the campaign: on Linux the kernel sends it SIGTERM when its parent
+    exits (killed or not), so a killed campaign leaves no process computing lost results."""
+    if sys.platform.startswith('linux'):
+        import ctypes
+        import signal
+        try:
+            ctypes.CDLL('libc.so.6', use_errno=True).prctl(1, int(signal.SIGTERM))    # PR_SET_PDEATHSIG
+        except OSError:
+            pass
+        if os.getppid() == 1:           # the parent died before the call
+            os._exit(1)
+
+
 def _worker(args: tuple) -> dict[str, Any]:
     spec_data, source, index, mode, avoid, work_dir = args
     try:
@@ -247,6 +261,11 @@ def _worker(args: tuple) -> dict[str, Any]:
 
 
 # ------------------------------------------------------------------------------------------- runner
+def threading_main() -> bool:
+    import threading
+    return threading.current_thread() is threading.main_thread()
+
+
 def _done_indices(out: Path) -> set[int]:
     got = set()
     for f in (out / 'results').glob('*.json'):
@@ -290,8 +309,17 @@ def _executor(workers: int, scheduler: str | None):
             def result(self): return self._v
         return (lambda fn, a: _Now(fn(a)), lambda fs: (set(fs), set()), lambda: None)
     import multiprocessing as mp
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context('spawn'))
-    return (pool.submit, lambda fs: wait(fs, return_when=FIRST_COMPLETED), lambda: pool.shutdown(cancel_futures=True))
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context('spawn'), initializer=_worker_init)
+
+    def close() -> None:
+        procs_ = list(getattr(pool, '_processes', {}).values())    # stop the scenarios in flight too
+        pool.shutdown(wait=False, cancel_futures=True)
+        for p in procs_:
+            if p.is_alive():
+                p.terminate()
+        for p in procs_:
+            p.join(timeout=5)
+    return (pool.submit, lambda fs: wait(fs, return_when=FIRST_COMPLETED), close)
 
 
 def run_campaign(spec: CampaignSpec, out: Path, *, workers: int = 1, mode: str = 'pure',
@@ -317,6 +345,11 @@ def run_campaign(spec: CampaignSpec, out: Path, *, workers: int = 1, mode: str =
     say(f'{spec.name}: {total} scenarios ({len(done)} done already, {len(todo)} to run), mode {mode}, '
         f'{"Dask " + scheduler if scheduler else f"{workers} worker process(es)"} -> {out}')
     work_dir = str(out / 'graph') if mode == 'graph' else None
+    import signal
+
+    def _term(signum, _frame):
+        raise KeyboardInterrupt
+    old_term = signal.signal(signal.SIGTERM, _term) if threading_main() else None
     submit, wait_any, close = _executor(workers, scheduler)
     t0 = time.monotonic()
     failures = 0
@@ -345,8 +378,14 @@ def run_campaign(spec: CampaignSpec, out: Path, *, workers: int = 1, mode: str =
                 say(f'[{len(done) + finished}/{total}] {r["name"]}: {r["class"]}'
                     f'{" (" + r["reason"][:80] + ")" if r.get("reason") else ""}, clearance {cl_txt}; '
                     f'failures so far {failures}; ETA {eta:.0f} s')
+    except KeyboardInterrupt:
+        say(f'interrupted after {finished} scenario(s): every finished one is in {out / "results"}; '
+            f'continue with --resume')
+        raise
     finally:
         close()
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
     summary = summarise(out)
     say(f'done in {time.monotonic() - t0:.0f} s: {out / "report.md"}')
     return summary
@@ -507,6 +546,8 @@ def main(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f'ffsm campaign: error: {exc}', file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        return 130
     print(json.dumps({k: s[k] for k in ('scenarios', 'classes', 'collision_scenarios', 'below_d_uf_scenarios',
                                         'worst_clearance_m', 'fallbacks', 'scenarios_with_iteration_cap')},
                      default=str))
