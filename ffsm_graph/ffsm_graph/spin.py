@@ -23,7 +23,76 @@ import os
 from typing import Any
 
 __all__ = ['make_executor', 'spin', 'spin_guarded', 'spin_take', 'take_loop_enabled', 'events_executor_available',
-           'TakeLoop']
+           'TakeLoop', 'guard_inputs', 'input_key', 'install_gate']
+
+
+def input_key(topic: str) -> str:
+    """Counter key of an input topic: ``/ffsm/torque_cmd`` -> ``torque_cmd``, ``/clock`` -> ``clock``,
+    ``/leader/ground_truth`` -> ``leader_ground_truth``, ``/obstacles/states`` -> ``obstacles``."""
+    special = {'/obstacles/states': 'obstacles', '/ffsm/start': 'start'}
+    if topic in special:
+        return special[topic]
+    parts = [p for p in topic.split('/') if p]
+    if parts and parts[0] == 'ffsm':
+        parts = parts[1:]
+    return '_'.join(parts) or 'root'
+
+
+def guard_inputs(node: Any, gate: Any, on_reject: Any) -> None:
+    """Check the publisher of every message on the node's subscriptions that ``gate``
+    (``ffsm_graph.admission.PublisherGate``) guards, rclpy's own ``/clock`` subscription
+    (``use_sim_time``) included: :class:`TakeLoop` takes those messages with their publisher GID
+    (``ffsm_graph.gidtake``), and a message the gate refuses is dropped before its callback and
+    reported as ``on_reject(topic, reason)``. The executor never serves these subscriptions (they
+    are moved into a callback group that never executes), so the check cannot be bypassed by the
+    housekeeping ``spin_once``. The A/B executor loops (``FFSM_SPIN=executor``) do not check."""
+    node.ffsm_gate = (gate, on_reject)
+
+
+def install_gate(node: Any, values: Any, on_reject: Any) -> Any:
+    """Build the node's ``PublisherGate`` from its ``PUBLISHER_SPECS`` parameter values
+    (``ffsm_graph.admission``), with the ROS graph as the GID -> node lookup, and
+    :func:`guard_inputs` it. Returns the gate."""
+    from ffsm_graph.admission import PublisherGate, gate_config
+    cfg = gate_config(values)
+
+    def lookup(topic: str):
+        return [(bytes(bytearray(i.endpoint_gid)), i.node_name) for i in node.get_publishers_info_by_topic(topic)]
+    gate = PublisherGate(cfg.publishers, lookup, allow_foreign=cfg.allow_foreign)
+    guard_inputs(node, gate, on_reject)
+    return gate
+
+
+class _TakenHere:
+    """Callback group of the subscriptions a :class:`TakeLoop` serves itself (publisher check):
+    the executor never runs them."""
+
+    def __init__(self) -> None:
+        from rclpy.callback_groups import CallbackGroup
+
+        class Never(CallbackGroup):
+            def can_execute(self, entity) -> bool:   # noqa: ARG002
+                return False
+
+            def beginning_execution(self, entity) -> bool:   # noqa: ARG002
+                return False
+
+            def ending_execution(self, entity) -> None:   # noqa: ARG002
+                return None
+        self.group = Never()
+
+
+_TAKEN_HERE: _TakenHere | None = None
+
+
+def _taken_here_group() -> Any:
+    global _TAKEN_HERE
+    if _TAKEN_HERE is None:
+        _TAKEN_HERE = _TakenHere()
+    return _TAKEN_HERE.group
+
+
+_REFUSED = object()        # a guarded take whose message the gate refused (dropped, counted)
 
 
 def events_executor_available() -> bool:
@@ -190,6 +259,7 @@ class TakeLoop:
         self._next_housekeeping = 0.0
         self._with_timers = bool(timers)
         self._timers_ready: list[Any] = []
+        self._gid_takers: dict[int, Any] = {}
         self._refresh()
 
     def _refresh(self) -> None:
@@ -198,11 +268,41 @@ class TakeLoop:
         subs = list(self.node.subscriptions)
         self._subs = subs
         self._handles = [s.handle for s in subs]
-        self._takers = [(s.handle.take_message, s.msg_type, s.raw, s.callback,
-                         s._callback_type is Subscription.CallbackType.MessageOnly) for s in subs]
+        guard = getattr(self.node, 'ffsm_gate', None)
+        self._takers = []
+        for s in subs:
+            msg_only = s._callback_type is Subscription.CallbackType.MessageOnly
+            if guard is not None and guard[0].guards(s.topic_name):
+                take = self._guarded_take(s, *guard)
+            else:
+                take = s.handle.take_message
+            self._takers.append((take, s.msg_type, s.raw, s.callback, msg_only))
         self._timers = list(self.node.timers) if self._with_timers else []
         self._timer_handles = [t.handle for t in self._timers]
         self._ws = self._impl.WaitSet(len(subs), 1, len(self._timers), 0, 0, 0, self.node.context.handle)
+
+    def _guarded_take(self, sub: Any, gate: Any, on_reject: Any) -> Any:
+        """A take function for ``sub`` that checks the publisher (see :func:`guard_inputs`)."""
+        from rclpy.serialization import deserialize_message
+
+        from ffsm_graph.gidtake import GidTaker
+        sub.callback_group = _taken_here_group()
+        taker = self._gid_takers.get(id(sub))
+        if taker is None or taker.subscription is not sub:
+            taker = self._gid_takers[id(sub)] = GidTaker(sub)
+        topic = sub.topic_name
+
+        def take(msg_type: Any, raw: bool) -> Any:
+            got = taker.take()
+            if got is None:
+                return None
+            data, gid = got
+            reason = gate.check(topic, gid)
+            if reason is not None:
+                on_reject(topic, reason)
+                return _REFUSED
+            return (data if raw else deserialize_message(data, msg_type)), {}
+        return take
 
     def wait(self, timeout_s: float) -> bool:
         """Block until a subscription has a message or (``timers``) a timer is due (or the timeout
@@ -246,7 +346,9 @@ class TakeLoop:
                     continue
                 took += 1
                 n += 1
-                if msg_only:
+                if got is _REFUSED:
+                    pass
+                elif msg_only:
                     callback(got[0])
                 else:
                     callback(*got)
@@ -274,6 +376,9 @@ class TakeLoop:
         return max(0.0, self._next_housekeeping - now)
 
     def shutdown(self) -> None:
+        for taker in self._gid_takers.values():
+            taker.close()
+        self._gid_takers.clear()
         try:
             self._gc.destroy()
         except Exception:                              # already gone with the context

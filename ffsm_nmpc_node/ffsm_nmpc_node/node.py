@@ -25,6 +25,15 @@ order / stale, frame ids, empty or overlong paths) and rejected with a counter
 The torque command is checked once more here: finite (else zero, ``torque_non_finite``) and within
 ``tau_max`` (else clamped, ``torque_clamped_node``).
 
+Admission (issue 15, ``ffsm_graph.admission``): every input, rclpy's own ``/clock`` subscription
+included, is accepted only from its entitled node (``input_publishers``; others are dropped before
+any check, ``rejected_<topic>_foreign_publisher`` / ``_unknown_publisher``; parameter
+``allow_foreign_publishers``). Stamps are judged against this node's own clock, also before the first
+``/clock`` (sim time 0 then): beyond ``future_tolerance_s`` ahead is ``future_stamp``. A rejected
+message changes nothing else: the lockstep input watermarks move only on admitted messages, and in
+sim time a joint state stamped after the node's clock is not stepped on until the clock reaches it
+(a state that is due supersedes it), so no message can move the controller's time ahead.
+
 A repeated joint state (the simulator's lockstep resend) re-publishes the command already computed
 for that stamp. If the ROS clock jumps back (a restarted simulator in lockstep), the node forgets its
 plan, references and obstacles and starts over (``time_resets``).
@@ -57,7 +66,8 @@ from ffsm_graph import topics as tp
 from ffsm_graph.cdr import joint_state_cdr, labelled_row_cdr, path_cdr
 from ffsm_graph.convert import InvalidMessage, cloud_to_obstacles, joint_state_arrays, odometry_to_base, stamp_to_ns
 from ffsm_graph.rosparams import declare_and_get
-from ffsm_graph.spin import TakeLoop
+from ffsm_graph.admission import PUBLISHER_REASONS, PUBLISHER_SPECS, judge_stamp
+from ffsm_graph.spin import TakeLoop, input_key, install_gate
 from ffsm_model import model as fm
 from ffsm_model.errors import ConfigError
 from ffsm_nmpc_node.mpc import PREDICTOR_CODES, NmpcController, step_info_labels, step_info_row
@@ -175,6 +185,13 @@ class NmpcNode(Node):
         self._started_mono = time.monotonic()
         self.create_subscription(Odometry, tp.TOPIC_BASE_ODOM, self._on_odom, tp.qos(tp.QOS_STATE))
         self.create_subscription(JointState, tp.TOPIC_JOINT_STATES, self._on_joint_state, tp.qos(tp.QOS_STATE))
+        # publisher identity of every input, /clock included (dropped before the callbacks)
+        self._gate = install_gate(self, declare_and_get(self, PUBLISHER_SPECS), self._on_refused)
+        for sub in self.subscriptions:
+            if self._gate.guards(sub.topic_name):
+                for r in PUBLISHER_REASONS:
+                    self.counters[f'rejected_{input_key(sub.topic_name)}_{r}'] = 0
+        self._reported = dict(self.counters)
         if diagnostics_timer:
             self.create_timer(cfg.diagnostics_period_s, self._publish_diagnostics, clock=self._steady)
         c = cfg.nmpc
@@ -200,7 +217,6 @@ class NmpcNode(Node):
         # lockstep: newest stamp received per tick input, and whether it was in at the last two steps
         self._rx: dict[str, int] = {k: -1 for k in _TICK_INPUTS}
         self._had: dict[str, tuple[bool, bool]] = {k: (False, False) for k in _TICK_INPUTS}
-        self._max_seen_ns = -1
         self._last_info = None
 
     def _now_ns(self) -> int:
@@ -220,10 +236,17 @@ class NmpcNode(Node):
         if self._level == DiagnosticStatus.OK:
             self._publish_diagnostics()            # report at once on the change of level
 
+    def _on_refused(self, topic: str, reason: str) -> None:
+        self._reject(input_key(topic), reason)
+
     def _future(self, stamp_ns: int) -> bool:
-        if not self._clock_started():
-            return False                           # sim time before the first /clock: cannot judge
-        return stamp_ns > self._now_ns() + self.cfg.future_tolerance_s * 1e9
+        """Later than this node's clock by more than the tolerance (sim time: 0 before the first
+        /clock, so a stamp far ahead is refused then too)."""
+        return judge_stamp(stamp_ns, self._now_ns(), round(self.cfg.future_tolerance_s * 1e9)) is not None
+
+    def _due(self, stamp_ns: int) -> bool:
+        """Sim time: the node's clock has reached ``stamp_ns`` (realtime: always)."""
+        return not self.use_sim_time or stamp_ns <= self._now_ns()
 
     def _seen(self, stamp_ns: int) -> None:
         """Track the newest stamp; a ROS clock that went back by more than the tolerance, or to 0 (a
@@ -236,7 +259,6 @@ class NmpcNode(Node):
             self.get_logger().warn(f'ROS clock went back ({now * 1e-9:.3f} s < last state '
                                    f'{self._last_stamp_ns * 1e-9:.3f} s): new run, plan and references reset')
             self._new_run()
-        self._max_seen_ns = max(self._max_seen_ns, stamp_ns)
 
     def _frame_ok(self, frame_id: str) -> bool:
         return frame_id == self.cfg.frame_id
@@ -270,8 +292,8 @@ class NmpcNode(Node):
         if self._future(stamp_ns):
             return self._reject(topic, 'future_stamp')
         if (self._last_stamp_ns is not None and stamp_ns < self._last_stamp_ns) or (
-                self._pending is not None and stamp_ns < self._pending[0]):
-            return self._reject(topic, 'stale_stamp')
+                self._pending is not None and stamp_ns < self._pending[0] and self._due(self._pending[0])):
+            return self._reject(topic, 'stale_stamp')   # (an early pending state does not count)
         if self._pending is not None:
             self.counters['states_superseded'] += 1
         self._pending = (stamp_ns, pos, vel)
@@ -310,7 +332,6 @@ class NmpcNode(Node):
         topic = 'leader_pose'
         stamp_ns = stamp_to_ns(msg.header.stamp)
         self._seen(stamp_ns)
-        self._rx[topic] = max(self._rx[topic], stamp_ns)
         xy = np.array([msg.pose.position.x, msg.pose.position.y], float)
         bad = check_values(xy, self.cfg.max_abs_position)
         if bad:
@@ -323,7 +344,8 @@ class NmpcNode(Node):
         if t == self.ref.newest_stamp:
             return                                            # lockstep resend of the same pose
         if not self.ref.on_pose(t, xy):
-            self._reject(topic, 'out_of_order')
+            return self._reject(topic, 'out_of_order')
+        self._rx[topic] = max(self._rx[topic], stamp_ns)
 
     def _on_leader_preview(self, msg: Path | bytes) -> None:
         """The preview, serialized (the subscription is raw) or as a message."""
@@ -346,7 +368,6 @@ class NmpcNode(Node):
                 times = np.array([ps.header.stamp.sec + ps.header.stamp.nanosec * 1e-9 for ps in msg.poses])
                 xys = np.array([[ps.pose.position.x, ps.pose.position.y] for ps in msg.poses], float)
         self._seen(stamp_ns)
-        self._rx[topic] = max(self._rx[topic], stamp_ns)
         if m == 0:
             return self._reject(topic, 'empty')
         if m > self.cfg.max_preview_poses:
@@ -361,14 +382,14 @@ class NmpcNode(Node):
         if self._future(stamp_ns):
             return self._reject(topic, 'future_stamp')
         if not self.ref.on_preview(times, xys):
-            self._reject(topic, 'out_of_order')               # pose stamps not increasing
+            return self._reject(topic, 'out_of_order')        # pose stamps not increasing
+        self._rx[topic] = max(self._rx[topic], stamp_ns)
 
     def _on_obstacles(self, msg: PointCloud2) -> None:
         self._cb_seq += 1
         topic = 'obstacles'
         stamp_ns = stamp_to_ns(msg.header.stamp)
         self._seen(stamp_ns)
-        self._rx[topic] = max(self._rx[topic], stamp_ns)
         try:
             states, _ids = cloud_to_obstacles(msg)
         except InvalidMessage as exc:
@@ -387,6 +408,7 @@ class NmpcNode(Node):
             return
         if self.obst.update(stamp_ns * 1e-9, states):
             self._obst_stamp_ns = stamp_ns
+            self._rx[topic] = max(self._rx[topic], stamp_ns)
         else:
             self._reject(topic, 'non_finite')
 
@@ -418,7 +440,7 @@ class NmpcNode(Node):
         before this node had matched the leader's writers."""
         if not self.use_sim_time or self.counters['steps'] or self._startup_done:
             return False
-        if (all(s.get_publisher_count() > 0 for s in self._input_subs.values())
+        if (all(self._entitled_matched(s) for s in self._input_subs.values())
                 or time.monotonic() - self._started_mono > self.cfg.lockstep_startup_wait_s):
             self._startup_done = True
             return False
@@ -426,6 +448,17 @@ class NmpcNode(Node):
             self._startup_held = True
             self.counters['startup_holds'] += 1
         return True
+
+    def _entitled_matched(self, sub) -> bool:
+        """The subscription has a matched publisher, and (publisher checks on) the graph names the
+        entitled node among its publishers: its first messages will not be refused as unknown."""
+        if sub.get_publisher_count() == 0:
+            return False
+        topic = sub.topic_name
+        if not self._gate.guards(topic):
+            return True
+        want = self._gate.entitled[topic]
+        return any(i.node_name == want for i in self.get_publishers_info_by_topic(topic))
 
     def _await_tick_inputs(self, loop, stamp_ns: int) -> None:
         """Lockstep: the inputs of tick ``stamp_ns`` (leader pose and preview, obstacles) that came at
@@ -454,6 +487,8 @@ class NmpcNode(Node):
         ``loop`` (a ``TakeLoop`` or an executor) drains the pending messages first (:meth:`drain`)."""
         if self._pending is None:
             return False
+        if not self._due(self._pending[0]):
+            return False                             # sim time: wait for the clock to reach it
         if self._hold_for_discovery():
             return False
         t0 = time.perf_counter()

@@ -25,9 +25,16 @@ Modes (docs/sim.md has the user's view):
 Command checks (``ffsm_sim.params.check_torque_command`` and the stamp checks here): rejected
 (counted ``rejected_<reason>``): non_finite, wrong_length, unknown_joint, missing_joint,
 stale_stamp, future_stamp; clamped (counted ``clamped_beyond_limits``): efforts beyond ``tau_max``.
-In lockstep a command stamped t_k whose *content* is rejected still answers tick k, with zero torque
-(fail safe: the run neither applies a bad torque nor hangs, and stays deterministic). A rejected
-command in realtime is dropped (the previous command keeps holding until its timeout).
+A rejected command is dropped and changes nothing (issue 15): in lockstep it does not answer the
+tick (the tick waits for a valid command; ``lockstep_resend_s`` re-publishes the state meanwhile),
+in realtime the previous command keeps holding until its timeout. Stamps are judged against this
+node's own time (the tick it is at, the last state it published), never against other messages.
+
+Publisher identity (``ffsm_graph.admission``): every input (``/ffsm/torque_cmd``,
+``/leader/ground_truth``, ``/obstacles/states``, the start topic) is accepted only from its entitled
+node (``input_publishers``); others are dropped before any check and counted
+``rejected_<input>_foreign_publisher`` / ``..._unknown_publisher`` (``allow_foreign_publishers``
+turns this off).
 """
 from __future__ import annotations
 
@@ -61,7 +68,8 @@ from ffsm_graph.cdr import (clock_cdr, decode_labelled_row, header_stamp_ns, joi
 from ffsm_graph.convert import (InvalidMessage, labelled_row, ns_to_stamp, odometry_values, stamp_to_ns,
                                 yaw_to_quaternion)
 from ffsm_graph.rosparams import declare_and_get
-from ffsm_graph.spin import spin
+from ffsm_graph.admission import PUBLISHER_REASONS, PUBLISHER_SPECS
+from ffsm_graph.spin import input_key, install_gate, spin
 from ffsm_model import model as fm
 from ffsm_model.errors import ConfigError
 from ffsm_sim.params import REJECT_REASONS, SIM_SPECS, SimConfig, check_torque_command, sim_config
@@ -149,7 +157,6 @@ class SimNode(Node):
                                          'zero_torque_timeouts': 0, 'lockstep_resends': 0}
         for r in REJECT_REASONS:
             self.counters['rejected_' + r] = 0
-        self._reported: dict[str, int] = dict(self.counters)
         self._level = DiagnosticStatus.OK
         self._states_published = 0
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -201,6 +208,14 @@ class SimNode(Node):
             self._lat_stamp_ns = -1
             self.counters.update({'missed_periods': 0, 'late_ticks': 0, 'commands_late': 0})
             self.create_timer(cfg.control_period_s, self._realtime_tick, clock=self._steady)
+        # publisher identity of every input (dropped before the callbacks, counted here)
+        self._gate = install_gate(self, declare_and_get(self, PUBLISHER_SPECS), self._on_refused)
+        for sub in self.subscriptions:
+            if self._gate.guards(sub.topic_name):
+                for r in PUBLISHER_REASONS:
+                    self.counters[f'rejected_{input_key(sub.topic_name)}_{r}'] = 0
+        self._warn = _WARN_COUNTERS | {k for k in self.counters if k.endswith(PUBLISHER_REASONS)}
+        self._reported: dict[str, int] = dict(self.counters)
         self.get_logger().info(
             f'{cfg.mode} mode, n={cfg.n}, T={cfg.control_period_s} s x {cfg.substeps} RK4 substeps, '
             f'tau_max={cfg.tau_max.tolist()} N m'
@@ -229,9 +244,12 @@ class SimNode(Node):
         self._states_published += 1
 
     def _count(self, key: str) -> None:
-        self.counters[key] += 1
-        if self._level == DiagnosticStatus.OK and key in _WARN_COUNTERS:
+        self.counters[key] = self.counters.get(key, 0) + 1
+        if self._level == DiagnosticStatus.OK and key in self._warn:
             self._publish_diagnostics()                  # report at once on the change of level
+
+    def _on_refused(self, topic: str, reason: str) -> None:
+        self._count(f'rejected_{input_key(topic)}_{reason}')
 
     def _check(self, msg: JointState):
         return check_torque_command(msg.name, msg.effort, self.joint_names, self.cfg.tau_max)
@@ -263,18 +281,25 @@ class SimNode(Node):
             t_s = labelled_row(msg)['t_s']
         except (InvalidMessage, KeyError):
             return
+        except Exception:  # noqa: BLE001 - bytes rclpy cannot decode either: dropped, counted
+            self._count('rejected_leader_ground_truth_malformed')
+            return
         if abs(t_s * 1e9 - self.t_k_ns) < 1000.0 and 'leader' in self._waiting:
             self._waiting.discard('leader')
             self._maybe_publish_state()
 
     def _on_obstacles(self, msg: PointCloud2 | bytes) -> None:
-        if isinstance(msg, (bytes, bytearray, memoryview)):
-            try:
-                stamp = header_stamp_ns(bytes(msg))
-            except (ValueError, struct.error):
-                stamp = stamp_to_ns(deserialize_message(bytes(msg), PointCloud2).header.stamp)
-        else:
-            stamp = stamp_to_ns(msg.header.stamp)
+        try:
+            if isinstance(msg, (bytes, bytearray, memoryview)):
+                try:
+                    stamp = header_stamp_ns(bytes(msg))
+                except (ValueError, struct.error):
+                    stamp = stamp_to_ns(deserialize_message(bytes(msg), PointCloud2).header.stamp)
+            else:
+                stamp = stamp_to_ns(msg.header.stamp)
+        except Exception:  # noqa: BLE001 - bytes rclpy cannot decode either: dropped, counted
+            self._count('rejected_obstacles_malformed')
+            return
         if stamp == self.t_k_ns and 'obstacles' in self._waiting:
             self._waiting.discard('obstacles')
             self._maybe_publish_state()
@@ -307,9 +332,8 @@ class SimNode(Node):
         chk = self._check(msg)
         current = stamp == self.t_k_ns and self._state_out
         if not chk.accepted:
+            # dropped: it does not answer the tick (the tick waits for a valid command)
             self._count('rejected_' + chk.reason)
-            if current:                                  # answers tick k: zero torque, fail safe
-                self._advance(np.zeros(self.cfg.n))
             return
         if stamp < self.t_k_ns:
             self._count('rejected_stale_stamp')
@@ -345,16 +369,16 @@ class SimNode(Node):
     # ----------------------------------------------------------------------------- realtime
     def _on_command_realtime(self, msg: JointState) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
+        chk = self._check(msg)
+        if not chk.accepted:
+            self._count('rejected_' + chk.reason)
+            return
         if self._lat_stamp_ns < stamp <= self._last_state_ns:      # first answer to a state we sent
             self._lat_stamp_ns = stamp
             lat_ms = (self.get_clock().now().nanoseconds - stamp) * 1e-6
             self._latency_ms.append(lat_ms)
             if lat_ms > self.cfg.control_period_s * 1e3:
                 self.counters['commands_late'] += 1
-        chk = self._check(msg)
-        if not chk.accepted:
-            self._count('rejected_' + chk.reason)
-            return
         if stamp <= self._last_cmd_ns:
             self._count('rejected_stale_stamp')
             return
@@ -397,7 +421,7 @@ class SimNode(Node):
         q, qd = self.plant.state
         p = fm.momentum(self.model, q, qd)
         com = fm.system_com(self.model, q)
-        bad = any(self.counters[k] != self._reported[k] for k in _WARN_COUNTERS)
+        bad = any(self.counters.get(k, 0) != self._reported.get(k, 0) for k in self._warn)
         finite = bool(np.all(np.isfinite(q)) and np.all(np.isfinite(qd)))
         level = DiagnosticStatus.ERROR if not finite else (DiagnosticStatus.WARN if bad else DiagnosticStatus.OK)
         self._reported = dict(self.counters)

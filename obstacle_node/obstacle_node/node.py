@@ -21,6 +21,8 @@ from ffsm_graph.cdr import point_cloud_cdr
 from ffsm_graph.convert import (OBSTACLE_POINT_STEP, diagnostic_array, ns_to_stamp, obstacles_to_cloud_fields,
                                 stamp_to_ns)
 from ffsm_graph.rosparams import declare_and_get, resolve_clock_mode
+from ffsm_graph.admission import PUBLISHER_REASONS, PUBLISHER_SPECS
+from ffsm_graph.spin import input_key, install_gate
 from obstacle_node.params import OBSTACLE_NODE_SPECS, ObstacleCore, obstacle_config
 
 __all__ = ['ObstacleNode', 'main', 'markers']
@@ -68,10 +70,18 @@ class ObstacleNode(Node):
             self.create_subscription(ClockMsg, T.TOPIC_CLOCK, self._on_clock, T.qos(T.QOS_LATEST))
         else:
             self.create_timer(1.0 / self.cfg.rate_hz, self._on_timer)
+        # publisher identity of /clock (its own subscription and rclpy's TimeSource one)
+        self._gate = install_gate(self, declare_and_get(self, PUBLISHER_SPECS), self._on_refused)
+        self._refused = {f'rejected_{input_key(t)}_{r}': 0 for t in sorted({s.topic_name for s in self.subscriptions})
+                         if self._gate.guards(t) for r in PUBLISHER_REASONS}
         self.create_timer(self.cfg.diagnostics_period_s, self._publish_diagnostics,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f'{mode}: {len(self.cfg.obstacles)} obstacle(s): '
                                + ', '.join(f'{o.id} {o.motion.kind} r={o.radius}' for o in self.cfg.obstacles))
+
+    def _on_refused(self, topic: str, reason: str) -> None:
+        key = f'rejected_{input_key(topic)}_{reason}'
+        self._refused[key] = self._refused.get(key, 0) + 1
 
     def _on_clock(self, msg: ClockMsg) -> None:
         t_ns = stamp_to_ns(msg.clock)
@@ -104,6 +114,7 @@ class ObstacleNode(Node):
         c = dict(self.core.counters)
         c['repeated_clock'] = self.repeats
         c['callback_exceptions'] = self.callback_exceptions
+        c.update(self._refused)
         c['mode'] = self.mode
         self.pub_diag.publish(diagnostic_array(self.get_clock().now().to_msg(), self.get_name(), 'obstacle_node',
                                                f'{self.mode}, {len(self.cfg.obstacles)} obstacle(s)', c))

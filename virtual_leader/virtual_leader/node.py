@@ -23,6 +23,8 @@ from ffsm_graph import topics as T
 from ffsm_graph.cdr import labelled_row_cdr, path_cdr, pose_stamped_cdr
 from ffsm_graph.convert import diagnostic_array, stamp_to_ns
 from ffsm_graph.rosparams import declare_and_get, resolve_clock_mode
+from ffsm_graph.admission import PUBLISHER_REASONS, PUBLISHER_SPECS
+from ffsm_graph.spin import input_key, install_gate
 from virtual_leader.params import LEADER_SPECS, LeaderCore, LeaderTick, leader_config
 
 __all__ = ['VirtualLeaderNode', 'main']
@@ -54,12 +56,20 @@ class VirtualLeaderNode(Node):
             self.create_subscription(ClockMsg, T.TOPIC_CLOCK, self._on_clock, T.qos(T.QOS_LATEST))
         else:
             self.create_timer(1.0 / self.cfg.rate_hz, self._on_timer)
+        # publisher identity of /clock (its own subscription and rclpy's TimeSource one)
+        self._gate = install_gate(self, declare_and_get(self, PUBLISHER_SPECS), self._on_refused)
+        self._refused = {f'rejected_{input_key(t)}_{r}': 0 for t in sorted({s.topic_name for s in self.subscriptions})
+                         if self._gate.guards(t) for r in PUBLISHER_REASONS}
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(self.cfg.diagnostics_period_s, self._publish_diagnostics, clock=self._steady)
         self.get_logger().info(
             f'{mode}: trajectory {self.cfg.trajectory_dict["type"]}, rate {self.cfg.rate_hz} Hz, preview '
             f'{self.cfg.preview_n} x {self.cfg.preview_dt} s, dropout windows {self.cfg.dropouts_dict["windows"]}, '
             f'random {self.cfg.dropouts_dict["random"]["model"]}')
+
+    def _on_refused(self, topic: str, reason: str) -> None:
+        key = f'rejected_{input_key(topic)}_{reason}'
+        self._refused[key] = self._refused.get(key, 0) + 1
 
     # ------------------------------------------------------------------ ticks
     def _on_clock(self, msg: ClockMsg) -> None:
@@ -96,6 +106,7 @@ class VirtualLeaderNode(Node):
         c['dropped'] = c['dropped_window'] + c['dropped_random']
         c['repeated_clock'] = self.repeats
         c['callback_exceptions'] = self.callback_exceptions
+        c.update(self._refused)
         c['mode'] = self.mode
         self.pub_diag.publish(diagnostic_array(self.get_clock().now().to_msg(), self.get_name(), 'virtual_leader',
                                                f'{self.mode}, trajectory {self.cfg.trajectory_dict["type"]}', c))
