@@ -35,7 +35,16 @@ Stable metric keys (``METRIC_KEYS``; a key is ``None`` when the bag lacks the to
 ``missed_periods``             states (except the last) never answered by a torque command
 ``fallbacks``                  control steps that used a fallback; ``fallback_codes`` by code
 ``predictor``                  ``steps fraction codes cond_number_median cond_number_max``
+``skipped_messages``           messages evaluation did not use, per topic and reason: malformed ones
+                               (``undecodable``, ``bad_labels``, ``bad_fields``, ``bad_size``,
+                               ``missing_joint``, ``wrong_length``, ``non_finite``) and those of a
+                               publisher not entitled to the topic (``foreign_publisher``, from the
+                               recorder's sidecar, ``ffsm_graph.recorder``); ``{}`` when none
 =============================  =======================================================================
+
+Robustness (issue 15): a message that cannot be read is skipped and counted, never fatal; messages
+the recorder marked as sent by a publisher not entitled to the topic (``recorder_counts.json``,
+``not_entitled``) are kept in the bag but not used here.
 """
 from __future__ import annotations
 
@@ -60,7 +69,7 @@ METRIC_KEYS = (
     'torque_saturation_fraction', 'solve_ms', 'step_ms', 'missed_periods', 'control_steps', 'fallbacks',
     'fallback_codes', 'status_codes', 'predictor',
     't_start_s', 't_end_s', 'duration_s', 'samples', 'settle_s', 'period_s', 'tau_max', 'd_uf', 'd_if',
-    'clearance_below_d_uf', 'ee_source',
+    'clearance_below_d_uf', 'ee_source', 'skipped_messages',
 )
 
 _NS = 1_000_000_000
@@ -84,18 +93,28 @@ def labelled_rows(msg: Any) -> tuple[list[str], np.ndarray] | None:
 
 
 def pointcloud_fields(msg: Any, names: Sequence[str]) -> dict[str, np.ndarray] | None:
-    """Named FLOAT64 fields of a ``sensor_msgs/PointCloud2`` as arrays (one value per point)."""
+    """Named FLOAT64 fields of a ``sensor_msgs/PointCloud2`` as arrays (one value per point).
+    None when the cloud does not hold them (a field missing or not FLOAT64, a field beyond
+    ``point_step``, big endian, ``data`` shorter than ``width * height * point_step``)."""
+    return _cloud_fields(msg, names)[0]
+
+
+def _cloud_fields(msg: Any, names: Sequence[str]) -> tuple[dict[str, np.ndarray] | None, str | None]:
+    """:func:`pointcloud_fields` and, when None, the reason (``bad_fields`` or ``bad_size``)."""
     offsets = {f.name: int(f.offset) for f in msg.fields if int(f.datatype) == 8}
-    if any(n not in offsets for n in names) or int(msg.point_step) <= 0:
-        return None
+    step = int(msg.point_step)
+    if any(n not in offsets for n in names) or step <= 0 or bool(msg.is_bigendian):
+        return None, 'bad_fields'
+    if any(offsets[n] < 0 or offsets[n] + 8 > step for n in names):
+        return None, 'bad_fields'
     count = int(msg.width) * int(msg.height)
     buf = bytes(msg.data)
-    if len(buf) < count * int(msg.point_step):
-        return None
+    if count < 0 or len(buf) < count * step:
+        return None, 'bad_size'
     dtype = np.dtype({'names': list(names), 'formats': ['<f8'] * len(names),
                       'offsets': [offsets[n] for n in names], 'itemsize': int(msg.point_step)})
     arr = np.frombuffer(buf, dtype=dtype, count=count)
-    return {n: np.array(arr[n]) for n in names}
+    return {n: np.array(arr[n]) for n in names}, None
 
 
 def _yaw(q: Any) -> float:
@@ -126,7 +145,73 @@ class RunData:
     obstacles: dict[int, dict[str, np.ndarray]] = field(default_factory=dict)
     step: dict[str, np.ndarray] = field(default_factory=dict)
     cmd_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    malformed: dict[str, int] = field(default_factory=dict)
+    malformed: dict[str, dict[str, int]] = field(default_factory=dict)   # topic -> reason -> count
+
+
+def _not_entitled(bag_dir: Path) -> dict[str, set[int]]:
+    """topic -> bag timestamps [ns] of the messages the recorder saw from a publisher not entitled to
+    the topic (``recorder_counts.json``, key ``not_entitled``; empty when the sidecar lacks it)."""
+    import json
+    try:
+        side = json.loads((bag_dir / 'recorder_counts.json').read_text())
+        return {str(t): {int(x) for x in v} for t, v in (side.get('not_entitled') or {}).items()}
+    except (OSError, ValueError, TypeError, AttributeError):
+        return {}
+
+
+def _take(topic, msg, names, n, gt_rows, gt_labels, step_rows, step_labels, ee, joints, base, obst, cmd,
+          finite) -> str | None:
+    """Store one decoded message of ``topic``; returns the reason when it is skipped."""
+    if topic in (T.TOPIC_LEADER_TRUTH, T.TOPIC_STEP_INFO):
+        parsed = labelled_rows(msg)
+        if parsed is None or 't_s' not in parsed[0]:
+            return 'bad_labels'
+        labels, rows = parsed
+        if not np.all(np.isfinite(rows[:, labels.index('t_s')])):
+            return 'non_finite'
+        target, order = (gt_rows, gt_labels) if topic == T.TOPIC_LEADER_TRUTH else (step_rows, step_labels)
+        for lab in labels:
+            if lab not in order:
+                order.append(lab)
+        for row in rows:
+            target[int(round(row[labels.index('t_s')] * _NS))] = dict(zip(labels, row.tolist()))
+    elif topic == T.TOPIC_EE_POSE:
+        p = msg.pose.position
+        if not finite(p.x, p.y):
+            return 'non_finite'
+        ee[_stamp_ns(msg.header.stamp)] = (float(p.x), float(p.y))
+    elif topic == T.TOPIC_JOINT_STATES:
+        idx = {nm: i for i, nm in enumerate(msg.name)}
+        if any(nm not in idx for nm in names):
+            return 'missing_joint'
+        if len(msg.position) != len(msg.name):
+            return 'wrong_length'
+        perm = [idx[nm] for nm in names]
+        pos = np.asarray(msg.position, dtype=float)[perm]
+        if not np.all(np.isfinite(pos)):
+            return 'non_finite'
+        eff = (np.asarray(msg.effort, dtype=float)[perm] if len(msg.effort) == len(msg.name)
+               else np.full(n, np.nan))
+        joints[_stamp_ns(msg.header.stamp)] = (pos, eff)
+    elif topic == T.TOPIC_BASE_ODOM:
+        p = msg.pose.pose.position
+        yaw = _yaw(msg.pose.pose.orientation)
+        if not finite(p.x, p.y, yaw):
+            return 'non_finite'
+        base[_stamp_ns(msg.header.stamp)] = (float(p.x), float(p.y), yaw)
+    elif topic == T.TOPIC_OBSTACLES:
+        f, reason = _cloud_fields(msg, ('x', 'y', 'vx', 'vy', 'radius', 'id'))
+        if f is None:
+            return reason
+        if not all(np.all(np.isfinite(v)) for v in f.values()):
+            return 'non_finite'
+        t = _stamp_ns(msg.header.stamp)
+        for i in range(len(f['x'])):
+            obst.setdefault(int(round(f['id'][i])), {})[t] = (
+                f['x'][i], f['y'][i], f['vx'][i], f['vy'][i], f['radius'][i])
+    elif topic == T.TOPIC_TORQUE_CMD:
+        cmd.add(_stamp_ns(msg.header.stamp))
+    return None
 
 
 def _rows_to_columns(rows: dict[int, dict[str, float]], key_order: list[str]) -> dict[str, np.ndarray]:
@@ -161,10 +246,13 @@ def load_run(bag_dir: Path | str, model: Any = None) -> RunData:
     base: dict[int, tuple[float, float, float]] = {}
     obst: dict[int, dict[int, tuple[float, ...]]] = {}
     cmd: set[int] = set()
-    malformed: dict[str, int] = {}
+    malformed: dict[str, dict[str, int]] = {}
 
-    def bad(topic: str) -> None:
-        malformed[topic] = malformed.get(topic, 0) + 1
+    def bad(topic: str, reason: str) -> None:
+        per = malformed.setdefault(topic, {})
+        per[reason] = per.get(reason, 0) + 1
+
+    not_entitled = _not_entitled(Path(bag_dir))
 
     fallback_decoders: dict[str, Any] = {}
 
@@ -181,54 +269,28 @@ def load_run(bag_dir: Path | str, model: Any = None) -> RunData:
                     id=1, name=conn.msgtype, encoding='ros2msg', data=conn.msgdef.data.encode()))
             return fallback_decoders[conn.msgtype](raw)
 
+    def finite(*values: float) -> bool:
+        return all(math.isfinite(v) for v in values)
+
     with Reader(Path(bag_dir)) as reader:
         conns = [c for c in reader.connections if c.topic in wanted]
-        for conn, _, raw in reader.messages(connections=conns):
+        for conn, log_ns, raw in reader.messages(connections=conns):
+            topic = conn.topic
+            if log_ns in not_entitled.get(topic, ()):
+                bad(topic, 'foreign_publisher')
+                continue
             try:
                 msg = decode(conn, raw)
             except Exception:  # noqa: BLE001 - a corrupt message is counted, not fatal
-                bad(conn.topic)
+                bad(topic, 'undecodable')
                 continue
-            topic = conn.topic
-            if topic in (T.TOPIC_LEADER_TRUTH, T.TOPIC_STEP_INFO):
-                parsed = labelled_rows(msg)
-                if parsed is None or 't_s' not in parsed[0]:
-                    bad(topic)
-                    continue
-                labels, rows = parsed
-                target, order = (gt_rows, gt_labels) if topic == T.TOPIC_LEADER_TRUTH else (step_rows, step_labels)
-                for lab in labels:
-                    if lab not in order:
-                        order.append(lab)
-                for row in rows:
-                    target[int(round(row[labels.index('t_s')] * _NS))] = dict(zip(labels, row.tolist()))
-            elif topic == T.TOPIC_EE_POSE:
-                p = msg.pose.position
-                ee[_stamp_ns(msg.header.stamp)] = (float(p.x), float(p.y))
-            elif topic == T.TOPIC_JOINT_STATES:
-                idx = {nm: i for i, nm in enumerate(msg.name)}
-                if any(nm not in idx for nm in names) or len(msg.position) != len(msg.name):
-                    bad(topic)
-                    continue
-                perm = [idx[nm] for nm in names]
-                pos = np.asarray(msg.position, dtype=float)[perm]
-                eff = (np.asarray(msg.effort, dtype=float)[perm] if len(msg.effort) == len(msg.name)
-                       else np.full(n, np.nan))
-                joints[_stamp_ns(msg.header.stamp)] = (pos, eff)
-            elif topic == T.TOPIC_BASE_ODOM:
-                p = msg.pose.pose.position
-                base[_stamp_ns(msg.header.stamp)] = (float(p.x), float(p.y), _yaw(msg.pose.pose.orientation))
-            elif topic == T.TOPIC_OBSTACLES:
-                f = pointcloud_fields(msg, ('x', 'y', 'vx', 'vy', 'radius', 'id'))
-                if f is None:
-                    bad(topic)
-                    continue
-                t = _stamp_ns(msg.header.stamp)
-                for i in range(len(f['x'])):
-                    obst.setdefault(int(round(f['id'][i])), {})[t] = (
-                        f['x'][i], f['y'][i], f['vx'][i], f['vy'][i], f['radius'][i])
-            elif topic == T.TOPIC_TORQUE_CMD:
-                cmd.add(_stamp_ns(msg.header.stamp))
+            try:
+                reason = _take(topic, msg, names, n, gt_rows, gt_labels, step_rows, step_labels, ee, joints, base,
+                               obst, cmd, finite)
+            except Exception:  # noqa: BLE001 - whatever else a hostile message holds: skipped, counted
+                reason = 'undecodable'
+            if reason is not None:
+                bad(topic, reason)
 
     run = RunData(model=model, malformed=malformed)
     if gt_rows:
@@ -384,6 +446,7 @@ def analyse(run: RunData, *, settle_s: float = DEFAULT_SETTLE_S, period_s: float
     """
     m: dict[str, Any] = dict.fromkeys(METRIC_KEYS)
     m.update(settle_s=settle_s, period_s=period_s, d_uf=d_uf, d_if=d_if, ee_source=run.ee_source,
+             skipped_messages={t: dict(r) for t, r in sorted(run.malformed.items())},
              cf_events=[], obstacles=[], avoidance_events=[], fallback_codes={}, status_codes={})
     status_names, fallback_names, predictor_names = _code_names()
 

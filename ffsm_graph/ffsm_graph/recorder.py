@@ -12,8 +12,13 @@ Design (see docs/recording_evaluation.md):
   so a burst never blocks the DDS callbacks. Every ``flush_period_s`` it closes the pending MCAP
   chunk and flushes the file, so a recorder killed with SIGKILL loses at most that much data
   (``./ffsm bag reindex`` recovers the rest), and it rewrites the ``recorder_counts.json`` sidecar.
-- Timestamps are the receive time (system clock); the message's own ``header.stamp`` stays in the
-  message and is what evaluation uses.
+- Timestamps are the receive time (system clock, made strictly increasing per topic); the message's
+  own ``header.stamp`` stays in the message and is what evaluation uses.
+- Publishers (issue 15): every message is kept. With the default loop (``executor: take``) each one
+  is taken with its publisher's GID, named from the ROS graph; the sidecar lists per topic the
+  publishers seen (node, entitled or not, message count) and, under ``not_entitled``, the bag
+  timestamps of the messages whose publisher is not the topic's entitled node
+  (``ffsm_graph.admission.default_publishers``) or was never named. Evaluation skips those.
 - SIGINT / SIGTERM (and ``--duration``) close the bag cleanly: metadata.yaml, the MCAP summary, and
   a final sidecar with ``complete: true`` and the per-topic received/written counts. A gap
   (received != written) is reported and gives exit code 1; an unusable output directory gives a
@@ -40,7 +45,7 @@ from typing import Any, Sequence
 from ffsm_graph.paramspec import ParamSpec, validate_params
 from ffsm_model.errors import ConfigError
 
-__all__ = ['RECORDER_SPECS', 'RecorderConfig', 'RecorderError', 'BagSink', 'TopicCount', 'SIDECAR_NAME',
+__all__ = ['RECORDER_SPECS', 'RecorderConfig', 'RecorderError', 'BagSink', 'PublisherLedger', 'TopicCount', 'SIDECAR_NAME',
            'check_output_dir', 'config_from_values', 'run', 'main']
 
 SIDECAR_NAME = 'recorder_counts.json'
@@ -59,7 +64,9 @@ RECORDER_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec('min_free_mb', 'float', 100.0, 'refuse to start with less free space on the output disk [MB]',
               min=0.0),
     ParamSpec('duration_s', 'float', 0.0, 'stop after this long; 0 = until SIGINT/SIGTERM [s]', min=0.0),
-    ParamSpec('executor', 'str', 'events', 'rclpy executor', choices=('events', 'single')),
+    ParamSpec('executor', 'str', 'take', 'loop: take (messages taken with their publisher GID: the sidecar '
+              'lists the messages of publishers not entitled to their topic) or the rclpy executors events / '
+              'single (no publisher record)', choices=('take', 'events', 'single')),
 )
 
 
@@ -79,7 +86,7 @@ class RecorderConfig:
     depth: int = 1000
     min_free_mb: float = 100.0
     duration_s: float = 0.0
-    executor: str = 'events'
+    executor: str = 'take'
 
 
 def config_from_values(values: dict[str, Any]) -> RecorderConfig:
@@ -144,6 +151,66 @@ class TopicCount:
 _STOP = object()
 
 
+class PublisherLedger:
+    """Who published each recorded message (pure; fed by the recorder's take loop).
+
+    ``note(topic, gid, stamp_ns)`` per message; ``resolve(lookup)`` names GIDs from the graph
+    (``lookup(topic) -> [(gid, node_name)]``), called every discovery period. Messages of a GID whose
+    node is the topic's entitled one are only counted; the bag timestamps of the others (and of
+    GIDs not named yet) are kept for :meth:`summary`'s ``not_entitled``.
+    """
+
+    UNKNOWN_NAMES = ('', '_NODE_NAME_UNKNOWN_')
+
+    def __init__(self, entitled: dict[str, str] | None = None) -> None:
+        from ffsm_graph.admission import default_publishers
+        self.entitled = dict(default_publishers() if entitled is None else entitled)
+        self._names: dict[tuple[str, bytes], str] = {}
+        self._counts: dict[tuple[str, bytes], int] = {}
+        self._stamps: dict[tuple[str, bytes], list[int]] = {}
+        self._lock = threading.Lock()
+
+    def _ok(self, topic: str, node: str | None) -> bool:
+        want = self.entitled.get(topic)
+        return want is None or node == want
+
+    def note(self, topic: str, gid: bytes, stamp_ns: int) -> None:
+        key = (topic, bytes(gid))
+        with self._lock:
+            self._counts[key] = self._counts.get(key, 0) + 1
+            if not self._ok(topic, self._names.get(key)):
+                self._stamps.setdefault(key, []).append(int(stamp_ns))
+
+    def resolve(self, lookup) -> None:
+        with self._lock:
+            todo = sorted({t for (t, g) in self._counts if (t, g) not in self._names})
+        for topic in todo:
+            try:
+                found = [(bytes(bytearray(g)), str(nm).strip('/')) for g, nm in lookup(topic)]
+            except Exception:  # noqa: BLE001 - graph query during shutdown
+                continue
+            with self._lock:
+                for g, nm in found:
+                    for (t, gid) in list(self._counts):
+                        if t == topic and (t, gid) not in self._names and g[:len(gid)] == gid \
+                                and nm not in self.UNKNOWN_NAMES:
+                            self._names[(t, gid)] = nm
+                            if self._ok(t, nm):
+                                self._stamps.pop((t, gid), None)
+
+    def summary(self) -> dict[str, Any]:
+        with self._lock:
+            pubs: dict[str, list[dict[str, Any]]] = {}
+            for (t, g), c in sorted(self._counts.items()):
+                nm = self._names.get((t, g))
+                pubs.setdefault(t, []).append({'gid': g.hex(), 'node': nm, 'entitled': self._ok(t, nm),
+                                               'messages': c})
+            bad: dict[str, list[int]] = {}
+            for (t, _g), st in self._stamps.items():
+                bad.setdefault(t, []).extend(st)
+        return {'publishers': pubs, 'not_entitled': {t: sorted(v) for t, v in sorted(bad.items())}}
+
+
 class BagSink:
     """A rosbag2/MCAP bag fed from any thread; a single writer thread does all the writing.
 
@@ -173,6 +240,7 @@ class BagSink:
         self._conns: dict[str, Any] = {}
         self._lock = threading.Lock()
         self._closed = False
+        self.publishers = PublisherLedger()
 
     # -- producer side (any thread) ------------------------------------------------------------
     def add_topic(self, topic: str, msgtype: str, *, qos: Sequence[Any] = (), rihs01: str | None = None) -> None:
@@ -251,6 +319,7 @@ class BagSink:
             'lost': sum(c.lost for c in self.counts.values()),
             'error': self.error,
             'topics': topics,
+            **self.publishers.summary(),
         }
 
     def write_sidecar(self, complete: bool) -> None:
@@ -420,13 +489,24 @@ def run(cfg: RecorderConfig | None = None, ros_args: Sequence[str] | None = None
         rclpy.shutdown()
         return 2
     log = node.get_logger()
-    if cfg.executor == 'events':
+    take_loop = None
+    if cfg.executor == 'take':
+        from ffsm_graph.spin import TakeLoop
+        node.ffsm_gid_info = True                # messages come with their publisher's GID
+        executor = None
+    elif cfg.executor == 'events':
         from rclpy.experimental import EventsExecutor
         executor: Any = EventsExecutor()
     else:
         executor = SingleThreadedExecutor()
-    executor.add_node(node)
+    if executor is not None:
+        executor.add_node(node)
     subs: dict[str, Any] = {}
+    last_ns: dict[str, int] = {}
+    take_loop_mode = cfg.executor == 'take'
+
+    def lookup(topic: str):
+        return [(i.endpoint_gid, i.node_name) for i in node.get_publishers_info_by_topic(topic)]
     warned: set[str] = set()
     wanted = set(cfg.topics)
     exclude = set(cfg.exclude)
@@ -460,30 +540,59 @@ def run(cfg: RecorderConfig | None = None, ros_args: Sequence[str] | None = None
             rihs = str(pubs[0].topic_type_hash) if getattr(pubs[0], 'topic_type_hash', None) else None
             sink.add_topic(topic, msgtype, qos=[_rosbags_qos(p) for p in profiles], rihs01=rihs)
 
-            def callback(data: bytes, topic: str = topic) -> None:
-                sink.put(topic, time.time_ns(), data)
+            def callback(data: bytes, info: Any = None, topic: str = topic) -> None:
+                t = max(time.time_ns(), last_ns.get(topic, 0) + 1)   # unique per topic: the ledger's key
+                last_ns[topic] = t
+                gid = info.get('publisher_gid') if isinstance(info, dict) else None
+                if gid is not None:
+                    sink.publishers.note(topic, gid, t)
+                sink.put(topic, t, data)
 
             subs[topic] = node.create_subscription(msg_class, topic, callback, qos, raw=True)
+            if take_loop_mode:
+                from ffsm_graph.spin import _taken_here_group
+                subs[topic].callback_group = _taken_here_group()   # only the take loop serves it
             log.info(f'recording {topic} [{msgtype}] {"reliable" if reliable else "best_effort"}'
                      f'{" transient_local" if latched else ""}')
 
-    node.create_timer(cfg.discovery_period_s, discover)
+    def discover_and_resolve() -> None:
+        discover()
+        sink.publishers.resolve(lookup)
+
+    node.create_timer(cfg.discovery_period_s, discover_and_resolve)
     discover()
     t_end = time.monotonic() + cfg.duration_s if cfg.duration_s > 0 else None
     log.info(f'recording to {cfg.out} ({"all topics" if not wanted else ", ".join(sorted(wanted))})')
     try:
+        if cfg.executor == 'take':
+            take_loop = TakeLoop(node, timers=True)
         while not stop.is_set() and sink.error is None:
             if t_end is not None and time.monotonic() >= t_end:
                 break
-            executor.spin_once(timeout_sec=0.05)
+            if take_loop is not None:
+                now = time.monotonic()
+                take_loop.housekeeping(now)
+                ready = take_loop.wait(min(0.05, take_loop.time_to_housekeeping(now)))
+                take_loop.serve_timers()
+                if ready:
+                    take_loop.take_pending()
+            else:
+                executor.spin_once(timeout_sec=0.05)
         # take what is still in the DDS queues before closing (non-blocking rounds)
-        for _ in range(50):
-            executor.spin_once(timeout_sec=0.0)
+        if take_loop is not None:
+            take_loop.take_pending()
+            sink.publishers.resolve(lookup)
+        else:
+            for _ in range(50):
+                executor.spin_once(timeout_sec=0.0)
     finally:
+        if take_loop is not None:
+            take_loop.shutdown()
         for sub in subs.values():
             node.destroy_subscription(sub)
         counts = sink.close()
-        executor.shutdown()
+        if executor is not None:
+            executor.shutdown()
         node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()

@@ -272,7 +272,10 @@ class TakeLoop:
         self._takers = []
         for s in subs:
             msg_only = s._callback_type is Subscription.CallbackType.MessageOnly
-            if guard is not None and guard[0].guards(s.topic_name):
+            if getattr(self.node, 'ffsm_gid_info', False):
+                take = self._gid_info_take(s)
+                msg_only = False
+            elif guard is not None and guard[0].guards(s.topic_name):
                 take = self._guarded_take(s, *guard)
             else:
                 take = s.handle.take_message
@@ -302,6 +305,25 @@ class TakeLoop:
                 on_reject(topic, reason)
                 return _REFUSED
             return (data if raw else deserialize_message(data, msg_type)), {}
+        return take
+
+    def _gid_info_take(self, sub: Any) -> Any:
+        """``node.ffsm_gid_info`` (the recorder): every message is passed on with
+        ``{'publisher_gid': bytes}`` as its message info (the callback takes two arguments)."""
+        from rclpy.serialization import deserialize_message
+
+        from ffsm_graph.gidtake import GidTaker
+        sub.callback_group = _taken_here_group()
+        taker = self._gid_takers.get(id(sub))
+        if taker is None or taker.subscription is not sub:
+            taker = self._gid_takers[id(sub)] = GidTaker(sub)
+
+        def take(msg_type: Any, raw: bool) -> Any:
+            got = taker.take()
+            if got is None:
+                return None
+            data, gid = got
+            return (data if raw else deserialize_message(data, msg_type)), {'publisher_gid': gid}
         return take
 
     def wait(self, timeout_s: float) -> bool:
