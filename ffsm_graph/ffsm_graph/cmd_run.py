@@ -7,6 +7,12 @@ What lands in DIR: ``scenario.yaml`` (the canonical, validated scenario that ran
 MCAP storage), ``logs/<node>.log``, and after evaluation ``metrics.json``, ``report.md`` and
 ``plots/*.png``. Exit code: 0 on success, 1 when a node died or the run did not complete, 2 on a bad
 scenario or output directory.
+
+What the run reports is what the simulator did: progress from the simulator's own joint states, and
+at the end its tick count and time from its ``/diagnostics``; the monitor accepts both only from the
+``ffsm_sim`` node (publisher check, ``ffsm_graph.admission``), so a stray or hostile publisher on the
+domain cannot make a run look complete. A lockstep run completed when the simulator reports a time
+>= the duration.
 """
 from __future__ import annotations
 
@@ -93,6 +99,8 @@ class _Progress:
     """Watches the graph from this process: sim time, live tracking error."""
 
     def __init__(self, domain_env: dict[str, str]) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
@@ -102,8 +110,11 @@ class _Progress:
         self._rclpy = rclpy
         self.ctx = Context()
         rclpy.init(context=self.ctx, domain_id=int(domain_env['ROS_DOMAIN_ID']))
-        self.node = rclpy.create_node('ffsm_run_monitor', context=self.ctx,
+        from ffsm_graph.admission import RUN_MONITOR
+        self.node = rclpy.create_node(RUN_MONITOR, context=self.ctx,
                                       start_parameter_services=False, enable_rosout=False)
+        self.sim_report: dict[str, str] = {}     # the simulator's newest /diagnostics values
+        self.refused = 0                         # messages of other publishers, dropped
         self.t_sim = -1.0                 # elapsed simulated time since the first state [s]
         self._t_first: float | None = None  # stamp of the first state (0 in lockstep, epoch in realtime)
         self.ee: dict[int, tuple[float, float]] = {}
@@ -113,21 +124,48 @@ class _Progress:
         self.node.create_subscription(JointState, T.TOPIC_JOINT_STATES, self._on_js, T.qos(T.QOS_STATE))
         self.node.create_subscription(PoseStamped, T.TOPIC_EE_POSE, self._on_ee, T.qos(T.QOS_STATE))
         self.node.create_subscription(Float64MultiArray, T.TOPIC_LEADER_TRUTH, self._on_truth, T.qos(T.QOS_LOG))
+        self.node.create_subscription(DiagnosticArray, T.TOPIC_DIAGNOSTICS, self._on_diag, T.qos(T.QOS_STATE))
+        from ffsm_graph.spin import TakeLoop, install_gate
+        install_gate(self.node, {'input_publishers': [f'{T.TOPIC_DIAGNOSTICS}={NODE_SIM}']}, self._on_refused)
         from std_msgs.msg import Empty
         self._empty = Empty
         self.pub_start = self.node.create_publisher(Empty, T.TOPIC_START, T.qos(T.QOS_START))
         self.executor = SingleThreadedExecutor(context=self.ctx)
         self.executor.add_node(self.node)
+        self._loop = TakeLoop(self.node, self.executor)
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._stop = threading.Event()
         self._thread.start()
 
     def _spin(self) -> None:
+        loop = self._loop
         while not self._stop.is_set() and self.ctx.ok():
             try:
-                self.executor.spin_once(timeout_sec=0.05)
+                now = time.monotonic()
+                loop.housekeeping(now)
+                if loop.wait(min(0.05, loop.time_to_housekeeping(now))):
+                    loop.take_pending()
             except Exception:   # shutdown races
                 break
+
+    def _on_refused(self, topic: str, _reason: str) -> None:
+        if topic != T.TOPIC_DIAGNOSTICS:         # (the other nodes' reports: not the simulator's)
+            self.refused += 1
+
+    def _on_diag(self, msg) -> None:
+        for st in msg.status:
+            if st.name == NODE_SIM:
+                with self._lock:
+                    self.sim_report = {kv.key: kv.value for kv in st.values}
+
+    def simulator(self) -> tuple[int | None, float | None]:
+        """(tick, time [s]) as the simulator last reported them (None, None before its first report)."""
+        with self._lock:
+            rep = dict(self.sim_report)
+        try:
+            return int(rep['tick']), float(rep['sim_time_s'])
+        except (KeyError, ValueError):
+            return None, None
 
     def _on_js(self, msg) -> None:
         t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
@@ -188,6 +226,7 @@ class _Progress:
         self._stop.set()
         self._thread.join(timeout=2.0)
         try:
+            self._loop.shutdown()
             self.executor.shutdown(timeout_sec=0.5)
             self.node.destroy_node()
             self._rclpy.shutdown(context=self.ctx)
@@ -259,6 +298,13 @@ def run_scenario(scn: Scenario, out: Path, *, domain: int | None = None, discove
                 code = 0
                 if mode == 'lockstep':
                     time.sleep(1.0)      # the simulator holds the last tick: let the last messages land
+                    # completed only if the simulator itself says so (its /diagnostics, >= 1 Hz)
+                    t_ask = time.monotonic()
+                    while time.monotonic() - t_ask < 5.0:
+                        tick, t_rep = progress.simulator()
+                        if t_rep is not None and t_rep >= duration - 1e-9:
+                            break
+                        time.sleep(0.1)
                 break
             if mode == 'realtime' and now - t_start > duration + 30.0:
                 say('realtime run overran its duration by 30 s: stopping')
@@ -281,13 +327,28 @@ def run_scenario(scn: Scenario, out: Path, *, domain: int | None = None, discove
         say('interrupted: stopping the graph')
         code = 130
     finally:
+        sim_tick, sim_rep_t = (None, None) if progress is None else progress.simulator()
+        refused = 0 if progress is None else progress.refused
         if progress is not None:
             progress.close()
         launcher.stop()
     wall = time.monotonic() - t_wall0
-    say(f'graph stopped; simulated {max(sim_t, 0.0):.2f} s in {wall:.1f} s wall')
+    if sim_tick is None:
+        say('the simulator never reported its tick (/diagnostics): the run did not complete')
+        code = code or 1
+        sim_t = 0.0
+    else:
+        if mode == 'lockstep':
+            sim_t = sim_rep_t
+            if sim_rep_t < duration - 1e-9:
+                code = code or 1
+        say(f'simulator: tick {sim_tick}' + (f', t = {sim_rep_t:.2f} s' if mode == 'lockstep' else ' (states published)'))
+    if refused:
+        say(f'monitor: {refused} message(s) from publishers other than the graph\'s nodes ignored')
+    say(f'graph stopped; simulated {max(sim_t, 0.0):.2f} s in {wall:.1f} s wall'
+        + ('' if code == 0 else ' (run not completed)' if code == 1 else ''))
     result = RunResult(code=code, out_dir=str(out), bag_dir=str(bag_dir), sim_time_s=max(sim_t, 0.0),
-                       wall_s=wall, metrics=None)
+                       wall_s=wall, metrics=None, sim_tick=sim_tick)
     if evaluate and (bag_dir / 'metadata.yaml').exists():
         from ffsm_graph.cmd_eval import evaluate_run
         result['metrics'] = evaluate_run(out, scn)
