@@ -294,17 +294,18 @@ def run_scenario(scn: Scenario, out: Path, *, domain: int | None = None, discove
             now = time.monotonic()
             if sim_t > last_t:
                 last_t, stall_since = sim_t, now
-            if sim_t >= duration - 1e-9:
+            sim_said = progress.simulator()[1]
+            if mode == 'lockstep':
+                # completed when the simulator itself says so (its /diagnostics); joint states are
+                # only the progress display (any node that calls itself ffsm_sim can publish them)
+                sim_t = min(sim_t, duration - 0.01) if sim_said is None or sim_said < duration - 1e-9 else sim_said
+                done = sim_said is not None and sim_said >= duration - 1e-9
+            else:
+                done = sim_t >= duration - 1e-9
+            if done:
                 code = 0
                 if mode == 'lockstep':
                     time.sleep(1.0)      # the simulator holds the last tick: let the last messages land
-                    # completed only if the simulator itself says so (its /diagnostics, >= 1 Hz)
-                    t_ask = time.monotonic()
-                    while time.monotonic() - t_ask < 5.0:
-                        tick, t_rep = progress.simulator()
-                        if t_rep is not None and t_rep >= duration - 1e-9:
-                            break
-                        time.sleep(0.1)
                 break
             if mode == 'realtime' and now - t_start > duration + 30.0:
                 say('realtime run overran its duration by 30 s: stopping')

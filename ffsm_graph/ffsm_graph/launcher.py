@@ -542,7 +542,8 @@ class Launcher:
         env['FFSM_NODE_NAME'] = spec.name
         p.popen = subprocess.Popen(argv, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                    stderr=subprocess.PIPE, start_new_session=True,
-                                   preexec_fn=procs.set_parent_death_signal)
+                                   preexec_fn=(procs.node_preexec if spec.executable in procs.STOP_AWARE
+                                               else procs.set_parent_death_signal))
         p.done = False
         p.restart_at = None
         self._lines.setdefault(spec.name, collections.deque(maxlen=5000))

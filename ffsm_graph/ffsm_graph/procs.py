@@ -148,6 +148,27 @@ except OSError:
     _LIBC = None
 
 
+def ignore_stop_signals() -> None:
+    """preexec_fn part: SIGINT and SIGTERM ignored in the child until it installs its own handlers
+    (the project's nodes do first thing, ``ffsm_graph.stopsignal``): a stop signal during the
+    interpreter's start-up is then not a KeyboardInterrupt traceback / death by signal."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+
+
+#: console scripts that install ffsm_graph.stopsignal handlers at start (may be started with the
+#: stop signals ignored, see ignore_stop_signals)
+STOP_AWARE = frozenset({'ffsm_sim_node', 'ffsm_nmpc_node', 'virtual_leader_node', 'obstacle_node',
+                        'ffsm_recorder'})
+
+
+def node_preexec() -> None:
+    """preexec_fn for the project's node processes: parent-death signal, stop signals ignored
+    until the node's own handlers are in."""
+    set_parent_death_signal()
+    ignore_stop_signals()
+
+
 def set_parent_death_signal(sig: int = signal.SIGTERM) -> None:
     """preexec_fn for Popen: the child receives ``sig`` when the thread that started it dies, so a
     launcher killed with SIGKILL still takes its nodes down. Linux only; a no-op elsewhere."""

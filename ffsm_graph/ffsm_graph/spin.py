@@ -133,9 +133,11 @@ def spin_take(node: Any, on_error: Any = None) -> None:
     creation order). ``on_error(exc)``: called for a ValueError/TypeError/OverflowError escaping a
     callback (the message is dropped, the loop goes on); without it the exception propagates."""
     import time
+
+    from ffsm_graph import stopsignal
     loop = TakeLoop(node, timers=True)
     try:
-        while node.context.ok():
+        while node.context.ok() and not stopsignal.requested():
             try:
                 now = time.monotonic()
                 loop.housekeeping(now)
@@ -153,12 +155,13 @@ def spin_take(node: Any, on_error: Any = None) -> None:
 
 def spin(node: Any, timeout_sec: float = 0.1) -> None:
     """Spin ``node`` until its context shuts down (SIGINT through rclpy's handler, or shutdown())."""
+    from ffsm_graph import stopsignal
     if take_loop_enabled():
         return spin_take(node)
     executor = make_executor(node.context)
     executor.add_node(node)
     try:
-        while node.context.ok():
+        while node.context.ok() and not stopsignal.requested():
             executor.spin_once(timeout_sec=timeout_sec)
     finally:
         executor.shutdown()
@@ -177,12 +180,13 @@ def spin_guarded(node: Any, timeout_sec: float = 0.1) -> None:
             last_log[0] = time.monotonic()
             node.get_logger().error(f'message dropped, callback failed ({type(exc).__name__}: {exc})')
 
+    from ffsm_graph import stopsignal
     if take_loop_enabled():
         return spin_take(node, on_error)
     executor = make_executor(node.context)
     executor.add_node(node)
     try:
-        while node.context.ok():
+        while node.context.ok() and not stopsignal.requested():
             try:
                 executor.spin_once(timeout_sec=timeout_sec)
             except (ValueError, TypeError, OverflowError) as exc:
@@ -194,12 +198,17 @@ def spin_guarded(node: Any, timeout_sec: float = 0.1) -> None:
 def run_node(node_factory: Any, name: str, args: list[str] | None = None, spin_fn: Any = None) -> int:
     """The console-script body shared by the nodes (ros2/demos idiom): init, build the node, spin,
     clean up. Returns 0 on a clean stop (Ctrl-C, SIGTERM, external shutdown) and 2 when the node's
-    parameters are invalid (ConfigError, logged as one line naming the parameter)."""
+    parameters are invalid (ConfigError, logged as one line naming the parameter). SIGINT / SIGTERM
+    only set ``ffsm_graph.stopsignal``'s flag (rclpy's own handlers are off: they shut the context
+    down under a running callback), so the stop is clean at any moment."""
     import rclpy
     from rclpy.executors import ExternalShutdownException
+    from rclpy.signals import SignalHandlerOptions
 
+    from ffsm_graph import stopsignal
     from ffsm_model.errors import ConfigError
-    rclpy.init(args=args)
+    stopsignal.install()
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:
         node = node_factory()

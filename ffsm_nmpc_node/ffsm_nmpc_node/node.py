@@ -244,6 +244,10 @@ class NmpcNode(Node):
         /clock, so a stamp far ahead is refused then too)."""
         return judge_stamp(stamp_ns, self._now_ns(), round(self.cfg.future_tolerance_s * 1e9)) is not None
 
+    def _stale(self, stamp_ns: int) -> bool:
+        """Earlier than this node's clock by more than the tolerance (no ordering watermark needed)."""
+        return stamp_ns < self._now_ns() - self.cfg.future_tolerance_s * 1e9
+
     def _due(self, stamp_ns: int) -> bool:
         """Sim time: the node's clock has reached ``stamp_ns`` (realtime: always)."""
         return not self.use_sim_time or stamp_ns <= self._now_ns()
@@ -291,6 +295,8 @@ class NmpcNode(Node):
             return self._reject(topic, bad)
         if self._future(stamp_ns):
             return self._reject(topic, 'future_stamp')
+        if self._stale(stamp_ns):
+            return self._reject(topic, 'stale_stamp')
         if (self._last_stamp_ns is not None and stamp_ns < self._last_stamp_ns) or (
                 self._pending is not None and stamp_ns < self._pending[0] and self._due(self._pending[0])):
             return self._reject(topic, 'stale_stamp')   # (an early pending state does not count)
@@ -320,6 +326,8 @@ class NmpcNode(Node):
             return self._reject(topic, bad)
         if self._future(stamp_ns):
             return self._reject(topic, 'future_stamp')
+        if self._stale(stamp_ns):
+            return self._reject(topic, 'stale_stamp')
         if self._odom and stamp_ns <= self._odom[-1][0]:
             if stamp_ns < self._odom[-1][0]:
                 self._reject(topic, 'stale_stamp')
@@ -340,6 +348,8 @@ class NmpcNode(Node):
             return self._reject(topic, 'wrong_frame')
         if self._future(stamp_ns):
             return self._reject(topic, 'future_stamp')
+        if self._stale(stamp_ns):
+            return self._reject(topic, 'stale_stamp')
         t = stamp_ns * 1e-9
         if t == self.ref.newest_stamp:
             return                                            # lockstep resend of the same pose
@@ -381,6 +391,8 @@ class NmpcNode(Node):
             return self._reject(topic, 'wrong_frame')
         if self._future(stamp_ns):
             return self._reject(topic, 'future_stamp')
+        if self._stale(stamp_ns):
+            return self._reject(topic, 'stale_stamp')
         if not self.ref.on_preview(times, xys):
             return self._reject(topic, 'out_of_order')        # pose stamps not increasing
         self._rx[topic] = max(self._rx[topic], stamp_ns)
@@ -402,6 +414,8 @@ class NmpcNode(Node):
             return self._reject(topic, bad)
         if self._future(stamp_ns):
             return self._reject(topic, 'future_stamp')
+        if self._stale(stamp_ns):
+            return self._reject(topic, 'stale_stamp')
         if self._obst_stamp_ns is not None and stamp_ns <= self._obst_stamp_ns:
             if stamp_ns < self._obst_stamp_ns:
                 self._reject(topic, 'out_of_order')
@@ -641,8 +655,12 @@ def main(args: list[str] | None = None) -> int:
     The spin loop is a ``ffsm_graph.spin.TakeLoop``; ``FFSM_NMPC_LOOP=executor`` in the environment
     selects the previous loop (``SingleThreadedExecutor.spin_once`` + a ``spin_once(0)`` drain), kept
     for A/B measurements (docs/performance.md)."""
+    from rclpy.signals import SignalHandlerOptions
+
+    from ffsm_graph import stopsignal
     legacy = os.environ.get('FFSM_NMPC_LOOP', '').strip().lower() == 'executor'
-    rclpy.init(args=args)
+    stopsignal.install()        # SIGINT / SIGTERM: a flag the loop checks (clean stop at any moment)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     loop = None
     try:
@@ -657,7 +675,7 @@ def main(args: list[str] | None = None) -> int:
         else:
             loop = TakeLoop(node)
         last_log = -math.inf
-        while rclpy.ok():
+        while rclpy.ok() and not stopsignal.requested():
             try:
                 if legacy:
                     loop.spin_once(timeout_sec=0.05)

@@ -40,7 +40,7 @@ ADAPTER_SPECS: tuple[ParamSpec, ...] = (
               'whose stamp is within this of its own [s] (0: the same stamp, as the simulator publishes)',
               min=0.0, max=1.0),
     ParamSpec('future_tolerance_s', 'float', 0.5, 'messages stamped later than the ROS clock by more '
-              'than this are rejected (future_stamp) [s]', min=0.0, exclusive_min=True, max=3600.0),
+              'than this are rejected (future_stamp), earlier by more than this: stale_stamp [s]', min=0.0, exclusive_min=True, max=3600.0),
     ParamSpec('frame_id', 'str', 'world', 'frame that poses, paths, odometry and obstacles must be in'),
     ParamSpec('base_frame_id', 'str', 'base_link', 'child_frame_id the base odometry must carry'),
     ParamSpec('max_abs_position', 'float', 1.0e4, 'positions [m] and angles [rad] beyond this are '
@@ -72,11 +72,11 @@ REJECT_REASONS: dict[str, tuple[str, ...]] = {
                      'stale_stamp', 'future_stamp'),
     'base_odom': ('non_finite', 'wrong_frame', 'bad_quaternion', 'huge_value', 'stale_stamp',
                   'future_stamp'),
-    'leader_pose': ('non_finite', 'wrong_frame', 'huge_value', 'out_of_order', 'future_stamp'),
+    'leader_pose': ('non_finite', 'wrong_frame', 'huge_value', 'out_of_order', 'future_stamp', 'stale_stamp'),
     'leader_preview': ('empty', 'too_long', 'non_finite', 'wrong_frame', 'huge_value', 'out_of_order',
-                       'future_stamp'),
+                       'future_stamp', 'stale_stamp'),
     'obstacles': ('bad_fields', 'big_endian', 'bad_size', 'non_finite', 'bad_radius', 'bad_id',
-                  'wrong_frame', 'huge_value', 'out_of_order', 'future_stamp'),
+                  'wrong_frame', 'huge_value', 'out_of_order', 'future_stamp', 'stale_stamp'),
 }
 
 

@@ -454,7 +454,11 @@ class SimNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ffsm_sim_node``: 0 on a clean stop, 2 on an invalid parameter."""
-    rclpy.init(args=args)
+    from rclpy.signals import SignalHandlerOptions
+
+    from ffsm_graph import stopsignal
+    stopsignal.install()        # SIGINT / SIGTERM: a flag the spin loop checks (clean stop at any moment)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     try:
         try:
             node = SimNode()

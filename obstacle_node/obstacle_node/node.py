@@ -85,6 +85,9 @@ class ObstacleNode(Node):
 
     def _on_clock(self, msg: ClockMsg) -> None:
         t_ns = stamp_to_ns(msg.clock)
+        if t_ns < 0:                    # not a time (rclpy's TimeSource refuses it too): dropped, counted
+            self._refused['rejected_clock_negative'] = self._refused.get('rejected_clock_negative', 0) + 1
+            return
         if t_ns == self._last_clock_ns:
             self.repeats += 1
             if self._last_msg is not None:
