@@ -31,7 +31,7 @@ import pytest
 
 from ffsm_graph import topics as T
 
-pytestmark = pytest.mark.ros
+pytestmark = [pytest.mark.ros, pytest.mark.flaky(reruns=0)]
 
 DURATION_S = 3.0
 PERIOD_NS = 10_000_000
@@ -287,7 +287,7 @@ def test_hostile_clients_on_every_subscription_do_not_change_a_lockstep_paper_ru
            'rejected_joint_states_future_stamp', 'rejected_joint_states_stale_stamp',
            'rejected_base_odom_non_finite', 'rejected_base_odom_future_stamp',
            'rejected_leader_pose_non_finite', 'rejected_leader_pose_future_stamp', 'rejected_leader_pose_stale_stamp',
-           'rejected_leader_preview_empty', 'rejected_obstacles_bad_fields', 'rejected_obstacles_bad_size',
+           'rejected_leader_preview_empty', 'rejected_obstacles_bad_size',
            'rejected_obstacles_non_finite', 'callback_exceptions'],
         'virtual_leader': ['rejected_clock_foreign_publisher', 'callback_exceptions'],
         'obstacle_node': ['rejected_clock_foreign_publisher', 'callback_exceptions'],

@@ -145,8 +145,9 @@ class _Progress:
                 loop.housekeeping(now)
                 if loop.wait(min(0.05, loop.time_to_housekeeping(now))):
                     loop.take_pending()
-            except Exception:   # shutdown races
-                break
+            except Exception:   # noqa: BLE001 - a message the callbacks cannot read: dropped
+                if self._stop.is_set() or not self.ctx.ok():
+                    break        # shutdown races
 
     def _on_refused(self, topic: str, _reason: str) -> None:
         if topic != T.TOPIC_DIAGNOSTICS:         # (the other nodes' reports: not the simulator's)
@@ -188,12 +189,13 @@ class _Progress:
         try:
             row = dict(zip(labels, msg.data))
             k = int(round(row['t_s'] * 1e9))
-        except (KeyError, ValueError, TypeError):
+            x, y = float(row['x_m']), float(row['y_m'])
+        except (KeyError, ValueError, TypeError, OverflowError):
             return
         with self._lock:
             ee = self.ee.get(k)
             if ee is not None:
-                self.err = math.hypot(ee[0] - row['x_m'], ee[1] - row['y_m'])
+                self.err = math.hypot(ee[0] - x, ee[1] - y)
                 if row['t_s'] >= 1.0:
                     self.max_err = max(self.max_err, self.err)
 
@@ -291,17 +293,15 @@ def run_scenario(scn: Scenario, out: Path, *, domain: int | None = None, discove
                 break
             with progress._lock:
                 sim_t, err, max_err = progress.t_sim, progress.err, progress.max_err
+            sim_said = progress.simulator()[1]
+            if mode == 'lockstep':
+                # the simulator's own report (its /diagnostics, ~1 Hz and at once on a warning):
+                # joint states can come from any node that calls itself ffsm_sim
+                sim_t = -1.0 if sim_said is None else sim_said
             now = time.monotonic()
             if sim_t > last_t:
                 last_t, stall_since = sim_t, now
-            sim_said = progress.simulator()[1]
-            if mode == 'lockstep':
-                # completed when the simulator itself says so (its /diagnostics); joint states are
-                # only the progress display (any node that calls itself ffsm_sim can publish them)
-                sim_t = min(sim_t, duration - 0.01) if sim_said is None or sim_said < duration - 1e-9 else sim_said
-                done = sim_said is not None and sim_said >= duration - 1e-9
-            else:
-                done = sim_t >= duration - 1e-9
+            done = sim_t >= duration - 1e-9
             if done:
                 code = 0
                 if mode == 'lockstep':

@@ -78,6 +78,7 @@ from ffsm_nmpc_node.reference import ReferenceInfo, ReferenceTracker
 __all__ = ['NmpcNode', 'main', 'NODE_NAME', 'decode_path_cdr']
 
 NODE_NAME = 'ffsm_nmpc'
+PREVIEW_QOS = tp.QosSpec(tp.QOS_LATEST.reliability, tp.QOS_LATEST.durability, 100)
 _ERROR_COUNTERS = ('step_exceptions', 'torque_non_finite')
 _TICK_INPUTS = ('leader_pose', 'leader_preview', 'obstacles')
 
@@ -178,8 +179,10 @@ class NmpcNode(Node):
         self._input_subs['leader_pose'] = self.create_subscription(
             PoseStamped, tp.TOPIC_LEADER_POSE, self._on_leader_pose, tp.qos(tp.QOS_STATE))
         # raw: decoded by decode_path_cdr (the Python message of a 20-pose Path costs ~1.2 ms)
+        # depth 100 here (the leader keeps 1): a burst of other publishers' previews, refused after the
+        # take, cannot evict the leader's newest one from the queue before it is taken (issue 15)
         self._input_subs['leader_preview'] = self.create_subscription(
-            Path, tp.TOPIC_LEADER_PREVIEW, self._on_leader_preview, tp.qos(tp.QOS_LATEST), raw=True)
+            Path, tp.TOPIC_LEADER_PREVIEW, self._on_leader_preview, tp.qos(PREVIEW_QOS), raw=True)
         self._input_subs['obstacles'] = self.create_subscription(
             PointCloud2, tp.TOPIC_OBSTACLES, self._on_obstacles, tp.qos(tp.QOS_STATE))
         self._started_mono = time.monotonic()
