@@ -47,6 +47,7 @@ def start(exe: str, *params: str) -> subprocess.Popen:
     args = [str(BIN / exe), '--ros-args']
     for p in params:
         args += ['-p', p]
+    args += ['-p', 'allow_foreign_publishers:=true']   # content checks: the harness is a foreign publisher
     return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             start_new_session=True, env=dict(os.environ))
 

@@ -108,7 +108,8 @@ def graph_spec(restart: RestartPolicy | None = None) -> GraphSpec:
         NodeSpec('ffsm_sim', executable='ffsm_sim_node', parameters={
             'mode': 'lockstep', 'initial_theta': theta0.tolist(), 'tau_max': [TAU_MAX],
             'lockstep_wait_for': ['leader', 'obstacles'], 'markers_every': 0, 'diagnostics_period_s': 0.5,
-            'lockstep_start_topic': '/ffsm/start'}),
+            'lockstep_start_topic': '/ffsm/start',
+            'input_publishers': ['/ffsm/start=graph_test_watcher']}),   # this test opens the run
         NodeSpec('virtual_leader', executable='virtual_leader_node', parameters={'use_sim_time': True}),
         NodeSpec('obstacle_node', executable='obstacle_node',
                  parameters={'use_sim_time': True, 'obstacles_yaml': '[]'}),

@@ -74,7 +74,8 @@ def test_yaml_parameter_errors_name_the_parameter():
 
 # ------------------------------------------------------------------------------------------- DDS
 def _start(params_file, *extra) -> subprocess.Popen:
-    cmd = [sys.executable, '-m', 'virtual_leader.node', '--ros-args', '--params-file', str(params_file), *extra]
+    cmd = [sys.executable, '-m', 'virtual_leader.node', '--ros-args', '--params-file', str(params_file), *extra,
+           '-p', 'allow_foreign_publishers:=true']   # the test publishes /clock
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True,
                             env=dict(os.environ))
 

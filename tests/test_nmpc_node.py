@@ -74,6 +74,7 @@ def start_node(*params: str, params_file: Path | None = None) -> subprocess.Pope
         args += ['--params-file', str(params_file)]
     for p in params:
         args += ['-p', p]
+    args += ['-p', 'allow_foreign_publishers:=true']   # the test's own node publishes the inputs
     return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             start_new_session=True, env=dict(os.environ))
 

@@ -128,7 +128,8 @@ def test_lockstep_states_on_dds(ros_domain, tmp_path):
     f.write_text('obstacle_node:\n  ros__parameters:\n    use_sim_time: true\n    markers_rate_hz: 50.0\n'
                  '    obstacles_yaml: \'[{"id": 3, "radius": 0.2, "motion": {"type": "circular", "radius": 1.5,'
                  ' "omega": 2.0}}, {"motion": {"type": "paper"}}]\'\n')
-    proc = subprocess.Popen([sys.executable, '-m', 'obstacle_node.node', '--ros-args', '--params-file', str(f)],
+    proc = subprocess.Popen([sys.executable, '-m', 'obstacle_node.node', '--ros-args', '--params-file', str(f),
+                             '-p', 'allow_foreign_publishers:=true'],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
@@ -202,7 +203,8 @@ def test_lockstep_states_on_dds(ros_domain, tmp_path):
 def test_bad_obstacles_exit_2_naming_the_parameter(ros_domain, tmp_path, value, name):
     f = tmp_path / 'obs.yaml'
     f.write_text(f'obstacle_node:\n  ros__parameters:\n    obstacles_yaml: {value}\n')
-    proc = subprocess.Popen([sys.executable, '-m', 'obstacle_node.node', '--ros-args', '--params-file', str(f)],
+    proc = subprocess.Popen([sys.executable, '-m', 'obstacle_node.node', '--ros-args', '--params-file', str(f),
+                             '-p', 'allow_foreign_publishers:=true'],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
     try:
         out, _ = proc.communicate(timeout=30)

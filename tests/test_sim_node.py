@@ -29,13 +29,14 @@ TAU_MAX = 3.0
 THETA0 = [0.4, 1.1]
 PSI0 = 0.2
 K = 60
-NAN_TICK = 20          # the command answering this tick is NaN: the node applies zero torque
+NAN_TICK = 20          # a NaN command stamped for this tick: dropped, the tick waits for the valid one
 
 
 def start_node(*params: str) -> subprocess.Popen:
     args = [EXE, '--ros-args']
     for p in params:
         args += ['-p', p]
+    args += ['-p', 'allow_foreign_publishers:=true']   # the test's own node publishes the inputs
     return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             start_new_session=True, env=dict(os.environ))
 
@@ -109,8 +110,11 @@ def run_lockstep(period_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, di
                 h.send(t_k - period_ns, [0.1, 0.2])                           # stale_stamp
                 h.send(t_k + period_ns, [0.1, 0.2])                           # future_stamp
             if k == NAN_TICK:
-                h.send(t_k, [np.nan, 1.0])                                    # answers tick k: zero torque
-            elif k % 2:
+                h.send(t_k, [np.nan, 1.0])          # stamped for tick k: dropped, does not answer it (issue 15)
+                h.send(t_k, [1.0])                  # wrong length, stamped for tick k: dropped too
+                h.spin_for(0.05)
+                assert (k + 1) * period_ns not in h.states, 'an ill-formed command advanced the tick'
+            if k % 2:
                 h.send(t_k, taus[k][::-1], names=('joint2', 'joint1'))        # names in another order
             else:
                 h.send(t_k, taus[k])
@@ -135,7 +139,6 @@ def test_lockstep_matches_pure_simulation_and_is_reproducible(ros_domain):
 
     model = fm.default_model()
     applied = np.clip(scripted_torques(), -TAU_MAX, TAU_MAX)
-    applied[NAN_TICK] = 0.0
     ref = simulate(model, fm.configuration_at_rest(model, np.array(THETA0), PSI0), applied,
                    control_period=0.01, substeps=10)
     err_q = np.abs(pos1 - ref.q[:, 3:]).max()
@@ -149,12 +152,12 @@ def test_lockstep_matches_pure_simulation_and_is_reproducible(ros_domain):
     assert diag['mode'] == 'lockstep'
     for reason in ('non_finite', 'wrong_length', 'unknown_joint', 'missing_joint', 'stale_stamp',
                    'future_stamp'):
-        expected = 2 if reason == 'non_finite' else 1
+        expected = 2 if reason in ('non_finite', 'wrong_length') else 1
         assert diag[f'rejected_{reason}'] == str(expected), (reason, diag)
-    n_clamped = int(np.sum(np.any(np.abs(np.delete(scripted_torques(), NAN_TICK, 0)) > TAU_MAX, axis=1)))
+    n_clamped = int(np.sum(np.any(np.abs(scripted_torques()) > TAU_MAX, axis=1)))
     assert n_clamped > 0
     assert diag['clamped_beyond_limits'] == str(n_clamped)
-    assert diag['commands_accepted'] == str(K - 1)
+    assert diag['commands_accepted'] == str(K)
     assert abs(float(diag['momentum_L'])) < 1e-10 and abs(float(diag['com_x_m'])) < 1e-10
 
     pos2, vel2, eff2, _, _ = run_lockstep(period_ns)
