@@ -2,7 +2,7 @@
 
 - simulator ``/ffsm/torque_cmd``: NaN/Inf efforts, wrong lengths, unknown/missing/repeated joint
   names, names out of order (accepted, reordered), stale and future stamps, efforts up to 1e6 x the
-  limit (clamped), a NaN command answering the tick (zero torque), bursts at 10x the rate;
+  limit (clamped), a NaN command stamped for the tick (dropped: the tick waits for a valid one), bursts at 10x the rate;
 - controller ``/ffsm/joint_states``, ``/ffsm/base_odom``, ``/leader/pose``, ``/leader/preview``,
   ``/obstacles/states``: NaN/Inf in every numeric field, wrong lengths, missing/unknown joints, huge
   values, future and past stamps, wrong frame ids, empty and overlong paths, malformed clouds,
@@ -158,7 +158,7 @@ def test_fuzz_simulator_torque_cmd(ros_domain):
                 {T.TOPIC_JOINT_STATES: (JointState, T.QOS_STATE)})
     expected: collections.Counter = collections.Counter()
     tried = 0
-    zero_ticks = set()
+    nan_ticks = set()
     burst = 0
     try:
         h.wait_matched()
@@ -180,10 +180,13 @@ def test_fuzz_simulator_torque_cmd(ros_domain):
             if kind == 1:                                  # far beyond the limits: clamped
                 eff = rng.choice([-1, 1], 2) * tau_max * 10 ** rng.uniform(0.01, 6, 2)
                 expected['clamped_beyond_limits'] += 1
-            if kind == 2 and k > 0:                        # NaN answering the tick: zero torque
-                eff[0] = math.nan
+            if kind == 2 and k > 0:                        # NaN stamped for the tick: dropped, no advance
+                bad = eff.copy()
+                bad[0] = math.nan
+                h.send(T.TOPIC_TORQUE_CMD, joint_state_msg(t_k, NAMES, effort=list(bad)), pause=PACE)
                 expected['rejected_non_finite'] += 1
-                zero_ticks.add(k + 1)
+                tried += 1
+                nan_ticks.add(k + 1)
             names = NAMES[::-1] if kind == 3 else NAMES
             msg = joint_state_msg(t_k, names, effort=list(eff[::-1] if kind == 3 else eff))
             h.send(T.TOPIC_TORQUE_CMD, msg)
@@ -193,8 +196,7 @@ def test_fuzz_simulator_torque_cmd(ros_domain):
                     h.send(T.TOPIC_TORQUE_CMD, msg, pause=0.001)
                     burst += 1
                     tried += 1
-            if kind != 2 or k == 0:
-                expected['commands_accepted'] += 1
+            expected['commands_accepted'] += 1
         assert h.spin_until(lambda: have(K * PERIOD_NS), 20.0)
         diag = h.settled_counters('ffsm_sim')
         alive = proc.poll() is None
@@ -207,8 +209,8 @@ def test_fuzz_simulator_torque_cmd(ros_domain):
     report('simulator /ffsm/torque_cmd', tried, 0 if alive else 1, violations)
     assert violations == 0
     assert sorted(states) == [k * PERIOD_NS for k in range(K + 1)]
-    for k in zero_ticks:
-        assert list(states[k * PERIOD_NS].effort) == [0.0, 0.0]
+    for k in nan_ticks:                 # the valid command sent after the NaN one was applied
+        assert np.all(np.isfinite(states[k * PERIOD_NS].effort)) and list(states[k * PERIOD_NS].effort) != [0.0, 0.0]
     # burst repeats are stale; a keep_last(10) reader may drop some of them before the node takes
     # them (middleware, uncounted): counted <= sent, and reported
     stale_burst = int(diag['rejected_stale_stamp']) - expected['rejected_stale_stamp']
