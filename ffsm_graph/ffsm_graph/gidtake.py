@@ -8,9 +8,9 @@ so each message comes with the 16-byte GID of the writer that sent it. That GID 
 ``endpoint_gid`` the graph reports for the publisher (``Node.get_publishers_info_by_topic``), which
 names its node: ``ffsm_graph.admission.PublisherGate`` decides from there.
 
-The struct layouts are those of the rmw / rcutils headers shipped with the wheels
-(``RMW_GID_STORAGE_SIZE`` 16, Jazzy); :func:`available` checks them against a message sent to
-ourselves once per process (tests/test_hostile_graph.py, and every node logs when it cannot).
+The struct layouts are those of the rmw / rcutils headers shipped with the wheels (.venv/include:
+``RMW_GID_STORAGE_SIZE`` 16, Jazzy). tests/test_hostile_graph.py exercises the whole path (a GID
+that did not match the graph's would refuse the graph's own messages and stall the run).
 """
 from __future__ import annotations
 

@@ -148,25 +148,26 @@ except OSError:
     _LIBC = None
 
 
-def ignore_stop_signals() -> None:
-    """preexec_fn part: SIGINT and SIGTERM ignored in the child until it installs its own handlers
-    (the project's nodes do first thing, ``ffsm_graph.stopsignal``): a stop signal during the
-    interpreter's start-up is then not a KeyboardInterrupt traceback / death by signal."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+def block_stop_signals() -> None:
+    """preexec_fn part: SIGINT and SIGTERM blocked in the child (the mask is inherited through exec)
+    until it installs its own handlers and unblocks them (the project's nodes do first thing,
+    ``ffsm_graph.stopsignal``): a stop signal during the interpreter's start-up stays pending and
+    is then a clean stop, not a KeyboardInterrupt traceback or a death by signal (nor lost, as an
+    ignored one would be)."""
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
 
 
 #: console scripts that install ffsm_graph.stopsignal handlers at start (may be started with the
-#: stop signals ignored, see ignore_stop_signals)
+#: stop signals blocked, see block_stop_signals)
 STOP_AWARE = frozenset({'ffsm_sim_node', 'ffsm_nmpc_node', 'virtual_leader_node', 'obstacle_node',
                         'ffsm_recorder'})
 
 
 def node_preexec() -> None:
-    """preexec_fn for the project's node processes: parent-death signal, stop signals ignored
+    """preexec_fn for the project's node processes: parent-death signal, stop signals blocked
     until the node's own handlers are in."""
     set_parent_death_signal()
-    ignore_stop_signals()
+    block_stop_signals()
 
 
 def set_parent_death_signal(sig: int = signal.SIGTERM) -> None:

@@ -9,9 +9,9 @@ context shut down in order, and the process exits 0.
 
 The console scripts start in ``ffsm_graph.entry``, which calls :func:`install` before importing the
 node (rclpy, numpy: ~1 s), so a signal during the imports is a clean stop as well; the launcher
-starts the project's nodes with SIGINT/SIGTERM ignored (inherited through exec) so that even the
-interpreter's own start-up, before :func:`install` runs, cannot be cut short by them
-(``procs.ignore_stop_signals``).
+starts the project's nodes with SIGINT/SIGTERM blocked (the mask is inherited through exec), so a
+signal during the interpreter's own start-up stays pending until :func:`install` unblocks it
+(``procs.block_stop_signals``).
 """
 from __future__ import annotations
 
@@ -35,6 +35,8 @@ def install() -> None:
         return
     signal.signal(signal.SIGINT, _handler)
     signal.signal(signal.SIGTERM, _handler)
+    # started with them blocked (procs.node_preexec): a signal that came meanwhile is delivered now
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
     _INSTALLED = True
 
 
