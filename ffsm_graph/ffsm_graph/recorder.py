@@ -34,7 +34,6 @@ import json
 import os
 import queue
 import shutil
-import signal
 import sys
 import threading
 import time
@@ -467,13 +466,10 @@ def run(cfg: RecorderConfig | None = None, ros_args: Sequence[str] | None = None
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from rclpy.signals import SignalHandlerOptions
 
-    stop = threading.Event()
-
-    def on_signal(signum: int, frame: Any) -> None:  # noqa: ARG001
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    from ffsm_graph import stopsignal
+    # the process's stop flag (already installed by ffsm_graph.entry before the imports): a signal
+    # that came at any moment before this point is a stop here too, not lost with a new handler
+    stopsignal.install()
 
     rclpy.init(args=['ffsm_recorder', *(ros_args or [])], signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node('ffsm_recorder', start_parameter_services=False)
@@ -566,7 +562,7 @@ def run(cfg: RecorderConfig | None = None, ros_args: Sequence[str] | None = None
     try:
         if cfg.executor == 'take':
             take_loop = TakeLoop(node, timers=True)
-        while not stop.is_set() and sink.error is None:
+        while not stopsignal.requested() and sink.error is None:
             if t_end is not None and time.monotonic() >= t_end:
                 break
             if take_loop is not None:
