@@ -29,7 +29,8 @@ from ffsm_graph.paramspec import ParamSpec
 from ffsm_model.errors import ConfigError
 
 __all__ = ['PUBLISHER_SPECS', 'PUBLISHER_REASONS', 'PublisherGate', 'GateConfig', 'gate_config',
-           'default_publishers', 'judge_stamp', 'parse_input_publishers', 'format_input_publishers']
+           'default_publishers', 'judge_stamp', 'parse_input_publishers', 'format_input_publishers',
+           'STANDARD_EXECUTABLES', 'graph_publishers']
 
 #: the reasons a message is refused by the publisher check
 PUBLISHER_REASONS = ('foreign_publisher', 'unknown_publisher')
@@ -46,6 +47,41 @@ def default_publishers() -> dict[str, str]:
             out[info.name] = RUN_MONITOR
         elif info.name != T.TOPIC_DIAGNOSTICS:
             out[info.name] = info.publisher
+    return out
+
+
+#: console script -> the node name its topics are listed under in ``ffsm_graph.topics.TOPICS``
+STANDARD_EXECUTABLES = {'ffsm_sim_node': 'ffsm_sim', 'ffsm_nmpc_node': 'ffsm_nmpc',
+                        'virtual_leader_node': 'virtual_leader', 'obstacle_node': 'obstacle_node'}
+
+
+def _absolute(topic: str) -> str:
+    return topic if topic.startswith('/') else '/' + topic
+
+
+def graph_publishers(nodes: Iterable[tuple[str, str | None, Mapping[str, str]]]) -> dict[str, str]:
+    """The entitled publisher of each topic in a graph being launched: ``nodes`` are
+    ``(node name, console script, remaps {from: to})``. A node started from one of the
+    ``STANDARD_EXECUTABLES`` publishes that node's topics (``ffsm_graph.topics.TOPICS``), under
+    their remapped names; it is the entitled publisher of them whatever it is named. Topics no
+    node of the graph publishes are not in the result (their default stays:
+    :func:`default_publishers`). ConfigError if two nodes of the graph publish the same topic
+    (the entitled one cannot be told: give ``input_publishers`` explicitly)."""
+    by_node: dict[str, list[str]] = {}
+    for topic, node in default_publishers().items():
+        by_node.setdefault(node, []).append(topic)
+    out: dict[str, str] = {}
+    for name, executable, remaps in nodes:
+        std = STANDARD_EXECUTABLES.get(executable or '')
+        if std is None:
+            continue
+        remap = {_absolute(k): _absolute(v) for k, v in dict(remaps or {}).items()}
+        for topic in by_node.get(std, ()):
+            actual = remap.get(topic, topic)
+            if actual in out and out[actual] != name:
+                raise ConfigError('input_publishers', f'{actual} is published by two nodes of the graph '
+                                  f'({out[actual]}, {name}): set input_publishers explicitly', actual)
+            out[actual] = name
     return out
 
 

@@ -18,7 +18,8 @@ Design (see docs/recording_evaluation.md):
   is taken with its publisher's GID, named from the ROS graph; the sidecar lists per topic the
   publishers seen (node, entitled or not, message count) and, under ``not_entitled``, the bag
   timestamps of the messages whose publisher is not the topic's entitled node
-  (``ffsm_graph.admission.default_publishers``) or was never named. Evaluation skips those.
+  (``input_publishers``, which the launcher sets from its graph; other topics:
+  ``ffsm_graph.admission.default_publishers``) or was never named. Evaluation skips those.
 - SIGINT / SIGTERM (and ``--duration``) close the bag cleanly: metadata.yaml, the MCAP summary, and
   a final sidecar with ``complete: true`` and the per-topic received/written counts. A gap
   (received != written) is reported and gives exit code 1; an unusable output directory gives a
@@ -66,6 +67,9 @@ RECORDER_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec('executor', 'str', 'take', 'loop: take (messages taken with their publisher GID: the sidecar '
               'lists the messages of publishers not entitled to their topic) or the rclpy executors events / '
               'single (no publisher record)', choices=('take', 'events', 'single')),
+    ParamSpec('input_publishers', 'str_list', [],
+              "entitled publisher of a topic, '/topic=node_name' (the launcher sets those of its graph); "
+              'topics not listed: the standard graph (ffsm_graph.admission.default_publishers)'),
 )
 
 
@@ -86,10 +90,12 @@ class RecorderConfig:
     min_free_mb: float = 100.0
     duration_s: float = 0.0
     executor: str = 'take'
+    input_publishers: tuple[tuple[str, str], ...] = ()    # (topic, entitled node) beyond the defaults
 
 
 def config_from_values(values: dict[str, Any]) -> RecorderConfig:
     """Validate ``values`` against ``RECORDER_SPECS`` (ConfigError naming the key) and build the config."""
+    from ffsm_graph.admission import parse_input_publishers
     v = validate_params(RECORDER_SPECS, values)
     for key in ('topics', 'exclude'):
         for i, name in enumerate(v[key]):
@@ -98,7 +104,8 @@ def config_from_values(values: dict[str, Any]) -> RecorderConfig:
     return RecorderConfig(out=Path(v['out']), topics=tuple(v['topics']), exclude=tuple(v['exclude']),
                           compression=v['compression'], discovery_period_s=v['discovery_period_s'],
                           flush_period_s=v['flush_period_s'], depth=v['depth'], min_free_mb=v['min_free_mb'],
-                          duration_s=v['duration_s'], executor=v['executor'])
+                          duration_s=v['duration_s'], executor=v['executor'],
+                          input_publishers=tuple(sorted(parse_input_publishers(v['input_publishers']).items())))
 
 
 def check_output_dir(out: Path, min_free_mb: float) -> None:
@@ -478,6 +485,8 @@ def run(cfg: RecorderConfig | None = None, ros_args: Sequence[str] | None = None
             cfg = config_from_values(_ros_values(node, dict(cli or {})))
         check_output_dir(cfg.out, cfg.min_free_mb)
         sink = BagSink(cfg.out, compression=cfg.compression, flush_period_s=cfg.flush_period_s)
+        if cfg.input_publishers:
+            sink.publishers.entitled.update(dict(cfg.input_publishers))
         sink.open()
     except (ConfigError, RecorderError) as exc:
         print(f'ffsm_recorder: error: {exc}', file=sys.stderr)
