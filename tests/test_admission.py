@@ -129,3 +129,45 @@ def test_recorder_ledger_uses_the_input_publishers():
     assert led.summary()['not_entitled'] == {T.TOPIC_JOINT_STATES: [2]}
     with pytest.raises(ConfigError, match=r'input_publishers\[0\]'):
         config_from_values({'out': '/tmp/x', 'input_publishers': ['nope']})
+
+
+# ---------------------------------------------------------------- the A/B executor loops (ROS)
+
+@pytest.mark.ros
+@pytest.mark.parametrize('exe,env', [('virtual_leader_node', {'FFSM_SPIN': 'executor'}),
+                                     ('ffsm_nmpc_node', {'FFSM_NMPC_LOOP': 'executor'})])
+def test_unchecked_executor_loop_needs_allow_foreign_publishers(ros_domain, exe, env):
+    """The executor loops cannot check publishers (rclpy's take has no GID): with the check on, the
+    node refuses to start (exit 2, naming the parameter); with allow_foreign_publishers it runs and
+    stops cleanly."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from ffsm_graph import procs
+    from rosnode import TestSideNode
+    argv = [os.path.join(os.path.dirname(sys.executable), exe), '--ros-args']
+    penv = dict(os.environ, **env)
+    r = subprocess.run(argv, env=penv, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert 'allow_foreign_publishers' in r.stderr and list(env)[0] in r.stderr, r.stderr[-2000:]
+
+    side = TestSideNode('admission_test_watcher')
+    got = []
+    side.node.create_subscription(DiagnosticArray, T.TOPIC_DIAGNOSTICS, got.append, T.qos(T.QOS_STATE))
+    p = subprocess.Popen(argv + ['-p', 'allow_foreign_publishers:=true'], env=penv, stdout=subprocess.PIPE,
+                         stderr=subprocess.STDOUT, text=True, start_new_session=True,
+                         preexec_fn=procs.node_preexec)
+    try:
+        assert side.spin_until(lambda: bool(got) or p.poll() is not None, timeout=60.0) and p.poll() is None, \
+            p.stdout.read()[-2000:] if p.poll() is not None else 'no diagnostics'
+        p.send_signal(signal.SIGINT)
+        assert p.wait(timeout=30) == 0
+    finally:
+        if p.poll() is None:
+            procs.stop_group(p)
+        p.stdout.close()
+        side.close()

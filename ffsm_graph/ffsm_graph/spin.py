@@ -45,16 +45,32 @@ def guard_inputs(node: Any, gate: Any, on_reject: Any) -> None:
     (``ffsm_graph.gidtake``), and a message the gate refuses is dropped before its callback and
     reported as ``on_reject(topic, reason)``. The executor never serves these subscriptions (they
     are moved into a callback group that never executes), so the check cannot be bypassed by the
-    housekeeping ``spin_once``. The A/B executor loops (``FFSM_SPIN=executor``) do not check."""
+    housekeeping ``spin_once``. The A/B executor loops (``FFSM_SPIN=executor``,
+    ``FFSM_NMPC_LOOP=executor``) cannot check (rclpy's take gives no GID): :func:`install_gate`
+    refuses to start a node in one of them unless ``allow_foreign_publishers`` is true."""
     node.ffsm_gate = (gate, on_reject)
 
 
-def install_gate(node: Any, values: Any, on_reject: Any) -> Any:
+def install_gate(node: Any, values: Any, on_reject: Any, unchecked_loop: str | None = None) -> Any:
     """Build the node's ``PublisherGate`` from its ``PUBLISHER_SPECS`` parameter values
     (``ffsm_graph.admission``), with the ROS graph as the GID -> node lookup, and
-    :func:`guard_inputs` it. Returns the gate."""
+    :func:`guard_inputs` it. Returns the gate.
+
+    ``unchecked_loop``: the environment setting that selected a loop without the publisher check
+    (default: ``FFSM_SPIN=executor`` / ``FFSM_EXECUTOR=events`` when set, see
+    :func:`take_loop_enabled`), or None. Such a loop (an A/B debug path, docs/performance.md) is
+    refused with a ConfigError naming ``allow_foreign_publishers`` unless that is true: the node
+    never runs with a publisher check that silently does nothing."""
     from ffsm_graph.admission import PublisherGate, gate_config
+    from ffsm_model.errors import ConfigError
     cfg = gate_config(values)
+    if unchecked_loop is None and not take_loop_enabled():
+        unchecked_loop = ('FFSM_EXECUTOR=events' if os.environ.get('FFSM_EXECUTOR', '').strip().lower() == 'events'
+                          else 'FFSM_SPIN=executor')
+    if unchecked_loop and not cfg.allow_foreign:
+        raise ConfigError('allow_foreign_publishers', f'{unchecked_loop} selects an A/B executor loop that '
+                          'cannot check input publishers; set allow_foreign_publishers:=true to run it '
+                          '(debug only), or unset it', False)
 
     def lookup(topic: str):
         return [(bytes(bytearray(i.endpoint_gid)), i.node_name) for i in node.get_publishers_info_by_topic(topic)]

@@ -189,7 +189,9 @@ class NmpcNode(Node):
         self.create_subscription(Odometry, tp.TOPIC_BASE_ODOM, self._on_odom, tp.qos(tp.QOS_STATE))
         self.create_subscription(JointState, tp.TOPIC_JOINT_STATES, self._on_joint_state, tp.qos(tp.QOS_STATE))
         # publisher identity of every input, /clock included (dropped before the callbacks)
-        self._gate = install_gate(self, declare_and_get(self, PUBLISHER_SPECS), self._on_refused)
+        legacy = os.environ.get('FFSM_NMPC_LOOP', '').strip().lower() == 'executor'
+        self._gate = install_gate(self, declare_and_get(self, PUBLISHER_SPECS), self._on_refused,
+                                  unchecked_loop='FFSM_NMPC_LOOP=executor' if legacy else '')
         for sub in self.subscriptions:
             if self._gate.guards(sub.topic_name):
                 for r in PUBLISHER_REASONS:
