@@ -23,7 +23,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'ffsm_recorder = ffsm_graph.recorder:main'
+            'ffsm_recorder = ffsm_graph.entry:recorder'
         ],
     },
 )

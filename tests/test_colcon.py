@@ -7,6 +7,7 @@ expected scripts come from pyproject.toml (the venv's view), so the two packagin
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -27,9 +28,17 @@ def _colcon() -> str | None:
 
 
 def _expected_scripts() -> dict[str, str]:
-    """console script -> package, from pyproject.toml [project.scripts]."""
+    """console script -> the ament package that declares it (its setup.py), checked against
+    pyproject.toml [project.scripts]: the same scripts with the same targets (the venv's view)."""
     scripts = tomllib.loads((ROOT / 'pyproject.toml').read_text())['project']['scripts']
-    return {name: target.split('.')[0] for name, target in scripts.items()}
+    declared: dict[str, tuple[str, str]] = {}
+    for pkg in PACKAGES:
+        text = (ROOT / pkg / 'setup.py').read_text()
+        for name, target in re.findall(r"'([A-Za-z0-9_]+)\s*=\s*([A-Za-z0-9_.]+:[A-Za-z0-9_]+)'", text):
+            assert name not in declared, f'{name} declared by {declared[name][0]} and {pkg}'
+            declared[name] = (pkg, target)
+    assert {n: t for n, (_, t) in declared.items()} == dict(scripts), (declared, scripts)
+    return {name: pkg for name, (pkg, _) in declared.items()}
 
 
 def _source_files() -> set[str]:
