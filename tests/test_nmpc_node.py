@@ -171,12 +171,13 @@ def test_hostile_input_is_rejected_counted_and_never_yields_a_bad_torque(ros_dom
     try:
         assert h.spin_until(h.matched, 20.0), 'controller subscriptions not matched'
         h.spin_for(0.3)
-        base = time.time_ns()
-        k = [0]
+        last = [0]
 
         def stamp() -> int:
-            k[0] += 1
-            return base + k[0] * 10_000_000
+            # now (the node judges stamps against its own wall clock: more than future_tolerance_s
+            # behind it is stale_stamp), strictly increasing
+            last[0] = max(last[0] + 1_000_000, time.time_ns())
+            return last[0]
 
         def leader(t_ns):
             h.pub_pose.publish(pose_stamped_msg(t_ns, [1.0, 0.0]))
