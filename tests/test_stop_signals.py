@@ -27,7 +27,9 @@ import pytest
 
 from ffsm_graph import domains
 
-pytestmark = [pytest.mark.ros, pytest.mark.flaky(reruns=0)]
+# no reruns: a rare unclean stop is what this test is for; the pytest timeout covers 150 process
+# starts on a loaded machine (measured 94 s at load average 12 on 2 cores)
+pytestmark = [pytest.mark.ros, pytest.mark.flaky(reruns=0), pytest.mark.timeout(1200)]
 
 N_SIGINT = 20               # per node (issue 15)
 N_SIGTERM = 10              # per node
