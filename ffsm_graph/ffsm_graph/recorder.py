@@ -12,8 +12,14 @@ Design (see docs/recording_evaluation.md):
   so a burst never blocks the DDS callbacks. Every ``flush_period_s`` it closes the pending MCAP
   chunk and flushes the file, so a recorder killed with SIGKILL loses at most that much data
   (``./ffsm bag reindex`` recovers the rest), and it rewrites the ``recorder_counts.json`` sidecar.
-- Timestamps are the receive time (system clock); the message's own ``header.stamp`` stays in the
-  message and is what evaluation uses.
+- Timestamps are the receive time (system clock, made strictly increasing per topic); the message's
+  own ``header.stamp`` stays in the message and is what evaluation uses.
+- Publishers (issue 15): every message is kept. With the default loop (``executor: take``) each one
+  is taken with its publisher's GID, named from the ROS graph; the sidecar lists per topic the
+  publishers seen (node, entitled or not, message count) and, under ``not_entitled``, the bag
+  timestamps of the messages whose publisher is not the topic's entitled node
+  (``input_publishers``, which the launcher sets from its graph; other topics:
+  ``ffsm_graph.admission.default_publishers``) or was never named. Evaluation skips those.
 - SIGINT / SIGTERM (and ``--duration``) close the bag cleanly: metadata.yaml, the MCAP summary, and
   a final sidecar with ``complete: true`` and the per-topic received/written counts. A gap
   (received != written) is reported and gives exit code 1; an unusable output directory gives a
@@ -29,7 +35,6 @@ import json
 import os
 import queue
 import shutil
-import signal
 import sys
 import threading
 import time
@@ -40,7 +45,7 @@ from typing import Any, Sequence
 from ffsm_graph.paramspec import ParamSpec, validate_params
 from ffsm_model.errors import ConfigError
 
-__all__ = ['RECORDER_SPECS', 'RecorderConfig', 'RecorderError', 'BagSink', 'TopicCount', 'SIDECAR_NAME',
+__all__ = ['RECORDER_SPECS', 'RecorderConfig', 'RecorderError', 'BagSink', 'PublisherLedger', 'TopicCount', 'SIDECAR_NAME',
            'check_output_dir', 'config_from_values', 'run', 'main']
 
 SIDECAR_NAME = 'recorder_counts.json'
@@ -59,7 +64,12 @@ RECORDER_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec('min_free_mb', 'float', 100.0, 'refuse to start with less free space on the output disk [MB]',
               min=0.0),
     ParamSpec('duration_s', 'float', 0.0, 'stop after this long; 0 = until SIGINT/SIGTERM [s]', min=0.0),
-    ParamSpec('executor', 'str', 'events', 'rclpy executor', choices=('events', 'single')),
+    ParamSpec('executor', 'str', 'take', 'loop: take (messages taken with their publisher GID: the sidecar '
+              'lists the messages of publishers not entitled to their topic) or the rclpy executors events / '
+              'single (no publisher record)', choices=('take', 'events', 'single')),
+    ParamSpec('input_publishers', 'str_list', [],
+              "entitled publisher of a topic, '/topic=node_name' (the launcher sets those of its graph); "
+              'topics not listed: the standard graph (ffsm_graph.admission.default_publishers)'),
 )
 
 
@@ -79,11 +89,13 @@ class RecorderConfig:
     depth: int = 1000
     min_free_mb: float = 100.0
     duration_s: float = 0.0
-    executor: str = 'events'
+    executor: str = 'take'
+    input_publishers: tuple[tuple[str, str], ...] = ()    # (topic, entitled node) beyond the defaults
 
 
 def config_from_values(values: dict[str, Any]) -> RecorderConfig:
     """Validate ``values`` against ``RECORDER_SPECS`` (ConfigError naming the key) and build the config."""
+    from ffsm_graph.admission import parse_input_publishers
     v = validate_params(RECORDER_SPECS, values)
     for key in ('topics', 'exclude'):
         for i, name in enumerate(v[key]):
@@ -92,7 +104,8 @@ def config_from_values(values: dict[str, Any]) -> RecorderConfig:
     return RecorderConfig(out=Path(v['out']), topics=tuple(v['topics']), exclude=tuple(v['exclude']),
                           compression=v['compression'], discovery_period_s=v['discovery_period_s'],
                           flush_period_s=v['flush_period_s'], depth=v['depth'], min_free_mb=v['min_free_mb'],
-                          duration_s=v['duration_s'], executor=v['executor'])
+                          duration_s=v['duration_s'], executor=v['executor'],
+                          input_publishers=tuple(sorted(parse_input_publishers(v['input_publishers']).items())))
 
 
 def check_output_dir(out: Path, min_free_mb: float) -> None:
@@ -144,6 +157,66 @@ class TopicCount:
 _STOP = object()
 
 
+class PublisherLedger:
+    """Who published each recorded message (pure; fed by the recorder's take loop).
+
+    ``note(topic, gid, stamp_ns)`` per message; ``resolve(lookup)`` names GIDs from the graph
+    (``lookup(topic) -> [(gid, node_name)]``), called every discovery period. Messages of a GID whose
+    node is the topic's entitled one are only counted; the bag timestamps of the others (and of
+    GIDs not named yet) are kept for :meth:`summary`'s ``not_entitled``.
+    """
+
+    UNKNOWN_NAMES = ('', '_NODE_NAME_UNKNOWN_')
+
+    def __init__(self, entitled: dict[str, str] | None = None) -> None:
+        from ffsm_graph.admission import default_publishers
+        self.entitled = dict(default_publishers() if entitled is None else entitled)
+        self._names: dict[tuple[str, bytes], str] = {}
+        self._counts: dict[tuple[str, bytes], int] = {}
+        self._stamps: dict[tuple[str, bytes], list[int]] = {}
+        self._lock = threading.Lock()
+
+    def _ok(self, topic: str, node: str | None) -> bool:
+        want = self.entitled.get(topic)
+        return want is None or node == want
+
+    def note(self, topic: str, gid: bytes, stamp_ns: int) -> None:
+        key = (topic, bytes(gid))
+        with self._lock:
+            self._counts[key] = self._counts.get(key, 0) + 1
+            if not self._ok(topic, self._names.get(key)):
+                self._stamps.setdefault(key, []).append(int(stamp_ns))
+
+    def resolve(self, lookup) -> None:
+        with self._lock:
+            todo = sorted({t for (t, g) in self._counts if (t, g) not in self._names})
+        for topic in todo:
+            try:
+                found = [(bytes(bytearray(g)), str(nm).strip('/')) for g, nm in lookup(topic)]
+            except Exception:  # noqa: BLE001 - graph query during shutdown
+                continue
+            with self._lock:
+                for g, nm in found:
+                    for (t, gid) in list(self._counts):
+                        if t == topic and (t, gid) not in self._names and g[:len(gid)] == gid \
+                                and nm not in self.UNKNOWN_NAMES:
+                            self._names[(t, gid)] = nm
+                            if self._ok(t, nm):
+                                self._stamps.pop((t, gid), None)
+
+    def summary(self) -> dict[str, Any]:
+        with self._lock:
+            pubs: dict[str, list[dict[str, Any]]] = {}
+            for (t, g), c in sorted(self._counts.items()):
+                nm = self._names.get((t, g))
+                pubs.setdefault(t, []).append({'gid': g.hex(), 'node': nm, 'entitled': self._ok(t, nm),
+                                               'messages': c})
+            bad: dict[str, list[int]] = {}
+            for (t, _g), st in self._stamps.items():
+                bad.setdefault(t, []).extend(st)
+        return {'publishers': pubs, 'not_entitled': {t: sorted(v) for t, v in sorted(bad.items())}}
+
+
 class BagSink:
     """A rosbag2/MCAP bag fed from any thread; a single writer thread does all the writing.
 
@@ -173,6 +246,7 @@ class BagSink:
         self._conns: dict[str, Any] = {}
         self._lock = threading.Lock()
         self._closed = False
+        self.publishers = PublisherLedger()
 
     # -- producer side (any thread) ------------------------------------------------------------
     def add_topic(self, topic: str, msgtype: str, *, qos: Sequence[Any] = (), rihs01: str | None = None) -> None:
@@ -251,6 +325,7 @@ class BagSink:
             'lost': sum(c.lost for c in self.counts.values()),
             'error': self.error,
             'topics': topics,
+            **self.publishers.summary(),
         }
 
     def write_sidecar(self, complete: bool) -> None:
@@ -398,13 +473,10 @@ def run(cfg: RecorderConfig | None = None, ros_args: Sequence[str] | None = None
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from rclpy.signals import SignalHandlerOptions
 
-    stop = threading.Event()
-
-    def on_signal(signum: int, frame: Any) -> None:  # noqa: ARG001
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    from ffsm_graph import stopsignal
+    # the process's stop flag (already installed by ffsm_graph.entry before the imports): a signal
+    # that came at any moment before this point is a stop here too, not lost with a new handler
+    stopsignal.install()
 
     rclpy.init(args=['ffsm_recorder', *(ros_args or [])], signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node('ffsm_recorder', start_parameter_services=False)
@@ -413,6 +485,8 @@ def run(cfg: RecorderConfig | None = None, ros_args: Sequence[str] | None = None
             cfg = config_from_values(_ros_values(node, dict(cli or {})))
         check_output_dir(cfg.out, cfg.min_free_mb)
         sink = BagSink(cfg.out, compression=cfg.compression, flush_period_s=cfg.flush_period_s)
+        if cfg.input_publishers:
+            sink.publishers.entitled.update(dict(cfg.input_publishers))
         sink.open()
     except (ConfigError, RecorderError) as exc:
         print(f'ffsm_recorder: error: {exc}', file=sys.stderr)
@@ -420,13 +494,24 @@ def run(cfg: RecorderConfig | None = None, ros_args: Sequence[str] | None = None
         rclpy.shutdown()
         return 2
     log = node.get_logger()
-    if cfg.executor == 'events':
+    take_loop = None
+    if cfg.executor == 'take':
+        from ffsm_graph.spin import TakeLoop
+        node.ffsm_gid_info = True                # messages come with their publisher's GID
+        executor = None
+    elif cfg.executor == 'events':
         from rclpy.experimental import EventsExecutor
         executor: Any = EventsExecutor()
     else:
         executor = SingleThreadedExecutor()
-    executor.add_node(node)
+    if executor is not None:
+        executor.add_node(node)
     subs: dict[str, Any] = {}
+    last_ns: dict[str, int] = {}
+    take_loop_mode = cfg.executor == 'take'
+
+    def lookup(topic: str):
+        return [(i.endpoint_gid, i.node_name) for i in node.get_publishers_info_by_topic(topic)]
     warned: set[str] = set()
     wanted = set(cfg.topics)
     exclude = set(cfg.exclude)
@@ -460,30 +545,59 @@ def run(cfg: RecorderConfig | None = None, ros_args: Sequence[str] | None = None
             rihs = str(pubs[0].topic_type_hash) if getattr(pubs[0], 'topic_type_hash', None) else None
             sink.add_topic(topic, msgtype, qos=[_rosbags_qos(p) for p in profiles], rihs01=rihs)
 
-            def callback(data: bytes, topic: str = topic) -> None:
-                sink.put(topic, time.time_ns(), data)
+            def callback(data: bytes, info: Any = None, topic: str = topic) -> None:
+                t = max(time.time_ns(), last_ns.get(topic, 0) + 1)   # unique per topic: the ledger's key
+                last_ns[topic] = t
+                gid = info.get('publisher_gid') if isinstance(info, dict) else None
+                if gid is not None:
+                    sink.publishers.note(topic, gid, t)
+                sink.put(topic, t, data)
 
             subs[topic] = node.create_subscription(msg_class, topic, callback, qos, raw=True)
+            if take_loop_mode:
+                from ffsm_graph.spin import _taken_here_group
+                subs[topic].callback_group = _taken_here_group()   # only the take loop serves it
             log.info(f'recording {topic} [{msgtype}] {"reliable" if reliable else "best_effort"}'
                      f'{" transient_local" if latched else ""}')
 
-    node.create_timer(cfg.discovery_period_s, discover)
+    def discover_and_resolve() -> None:
+        discover()
+        sink.publishers.resolve(lookup)
+
+    node.create_timer(cfg.discovery_period_s, discover_and_resolve)
     discover()
     t_end = time.monotonic() + cfg.duration_s if cfg.duration_s > 0 else None
     log.info(f'recording to {cfg.out} ({"all topics" if not wanted else ", ".join(sorted(wanted))})')
     try:
-        while not stop.is_set() and sink.error is None:
+        if cfg.executor == 'take':
+            take_loop = TakeLoop(node, timers=True)
+        while not stopsignal.requested() and sink.error is None:
             if t_end is not None and time.monotonic() >= t_end:
                 break
-            executor.spin_once(timeout_sec=0.05)
+            if take_loop is not None:
+                now = time.monotonic()
+                take_loop.housekeeping(now)
+                ready = take_loop.wait(min(0.05, take_loop.time_to_housekeeping(now)))
+                take_loop.serve_timers()
+                if ready:
+                    take_loop.take_pending()
+            else:
+                executor.spin_once(timeout_sec=0.05)
         # take what is still in the DDS queues before closing (non-blocking rounds)
-        for _ in range(50):
-            executor.spin_once(timeout_sec=0.0)
+        if take_loop is not None:
+            take_loop.take_pending()
+            sink.publishers.resolve(lookup)
+        else:
+            for _ in range(50):
+                executor.spin_once(timeout_sec=0.0)
     finally:
+        if take_loop is not None:
+            take_loop.shutdown()
         for sub in subs.values():
             node.destroy_subscription(sub)
         counts = sink.close()
-        executor.shutdown()
+        if executor is not None:
+            executor.shutdown()
         node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()

@@ -23,7 +23,92 @@ import os
 from typing import Any
 
 __all__ = ['make_executor', 'spin', 'spin_guarded', 'spin_take', 'take_loop_enabled', 'events_executor_available',
-           'TakeLoop']
+           'TakeLoop', 'guard_inputs', 'input_key', 'install_gate']
+
+
+def input_key(topic: str) -> str:
+    """Counter key of an input topic: ``/ffsm/torque_cmd`` -> ``torque_cmd``, ``/clock`` -> ``clock``,
+    ``/leader/ground_truth`` -> ``leader_ground_truth``, ``/obstacles/states`` -> ``obstacles``."""
+    special = {'/obstacles/states': 'obstacles', '/ffsm/start': 'start'}
+    if topic in special:
+        return special[topic]
+    parts = [p for p in topic.split('/') if p]
+    if parts and parts[0] == 'ffsm':
+        parts = parts[1:]
+    return '_'.join(parts) or 'root'
+
+
+def guard_inputs(node: Any, gate: Any, on_reject: Any) -> None:
+    """Check the publisher of every message on the node's subscriptions that ``gate``
+    (``ffsm_graph.admission.PublisherGate``) guards, rclpy's own ``/clock`` subscription
+    (``use_sim_time``) included: :class:`TakeLoop` takes those messages with their publisher GID
+    (``ffsm_graph.gidtake``), and a message the gate refuses is dropped before its callback and
+    reported as ``on_reject(topic, reason)``. The executor never serves these subscriptions (they
+    are moved into a callback group that never executes), so the check cannot be bypassed by the
+    housekeeping ``spin_once``. The A/B executor loops (``FFSM_SPIN=executor``,
+    ``FFSM_NMPC_LOOP=executor``) cannot check (rclpy's take gives no GID): :func:`install_gate`
+    refuses to start a node in one of them unless ``allow_foreign_publishers`` is true."""
+    node.ffsm_gate = (gate, on_reject)
+
+
+def install_gate(node: Any, values: Any, on_reject: Any, unchecked_loop: str | None = None) -> Any:
+    """Build the node's ``PublisherGate`` from its ``PUBLISHER_SPECS`` parameter values
+    (``ffsm_graph.admission``), with the ROS graph as the GID -> node lookup, and
+    :func:`guard_inputs` it. Returns the gate.
+
+    ``unchecked_loop``: the environment setting that selected a loop without the publisher check
+    (default: ``FFSM_SPIN=executor`` / ``FFSM_EXECUTOR=events`` when set, see
+    :func:`take_loop_enabled`), or None. Such a loop (an A/B debug path, docs/performance.md) is
+    refused with a ConfigError naming ``allow_foreign_publishers`` unless that is true: the node
+    never runs with a publisher check that silently does nothing."""
+    from ffsm_graph.admission import PublisherGate, gate_config
+    from ffsm_model.errors import ConfigError
+    cfg = gate_config(values)
+    if unchecked_loop is None and not take_loop_enabled():
+        unchecked_loop = ('FFSM_EXECUTOR=events' if os.environ.get('FFSM_EXECUTOR', '').strip().lower() == 'events'
+                          else 'FFSM_SPIN=executor')
+    if unchecked_loop and not cfg.allow_foreign:
+        raise ConfigError('allow_foreign_publishers', f'{unchecked_loop} selects an A/B executor loop that '
+                          'cannot check input publishers; set allow_foreign_publishers:=true to run it '
+                          '(debug only), or unset it', False)
+
+    def lookup(topic: str):
+        return [(bytes(bytearray(i.endpoint_gid)), i.node_name) for i in node.get_publishers_info_by_topic(topic)]
+    gate = PublisherGate(cfg.publishers, lookup, allow_foreign=cfg.allow_foreign)
+    guard_inputs(node, gate, on_reject)
+    return gate
+
+
+class _TakenHere:
+    """Callback group of the subscriptions a :class:`TakeLoop` serves itself (publisher check):
+    the executor never runs them."""
+
+    def __init__(self) -> None:
+        from rclpy.callback_groups import CallbackGroup
+
+        class Never(CallbackGroup):
+            def can_execute(self, entity) -> bool:   # noqa: ARG002
+                return False
+
+            def beginning_execution(self, entity) -> bool:   # noqa: ARG002
+                return False
+
+            def ending_execution(self, entity) -> None:   # noqa: ARG002
+                return None
+        self.group = Never()
+
+
+_TAKEN_HERE: _TakenHere | None = None
+
+
+def _taken_here_group() -> Any:
+    global _TAKEN_HERE
+    if _TAKEN_HERE is None:
+        _TAKEN_HERE = _TakenHere()
+    return _TAKEN_HERE.group
+
+
+_REFUSED = object()        # a guarded take whose message the gate refused (dropped, counted)
 
 
 def events_executor_available() -> bool:
@@ -64,9 +149,11 @@ def spin_take(node: Any, on_error: Any = None) -> None:
     creation order). ``on_error(exc)``: called for a ValueError/TypeError/OverflowError escaping a
     callback (the message is dropped, the loop goes on); without it the exception propagates."""
     import time
+
+    from ffsm_graph import stopsignal
     loop = TakeLoop(node, timers=True)
     try:
-        while node.context.ok():
+        while node.context.ok() and not stopsignal.requested():
             try:
                 now = time.monotonic()
                 loop.housekeeping(now)
@@ -84,12 +171,13 @@ def spin_take(node: Any, on_error: Any = None) -> None:
 
 def spin(node: Any, timeout_sec: float = 0.1) -> None:
     """Spin ``node`` until its context shuts down (SIGINT through rclpy's handler, or shutdown())."""
+    from ffsm_graph import stopsignal
     if take_loop_enabled():
         return spin_take(node)
     executor = make_executor(node.context)
     executor.add_node(node)
     try:
-        while node.context.ok():
+        while node.context.ok() and not stopsignal.requested():
             executor.spin_once(timeout_sec=timeout_sec)
     finally:
         executor.shutdown()
@@ -108,12 +196,13 @@ def spin_guarded(node: Any, timeout_sec: float = 0.1) -> None:
             last_log[0] = time.monotonic()
             node.get_logger().error(f'message dropped, callback failed ({type(exc).__name__}: {exc})')
 
+    from ffsm_graph import stopsignal
     if take_loop_enabled():
         return spin_take(node, on_error)
     executor = make_executor(node.context)
     executor.add_node(node)
     try:
-        while node.context.ok():
+        while node.context.ok() and not stopsignal.requested():
             try:
                 executor.spin_once(timeout_sec=timeout_sec)
             except (ValueError, TypeError, OverflowError) as exc:
@@ -125,12 +214,17 @@ def spin_guarded(node: Any, timeout_sec: float = 0.1) -> None:
 def run_node(node_factory: Any, name: str, args: list[str] | None = None, spin_fn: Any = None) -> int:
     """The console-script body shared by the nodes (ros2/demos idiom): init, build the node, spin,
     clean up. Returns 0 on a clean stop (Ctrl-C, SIGTERM, external shutdown) and 2 when the node's
-    parameters are invalid (ConfigError, logged as one line naming the parameter)."""
+    parameters are invalid (ConfigError, logged as one line naming the parameter). SIGINT / SIGTERM
+    only set ``ffsm_graph.stopsignal``'s flag (rclpy's own handlers are off: they shut the context
+    down under a running callback), so the stop is clean at any moment."""
     import rclpy
     from rclpy.executors import ExternalShutdownException
+    from rclpy.signals import SignalHandlerOptions
 
+    from ffsm_graph import stopsignal
     from ffsm_model.errors import ConfigError
-    rclpy.init(args=args)
+    stopsignal.install()
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:
         node = node_factory()
@@ -190,6 +284,7 @@ class TakeLoop:
         self._next_housekeeping = 0.0
         self._with_timers = bool(timers)
         self._timers_ready: list[Any] = []
+        self._gid_takers: dict[int, Any] = {}
         self._refresh()
 
     def _refresh(self) -> None:
@@ -198,11 +293,63 @@ class TakeLoop:
         subs = list(self.node.subscriptions)
         self._subs = subs
         self._handles = [s.handle for s in subs]
-        self._takers = [(s.handle.take_message, s.msg_type, s.raw, s.callback,
-                         s._callback_type is Subscription.CallbackType.MessageOnly) for s in subs]
+        guard = getattr(self.node, 'ffsm_gate', None)
+        self._takers = []
+        for s in subs:
+            msg_only = s._callback_type is Subscription.CallbackType.MessageOnly
+            if getattr(self.node, 'ffsm_gid_info', False):
+                take = self._gid_info_take(s)
+                msg_only = False
+            elif guard is not None and guard[0].guards(s.topic_name):
+                take = self._guarded_take(s, *guard)
+            else:
+                take = s.handle.take_message
+            self._takers.append((take, s.msg_type, s.raw, s.callback, msg_only))
         self._timers = list(self.node.timers) if self._with_timers else []
         self._timer_handles = [t.handle for t in self._timers]
         self._ws = self._impl.WaitSet(len(subs), 1, len(self._timers), 0, 0, 0, self.node.context.handle)
+
+    def _guarded_take(self, sub: Any, gate: Any, on_reject: Any) -> Any:
+        """A take function for ``sub`` that checks the publisher (see :func:`guard_inputs`)."""
+        from rclpy.serialization import deserialize_message
+
+        from ffsm_graph.gidtake import GidTaker
+        sub.callback_group = _taken_here_group()
+        taker = self._gid_takers.get(id(sub))
+        if taker is None or taker.subscription is not sub:
+            taker = self._gid_takers[id(sub)] = GidTaker(sub)
+        topic = sub.topic_name
+
+        def take(msg_type: Any, raw: bool) -> Any:
+            got = taker.take()
+            if got is None:
+                return None
+            data, gid = got
+            reason = gate.check(topic, gid)
+            if reason is not None:
+                on_reject(topic, reason)
+                return _REFUSED
+            return (data if raw else deserialize_message(data, msg_type)), {}
+        return take
+
+    def _gid_info_take(self, sub: Any) -> Any:
+        """``node.ffsm_gid_info`` (the recorder): every message is passed on with
+        ``{'publisher_gid': bytes}`` as its message info (the callback takes two arguments)."""
+        from rclpy.serialization import deserialize_message
+
+        from ffsm_graph.gidtake import GidTaker
+        sub.callback_group = _taken_here_group()
+        taker = self._gid_takers.get(id(sub))
+        if taker is None or taker.subscription is not sub:
+            taker = self._gid_takers[id(sub)] = GidTaker(sub)
+
+        def take(msg_type: Any, raw: bool) -> Any:
+            got = taker.take()
+            if got is None:
+                return None
+            data, gid = got
+            return (data if raw else deserialize_message(data, msg_type)), {'publisher_gid': gid}
+        return take
 
     def wait(self, timeout_s: float) -> bool:
         """Block until a subscription has a message or (``timers``) a timer is due (or the timeout
@@ -246,7 +393,9 @@ class TakeLoop:
                     continue
                 took += 1
                 n += 1
-                if msg_only:
+                if got is _REFUSED:
+                    pass
+                elif msg_only:
                     callback(got[0])
                 else:
                     callback(*got)
@@ -274,6 +423,9 @@ class TakeLoop:
         return max(0.0, self._next_housekeeping - now)
 
     def shutdown(self) -> None:
+        for taker in self._gid_takers.values():
+            taker.close()
+        self._gid_takers.clear()
         try:
             self._gc.destroy()
         except Exception:                              # already gone with the context
