@@ -8,9 +8,19 @@
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>nav_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-osqp-pip</exec_depend>
   <exec_depend>ffsm_model</exec_depend>
   <exec_depend>ffsm_graph</exec_depend>
-  <exec_depend>python3-numpy</exec_depend>
+  <!-- closed_loop.py (the pure closed loop of tests and campaigns) runs the plant and the obstacle motions -->
+  <exec_depend>ffsm_sim</exec_depend>
+  <exec_depend>obstacle_node</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -112,9 +112,9 @@ def test_stamp_covers_constraints_and_pyproject(tree):
     assert _script_stamp(tree) not in (first, second)
 
 
-def test_needs_python_311(tree, tmp_path):
+def test_needs_python_311_or_312(tree, tmp_path):
     wrong = tmp_path / 'py39'
-    wrong.write_text('#!/usr/bin/env bash\nexit 1\n')      # fails the 3.11 version check
+    wrong.write_text('#!/usr/bin/env bash\nexit 1\n')      # fails the 3.11 / 3.12 version check
     wrong.chmod(0o755)
     tools = tmp_path / 'tools'                                # a PATH without any python
     tools.mkdir()
@@ -125,5 +125,52 @@ def test_needs_python_311(tree, tmp_path):
     env = dict(os.environ, FFSM_PYTHON=str(wrong), PATH=str(tools))
     r = subprocess.run([str(tree / 'ffsm'), 'demo'], env=env, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2
-    assert 'Python 3.11 is required' in r.stderr and 'FFSM_PYTHON' in r.stderr
+    assert 'Python 3.11 or 3.12 is required' in r.stderr and 'FFSM_PYTHON' in r.stderr
     assert not (tree / '.venv').exists()
+
+
+def _real_python(minor: int) -> str | None:
+    """A python3.<minor> that runs (a pyenv shim of an inactive version does not), else None."""
+    import glob
+    cands = [shutil.which(f'python3.{minor}')] + sorted(glob.glob(os.path.expanduser(
+        f'~/.pyenv/versions/3.{minor}.*/bin/python3.{minor}')))
+    for c in cands:
+        if c and subprocess.run([c, '-c', 'pass'], capture_output=True).returncode == 0:
+            return c
+    return None
+
+
+@pytest.mark.parametrize('minor', [11, 12])
+def test_version_check_accepts_real_311_and_312(minor):
+    """The script's own version check, run by a real interpreter of each supported version."""
+    py = _real_python(minor)
+    if py is None:
+        pytest.skip(f'no runnable python3.{minor} here')
+    check = subprocess.run(['sed', '-n', "s/^VERSION_CHECK='\\(.*\\)'$/\\1/p", str(ROOT / 'ffsm')],
+                           capture_output=True, text=True, check=True).stdout.strip()
+    assert 'sys.version_info' in check
+    assert subprocess.run([py, '-c', check]).returncode == 0
+    # and one outside the range is refused by the same check
+    assert subprocess.run([py, '-c', check.replace('(3, 11), (3, 12)', '(2, 7),')]).returncode == 1
+
+
+def test_python_of_the_venv_must_match_ffsm_python(tree, tmp_path):
+    """An existing venv of one version and FFSM_PYTHON of another: a clear error, nothing touched."""
+    def fake(path: Path, version: str) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text('#!/usr/bin/env bash\nif [ "$1" = -c ]; then echo %s; exit 0; fi\nexit 0\n' % version)
+        path.chmod(0o755)
+    fake(tree / '.venv' / 'bin' / 'python', '3.11')
+    fake(tmp_path / 'py312' / 'python3.12', '3.12')
+    env = dict(os.environ, FFSM_PYTHON=str(tmp_path / 'py312' / 'python3.12'))
+    r = subprocess.run([str(tree / 'ffsm'), 'demo'], env=env, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2, r.stderr
+    assert 'Python 3.11 venv but FFSM_PYTHON is Python 3.12' in r.stderr and 'FFSM_VENV=.venv-py312' in r.stderr
+
+
+def test_ffsm_venv_selects_another_venv(tree):
+    r, calls = run(tree, 'topic', 'list', FFSM_VENV='.venv-py312')
+    assert r.returncode == 0, r.stderr
+    assert (tree / '.venv-py312' / '.ffsm-install-stamp').read_text().strip() == expected_stamp(tree)
+    assert not (tree / '.venv').exists()
+    assert r.stdout.strip() == 'CLI topic list'

@@ -51,13 +51,15 @@ from typing import Any, Mapping
 
 import yaml
 
+from ffsm_graph import share as _share
 from ffsm_graph.paramspec import ParamSpec, validate_params
 from ffsm_model.errors import ConfigError
 
 __all__ = ['Scenario', 'load_scenario', 'scenario_from_dict', 'merge_model', 'SECTIONS', 'RUN_SPECS', 'SCENARIO_DIR',
            'list_scenarios', 'resolve_scenario']
 
-SCENARIO_DIR = Path(__file__).resolve().parents[2] / 'ros2_ws' / 'scenarios'
+# ros2_ws/scenarios in a checkout, share/ffsm_graph/scenarios in a colcon install (ffsm_graph.share)
+SCENARIO_DIR = _share.data_path('scenarios', strict=False)
 
 SECTIONS = ('name', 'description', 'model', 'initial_state', 'leader', 'obstacles', 'controller', 'sim',
             'run', 'recording', 'evaluation')
@@ -295,7 +297,7 @@ def load_scenario(path: str | Path) -> Scenario:
 
 
 def list_scenarios() -> list[Path]:
-    """The scenario files shipped in ros2_ws/scenarios/."""
+    """The scenario files shipped in ros2_ws/scenarios/ (share/ffsm_graph/scenarios/ when installed)."""
     return sorted(SCENARIO_DIR.glob('*.yaml'))
 
 
