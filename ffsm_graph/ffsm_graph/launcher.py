@@ -54,7 +54,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Iterable, Mapping, TextIO
 
-from ffsm_graph import domains, procs
+from ffsm_graph import domains, procs, share
 from ffsm_model.errors import ConfigError
 
 __all__ = ['RestartPolicy', 'NodeSpec', 'GraphSpec', 'graph_from_dict', 'Launcher', 'LaunchEvent',
@@ -507,10 +507,13 @@ class Launcher:
     def _argv(self, spec: NodeSpec) -> list[str]:
         if spec.executable:
             exe = Path(sys.executable).parent / spec.executable
-            found = str(exe) if exe.exists() else shutil.which(spec.executable)
+            # an installed ffsm_graph (colcon) runs the installed nodes: lib/<package>/ first
+            found = None if share.in_source_tree() else _ament_executable(spec.executable)
+            found = found or (str(exe) if exe.exists() else shutil.which(spec.executable)
+                              or _ament_executable(spec.executable))
             if found is None:
                 raise LaunchError(f'node {spec.name}: executable {spec.executable!r} not found '
-                                  f'(neither in {exe.parent} nor on PATH)')
+                                  f'(neither in {exe.parent}, on PATH, nor in lib/<package>/ of AMENT_PREFIX_PATH)')
             argv = [found]
         elif spec.module:
             argv = [sys.executable, '-m', spec.module]
@@ -692,6 +695,16 @@ class Launcher:
         if self._tmp is not None:
             shutil.rmtree(self._tmp, ignore_errors=True)
             self._tmp = None
+
+
+def _ament_executable(name: str) -> str | None:
+    """``<prefix>/lib/<package>/<name>`` of a sourced colcon / ROS install (where ``ros2 run`` looks)."""
+    for prefix in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep):
+        if prefix:
+            for cand in sorted(Path(prefix, 'lib').glob(f'*/{name}')):
+                if cand.is_file() and os.access(cand, os.X_OK):
+                    return str(cand)
+    return None
 
 
 def _plain(v: Any) -> Any:

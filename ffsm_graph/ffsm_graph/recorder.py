@@ -14,6 +14,11 @@ Design (see docs/recording_evaluation.md):
   (``./ffsm bag reindex`` recovers the rest), and it rewrites the ``recorder_counts.json`` sidecar.
 - Timestamps are the receive time (system clock); the message's own ``header.stamp`` stays in the
   message and is what evaluation uses.
+- ``/tf`` (``tf2_msgs/msg/TFMessage``, world -> base_link -> link_i -> ee; ``ffsm_graph.tf_tree``) is
+  written for every simulator state: the recorder pairs ``/ffsm/joint_states`` and ``/ffsm/base_odom``
+  of the same stamp and computes the chain with the model of its ``model_*`` / ``link_*`` parameters
+  (the plant's, from the scenario), stamped with the state's time. ``tf: false`` turns it off; a
+  ``/tf`` published by someone else is then recorded as any topic.
 - SIGINT / SIGTERM (and ``--duration``) close the bag cleanly: metadata.yaml, the MCAP summary, and
   a final sidecar with ``complete: true`` and the per-topic received/written counts. A gap
   (received != written) is reported and gives exit code 1; an unusable output directory gives a
@@ -37,8 +42,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
+from ffsm_graph.model_params import MODEL_SPECS, model_from_params
 from ffsm_graph.paramspec import ParamSpec, validate_params
 from ffsm_model.errors import ConfigError
+from ffsm_model.model import FfsmModel
 
 __all__ = ['RECORDER_SPECS', 'RecorderConfig', 'RecorderError', 'BagSink', 'TopicCount', 'SIDECAR_NAME',
            'check_output_dir', 'config_from_values', 'run', 'main']
@@ -60,7 +67,9 @@ RECORDER_SPECS: tuple[ParamSpec, ...] = (
               min=0.0),
     ParamSpec('duration_s', 'float', 0.0, 'stop after this long; 0 = until SIGINT/SIGTERM [s]', min=0.0),
     ParamSpec('executor', 'str', 'events', 'rclpy executor', choices=('events', 'single')),
-)
+    ParamSpec('tf', 'bool', True, 'write /tf (tf2_msgs/msg/TFMessage) from /ffsm/joint_states + /ffsm/base_odom '
+              'with the model_* / link_* parameters [on/off]'),
+) + MODEL_SPECS
 
 
 class RecorderError(RuntimeError):
@@ -80,6 +89,8 @@ class RecorderConfig:
     min_free_mb: float = 100.0
     duration_s: float = 0.0
     executor: str = 'events'
+    tf: bool = True
+    model: FfsmModel | None = None       # the TF chain's model (None: the default model)
 
 
 def config_from_values(values: dict[str, Any]) -> RecorderConfig:
@@ -92,7 +103,8 @@ def config_from_values(values: dict[str, Any]) -> RecorderConfig:
     return RecorderConfig(out=Path(v['out']), topics=tuple(v['topics']), exclude=tuple(v['exclude']),
                           compression=v['compression'], discovery_period_s=v['discovery_period_s'],
                           flush_period_s=v['flush_period_s'], depth=v['depth'], min_free_mb=v['min_free_mb'],
-                          duration_s=v['duration_s'], executor=v['executor'])
+                          duration_s=v['duration_s'], executor=v['executor'], tf=v['tf'],
+                          model=model_from_params(v))
 
 
 def check_output_dir(out: Path, min_free_mb: float) -> None:
@@ -388,6 +400,37 @@ def _ros_values(node: Any, cli: dict[str, Any]) -> dict[str, Any]:
     return values
 
 
+def _tf_feeds(cfg: RecorderConfig, sink: BagSink, exclude: set[str]) -> dict[str, Any]:
+    """topic -> callback(receive_ns, CDR) that writes /tf when a state is complete (``cfg.tf``)."""
+    if not cfg.tf:
+        return {}
+    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+
+    from ffsm_graph import topics as T
+    from ffsm_graph.tf_tree import TF_TOPIC, TF_TYPE, TfFromStates
+    from ffsm_model.model import default_model
+    tf = TfFromStates(cfg.model or default_model())
+    zero = QosTime(0, 0)
+    # as tf2_ros' TransformBroadcaster offers it: reliable, volatile, keep last 100
+    sink.add_topic(TF_TOPIC, TF_TYPE, qos=[Qos(history=QosHistory.KEEP_LAST, depth=100,
+                                               reliability=QosReliability.RELIABLE,
+                                               durability=QosDurability.VOLATILE, deadline=zero, lifespan=zero,
+                                               liveliness=QosLiveliness.AUTOMATIC, liveliness_lease_duration=zero,
+                                               avoid_ros_namespace_conventions=False)])
+    exclude.add(TF_TOPIC)          # ours; a foreign /tf is not mixed into it
+    lock = threading.Lock()
+
+    def feed(method: Any) -> Any:
+        def on(now: int, data: bytes) -> None:
+            with lock:
+                out = method(data)
+            if out is not None:
+                sink.put(TF_TOPIC, now, out)
+        return on
+
+    return {T.TOPIC_JOINT_STATES: feed(tf.joint_states), T.TOPIC_BASE_ODOM: feed(tf.odometry)}
+
+
 def run(cfg: RecorderConfig | None = None, ros_args: Sequence[str] | None = None,
         cli: dict[str, Any] | None = None) -> int:
     """Record until SIGINT/SIGTERM or ``cfg.duration_s``; returns the exit code (0 ok, 1 gap/error,
@@ -430,6 +473,7 @@ def run(cfg: RecorderConfig | None = None, ros_args: Sequence[str] | None = None
     warned: set[str] = set()
     wanted = set(cfg.topics)
     exclude = set(cfg.exclude)
+    feeds = _tf_feeds(cfg, sink, exclude)
 
     def discover() -> None:
         for topic, types in node.get_topic_names_and_types():
@@ -460,8 +504,11 @@ def run(cfg: RecorderConfig | None = None, ros_args: Sequence[str] | None = None
             rihs = str(pubs[0].topic_type_hash) if getattr(pubs[0], 'topic_type_hash', None) else None
             sink.add_topic(topic, msgtype, qos=[_rosbags_qos(p) for p in profiles], rihs01=rihs)
 
-            def callback(data: bytes, topic: str = topic) -> None:
-                sink.put(topic, time.time_ns(), data)
+            def callback(data: bytes, topic: str = topic, feed: Any = feeds.get(topic)) -> None:
+                now = time.time_ns()
+                sink.put(topic, now, data)
+                if feed is not None:
+                    feed(now, data)
 
             subs[topic] = node.create_subscription(msg_class, topic, callback, qos, raw=True)
             log.info(f'recording {topic} [{msgtype}] {"reliable" if reliable else "best_effort"}'

@@ -183,6 +183,7 @@ def node_parameters(scn) -> dict[str, dict[str, Any]]:
 
     recorder = {'topics': list(scn.recording['topics']), 'compression': scn.recording['compression'],
                 'use_sim_time': False}
+    recorder.update(_model_params(scn.plant_model))     # /tf is computed with the plant's model
     out = {'ffsm_sim': sim, 'virtual_leader': leader, 'obstacle_node': obstacles, 'ffsm_nmpc': nmpc,
            'ffsm_recorder': recorder}
     # an empty list cannot be typed in a ROS params file (rclpy sees it as unset): leave it out so

@@ -2,4 +2,24 @@
 /**:
   ros__parameters:
     compression: zstd
+    link_I:
+    - 0.333
+    - 0.25
+    link_a:
+    - 0.5
+    - 0.5
+    link_b:
+    - 0.5
+    - 0.5
+    link_m:
+    - 4.0
+    - 3.0
+    model_I0: 6.667
+    model_base_size:
+    - 1.0
+    - 1.0
+    model_m0: 40.0
+    model_mount:
+    - 0.5
+    - 0.0
     use_sim_time: false
