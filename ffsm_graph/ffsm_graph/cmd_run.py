@@ -41,6 +41,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--no-eval', action='store_true', help='record only, skip the evaluation')
     p.add_argument('--force', action='store_true', help='allow a non-empty output directory (its bag/ is replaced)')
     p.add_argument('--quiet', action='store_true', help="do not echo the nodes' log lines")
+    p.add_argument('--foxglove', nargs='?', type=int, const=8765, default=None, metavar='PORT',
+                   help='live view: serve the run over the Foxglove WebSocket protocol on ws://127.0.0.1:PORT '
+                        '(default 8765; ffsm_graph.foxglove_bridge)')
 
 
 class RunResult(dict):
@@ -197,7 +200,7 @@ class _Progress:
 
 def run_scenario(scn: Scenario, out: Path, *, domain: int | None = None, discovery_range: str = 'LOCALHOST',
                  evaluate: bool = True, echo: bool = True, force: bool = False,
-                 progress_stream=sys.stderr) -> RunResult:
+                 progress_stream=sys.stderr, foxglove_port: int | None = None) -> RunResult:
     """Run ``scn`` into ``out`` (see the module docstring). Raises ConfigError on bad input."""
     from ffsm_graph.launcher import LaunchError, Launcher
     out = Path(out)
@@ -209,6 +212,9 @@ def run_scenario(scn: Scenario, out: Path, *, domain: int | None = None, discove
     duration = float(scn.run['duration_s'])
     mode = scn.run['mode']
     graph, recorder = build_graph(scn, bag_dir)
+    if foxglove_port is not None:
+        from ffsm_graph.foxglove_bridge import bridge_node_spec
+        graph = graph.with_node(bridge_node_spec(recorder.parameters, foxglove_port))
     say = (lambda s: print(f'ffsm run: {s}', file=progress_stream, flush=True))
     from ffsm_graph.scenario_params import reach_warnings
     for w in reach_warnings(scn):
@@ -303,7 +309,8 @@ def main(args: argparse.Namespace) -> int:
         scn = load_scenario(resolve_scenario(args.scenario))
         scn = scn.with_overrides(mode=args.mode, duration_s=args.duration)
         res = run_scenario(scn, Path(args.out), domain=args.domain, discovery_range=args.discovery_range,
-                           evaluate=not args.no_eval, echo=not args.quiet, force=args.force)
+                           evaluate=not args.no_eval, echo=not args.quiet, force=args.force,
+                           foxglove_port=getattr(args, 'foxglove', None))
     except ConfigError as exc:
         print(f'ffsm run: error: {exc}', file=sys.stderr)
         return 2

@@ -17,8 +17,9 @@ Design (see docs/recording_evaluation.md):
 - ``/tf`` (``tf2_msgs/msg/TFMessage``, world -> base_link -> link_i -> ee; ``ffsm_graph.tf_tree``) is
   written for every simulator state: the recorder pairs ``/ffsm/joint_states`` and ``/ffsm/base_odom``
   of the same stamp and computes the chain with the model of its ``model_*`` / ``link_*`` parameters
-  (the plant's, from the scenario), stamped with the state's time. ``tf: false`` turns it off; a
-  ``/tf`` published by someone else is then recorded as any topic.
+  (the plant's, from the scenario), stamped with the state's time. ``tf: false`` (or a ``topics``
+  selection without ``/tf``) turns it off; a ``/tf`` published by someone else is then recorded as any
+  topic.
 - SIGINT / SIGTERM (and ``--duration``) close the bag cleanly: metadata.yaml, the MCAP summary, and
   a final sidecar with ``complete: true`` and the per-topic received/written counts. A gap
   (received != written) is reported and gives exit code 1; an unusable output directory gives a
@@ -401,22 +402,22 @@ def _ros_values(node: Any, cli: dict[str, Any]) -> dict[str, Any]:
 
 
 def _tf_feeds(cfg: RecorderConfig, sink: BagSink, exclude: set[str]) -> dict[str, Any]:
-    """topic -> callback(receive_ns, CDR) that writes /tf when a state is complete (``cfg.tf``)."""
-    if not cfg.tf:
+    """topic -> callback(receive_ns, CDR) that writes /tf when a state is complete: with ``cfg.tf``, if
+    every topic is recorded or ``/tf`` is among ``cfg.topics``. The /tf connection is added with the
+    first transform (a bag of a graph without the simulator has no empty /tf)."""
+    from ffsm_graph import topics as T
+    from ffsm_graph.tf_tree import TF_TOPIC, TF_TYPE, TfFromStates
+    if not cfg.tf or (cfg.topics and TF_TOPIC not in cfg.topics):
         return {}
     from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 
-    from ffsm_graph import topics as T
-    from ffsm_graph.tf_tree import TF_TOPIC, TF_TYPE, TfFromStates
     from ffsm_model.model import default_model
     tf = TfFromStates(cfg.model or default_model())
     zero = QosTime(0, 0)
     # as tf2_ros' TransformBroadcaster offers it: reliable, volatile, keep last 100
-    sink.add_topic(TF_TOPIC, TF_TYPE, qos=[Qos(history=QosHistory.KEEP_LAST, depth=100,
-                                               reliability=QosReliability.RELIABLE,
-                                               durability=QosDurability.VOLATILE, deadline=zero, lifespan=zero,
-                                               liveliness=QosLiveliness.AUTOMATIC, liveliness_lease_duration=zero,
-                                               avoid_ros_namespace_conventions=False)])
+    qos = Qos(history=QosHistory.KEEP_LAST, depth=100, reliability=QosReliability.RELIABLE,
+              durability=QosDurability.VOLATILE, deadline=zero, lifespan=zero, liveliness=QosLiveliness.AUTOMATIC,
+              liveliness_lease_duration=zero, avoid_ros_namespace_conventions=False)
     exclude.add(TF_TOPIC)          # ours; a foreign /tf is not mixed into it
     lock = threading.Lock()
 
@@ -424,6 +425,8 @@ def _tf_feeds(cfg: RecorderConfig, sink: BagSink, exclude: set[str]) -> dict[str
         def on(now: int, data: bytes) -> None:
             with lock:
                 out = method(data)
+                if out is not None and tf.published == 1:
+                    sink.add_topic(TF_TOPIC, TF_TYPE, qos=[qos])
             if out is not None:
                 sink.put(TF_TOPIC, now, out)
         return on
