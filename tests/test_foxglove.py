@@ -190,3 +190,64 @@ def test_ffsm_run_foxglove_serves_the_running_graph(ros_domain, tmp_path):
                                                                     for i in range(len(c.messages['/ffsm/joint_states'])))}
     assert (tf.transforms[0].header.stamp.sec, tf.transforms[0].header.stamp.nanosec) in stamps
     assert len(c.decode('/nmpc/predicted_path').poses) > 0
+
+
+def _field_type(msgtype: str, path: list[str]) -> None:
+    """Walk ``path`` (field names, ``name[i]`` for sequences) through the ROS definitions; AssertionError
+    naming the missing field."""
+    for part in path:
+        name = part.split('[')[0]
+        fields = dict(TS.fielddefs[msgtype][1])
+        assert name in fields, f'{msgtype} has no field {name}'
+        kind, arg = fields[name]
+        # rosbags field kinds: NAME (a message), BASE, ARRAY / SEQUENCE of (kind, arg)
+        while kind.name in ('SEQUENCE', 'ARRAY'):
+            assert '[' in part, f'{name} is a sequence: index it'
+            kind, arg = arg[0]
+        msgtype = arg if kind.name == 'NAME' else None
+
+
+def test_layout_is_generated_and_every_panel_and_path_resolves():
+    from ffsm_graph import foxglove_layout as FL
+    from ffsm_graph import topics as T
+    from ffsm_nmpc_node.mpc import step_info_labels
+    path = ROOT / 'ffsm_graph' / 'foxglove' / 'ffsm_layout.json'
+    assert path.read_text() == FL.text(), 'stale: run python -m ffsm_graph.foxglove_layout'
+    lay = json.loads(path.read_text())
+
+    def leaves(node):
+        return [node] if isinstance(node, str) else leaves(node['first']) + leaves(node['second'])
+    panels = leaves(lay['layout'])
+    assert sorted(panels) == sorted(lay['configById'])
+    assert {p.split('!')[0] for p in panels} == {'3D', 'Plot'}
+    types = {info.name: info.type for info in T.TOPICS}
+    types.update({tf_tree.TF_TOPIC: tf_tree.TF_TYPE, tf_tree.DESCRIPTION_TOPIC: 'std_msgs/msg/String'})
+    script = lay['userNodes']['ffsm_tracking_error']['sourceCode']
+    assert f'export const output = "{FL.ERROR_TOPIC}"' in script
+    for topic in ('/ffsm/ee_pose', '/leader/ground_truth'):
+        assert topic in script and topic in types
+    labels = {}
+    for pid, cfg in lay['configById'].items():
+        if pid.startswith('Plot!'):
+            assert cfg['paths'], pid
+            for p in cfg['paths']:
+                topic, _, rest = p['value'].partition('.')
+                labels[p['value']] = p['label']
+                if topic == FL.ERROR_TOPIC:
+                    assert rest in ('error_m', 'error_x_m', 'error_y_m') and f'{rest}:' in script
+                    continue
+                assert topic in types, p['value']
+                _field_type(types[topic], rest.split('.'))
+        else:
+            for topic in cfg['topics']:
+                assert topic in types, topic
+            assert cfg['layers']['urdf']['topic'] == tf_tree.DESCRIPTION_TOPIC
+    info = step_info_labels(2)
+    # the labelled columns are the ones the labels name
+    for value, label in labels.items():
+        if value.startswith('/nmpc/step_info.data['):
+            i = int(value.split('[')[1].rstrip(']'))
+            assert info[i] == label.split(' ')[0], (value, label)
+        if value.startswith('/leader/ground_truth.data['):
+            assert T.GROUND_TRUTH_FIELDS[int(value.split('[')[1].rstrip(']'))] == label
+    assert {'Plot!tracking_error', 'Plot!clearance', 'Plot!torques', 'Plot!cf_state'} <= set(panels)

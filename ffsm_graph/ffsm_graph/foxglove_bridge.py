@@ -31,12 +31,12 @@ from typing import Any, Sequence
 
 from ffsm_graph.model_params import MODEL_SPECS, model_from_params
 from ffsm_graph.paramspec import ParamSpec, validate_params
+from ffsm_graph.tf_tree import DESCRIPTION_TOPIC
 from ffsm_model.errors import ConfigError
 
 __all__ = ['BRIDGE_SPECS', 'NODE_NAME', 'bridge_node_spec', 'Bridge', 'main']
 
 NODE_NAME = 'ffsm_foxglove_bridge'
-DESCRIPTION_TOPIC = '/robot_description'
 
 BRIDGE_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec('host', 'str', '127.0.0.1', 'address the WebSocket server binds to (0.0.0.0: every interface)'),

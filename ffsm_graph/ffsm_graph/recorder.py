@@ -403,10 +403,11 @@ def _ros_values(node: Any, cli: dict[str, Any]) -> dict[str, Any]:
 
 def _tf_feeds(cfg: RecorderConfig, sink: BagSink, exclude: set[str]) -> dict[str, Any]:
     """topic -> callback(receive_ns, CDR) that writes /tf when a state is complete: with ``cfg.tf``, if
-    every topic is recorded or ``/tf`` is among ``cfg.topics``. The /tf connection is added with the
-    first transform (a bag of a graph without the simulator has no empty /tf)."""
+    every topic is recorded or ``/tf`` is among ``cfg.topics``. The /tf connection (and
+    /robot_description, the URDF, written once) is added with the first transform (a bag of a graph
+    without the simulator has no empty /tf)."""
     from ffsm_graph import topics as T
-    from ffsm_graph.tf_tree import TF_TOPIC, TF_TYPE, TfFromStates
+    from ffsm_graph.tf_tree import DESCRIPTION_TOPIC, TF_TOPIC, TF_TYPE, TfFromStates, typestore, urdf
     if not cfg.tf or (cfg.topics and TF_TOPIC not in cfg.topics):
         return {}
     from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
@@ -418,7 +419,7 @@ def _tf_feeds(cfg: RecorderConfig, sink: BagSink, exclude: set[str]) -> dict[str
     qos = Qos(history=QosHistory.KEEP_LAST, depth=100, reliability=QosReliability.RELIABLE,
               durability=QosDurability.VOLATILE, deadline=zero, lifespan=zero, liveliness=QosLiveliness.AUTOMATIC,
               liveliness_lease_duration=zero, avoid_ros_namespace_conventions=False)
-    exclude.add(TF_TOPIC)          # ours; a foreign /tf is not mixed into it
+    exclude.update((TF_TOPIC, DESCRIPTION_TOPIC))   # ours; a foreign /tf is not mixed into it
     lock = threading.Lock()
 
     def feed(method: Any) -> Any:
@@ -427,6 +428,13 @@ def _tf_feeds(cfg: RecorderConfig, sink: BagSink, exclude: set[str]) -> dict[str
                 out = method(data)
                 if out is not None and tf.published == 1:
                     sink.add_topic(TF_TOPIC, TF_TYPE, qos=[qos])
+                    # the URDF of the same model, once (latched, as robot_state_publisher's): tools
+                    # (Foxglove's URDF layer) show the arm from the bag alone
+                    sink.add_topic(DESCRIPTION_TOPIC, 'std_msgs/msg/String',
+                                   qos=[qos._replace(depth=1, durability=QosDurability.TRANSIENT_LOCAL)])
+                    ts = typestore()
+                    msg = ts.types['std_msgs/msg/String'](data=urdf(tf.model))
+                    sink.put(DESCRIPTION_TOPIC, now, bytes(ts.serialize_cdr(msg, 'std_msgs/msg/String')))
             if out is not None:
                 sink.put(TF_TOPIC, now, out)
         return on

@@ -26,10 +26,11 @@ import numpy as np
 
 from ffsm_model.model import FfsmModel
 
-__all__ = ['TF_TOPIC', 'TF_TYPE', 'WORLD_FRAME', 'BASE_FRAME', 'EE_FRAME', 'frame_names', 'transforms',
+__all__ = ['TF_TOPIC', 'DESCRIPTION_TOPIC', 'TF_TYPE', 'WORLD_FRAME', 'BASE_FRAME', 'EE_FRAME', 'frame_names', 'transforms',
            'compose', 'tf_message_cdr', 'TfFromStates', 'urdf', 'typestore']
 
 TF_TOPIC = '/tf'
+DESCRIPTION_TOPIC = '/robot_description'
 TF_TYPE = 'tf2_msgs/msg/TFMessage'
 WORLD_FRAME, BASE_FRAME, EE_FRAME = 'world', 'base_link', 'ee'
 JOINT_STATES_TYPE = 'sensor_msgs/msg/JointState'
