@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
+import yaml
 
 from ffsm_graph.bagtools import BagError, bag_info, format_info, reindex
 
@@ -101,12 +102,69 @@ def test_info_text(tmp_path):
     _chunked_bag(bag, n_chunks=2, per_chunk=5)
     info = bag_info(bag)
     assert info.messages == 10 + 4
-    assert info.duration_ns == 10  # 10**9 .. 10**9+9 inclusive end (rosbags adds 1)
+    # as ros2 bag info: Duration is the metadata's (last - first = 9 ns), End = Start + Duration
+    meta = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert info.duration_ns == meta['duration']['nanoseconds'] == 9
+    assert info.start_ns == meta['starting_time']['nanoseconds_since_epoch'] == 10**9
+    assert info.end_ns == 10**9 + 9
     text = format_info(info)
-    for field in ('Files:', 'Bag size:', 'Duration:', 'Start:', 'End:', 'Messages:', 'Topic information:'):
-        assert field in text
+    # exactly the fields of ros2 bag info (rosbag2_py format_bag_metadata), in its order
+    fields = [line.split(':')[0] for line in text.splitlines() if not line.startswith(' ')]
+    assert fields == ['Files', 'Bag size', 'Storage id', 'ROS Distro', 'Duration', 'Start', 'End', 'Messages',
+                      'Topic information']
     assert 'Topic: /a | Type: std_msgs/msg/String | Count: 10 | Serialization Format: cdr' in text
-    assert 'zstd' in text
+    assert 'End:               Jan 01 1970 00:00:01.000000009 UTC (1.000000009)' in text
+    assert 'Duration:          0.000000009s' in text
+    assert 'zstd' not in text and 'zstd' in format_info(info, verbose=True)
+
+
+def test_recorded_bag_is_jazzy_shaped(tmp_path):
+    """ros_distro jazzy (metadata.yaml and the MCAP rosbag2 record) and topic_type_hash per channel, as
+    rosbag2 Jazzy writes them; kept by reindex."""
+    from mcap.reader import make_reader
+
+    from ffsm_graph.recorder import BagSink
+    from rosbags.typesys import Stores, get_typestore
+    store = get_typestore(Stores.ROS2_JAZZY)
+    bag = tmp_path / 'jz'
+    sink = BagSink(bag)
+    sink.open()
+    sink.add_topic('/a', 'std_msgs/msg/String')
+    sink.add_topic('/js', 'sensor_msgs/msg/JointState')
+    for i in range(3):
+        sink.put('/a', 10**9 + i, bytes(store.serialize_cdr(store.types['std_msgs/msg/String'](data=str(i)),
+                                                            'std_msgs/msg/String')))
+    js = store.types['sensor_msgs/msg/JointState']
+    hdr = store.types['std_msgs/msg/Header'](stamp=store.types['builtin_interfaces/msg/Time'](sec=1, nanosec=0),
+                                             frame_id='')
+    import numpy as np
+    sink.put('/js', 10**9 + 5, bytes(store.serialize_cdr(js(header=hdr, name=['j'], position=np.zeros(1),
+                                                             velocity=np.zeros(1), effort=np.zeros(1)),
+                                                          'sensor_msgs/msg/JointState')))
+    sink.close()
+
+    def check(bag_dir):
+        meta = yaml.safe_load((bag_dir / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+        assert meta['ros_distro'] == 'jazzy'
+        assert bag_info(bag_dir).ros_distro == 'jazzy'
+        hashes = {t['topic_metadata']['name']: t['topic_metadata']['type_description_hash']
+                  for t in meta['topics_with_message_count']}
+        with open(next(bag_dir.glob('*.mcap')), 'rb') as f:
+            reader = make_reader(f)
+            summary = reader.get_summary()
+            channels = {c.topic: c.metadata for c in summary.channels.values()}
+            record = [m for m in reader.iter_metadata() if m.name == 'rosbag2']
+        assert set(channels) == {'/a', '/js'}
+        for topic, md in channels.items():
+            assert set(md) == {'offered_qos_profiles', 'topic_type_hash'}, md
+            assert md['topic_type_hash'] == hashes[topic] == store.hash_rihs01(
+                {'/a': 'std_msgs/msg/String', '/js': 'sensor_msgs/msg/JointState'}[topic])
+        assert len(record) == 1 and 'ros_distro: jazzy' in record[0].metadata['serialized_metadata']
+        assert _count(bag_dir) == {'/a': 3, '/js': 1}
+
+    check(bag)
+    reindex(bag, backup=False)
+    check(bag)
 
 
 @pytest.mark.ros

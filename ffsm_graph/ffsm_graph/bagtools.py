@@ -122,10 +122,12 @@ def bag_info(bag_dir: Path | str) -> BagInfo:
         if not compression:
             compression = _chunk_compression(paths[0]) if paths else ''
         count = reader.message_count
+        # as ros2 bag info: Start = starting_time, Duration = the metadata's (last - first log time),
+        # End = Start + Duration. rosbags' reader end_time is exclusive (last + 1 ns): not used.
         start = reader.start_time if count else 0
-        end = reader.end_time if count else 0
+        duration = max(0, reader.end_time - 1 - reader.start_time) if count else 0
         return BagInfo(bag_dir, files, size, 'mcap' if files and files[0].endswith('.mcap') else 'sqlite3',
-                       reader.ros_distro or '', reader.duration if count else 0, start, end, count,
+                       reader.ros_distro or '', duration, start, start + duration, count,
                        compression, topics, _read_sidecar(bag_dir))
     finally:
         reader.close()
@@ -144,14 +146,20 @@ def _chunk_compression(path: Path) -> str:
     return ''
 
 
-def format_info(info: BagInfo) -> str:
-    """The text of ``./ffsm bag info`` (the layout of ``ros2 bag info``)."""
+def format_info(info: BagInfo, verbose: bool = False) -> str:
+    """The text of ``./ffsm bag info``: the lines of ``ros2 bag info`` (rosbag2_py format_bag_metadata:
+    Files, Bag size, Storage id, ROS Distro, Duration, Start, End, Messages, Topic information), with
+    times to the nanosecond and in UTC. ``verbose`` adds what ros2 bag info does not show: the chunk
+    compression, the offered QoS per topic and the recorder's received / written / lost counts."""
     lines = [
         f'Files:             {", ".join(info.files)}',
         f'Bag size:          {_fmt_size(info.size_bytes)}',
         f'Storage id:        {info.storage_id}',
-        f'ROS Distro:        {info.ros_distro}',
-        f'Compression:       {info.compression or "none"}',
+        f'ROS Distro:        {info.ros_distro or "unknown"}',
+    ]
+    if verbose:
+        lines.append(f'Compression:       {info.compression or "none"}')
+    lines += [
         f'Duration:          {info.duration_ns / 1e9:.9f}s',
         f'Start:             {_fmt_time(info.start_ns) if info.messages else "-"}',
         f'End:               {_fmt_time(info.end_ns) if info.messages else "-"}',
@@ -159,13 +167,13 @@ def format_info(info: BagInfo) -> str:
     ]
     prefix = 'Topic information: '
     for i, t in enumerate(info.topics):
-        qos = f' | QoS: {", ".join(t.offered_qos)}' if t.offered_qos else ''
+        qos = f' | QoS: {", ".join(t.offered_qos)}' if t.offered_qos and verbose else ''
         lines.append(f'{prefix if i == 0 else " " * len(prefix)}Topic: {t.name} | Type: {t.type} | '
                      f'Count: {t.count} | Serialization Format: {t.serialization_format}{qos}')
     if not info.topics:
-        lines.append(prefix + '(none)')
+        lines.append(prefix.rstrip())
     rec = info.recorder
-    if rec is not None:
+    if rec is not None and verbose:
         state = 'closed cleanly' if rec.get('complete') else 'NOT closed (killed?): counts are from its last flush'
         lines.append(f'Recorder:          {state}; received {rec.get("received")}, written {rec.get("written")}, '
                      f'lost {rec.get("lost")}' + (f'; error: {rec["error"]}' if rec.get('error') else ''))
@@ -282,6 +290,8 @@ def reindex(bag_dir: Path | str, *, backup: bool = True) -> ReindexReport:
     if compression == 'zstd':
         writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
     writer.open()
+    from ffsm_graph.recorder import as_rosbag2_jazzy, fix_metadata_yaml
+    as_rosbag2_jazzy(writer)
     typestore = get_typestore(Stores.ROS2_JAZZY)
     schemas: dict[int, Any] = {}       # per source file: MCAP ids are file-local
     channels: dict[int, Any] = {}
@@ -305,7 +315,8 @@ def reindex(bag_dir: Path | str, *, backup: bool = True) -> ReindexReport:
             qos = parse_qos(qos_text) if qos_text else []
         except Exception:  # noqa: BLE001 - keep the data even if the QoS text is unreadable
             qos = []
-        conn = writer.add_connection(ch.topic, msgtype, msgdef=msgdef, rihs01=typestore.hash_rihs01(msgtype),
+        rihs01 = ch.metadata.get('topic_type_hash') or typestore.hash_rihs01(msgtype)   # keep the recorded hash
+        conn = writer.add_connection(ch.topic, msgtype, msgdef=msgdef, rihs01=rihs01,
                                      serialization_format=ch.message_encoding, offered_qos_profiles=qos)
         by_topic[(ch.topic, msgtype)] = conn
         return conn
@@ -336,6 +347,7 @@ def reindex(bag_dir: Path | str, *, backup: bool = True) -> ReindexReport:
             _scan(p, sink, report)
             all_complete = all_complete and report.complete_source
         writer.close()
+        fix_metadata_yaml(out_dir)
     except BaseException:
         writer.abort()
         shutil.rmtree(work, ignore_errors=True)

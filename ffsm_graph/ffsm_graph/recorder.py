@@ -52,6 +52,52 @@ __all__ = ['RECORDER_SPECS', 'RecorderConfig', 'RecorderError', 'BagSink', 'Topi
            'check_output_dir', 'config_from_values', 'run', 'main']
 
 SIDECAR_NAME = 'recorder_counts.json'
+ROS_DISTRO = 'jazzy'
+
+
+def as_rosbag2_jazzy(writer: Any) -> Any:
+    """Make an opened ``rosbags`` MCAP writer (0.11.9, pinned) write what rosbag2 Jazzy writes where
+    rosbags differs: every channel's metadata holds ``topic_type_hash`` (the RIHS01 type hash) next to
+    ``offered_qos_profiles``, and the bag's ``ros_distro`` is ``jazzy``, not ``rosbags`` (in
+    metadata.yaml, fixed by :func:`fix_metadata_yaml` after ``close``, and in the MCAP file's
+    ``rosbag2`` metadata record). Returns ``writer``."""
+    from io import BytesIO
+
+    from rosbags.rosbag2 import storage_mcap
+    storage = writer.storage
+    add_connection, close = storage.add_connection, storage.close
+
+    def add_connection_with_hash(connection: Any, offered_qos_profiles: str) -> None:
+        bio = storage.chunk.bio
+        pos = bio.tell()
+        add_connection(connection, offered_qos_profiles)      # writes the channel record at pos
+        meta = BytesIO()
+        for key, value in (('offered_qos_profiles', offered_qos_profiles), ('topic_type_hash', connection.digest)):
+            storage_mcap.write_string(meta, key)
+            storage_mcap.write_string(meta, value)
+        storage.channels[-1] = storage.channels[-1]._replace(metadata=meta.getvalue())
+        bio.seek(pos)
+        bio.truncate()
+        storage_mcap.write_channel(bio, storage.channels[-1], storage.schemas)
+
+    def close_as_jazzy(version: int, metadata: str) -> None:
+        close(version, metadata.replace('ros_distro: rosbags', f'ros_distro: {ROS_DISTRO}'))
+
+    storage.add_connection = add_connection_with_hash
+    storage.close = close_as_jazzy
+    return writer
+
+
+def fix_metadata_yaml(bag_dir: Path) -> None:
+    """After ``Writer.close``: ``ros_distro: rosbags`` -> ``ros_distro: jazzy`` in metadata.yaml."""
+    meta = Path(bag_dir) / 'metadata.yaml'
+    if meta.is_file():
+        text = meta.read_text()
+        fixed = text.replace('\n  ros_distro: rosbags\n', f'\n  ros_distro: {ROS_DISTRO}\n')
+        if fixed != text:
+            tmp = meta.with_suffix('.yaml.tmp')
+            tmp.write_text(fixed)
+            tmp.replace(meta)
 
 RECORDER_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec('out', 'str', None, 'bag directory to create (may exist if it holds no bag yet) [path]'),
@@ -226,7 +272,7 @@ class BagSink:
             if self.compression == 'zstd':
                 writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
             writer.open()
-        self._writer = writer
+        self._writer = as_rosbag2_jazzy(writer)
         self.started_ns = time.time_ns()
         self._thread = threading.Thread(target=self._run, name='bag-writer', daemon=True)
         self._thread.start()
@@ -242,6 +288,7 @@ class BagSink:
         if self._writer is not None and self._writer.storage is not None:
             try:
                 self._writer.close()
+                fix_metadata_yaml(self.path)
             except Exception as exc:  # noqa: BLE001 - report, keep the counts
                 self.error = self.error or f'closing the bag failed: {exc}'
         self.write_sidecar(complete=True)
