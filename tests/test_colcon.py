@@ -150,3 +150,6 @@ def test_short_scenario_runs_from_the_install_space(colcon_install, ros_domain, 
     meta = yaml.safe_load((work / 'run' / 'bag' / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
     counts = {t['topic_metadata']['name']: t['message_count'] for t in meta['topics_with_message_count']}
     assert counts.get('/ffsm/joint_states', 0) >= 20 and counts.get('/ffsm/torque_cmd', 0) >= 20, counts
+    # /tf for every state (joint states + odometry of one stamp; the last pair may straddle the stop)
+    assert counts['/ffsm/joint_states'] - 1 <= counts.get('/tf', 0) <= counts['/ffsm/joint_states'], counts
+    assert counts.get('/robot_description') == 1, counts
