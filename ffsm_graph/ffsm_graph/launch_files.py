@@ -29,6 +29,7 @@ from typing import Any, Mapping
 import yaml
 
 from ffsm_graph import share
+from ffsm_graph.launcher import _plain   # the launcher's params-file values: the same conversion
 
 __all__ = ['EXECUTABLE_PACKAGE', 'START_DELAY_S', 'PARAM_ATOL', 'generate', 'params_yaml', 'launch_source',
            'same_params', 'main']
@@ -48,16 +49,6 @@ START_DELAY_S = 3.0
 # their last bits depend on the CPU / BLAS (e.g. a 1e-13 rad/s rate that is zero in exact arithmetic).
 PARAM_ATOL = 1e-9
 RECORDER_FROM_ARGUMENT = ('out',)
-
-
-def _plain(v: Any) -> Any:
-    if hasattr(v, 'tolist'):
-        return v.tolist()
-    if isinstance(v, (list, tuple)):
-        return [_plain(x) for x in v]
-    if isinstance(v, Mapping):
-        return {str(k): _plain(x) for k, x in v.items()}
-    return v
 
 
 def params_yaml(node: str, params: Mapping[str, Any], scenario: str) -> str:
