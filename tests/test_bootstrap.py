@@ -47,10 +47,15 @@ def tree(tmp_path):
     return tmp_path
 
 
+def _clean_env() -> dict[str, str]:
+    """os.environ without the bootstrap's own variables (.ci/run sets them for the second interpreter)."""
+    return {k: v for k, v in os.environ.items() if k not in ('FFSM_PYTHON', 'FFSM_VENV')}
+
+
 def run(tree: Path, *args: str, **env) -> tuple[subprocess.CompletedProcess, list[str]]:
     log = tree / 'calls.log'
     log.write_text('')
-    full_env = dict(os.environ, FFSM_PYTHON=str(tree / 'fakebin' / 'python3.11'), FAKE_LOG=str(log), **env)
+    full_env = dict(_clean_env(), FFSM_PYTHON=str(tree / 'fakebin' / 'python3.11'), FAKE_LOG=str(log), **env)
     r = subprocess.run([str(tree / 'ffsm'), *args], env=full_env, capture_output=True, text=True, timeout=60)
     return r, log.read_text().splitlines()
 
@@ -122,7 +127,7 @@ def test_needs_python_311_or_312(tree, tmp_path):
         found = shutil.which(name)
         if found:
             (tools / name).symlink_to(found)
-    env = dict(os.environ, FFSM_PYTHON=str(wrong), PATH=str(tools))
+    env = dict(_clean_env(), FFSM_PYTHON=str(wrong), PATH=str(tools))
     r = subprocess.run([str(tree / 'ffsm'), 'demo'], env=env, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2
     assert 'Python 3.11 or 3.12 is required' in r.stderr and 'FFSM_PYTHON' in r.stderr
@@ -162,7 +167,7 @@ def test_python_of_the_venv_must_match_ffsm_python(tree, tmp_path):
         path.chmod(0o755)
     fake(tree / '.venv' / 'bin' / 'python', '3.11')
     fake(tmp_path / 'py312' / 'python3.12', '3.12')
-    env = dict(os.environ, FFSM_PYTHON=str(tmp_path / 'py312' / 'python3.12'))
+    env = dict(_clean_env(), FFSM_PYTHON=str(tmp_path / 'py312' / 'python3.12'))
     r = subprocess.run([str(tree / 'ffsm'), 'demo'], env=env, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2, r.stderr
     assert 'Python 3.11 venv but FFSM_PYTHON is Python 3.12' in r.stderr and 'FFSM_VENV=.venv-py312' in r.stderr
