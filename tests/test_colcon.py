@@ -143,6 +143,8 @@ def test_short_scenario_runs_from_the_install_space(colcon_install, ros_domain, 
     share = install / 'ffsm_graph' / 'share' / 'ffsm_graph'
     assert info['scenarios'] == str(share / 'scenarios') and info['paper'] == str(share / 'scenarios' / 'paper.yaml')
     ffsm = install / 'ffsm_graph' / 'lib' / 'ffsm_graph' / 'ffsm'
+    r = subprocess.run([str(ffsm), 'test'], cwd=work, env=env, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and 'runs from a checkout' in r.stderr, r.stderr
     r = subprocess.run([str(ffsm), 'run', 'paper', '--out', str(work / 'run'), '--duration', '0.2',
                         '--domain', str(ros_domain), '--quiet', '--no-eval'],
                        cwd=work, env=env, capture_output=True, text=True, timeout=240)

@@ -31,6 +31,11 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 
 def _run_tests(extra: list[str]) -> int:
+    from ffsm_graph import share
+    if not share.in_source_tree():
+        print('ffsm test: the test suite runs from a checkout (./ffsm test there); this ffsm is installed '
+              f'({Path(__file__).parent})', file=sys.stderr)
+        return 2
     cmd = [sys.executable, '-m', 'pytest', *extra]
     print('ffsm: ' + ' '.join(cmd), file=sys.stderr, flush=True)
     return subprocess.call(cmd, cwd=ROOT)
