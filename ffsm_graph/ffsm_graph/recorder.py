@@ -20,6 +20,12 @@ Design (see docs/recording_evaluation.md):
   timestamps of the messages whose publisher is not the topic's entitled node
   (``input_publishers``, which the launcher sets from its graph; other topics:
   ``ffsm_graph.admission.default_publishers``) or was never named. Evaluation skips those.
+- ``/tf`` (``tf2_msgs/msg/TFMessage``, world -> base_link -> link_i -> ee; ``ffsm_graph.tf_tree``) is
+  written for every simulator state: the recorder pairs ``/ffsm/joint_states`` and ``/ffsm/base_odom``
+  of the same stamp and computes the chain with the model of its ``model_*`` / ``link_*`` parameters
+  (the plant's, from the scenario), stamped with the state's time. ``tf: false`` (or a ``topics``
+  selection without ``/tf``) turns it off; a ``/tf`` published by someone else is then recorded as any
+  topic.
 - SIGINT / SIGTERM (and ``--duration``) close the bag cleanly: metadata.yaml, the MCAP summary, and
   a final sidecar with ``complete: true`` and the per-topic received/written counts. A gap
   (received != written) is reported and gives exit code 1; an unusable output directory gives a
@@ -42,13 +48,61 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
+from ffsm_graph.model_params import MODEL_SPECS, model_from_params
 from ffsm_graph.paramspec import ParamSpec, validate_params
 from ffsm_model.errors import ConfigError
+from ffsm_model.model import FfsmModel
 
 __all__ = ['RECORDER_SPECS', 'RecorderConfig', 'RecorderError', 'BagSink', 'PublisherLedger', 'TopicCount', 'SIDECAR_NAME',
            'check_output_dir', 'config_from_values', 'run', 'main']
 
 SIDECAR_NAME = 'recorder_counts.json'
+ROS_DISTRO = 'jazzy'
+
+
+def as_rosbag2_jazzy(writer: Any) -> Any:
+    """Make an opened ``rosbags`` MCAP writer (0.11.9, pinned) write what rosbag2 Jazzy writes where
+    rosbags differs: every channel's metadata holds ``topic_type_hash`` (the RIHS01 type hash) next to
+    ``offered_qos_profiles``, and the bag's ``ros_distro`` is ``jazzy``, not ``rosbags`` (in
+    metadata.yaml, fixed by :func:`fix_metadata_yaml` after ``close``, and in the MCAP file's
+    ``rosbag2`` metadata record). Returns ``writer``."""
+    from io import BytesIO
+
+    from rosbags.rosbag2 import storage_mcap
+    storage = writer.storage
+    add_connection, close = storage.add_connection, storage.close
+
+    def add_connection_with_hash(connection: Any, offered_qos_profiles: str) -> None:
+        bio = storage.chunk.bio
+        pos = bio.tell()
+        add_connection(connection, offered_qos_profiles)      # writes the channel record at pos
+        meta = BytesIO()
+        for key, value in (('offered_qos_profiles', offered_qos_profiles), ('topic_type_hash', connection.digest)):
+            storage_mcap.write_string(meta, key)
+            storage_mcap.write_string(meta, value)
+        storage.channels[-1] = storage.channels[-1]._replace(metadata=meta.getvalue())
+        bio.seek(pos)
+        bio.truncate()
+        storage_mcap.write_channel(bio, storage.channels[-1], storage.schemas)
+
+    def close_as_jazzy(version: int, metadata: str) -> None:
+        close(version, metadata.replace('ros_distro: rosbags', f'ros_distro: {ROS_DISTRO}'))
+
+    storage.add_connection = add_connection_with_hash
+    storage.close = close_as_jazzy
+    return writer
+
+
+def fix_metadata_yaml(bag_dir: Path) -> None:
+    """After ``Writer.close``: ``ros_distro: rosbags`` -> ``ros_distro: jazzy`` in metadata.yaml."""
+    meta = Path(bag_dir) / 'metadata.yaml'
+    if meta.is_file():
+        text = meta.read_text()
+        fixed = text.replace('\n  ros_distro: rosbags\n', f'\n  ros_distro: {ROS_DISTRO}\n')
+        if fixed != text:
+            tmp = meta.with_suffix('.yaml.tmp')
+            tmp.write_text(fixed)
+            tmp.replace(meta)
 
 RECORDER_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec('out', 'str', None, 'bag directory to create (may exist if it holds no bag yet) [path]'),
@@ -70,7 +124,9 @@ RECORDER_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec('input_publishers', 'str_list', [],
               "entitled publisher of a topic, '/topic=node_name' (the launcher sets those of its graph); "
               'topics not listed: the standard graph (ffsm_graph.admission.default_publishers)'),
-)
+    ParamSpec('tf', 'bool', True, 'write /tf (tf2_msgs/msg/TFMessage) from /ffsm/joint_states + /ffsm/base_odom '
+              'with the model_* / link_* parameters [on/off]'),
+) + MODEL_SPECS
 
 
 class RecorderError(RuntimeError):
@@ -91,6 +147,8 @@ class RecorderConfig:
     duration_s: float = 0.0
     executor: str = 'take'
     input_publishers: tuple[tuple[str, str], ...] = ()    # (topic, entitled node) beyond the defaults
+    tf: bool = True
+    model: FfsmModel | None = None       # the TF chain's model (None: the default model)
 
 
 def config_from_values(values: dict[str, Any]) -> RecorderConfig:
@@ -105,7 +163,8 @@ def config_from_values(values: dict[str, Any]) -> RecorderConfig:
                           compression=v['compression'], discovery_period_s=v['discovery_period_s'],
                           flush_period_s=v['flush_period_s'], depth=v['depth'], min_free_mb=v['min_free_mb'],
                           duration_s=v['duration_s'], executor=v['executor'],
-                          input_publishers=tuple(sorted(parse_input_publishers(v['input_publishers']).items())))
+                          input_publishers=tuple(sorted(parse_input_publishers(v['input_publishers']).items())),
+                          tf=v['tf'], model=model_from_params(v))
 
 
 def check_output_dir(out: Path, min_free_mb: float) -> None:
@@ -287,7 +346,7 @@ class BagSink:
             if self.compression == 'zstd':
                 writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
             writer.open()
-        self._writer = writer
+        self._writer = as_rosbag2_jazzy(writer)
         self.started_ns = time.time_ns()
         self._thread = threading.Thread(target=self._run, name='bag-writer', daemon=True)
         self._thread.start()
@@ -303,6 +362,7 @@ class BagSink:
         if self._writer is not None and self._writer.storage is not None:
             try:
                 self._writer.close()
+                fix_metadata_yaml(self.path)
             except Exception as exc:  # noqa: BLE001 - report, keep the counts
                 self.error = self.error or f'closing the bag failed: {exc}'
         self.write_sidecar(complete=True)
@@ -463,6 +523,47 @@ def _ros_values(node: Any, cli: dict[str, Any]) -> dict[str, Any]:
     return values
 
 
+def _tf_feeds(cfg: RecorderConfig, sink: BagSink, exclude: set[str]) -> dict[str, Any]:
+    """topic -> callback(receive_ns, CDR) that writes /tf when a state is complete: with ``cfg.tf``, if
+    every topic is recorded or ``/tf`` is among ``cfg.topics``. The /tf connection (and
+    /robot_description, the URDF, written once) is added with the first transform (a bag of a graph
+    without the simulator has no empty /tf)."""
+    from ffsm_graph import topics as T
+    from ffsm_graph.tf_tree import DESCRIPTION_TOPIC, TF_TOPIC, TF_TYPE, TfFromStates, typestore, urdf
+    if not cfg.tf or (cfg.topics and TF_TOPIC not in cfg.topics):
+        return {}
+    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+
+    from ffsm_model.model import default_model
+    tf = TfFromStates(cfg.model or default_model())
+    zero = QosTime(0, 0)
+    # as tf2_ros' TransformBroadcaster offers it: reliable, volatile, keep last 100
+    qos = Qos(history=QosHistory.KEEP_LAST, depth=100, reliability=QosReliability.RELIABLE,
+              durability=QosDurability.VOLATILE, deadline=zero, lifespan=zero, liveliness=QosLiveliness.AUTOMATIC,
+              liveliness_lease_duration=zero, avoid_ros_namespace_conventions=False)
+    exclude.update((TF_TOPIC, DESCRIPTION_TOPIC))   # ours; a foreign /tf is not mixed into it
+    lock = threading.Lock()
+
+    def feed(method: Any) -> Any:
+        def on(now: int, data: bytes) -> None:
+            with lock:
+                out = method(data)
+                if out is not None and tf.published == 1:
+                    sink.add_topic(TF_TOPIC, TF_TYPE, qos=[qos])
+                    # the URDF of the same model, once (latched, as robot_state_publisher's): tools
+                    # (Foxglove's URDF layer) show the arm from the bag alone
+                    sink.add_topic(DESCRIPTION_TOPIC, 'std_msgs/msg/String',
+                                   qos=[qos._replace(depth=1, durability=QosDurability.TRANSIENT_LOCAL)])
+                    ts = typestore()
+                    msg = ts.types['std_msgs/msg/String'](data=urdf(tf.model))
+                    sink.put(DESCRIPTION_TOPIC, now, bytes(ts.serialize_cdr(msg, 'std_msgs/msg/String')))
+            if out is not None:
+                sink.put(TF_TOPIC, now, out)
+        return on
+
+    return {T.TOPIC_JOINT_STATES: feed(tf.joint_states), T.TOPIC_BASE_ODOM: feed(tf.odometry)}
+
+
 def run(cfg: RecorderConfig | None = None, ros_args: Sequence[str] | None = None,
         cli: dict[str, Any] | None = None) -> int:
     """Record until SIGINT/SIGTERM or ``cfg.duration_s``; returns the exit code (0 ok, 1 gap/error,
@@ -515,6 +616,7 @@ def run(cfg: RecorderConfig | None = None, ros_args: Sequence[str] | None = None
     warned: set[str] = set()
     wanted = set(cfg.topics)
     exclude = set(cfg.exclude)
+    feeds = _tf_feeds(cfg, sink, exclude)
 
     def discover() -> None:
         for topic, types in node.get_topic_names_and_types():
@@ -545,13 +647,15 @@ def run(cfg: RecorderConfig | None = None, ros_args: Sequence[str] | None = None
             rihs = str(pubs[0].topic_type_hash) if getattr(pubs[0], 'topic_type_hash', None) else None
             sink.add_topic(topic, msgtype, qos=[_rosbags_qos(p) for p in profiles], rihs01=rihs)
 
-            def callback(data: bytes, info: Any = None, topic: str = topic) -> None:
+            def callback(data: bytes, info: Any = None, topic: str = topic, feed: Any = feeds.get(topic)) -> None:
                 t = max(time.time_ns(), last_ns.get(topic, 0) + 1)   # unique per topic: the ledger's key
                 last_ns[topic] = t
                 gid = info.get('publisher_gid') if isinstance(info, dict) else None
                 if gid is not None:
                     sink.publishers.note(topic, gid, t)
                 sink.put(topic, t, data)
+                if feed is not None:
+                    feed(t, data)
 
             subs[topic] = node.create_subscription(msg_class, topic, callback, qos, raw=True)
             if take_loop_mode:
