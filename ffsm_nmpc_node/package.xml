@@ -16,6 +16,8 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-osqp-pip</exec_depend>
+  <exec_depend>python3-daqp-pip</exec_depend>
+  <exec_depend>python3-piqp-pip</exec_depend>
   <exec_depend>ffsm_model</exec_depend>
   <exec_depend>ffsm_graph</exec_depend>
   <!-- closed_loop.py (the pure closed loop of tests and campaigns) runs the plant and the obstacle motions -->

@@ -32,3 +32,17 @@ python3-foxglove-sdk-pip:
   ubuntu:
     pip:
       packages: [foxglove-sdk]
+python3-daqp-pip:
+  debian:
+    pip:
+      packages: [daqp]
+  ubuntu:
+    pip:
+      packages: [daqp]
+python3-piqp-pip:
+  debian:
+    pip:
+      packages: [piqp]
+  ubuntu:
+    pip:
+      packages: [piqp]

@@ -62,8 +62,16 @@ def test_same_params_tolerance_is_absolute_and_small():
 
 
 def _scripts() -> dict[str, str]:
+    """console script -> the ROS package whose setup.py declares it (its lib/<pkg>/ in an install;
+    the targets are ffsm_graph.entry for the nodes, which set up the stop signals first)."""
+    import re
+    out = {}
+    for setup in ROOT.glob('*/setup.py'):
+        for name in re.findall(r"'([A-Za-z0-9_]+)\s*=\s*[A-Za-z0-9_.]+:[A-Za-z0-9_]+'", setup.read_text()):
+            out[name] = setup.parent.name
     scripts = tomllib.loads((ROOT / 'pyproject.toml').read_text())['project']['scripts']
-    return {name: target.split('.')[0] for name, target in scripts.items()}
+    assert set(out) == set(scripts), (sorted(out), sorted(scripts))
+    return out
 
 
 @pytest.mark.parametrize('name', SCENARIOS)

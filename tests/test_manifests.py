@@ -42,6 +42,8 @@ IMPORT_KEYS = {
     'distributed': 'python3-dask-pip',
     'foxglove': 'python3-foxglove-sdk-pip',
     'casadi': 'casadi-pip',
+    'daqp': 'python3-daqp-pip',
+    'piqp': 'python3-piqp-pip',
 }
 ROS_PACKAGES = {'rclpy', 'ament_index_python', 'launch', 'launch_ros', 'builtin_interfaces', 'rcl_interfaces',
                 'std_msgs', 'sensor_msgs', 'geometry_msgs', 'nav_msgs', 'visualization_msgs', 'diagnostic_msgs',

@@ -50,11 +50,19 @@
     osqp_polish: false
     osqp_rho: 0.01
     osqp_time_limit: 0.0
+    prediction_trust_max: 0.1
     predictor: poly
     predictor_K: 3
     predictor_N: 60
+    predictor_history: 8.0
+    predictor_holdout: 1.0
+    qp_solver: daqp
     ref_clearance: 0.12
     ref_shaping: true
+    rejoin: false
+    rejoin_accel: 1.0
+    rejoin_speed: 1.5
+    rejoin_threshold: 0.005
     relinearize: true
     slack_quadratic: 10000.0
     slack_scale: 0.001
@@ -71,5 +79,6 @@
     theta_min:
     - -.inf
     torque_stride: 5
+    trusted_prediction_horizon: 10.0
     use_sim_time: true
     xi: 0.5
