@@ -116,9 +116,14 @@ def _tau_limits(cfg, n: int) -> np.ndarray:
 
 
 def evaluate_index(spec_data: dict[str, Any], spec_source: str, index: int, mode: str = 'pure',
-                   avoidability: bool = True, work_dir: str | None = None) -> dict[str, Any]:
+                   avoidability: bool = True, work_dir: str | None = None,
+                   substep_clearance: bool = False) -> dict[str, Any]:
     """Draw, run and measure scenario ``index``; returns ``{'row', 'detail', 'yaml'}`` (plain data:
-    runs in a worker process or on a Dask worker)."""
+    runs in a worker process or on a Dask worker).
+
+    substep_clearance : pure mode, also measure the clearance at every plant substep (the column
+        ``min_clearance_substep_m``; about doubles the cost of a run with one obstacle). The figures
+        of the table are computed at the control ticks, as in graph mode."""
     from ffsm_graph.campaign_metrics import body_clearances, scenario_metrics, screen
     from ffsm_graph.campaign_spec import spec_from_dict
     from ffsm_graph.scenario import scenario_from_dict
@@ -178,7 +183,7 @@ def evaluate_index(spec_data: dict[str, Any], spec_source: str, index: int, mode
     if mode == 'graph':
         tr = _graph_trace(scn, work_dir)
     else:
-        tr = run_scenario_pure(scn)
+        tr = run_scenario_pure(scn, substep_clearance=substep_clearance)
     m = scenario_metrics(plant, tr, d_uf=float(cfg.d_uf), d_if=float(cfg.d_if), tau_max=_tau_limits(cfg, n),
                          settle_s=float(scn.evaluation['settle_s']), cf_timeout_s=float(cfg.cf_timeout), free=free)
     detail.update({k: m[k] for k in ('min_clearance_per', 'status_counts', 'fallback_counts', 'outages', 'encounters')})
@@ -251,9 +256,9 @@ def _worker_init() -> None:
 
 
 def _worker(args: tuple) -> dict[str, Any]:
-    spec_data, source, index, mode, avoid, work_dir = args
+    spec_data, source, index, mode, avoid, work_dir, substep = args
     try:
-        return evaluate_index(spec_data, source, index, mode, avoid, work_dir)
+        return evaluate_index(spec_data, source, index, mode, avoid, work_dir, substep)
     except Exception as exc:  # noqa: BLE001 - a crashed scenario is a result, not a lost one
         return {'row': {'index': index, 'name': f'{spec_data.get("name", "campaign")}-{index:04d}',
                         'class': 'error', 'reason': f'{type(exc).__name__}: {exc}'[:300]},
@@ -324,7 +329,8 @@ def _executor(workers: int, scheduler: str | None):
 
 def run_campaign(spec: CampaignSpec, out: Path, *, workers: int = 1, mode: str = 'pure',
                  scheduler: str | None = None, resume: bool = False, limit: int | None = None,
-                 avoidability: bool = True, say: Callable[[str], None] | None = None) -> dict[str, Any]:
+                 avoidability: bool = True, substep_clearance: bool = False,
+                 say: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Run the campaign into ``out``; returns the summary (also written to ``out/summary.json``)."""
     say = say or (lambda s: print(f'ffsm campaign: {s}', file=sys.stderr, flush=True))
     out = Path(out)
@@ -361,7 +367,8 @@ def run_campaign(spec: CampaignSpec, out: Path, *, workers: int = 1, mode: str =
         while queue or pending:
             while queue and len(pending) < width:
                 i = queue.pop(0)
-                pending.add(submit(_worker, (spec.data, spec.source, i, mode, avoidability, work_dir)))
+                pending.add(submit(_worker, (spec.data, spec.source, i, mode, avoidability, work_dir,
+                                             substep_clearance)))
             ready, pending = wait_any(pending)
             pending = set(pending)
             for f in ready:
@@ -530,6 +537,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--limit', type=int, help='only the first K scenarios of the spec')
     p.add_argument('--no-avoidability', action='store_true',
                    help='skip the long-horizon avoidability check of the runs that come below d_uf')
+    p.add_argument('--substep-clearance', action='store_true',
+                   help='pure mode: also measure the clearance at every plant substep (about 2x the cost)')
     p.add_argument('--summarise-only', action='store_true', help='rewrite results.csv / summary / report from results/')
 
 
@@ -542,7 +551,8 @@ def main(args: argparse.Namespace) -> int:
             return 0
         spec = load_spec(args.spec)
         s = run_campaign(spec, Path(args.out), workers=args.workers, mode=args.mode, scheduler=args.scheduler,
-                         resume=args.resume, limit=args.limit, avoidability=not args.no_avoidability)
+                         resume=args.resume, limit=args.limit, avoidability=not args.no_avoidability,
+                         substep_clearance=args.substep_clearance)
     except ConfigError as exc:
         print(f'ffsm campaign: error: {exc}', file=sys.stderr)
         return 2
