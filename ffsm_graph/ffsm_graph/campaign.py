@@ -458,10 +458,12 @@ def summarise(out: Path) -> dict[str, Any]:
 
     def cf_table(key, bins):
         """Per outage-length band, over the outages that began with the arm tracking (error under
-        5 mm over the 0.5 s before: the predictor's figure, not an untrackable reference's)."""
+        5 mm over the 0.5 s before: the predictor's figure, not an untrackable reference's) and had no
+        obstacle encounter during them or the 2 s after."""
         tab = []
         for lo, hi in bins:
-            sel = [o for o in outages if lo <= _num(o['length_s']) < hi and o.get('tracking_before', True)]
+            sel = [o for o in outages if lo <= _num(o['length_s']) < hi and o.get('tracking_before', True)
+                   and not o.get('_encounter')]
             if key is not None:
                 sel = [o for o in sel if o.get('_noise') == key]
             errs = [_num(o['max_error_m']) for o in sel]
@@ -472,8 +474,12 @@ def summarise(out: Path) -> dict[str, Any]:
                         'unrecovered': sum(1 for x in recs if not math.isfinite(x))})
         return tab
     for r in results:
+        encs_r = r['detail'].get('encounters', [])
         for o in r['detail'].get('outages', []):
             o['_noise'] = r['row'].get('noise_std', 0.0)
+            # an obstacle encounter during the outage or its recovery is not the predictor's error
+            o['_encounter'] = any(_num(e['start_s']) < _num(o['end_s']) + 2.0 and _num(e['end_s']) > _num(o['start_s'])
+                                  for e in encs_r)
     bins = [(0.0, 1.0), (1.0, 2.0), (2.0, 3.0), (3.0, 6.5)]
     ratios = [_num(e['detour_m']) / _num(e['needed_m']) for e in encs]
     arec = [_num(e['recovery_1mm_s']) for r in results if r['row'] in ran for e in r['detail'].get('encounters', [])]
@@ -502,6 +508,8 @@ def summarise(out: Path) -> dict[str, Any]:
         'max_tau_ratio': _q([_num(r.get('max_tau_ratio')) for r in ran_all], 100),
         'cf_outages': len(outages),
         'cf_outages_tracking_before': sum(1 for o in outages if o.get('tracking_before', True)),
+        'cf_outages_in_tables': sum(1 for o in outages if o.get('tracking_before', True) and not o.get('_encounter')),
+        'cf_outages_with_encounter': sum(1 for o in outages if o.get('_encounter')),
         'cf_by_length': cf_table(None, bins),
         'cf_by_length_noise': {str(nz): cf_table(nz, bins) for nz in sorted({o['_noise'] for o in outages})},
         'cf_unrecovered': sum(1 for o in outages if not math.isfinite(_num(o['recovery_s']))),
@@ -518,6 +526,7 @@ def summarise(out: Path) -> dict[str, Any]:
     }
     for o in outages:
         o.pop('_noise', None)
+        o.pop('_encounter', None)
     (out / 'summary.json').write_text(json.dumps(_finite(summary), indent=1))
     from ffsm_graph.campaign_report import write_report
     write_report(out, summary, results)

@@ -179,9 +179,10 @@ def write_report(out: Path, s: dict[str, Any], results: list[dict[str, Any]]) ->
          f'| back under 1 mm within 2 s after an encounter | {_fmt(s["avoid_recovery_within_2s"], " %", 100, 1)} |', '',
          '## Communication failures', '',
          f'{s["cf_outages"]} detected outages, {s["cf_unrecovered"]} not back under 10 mm before the next '
-         f'disturbance or the end. The tables use the {s.get("cf_outages_tracking_before", "")} outages that '
-         'began with the arm tracking (error under 5 mm over the 0.5 s before): the others measure a reference '
-         'the arm could not follow under its torque limit, not the predictor.', '',
+         f'disturbance or the end. The tables use the {s.get("cf_outages_in_tables", "")} outages that '
+         'began with the arm tracking (error under 5 mm over the 0.5 s before) and had no obstacle encounter '
+         f'during them or the 2 s after ({s.get("cf_outages_with_encounter", "")} had one): the others measure a '
+         'reference the arm could not follow under its torque limit, or an avoidance, not the predictor.', '',
          '| outage length [s] | outages | max error median / p90 / max [mm] | recovery p50 / p90 [s] | unrecovered |',
          '|---|---|---|---|---|']
     for b in s['cf_by_length']:
@@ -190,6 +191,8 @@ def write_report(out: Path, s: dict[str, Any], results: list[dict[str, Any]]) ->
                  f'{_fmt(b["recovery_p50_s"], "", 1, 2)} / {_fmt(b["recovery_p90_s"], "", 1, 2)} | {b["unrecovered"]} |')
     L += ['', 'By pose noise std [m] (max error median / max [mm] per length band):', '']
     for nz, tab in s['cf_by_length_noise'].items():
+        if not any(b['outages'] for b in tab):
+            continue
         L.append(f'- noise {nz}: ' + '; '.join(
             f'{b["length_s"][0]}-{b["length_s"][1]} s: {b["outages"]} outages, '
             f'{_fmt(b["max_error_median_m"], "", 1e3, 1)} / {_fmt(b["max_error_max_m"], "", 1e3, 1)}'
