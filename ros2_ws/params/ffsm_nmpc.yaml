@@ -48,12 +48,20 @@ ffsm_nmpc:
     brake_weight: 1000.0                  # weight on joint rates in the brake (safe stop) mode [s^2/rad^2]
     cf_timeout: 0.05                      # CF when the newest reference is older than this [s]
     cf_clear_count: 3                     # fresh reference messages needed to clear a CF (hysteresis)
-    predictor: circle                     # reference predictor during CF
+    predictor: auto                       # reference predictor during CF (auto: model selection)
     predictor_K: 5                        # polynomial degree K of Eq. (23)
     predictor_N: 40                       # samples N of the fit window
     max_prediction_horizon: 3.0           # longest CF that is bridged by the predictor; beyond it the arm is brought to rest [s]
     obstacle_timeout: 0.05                # obstacle state older than this is extrapolated with a growing margin [s]
     obstacle_margin_rate: 0.2             # growth rate of the radius of an extrapolated obstacle [m/s]
+    predictor_history: 8.0                # received reference kept for the auto predictor (its long-window models: circle, conic, Fourier) [s]
+    predictor_holdout: 1.0                # auto predictor: newest part of the history held out to score the candidate models (at most a quarter of the history) [s]
+    prediction_trust_max: 0.1             # brake when the predictor's trust bound at the end of the horizon exceeds this (auto predictor; inf: never) [m]
+    trusted_prediction_horizon: 10.0      # longest CF bridged by a predictor that reports a trust bound (auto) while the bound stays under prediction_trust_max; the others stop at max_prediction_horizon [s]
+    rejoin: false                         # after a CF that braked (or left the EE farther than rejoin_threshold from the reference), re-time the reference along the path from the point nearest the arm until it catches up with real time (false: chase r(t))
+    rejoin_accel: 1.0                     # rejoin: bound on the acceleration of the re-timing along the path (|s''| times the path speed) [m/s^2]
+    rejoin_speed: 1.5                     # rejoin: bound on the re-timed path's rate s' (times the leader speed) while catching up
+    rejoin_threshold: 0.005               # a CF ends with a rejoin only if the EE is farther than this from the reference [m]
     # --- model (shared with ffsm_sim)
     model_m0: 40.0                        # base mass m0 [kg]
     model_I0: 6.667                       # base moment of inertia I0 about its CoM [kg m^2]
