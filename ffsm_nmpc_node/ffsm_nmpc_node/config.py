@@ -60,6 +60,10 @@ NMPC_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('stopping_activation', 'bool', True, "damper activation distance at least each body's "
               'torque-limited stopping distance (closing speed^2 over the deceleration its torques can '
               'give along the obstacle normal): weak arms start avoiding earlier'),
+    ParamSpec('damper_braking', 'bool', False, 'damper gain per row at least the chord of the braking '
+              'curve sqrt(2 a (d - d_u)) at its nominal clearance (a = min(brake_accel, the torque-limited '
+              'deceleration)): the body may close in as fast as it can still stop, instead of the '
+              'exponential approach of the constant gain xi_e / D_e'),
     ParamSpec('stopping_decel_share', 'float', 1.0, 'share of that torque-limited deceleration the '
               'stopping distance assumes [1]', min=0.0, exclusive_min=True, max=1.0),
     ParamSpec('max_obstacles', 'int', 1, 'obstacles handled per step (fixed QP size; the nearest '
@@ -84,6 +88,10 @@ NMPC_PARAMS: tuple[ParamSpec, ...] = (
               'then does not fight the dampers; false: the raw reference)'),
     ParamSpec('ref_clearance', 'float', 0.12, 'clearance between the shaped EE reference and an '
               'obstacle disc [m]', min=0.0),
+    ParamSpec('ref_slope', 'float', _INF, 'reference shaping: largest slope of the shaped path against '
+              'the raw one (the inflated disc becomes its convex hull with two points along the path, '
+              'so the detour starts earlier instead of at a right angle; inf: the plain disc) [1]',
+              min=0.0, exclusive_min=True, allow_inf=True),
     ParamSpec('slack_scale', 'float', 1.0e-3, 'qp_solver osqp: the QP carries the damper slacks in '
               'scaled units s / slack_scale (same problem; keeps the large exact-penalty weights from '
               "dominating OSQP's cost scaling) [1]", min=0.0, exclusive_min=True, max=1.0),
@@ -166,6 +174,7 @@ class NmpcConfig:
     brake_accel: float = 2.0
     closing_gain: float = 1.5
     stopping_activation: bool = True
+    damper_braking: bool = False
     stopping_decel_share: float = 1.0
     max_obstacles: int = 1
     damper_stride: int = 1
@@ -176,6 +185,7 @@ class NmpcConfig:
     slack_quadratic: float = 1.0e4
     ref_shaping: bool = True
     ref_clearance: float = 0.12
+    ref_slope: float = _INF
     slack_scale: float = 1.0e-3
     qp_solver: str = 'daqp'
     osqp_max_iter: int = 1000

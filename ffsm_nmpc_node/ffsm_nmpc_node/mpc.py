@@ -43,7 +43,7 @@ from ffsm_nmpc_node.qp import (PiqpBackend, Qp, QpLayout, QpSolution, assemble, 
 from ffsm_nmpc_node.safety import filter_input
 
 __all__ = ['NmpcController', 'StepResult', 'STATUS_CODES', 'FALLBACK_CODES', 'PREDICTOR_CODES',
-           'MODE_CODES', 'step_info_labels', 'step_info_row', 'shape_reference']
+           'MODE_CODES', 'step_info_labels', 'step_info_row', 'shape_reference', 'braking_gain']
 
 STATUS_CODES = {
     'solved': 0,               # solved to tolerance (DAQP: optimal; or its backstop PIQP solved)
@@ -117,9 +117,26 @@ def step_info_row(t: float, res: StepResult, lambda_cf: float = 0.0,
             + [float(v) for v in res.tau] + [float(v) for v in res.u])
 
 
+def braking_gain(gap: np.ndarray, accel: np.ndarray, h: float) -> np.ndarray:
+    """Damper gain of ``damper_braking``: the chord of the braking curve ``v = sqrt(2 a gap)``
+    through ``(0, 0)`` and the nominal gap, ``sqrt(2 a / gap)`` [1/s], at most ``0.5 / h``.
+
+    The row ``d_dot >= -k (d - d_u)`` with this ``k`` lets the body close in at exactly the speed
+    from which a deceleration ``a`` stops it at ``d_u`` (at the nominal gap) and at less for every
+    smaller gap (the chord of a concave curve lies under it): the body is never closer than it can
+    still stop, but it is not held back by the exponential tail of a constant gain (Eq. 6, time
+    constant ``D_e / xi_e``, ~0.4 s with the defaults). The cap keeps ``k h <= 0.5`` (the row stays a
+    contraction between steps). gap <= 0 (already inside d_u) gives the cap.
+    """
+    g = np.asarray(gap, float)
+    k = np.sqrt(2.0 * np.asarray(accel, float) / np.maximum(g, 1e-12))
+    return np.minimum(k, 0.5 / h)
+
+
 def shape_reference(R: np.ndarray, obs: np.ndarray, ee: np.ndarray, shoulder: np.ndarray, h: float,
-                    clearance: float) -> tuple[np.ndarray, int]:
-    """Move the reference points that lie inside an inflated obstacle disc onto its boundary.
+                    clearance: float, slope: float = math.inf) -> tuple[np.ndarray, int]:
+    """Move the reference points that lie inside an inflated obstacle disc (optionally tapered) onto
+    its boundary.
 
     Parameters
     ----------
@@ -127,38 +144,48 @@ def shape_reference(R: np.ndarray, obs: np.ndarray, ee: np.ndarray, shoulder: np
     obs : (m, 5) obstacles ``[x, y, vx, vy, radius]`` now; at step j the centre is ``p + j h v``.
     ee, shoulder : (2,) current EE and joint-1 positions [m] (choose the side of the detour).
     h : step [s]; clearance : the shaped points keep this from the disc, ``rho = radius + clearance``.
+    slope : the largest slope of the shaped path against the undisturbed one [1] (``ref_slope``;
+        inf: the plain disc).
 
     Returns ``(R_shaped, moved)``: (Np, 2) [m] and the (Np,) bool mask of the points moved.
 
-    Each point inside ``|r_j - c_j| < rho`` is pushed along one direction ``s`` per obstacle until it
-    reaches the circle: ``r_j + lam s``, ``lam >= 0``. ``s`` points from the obstacle towards the
-    shoulder: the detour is on the arm's side, so the links stay between the base and the obstacle
-    and never have to sweep across it. A reference chord through the disc is mapped continuously onto
-    the arc on that side (entry and exit points unchanged); a reference heading straight at the
-    shoulder waits on the near boundary until the obstacle moves. If the EE is already beyond the
-    obstacle (seen from the shoulder), pulling it back through would be a trap, so ``s`` is sideways
-    (perpendicular to the shoulder direction, on the EE's side) instead. Tracking then never pulls
-    the arm into the obstacle: the damper rows are slack at the optimum (no degenerate multipliers)
-    and there is no local minimum behind the obstacle. Two passes handle overlapping discs.
+    Each point of the region is pushed along one direction ``s`` per obstacle until it reaches its
+    boundary: ``r_j + lam s``, ``lam >= 0``. ``s`` points from the obstacle towards the shoulder:
+    the detour is on the arm's side, so the links stay between the base and the obstacle and never
+    have to sweep across it. If the EE is already beyond the obstacle (seen from the shoulder),
+    pulling it back through would be a trap, so ``s`` is sideways (perpendicular to the shoulder
+    direction, on the EE's side) instead. Tracking then never pulls the arm into the obstacle: the
+    damper rows are slack at the optimum (no degenerate multipliers) and there is no local minimum
+    behind the obstacle. Two passes handle overlapping discs.
+
+    The region, in the coordinates ``a`` (along ``u``, perpendicular to ``s``) and ``b`` (along ``s``)
+    about the centre, is ``|b| < y(a)``: with ``slope = inf`` the disc (``y = sqrt(rho^2 - a^2)``: a
+    chord maps onto the arc, entry and exit unchanged, but the arc leaves the chord at a right
+    angle: a reference that enters it moves sideways infinitely fast, the arm lags and the lag is
+    most of the detour after the obstacle has passed); with a finite ``slope`` S the convex hull of
+    the disc and the points ``+-L u``, ``L = rho sqrt(1 + S^2) / S``: the arc between the tangent
+    points ``|a| <= a_t = rho S / sqrt(1 + S^2)``, then straight ramps of slope S down to the chord.
+    The largest deviation (rho, at the centre) is the same; the shaped path starts its detour
+    earlier and has bounded slope.
     """
     R = np.array(R, float)
     Np = R.shape[0]
     tj = h * np.arange(1, Np + 1)
     moved = np.zeros(Np, bool)
+    S = float(slope)
+    tapered = math.isfinite(S)
+    reach = np.sqrt(1.0 + S * S) / S if tapered else 1.0       # L / rho
     for _ in range(2):
-        # the discs that hold a reference point, all at once; only those are worked on below
+        # the regions that hold a reference point, all at once; only those are worked on below
         cen = obs[:, None, 0:2] + tj[None, :, None] * obs[:, None, 2:4]          # (m, Np, 2)
         rel_all = R[None] - cen
-        rho_all = obs[:, 4] + clearance
-        hit = np.flatnonzero((np.einsum('mij,mij->mi', rel_all, rel_all) < (rho_all * rho_all)[:, None]).any(axis=1))
+        L_all = (obs[:, 4] + clearance) * reach
+        hit = np.flatnonzero((np.einsum('mij,mij->mi', rel_all, rel_all) < (L_all * L_all)[:, None]).any(axis=1))
         for i in hit:
             o = obs[i]
             rho = float(o[4]) + clearance
             cj = cen[i]
             rel = R - cj
-            inside = np.einsum('ij,ij->i', rel, rel) < rho * rho
-            if not inside.any():
-                continue
             b = shoulder - o[0:2]
             nb = float(np.hypot(*b))
             bu = b / nb if nb > 1e-9 else np.array([1.0, 0.0])
@@ -168,10 +195,26 @@ def shape_reference(R: np.ndarray, obs: np.ndarray, ee: np.ndarray, shoulder: np
                 pe = e0 - (e0 @ bu) * bu
                 s = pe if np.hypot(*pe) > 1e-9 else np.array([-bu[1], bu[0]])
                 s = s / np.hypot(*s)
-            ri = rel[inside]
-            b_ = ri @ s
-            lam = -b_ + np.sqrt(np.maximum(b_ * b_ - np.einsum('ij,ij->i', ri, ri) + rho * rho, 0.0))
-            R[inside] = cj[inside] + ri + lam[:, None] * s[None, :]
+            if not tapered:
+                inside = np.einsum('ij,ij->i', rel, rel) < rho * rho
+                if not inside.any():
+                    continue
+                ri = rel[inside]
+                b_ = ri @ s
+                lam = -b_ + np.sqrt(np.maximum(b_ * b_ - np.einsum('ij,ij->i', ri, ri) + rho * rho, 0.0))
+                R[inside] = cj[inside] + ri + lam[:, None] * s[None, :]
+            else:
+                u = np.array([-s[1], s[0]])
+                a_ = rel @ u
+                b_ = rel @ s
+                aa = np.abs(a_)
+                a_t, y_t = rho * S / math.sqrt(1.0 + S * S), rho / math.sqrt(1.0 + S * S)
+                y = np.where(aa <= a_t, np.sqrt(np.maximum(rho * rho - aa * aa, 0.0)),
+                             np.maximum(y_t - S * (aa - a_t), 0.0))
+                inside = np.abs(b_) < y
+                if not inside.any():
+                    continue
+                R[inside] = cj[inside] + a_[inside, None] * u[None, :] + y[inside, None] * s[None, :]
             moved |= inside
     return R, moved
 
@@ -304,7 +347,7 @@ class NmpcController:
         shaped = np.zeros(c.Np, bool)
         if R is not None and c.ref_shaping and obs.shape[0]:
             shoulder = rotate(nom.psi, nom.ev['points'][0, 1]) + nom.offset
-            R, shaped = shape_reference(R, obs, nom.ee[0], shoulder, c.h, c.ref_clearance)
+            R, shaped = shape_reference(R, obs, nom.ee[0], shoulder, c.h, c.ref_clearance, c.ref_slope)
         P_du, q_du = self._cost(nom, R)                        # Eq. 15-16
         damp = self._dampers(nom, obs)                         # Eq. 21
         qp = self._constraints(nom, P_du, q_du, damp)          # Eq. 17-20, in U
@@ -530,8 +573,12 @@ class NmpcController:
         # deceleration xi_e^2 / D_e <= brake_accel; and D_e is at least the distance the body,
         # closing in at its current speed, needs to stop with the deceleration its torques can give
         D_e = np.maximum(c.d_if - d_u, xi_e ** 2 / c.brake_accel)[:, None]            # (m, 1)
+        a_brk = None
+        if c.stopping_activation or c.damper_braking:
+            stop, cap = self._stopping_distance(ev, cl, steps[0], obs, Xall[steps[0], n:], with_cap=True)
+            a_brk = np.minimum(c.brake_accel, cap)                    # (m, B) [m/s^2]
         if c.stopping_activation:
-            D_e = np.maximum(D_e, self._stopping_distance(ev, cl, steps[0], obs, Xall[steps[0], n:]))
+            D_e = np.maximum(D_e, stop)
         else:
             D_e = np.broadcast_to(D_e, cl.d.shape[1:])
         dnom = cl.d                                                 # (nd, m, B)
@@ -545,7 +592,8 @@ class NmpcController:
         ks = np.flatnonzero(act.any(axis=(1, 2)))
         sub = BodyClearance(*(f[ks][:, oa] for f in cl))
         rows_idx, pairs, G, lb, d_r, Gd = self._active_damper_rows(
-            nom, sub, act[ks][:, oa], ks, oa, obs[oa], ob[ks][:, oa], xi_e[oa], D_e[oa], d_u)
+            nom, sub, act[ks][:, oa], ks, oa, obs[oa], ob[ks][:, oa], xi_e[oa], D_e[oa], d_u,
+            a_brk[oa] if c.damper_braking else None)
         # exact-penalty weight per row: hard below d_sr (nominal clearance)
         w = np.where(d_r <= c.d_sr, c.slack_weight_hard, c.slack_weight_soft)
         rest = float(dnom[~act].min()) if (~act).any() else math.inf
@@ -555,7 +603,7 @@ class NmpcController:
             return float(min(np.min(d_r + Gd @ (dU - dU_nom)), rest))
         return _Dampers(rows_idx, pairs, G, lb, w, dmin, dlin)
 
-    def _stopping_distance(self, ev, cl, step, obs, thd) -> np.ndarray:
+    def _stopping_distance(self, ev, cl, step, obs, thd, with_cap: bool = False):
         """(m, B) distance [m] each body needs to stop closing in on each obstacle at horizon ``step``:
         ``v^2 / a`` with ``v`` the closing speed ``-d_dot`` and ``a`` a share ``stopping_decel_share`` of the
         deceleration the torque limits can give its nearest point away from the obstacle.
@@ -564,7 +612,8 @@ class NmpcController:
         ``g = nv^T J_g H^-1``; over the torque box its worst-case reach is ``sum |g_i| tau_max_i -
         |g c|`` (the bias may work against it; the velocity-product terms of ``J_g`` are left out).
         ``thd`` (n,) the joint rates at ``step``. ``v^2 / a`` (not ``v^2 / 2a``): the damper's exponential approach decelerates hardest at
-        activation, ``xi^2 / D``, with ``xi >= v`` there.
+        activation, ``xi^2 / D``, with ``xi >= v`` there. ``with_cap``: return ``(distance, a)``, ``a``
+        (m, B) the deceleration [m/s^2] (used by ``damper_braking``).
         """
         H, cb = ev['H'][step], ev['c'][step]
         nrm = cl.normal[0]
@@ -573,11 +622,13 @@ class NmpcController:
         cap = np.maximum(self.config.stopping_decel_share * (np.abs(g) @ self.tau_max - np.abs(g @ cb)),
                          _BRAKE_FLOOR)
         v = np.maximum(nJ @ thd - np.einsum('mbx,mx->mb', nrm, obs[:, 2:4]), 0.0)   # -d_dot
-        return v * v / cap
+        return (v * v / cap, cap) if with_cap else v * v / cap
 
-    def _active_damper_rows(self, nom: _Nominal, cl: BodyClearance, act, ks, oa, obs, ob, xi_e, D_e, d_u):
+    def _active_damper_rows(self, nom: _Nominal, cl: BodyClearance, act, ks, oa, obs, ob, xi_e, D_e, d_u,
+                            a_brk=None):
         """The active damper rows: ``cl``, ``act`` (nk, ma, B), ``obs``, ``ob``, ``xi_e``, ``D_e`` of
-        the damper steps ``steps[ks]`` and the obstacles ``oa`` with an active row.
+        the damper steps ``steps[ks]`` and the obstacles ``oa`` with an active row; ``a_brk`` (ma, B)
+        the braking deceleration of ``damper_braking`` (None: the constant gain ``xi_e / D_e``).
 
         Returns ``(rows, pairs, G, lb, d, Gd)``: full-layout row index, (obstacle, body) pair index,
         ``G dU + s >= lb`` ((r, n_u), (r,)), the nominal clearance of each row [m] and its gradient
@@ -632,6 +683,9 @@ class NmpcController:
         dd_dX = cl.dd_dpsi[jk, om, bb][:, None, None] * Dpsi[s1]   # (r, Np, 2n)
         dd_dX[r_, s1, :n] += cl.dd_dtheta[jk, om, bb]
         gain = xi_e[om] / D_e[om, bb]                              # (r,)
+        d_r = cl.d[jk, om, bb]
+        if a_brk is not None:
+            gain = np.maximum(gain, braking_gain(d_r - d_u, a_brk[om, bb], c.h))
         # row . dX = gain dd/dX - nJ (theta_dot_j slot) + d d_dot / d psi_j Dpsi_j + d d_dot / d theta_j
         row_x = gain[:, None, None] * dd_dX + dddot_dpsi[:, None, None] * Dpsi[s1]
         row_x[r_, s1, n:] -= nJ
@@ -639,7 +693,6 @@ class NmpcController:
         nX = c.Np * 2 * n
         both = np.concatenate([row_x.reshape(-1, nX), dd_dX.reshape(-1, nX)]) @ self._Th
         row_u, Gd = both[:jk.size], both[jk.size:]                # (r, n_u) each
-        d_r = cl.d[jk, om, bb]
         const = ddot_nom + gain * (d_r - d_u)                     # row . dX + const + s >= 0
         lb = -const + row_u @ dU_nom                              # row_u dU + s >= lb
         pairs = oa[om] * B + bb
