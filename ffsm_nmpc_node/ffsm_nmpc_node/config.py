@@ -60,7 +60,7 @@ NMPC_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('stopping_activation', 'bool', True, "damper activation distance at least each body's "
               'torque-limited stopping distance (closing speed^2 over the deceleration its torques can '
               'give along the obstacle normal): weak arms start avoiding earlier'),
-    ParamSpec('damper_braking', 'bool', False, 'damper gain per row at least the chord of the braking '
+    ParamSpec('damper_braking', 'bool', True, 'damper gain per row at least the chord of the braking '
               'curve sqrt(2 a (d - d_u)) at its nominal clearance (a = min(brake_accel, the torque-limited '
               'deceleration)): the body may close in as fast as it can still stop, instead of the '
               'exponential approach of the constant gain xi_e / D_e'),
@@ -86,9 +86,9 @@ NMPC_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('ref_shaping', 'bool', True, 'reference shaping: horizon points of the EE reference '
               'inside an obstacle disc inflated by ref_clearance are moved to its boundary (tracking '
               'then does not fight the dampers; false: the raw reference)'),
-    ParamSpec('ref_clearance', 'float', 0.12, 'clearance between the shaped EE reference and an '
+    ParamSpec('ref_clearance', 'float', 0.07, 'clearance between the shaped EE reference and an '
               'obstacle disc [m]', min=0.0),
-    ParamSpec('ref_slope', 'float', _INF, 'reference shaping: largest slope of the shaped path against '
+    ParamSpec('ref_slope', 'float', 0.5, 'reference shaping: largest slope of the shaped path against '
               'the raw one (the inflated disc becomes its convex hull with two points along the path, '
               'so the detour starts earlier instead of at a right angle; inf: the plain disc) [1]',
               min=0.0, exclusive_min=True, allow_inf=True),
@@ -174,7 +174,7 @@ class NmpcConfig:
     brake_accel: float = 2.0
     closing_gain: float = 1.5
     stopping_activation: bool = True
-    damper_braking: bool = False
+    damper_braking: bool = True
     stopping_decel_share: float = 1.0
     max_obstacles: int = 1
     damper_stride: int = 1
@@ -184,8 +184,8 @@ class NmpcConfig:
     slack_weight_hard: float = 1.0e9
     slack_quadratic: float = 1.0e4
     ref_shaping: bool = True
-    ref_clearance: float = 0.12
-    ref_slope: float = _INF
+    ref_clearance: float = 0.07
+    ref_slope: float = 0.5
     slack_scale: float = 1.0e-3
     qp_solver: str = 'daqp'
     osqp_max_iter: int = 1000

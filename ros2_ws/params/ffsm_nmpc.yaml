@@ -26,6 +26,7 @@ ffsm_nmpc:
     closing_gain: 1.5                     # the damper gain is at least closing_gain times the obstacle speed [1]
     stopping_activation: true             # damper activation at least each body's torque-limited stopping distance (weak arms avoid earlier)
     stopping_decel_share: 1.0             # share of that torque-limited deceleration the stopping distance assumes [1]
+    damper_braking: true                  # damper gain per row at least the chord of the braking curve sqrt(2 a (d - d_u)) (close in as fast as the body can still stop)
     max_obstacles: 1                      # obstacles handled per step (fixed QP size; the nearest ones are kept)
     damper_stride: 1                      # damper rows at j < Nc, then every damper_stride-th step of the held input and the last [steps]
     torque_stride: 5                      # torque rows at j < Nc, then every torque_stride-th step of the held input and the last [steps]
@@ -34,7 +35,8 @@ ffsm_nmpc:
     slack_weight_hard: 1000000000.0       # linear penalty on a damper slack below d_sr (exact penalty: the row holds whenever it can) [s/m]
     slack_quadratic: 10000.0              # quadratic penalty on every damper slack (conditioning) [s^2/m^2]
     ref_shaping: true                     # reference shaping: horizon points of the EE reference inside an obstacle disc inflated by ref_clearance are moved to its boundary
-    ref_clearance: 0.12                   # clearance between the shaped EE reference and an obstacle disc [m]
+    ref_clearance: 0.07                   # clearance between the shaped EE reference and an obstacle disc [m]
+    ref_slope: 0.5                        # largest slope of the shaped path against the raw one (hull of the disc and two points along the path; .inf: the disc) [1]
     slack_scale: 0.001                    # qp_solver osqp: the QP carries the damper slacks in scaled units s / slack_scale (keeps the exact-penalty weights out of OSQP's cost scaling) [1]
     qp_solver: daqp                       # QP solver: daqp (dense dual active set, exact; PIQP as its bounded-time backstop) or osqp (ADMM, the former solver)
     osqp_max_iter: 1000                   # OSQP iteration limit per solve
