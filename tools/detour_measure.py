@@ -1,7 +1,7 @@
 """Detour per avoidance of one scenario through the pure loop (no ROS), with controller overrides.
 A measurement, not a test:
 
-    .venv/bin/python tools/detour_measure.py ros2_ws/scenarios/paper.yaml '{"ref_slope": 1e308}' [--keep-cf]
+    .venv/bin/python tools/detour_measure.py ros2_ws/scenarios/paper.yaml '{"ref_slope": Infinity}' [--keep-cf]
 
 The leader's dropout windows are removed unless --keep-cf (a CF window would mix the predictor's
 error into the figures). Printed: min clearance over the run (control ticks), fallbacks, max error
