@@ -79,7 +79,7 @@ def _rollout_constraint(ctrl, q0, qd0, dU, u_prev, obs, step, body, gain, d_u):
 def test_damper_rows_of_the_qp_are_the_linearised_damper():
     """Each active QP row ``G dU + s >= lb`` is ``d_dot + gain (d - d_u) >= -s`` linearised about
     the nominal: value and gradient against a nonlinear rollout (psi0 integrated)."""
-    cfg = NmpcConfig(Np=10, Nc=4, d_if=2.0, d_sr=0.1, xi=0.5)
+    cfg = NmpcConfig(Np=10, Nc=4, d_if=2.0, d_sr=0.1, xi=0.5, damper_braking=False)   # the constant gain
     ctrl = NmpcController(MODEL, cfg)
     ctrl.record_qp = True
     q0 = initial_configuration(MODEL, (1.0, 0.0))

@@ -89,7 +89,8 @@ def test_damper_rows_with_the_braking_gain_are_the_linearised_damper():
     R = np.tile(ee, (cfg.Np, 1))
     ctrl.step(0.0, q0, qd0, R, obs)
     damp = ctrl.last_qp['damp']
-    ref = NmpcController(MODEL, NmpcConfig(Np=10, Nc=4, d_if=2.0, d_sr=0.1, xi=0.5, brake_accel=0.3))
+    ref = NmpcController(MODEL, NmpcConfig(Np=10, Nc=4, d_if=2.0, d_sr=0.1, xi=0.5, brake_accel=0.3,
+                                           damper_braking=False))
     ref.record_qp = True
     ref.step(0.0, q0, qd0, R, obs)
     assert np.array_equal(ref.last_qp['damp'].rows, damp.rows)
@@ -122,3 +123,13 @@ def test_damper_rows_with_the_braking_gain_are_the_linearised_damper():
             assert damp.G[i] @ direction == pytest.approx(fd, rel=1e-3, abs=1e-6)
             checked += 1
     assert checked >= 6
+
+
+def test_a_huge_slope_is_the_disc():
+    """A finite but huge slope gives the disc's shaping (no overflow in the hull's geometry)."""
+    R = _chord(41, 0.4)
+    obs = np.array([[0.0, 0.01, 0.0, 0.0, 0.1]])
+    shoulder, ee = np.array([0.0, -1.0]), np.array([-0.6, 0.0])
+    Rd, md = shape_reference(R, obs, ee, shoulder, 0.01, 0.05)
+    Rh, mh = shape_reference(R, obs, ee, shoulder, 0.01, 0.05, 1e300)
+    assert np.array_equal(md, mh) and np.allclose(Rd, Rh, atol=1e-9)

@@ -63,7 +63,8 @@ NMPC_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('damper_braking', 'bool', True, 'damper gain per row at least the chord of the braking '
               'curve sqrt(2 a (d - d_u)) at its nominal clearance (a = min(brake_accel, the torque-limited '
               'deceleration)): the body may close in as fast as it can still stop, instead of the '
-              'exponential approach of the constant gain xi_e / D_e'),
+              'exponential approach of the constant gain xi_e / D_e; with qp_solver osqp set it false: ADMM does '
+              'not converge on the stiff rows)'),
     ParamSpec('stopping_decel_share', 'float', 1.0, 'share of that torque-limited deceleration the '
               'stopping distance assumes [1]', min=0.0, exclusive_min=True, max=1.0),
     ParamSpec('max_obstacles', 'int', 1, 'obstacles handled per step (fixed QP size; the nearest '

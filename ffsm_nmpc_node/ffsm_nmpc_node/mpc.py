@@ -174,7 +174,8 @@ def shape_reference(R: np.ndarray, obs: np.ndarray, ee: np.ndarray, shoulder: np
     moved = np.zeros(Np, bool)
     S = float(slope)
     tapered = math.isfinite(S)
-    reach = np.sqrt(1.0 + S * S) / S if tapered else 1.0       # L / rho
+    iS = 1.0 / S if tapered else 0.0
+    reach = math.sqrt(1.0 + iS * iS)                          # L / rho (1: the disc)
     for _ in range(2):
         # the regions that hold a reference point, all at once; only those are worked on below
         cen = obs[:, None, 0:2] + tj[None, :, None] * obs[:, None, 2:4]          # (m, Np, 2)
@@ -208,7 +209,8 @@ def shape_reference(R: np.ndarray, obs: np.ndarray, ee: np.ndarray, shoulder: np
                 a_ = rel @ u
                 b_ = rel @ s
                 aa = np.abs(a_)
-                a_t, y_t = rho * S / math.sqrt(1.0 + S * S), rho / math.sqrt(1.0 + S * S)
+                a_t = rho / reach                                 # rho S / sqrt(1 + S^2)
+                y_t = a_t * iS                                    # rho / sqrt(1 + S^2)
                 y = np.where(aa <= a_t, np.sqrt(np.maximum(rho * rho - aa * aa, 0.0)),
                              np.maximum(y_t - S * (aa - a_t), 0.0))
                 inside = np.abs(b_) < y
