@@ -56,6 +56,7 @@ controller:
   brake_accel: 2.0
   closing_gain: 1.5
   stopping_activation: true
+  damper_braking: true
   stopping_decel_share: 1.0
   max_obstacles: 1
   damper_stride: 1
@@ -65,7 +66,8 @@ controller:
   slack_weight_hard: 1000000000.0
   slack_quadratic: 10000.0
   ref_shaping: true
-  ref_clearance: 0.12
+  ref_clearance: 0.07
+  ref_slope: 0.5
   slack_scale: 0.001
   qp_solver: daqp
   osqp_max_iter: 1000
@@ -83,6 +85,13 @@ controller:
   predictor_K: 5
   predictor_N: 40
   max_prediction_horizon: 3.0
+  predictor_history: 8.0
+  predictor_holdout: 1.0
+  prediction_trust_max: 0.1
+  trusted_prediction_horizon: 10.0
+  rejoin: false
+  rejoin_accel: 1.0
+  rejoin_threshold: 0.005
   obstacle_timeout: 0.05
   obstacle_margin_rate: 0.2
 sim:
@@ -93,6 +102,7 @@ sim:
   lockstep_resend_s: 0.2
   diagnostics_period_s: 1.0
   markers_every: 10
+  model: {}
 run: {mode: lockstep, duration_s: 13.0, period_s: 0.01, discovery_timeout_s: 20.0}
 recording:
   topics: []
