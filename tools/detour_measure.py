@@ -41,7 +41,7 @@ def main(argv: list[str]) -> None:
     print(f'{scn.name} {over}: min clearance {cl.min():.4f} m, fallbacks {int(np.sum(tr.fallback != 0))}, '
           f'max error after 1 s {err[tr.t > 1].max():.3f} m ({time.time() - t0:.0f} s wall)')
     for i, j in intervals(err > 1e-3):
-        if tr.t[i] > 1.0:
+        if tr.t[j - 1] > 1.0:
             k = i + int(np.argmax(err[i:j]))
             print(f'  > 1 mm {tr.t[i]:.2f}-{tr.t[j - 1]:.2f} s ({tr.t[j - 1] - tr.t[i]:.2f} s): '
                   f'max {err[k]:.3f} m at {tr.t[k]:.2f} s')
