@@ -65,6 +65,8 @@ NMPC_PARAMS: tuple[ParamSpec, ...] = (
               'deceleration)): the body may close in as fast as it can still stop, instead of the '
               'exponential approach of the constant gain xi_e / D_e; with qp_solver osqp set it false: ADMM does '
               'not converge on the stiff rows)'),
+    ParamSpec('braking_share', 'float', 0.5, 'damper_braking: share of min(brake_accel, the torque-limited '
+              'deceleration) the braking curve assumes [1]', min=0.0, exclusive_min=True, max=1.0),
     ParamSpec('stopping_decel_share', 'float', 1.0, 'share of that torque-limited deceleration the '
               'stopping distance assumes [1]', min=0.0, exclusive_min=True, max=1.0),
     ParamSpec('max_obstacles', 'int', 1, 'obstacles handled per step (fixed QP size; the nearest '
@@ -176,6 +178,7 @@ class NmpcConfig:
     closing_gain: float = 1.5
     stopping_activation: bool = True
     damper_braking: bool = True
+    braking_share: float = 0.5
     stopping_decel_share: float = 1.0
     max_obstacles: int = 1
     damper_stride: int = 1

@@ -578,7 +578,7 @@ class NmpcController:
         a_brk = None
         if c.stopping_activation or c.damper_braking:
             stop, cap = self._stopping_distance(ev, cl, steps[0], obs, Xall[steps[0], n:], with_cap=True)
-            a_brk = np.minimum(c.brake_accel, cap)                    # (m, B) [m/s^2]
+            a_brk = c.braking_share * np.minimum(c.brake_accel, cap)  # (m, B) [m/s^2]
         if c.stopping_activation:
             D_e = np.maximum(D_e, stop)
         else:
