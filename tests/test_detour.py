@@ -74,7 +74,7 @@ def test_braking_gain_known_answers():
 
 def test_damper_rows_with_the_braking_gain_are_the_linearised_damper():
     """With damper_braking each active row is d_dot + k (d - d_u) >= -s linearised about the
-    nominal, k = max(xi_e / D_e, braking_gain(d_nom - d_u, brake_accel)) from the row's own nominal
+    nominal, k = max(xi_e / D_e, braking_gain(d_nom - d_u, braking_share brake_accel)) from the row's own nominal
     clearance (value and gradient against a nonlinear rollout); the rows differ from the constant
     gain's."""
     cfg = NmpcConfig(Np=10, Nc=4, d_if=2.0, d_sr=0.1, xi=0.5, brake_accel=0.3, damper_braking=True)
@@ -114,7 +114,7 @@ def test_damper_rows_with_the_braking_gain_are_the_linearised_damper():
                 return _rollout_constraint(ctrl, q0, qd0, dU, np.zeros(2), obs, step, body, gain, d_u)
             gap = g_true(dU0, 1.0) - g_true(dU0, 0.0)                  # d_nom - d_u
             # the torque box gives more than 0.3 m/s^2 here: a = brake_accel
-            gain = max(xi_e / D_e, float(braking_gain(gap, cfg.brake_accel, cfg.h)))
+            gain = max(xi_e / D_e, float(braking_gain(gap, cfg.braking_share * cfg.brake_accel, cfg.h)))
             assert gain > xi_e / D_e
             assert damp.G[i] @ dU0 - damp.lb[i] == pytest.approx(g_true(dU0, gain), abs=1e-6)
             direction = rng.normal(size=L.n_u)
