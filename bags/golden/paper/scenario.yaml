@@ -57,6 +57,7 @@ controller:
   closing_gain: 1.5
   stopping_activation: true
   damper_braking: true
+  braking_share: 0.5
   stopping_decel_share: 1.0
   max_obstacles: 1
   damper_stride: 1
