@@ -3,20 +3,20 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 34768371004
+    nanoseconds: 24485088980
   files:
   - duration:
-      nanoseconds: 34768371004
-    message_count: 12895
+      nanoseconds: 24485088980
+    message_count: 12853
     path: bag.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797536384553914718
-  message_count: 12895
+      nanoseconds_since_epoch: 1797541110416480973
+  message_count: 12853
   relative_file_paths:
   - bag.mcap
   ros_distro: rosbags
   starting_time:
-    nanoseconds_since_epoch: 1797536384553914718
+    nanoseconds_since_epoch: 1797541110416480973
   storage_identifier: mcap
   topics_with_message_count:
   - message_count: 1301
@@ -42,7 +42,7 @@ rosbag2_bagfile_information:
       type: rosgraph_msgs/msg/Clock
       type_description_hash: 
         RIHS01_692f7a66e93a3c83e71765d033b60349ba68023a8c689a79e48078bcb5c58564
-  - message_count: 139
+  - message_count: 97
     topic_metadata:
       name: /diagnostics
       offered_qos_profiles:
@@ -222,21 +222,6 @@ rosbag2_bagfile_information:
     topic_metadata:
       name: /rosout
       offered_qos_profiles:
-      - avoid_ros_namespace_conventions: false
-        deadline:
-          nsec: 854775807
-          sec: 9223372036
-        depth: 0
-        durability: transient_local
-        history: unknown
-        lifespan:
-          nsec: 0
-          sec: 10
-        liveliness: automatic
-        liveliness_lease_duration:
-          nsec: 854775807
-          sec: 9223372036
-        reliability: reliable
       - avoid_ros_namespace_conventions: false
         deadline:
           nsec: 854775807
