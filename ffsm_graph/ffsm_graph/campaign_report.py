@@ -103,14 +103,18 @@ def _plots(out: Path, results: list[dict[str, Any]], d_uf: float) -> list[str]:
 
     # CF error vs outage length
     fig, ax = plt.subplots(figsize=(6, 3.5))
+    positive = False
     for r in results:
         nz = _num(r['row'].get('noise_std'))
         for o in r['detail'].get('outages', []):
-            ax.scatter(_num(o['length_s']), 1e3 * _num(o['max_error_m']), s=10,
+            err = 1e3 * _num(o['max_error_m'])
+            positive |= bool(err > 0)
+            ax.scatter(_num(o['length_s']), err, s=10,
                        c='tab:blue' if not nz else 'tab:red', marker='o' if not nz else 'x')
     ax.scatter([], [], c='tab:blue', marker='o', label='no noise')
     ax.scatter([], [], c='tab:red', marker='x', label='pose noise')
-    ax.set_yscale('log')
+    if positive:                        # a log axis needs a positive value (no outage: linear)
+        ax.set_yscale('log')
     ax.set_xlabel('outage length [s]')
     ax.set_ylabel('max EE error during the outage [mm]')
     ax.legend(fontsize=8)

@@ -8,12 +8,14 @@
     T: 0.01
     brake_accel: 2.0
     brake_weight: 1000.0
+    braking_share: 0.5
     cf_clear_count: 3
     cf_timeout: 0.05
     closing_gain: 1.5
     d_if: 0.3
     d_sr: 0.1
     d_uf: 0.05
+    damper_braking: true
     damper_margin: 0.01
     damper_stride: 1
     h: 0.01
@@ -57,8 +59,9 @@
     predictor_history: 8.0
     predictor_holdout: 1.0
     qp_solver: daqp
-    ref_clearance: 0.12
+    ref_clearance: 0.07
     ref_shaping: true
+    ref_slope: 0.5
     rejoin: false
     rejoin_accel: 1.0
     rejoin_speed: 1.5
