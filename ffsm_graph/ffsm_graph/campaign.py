@@ -427,6 +427,8 @@ def _q(xs: Iterable[float], p: float) -> float | None:
 def summarise(out: Path) -> dict[str, Any]:
     """results/*.json -> results.csv, summary.json, report.md, plots/."""
     out = Path(out)
+    if not (out / 'results').is_dir():
+        raise ConfigError('--out', f'{out} holds no campaign results (no results/ folder)')
     results = _load_results(out)
     rows = [r['row'] for r in results]
     with open(out / 'results.csv', 'w', newline='') as fh:

@@ -144,6 +144,7 @@ def _plots(out: Path, results: list[dict[str, Any]], d_uf: float) -> list[str]:
 
 def write_report(out: Path, s: dict[str, Any], results: list[dict[str, Any]]) -> None:
     out = Path(out)
+    (out / 'plots').mkdir(exist_ok=True)
     d_uf = 0.05
     plots = _plots(out, results, d_uf)
     L = [f'# Campaign {s.get("campaign", "")}', '',
