@@ -305,7 +305,17 @@ def test_leader_killed_cf_predictor_brake_then_tracking_resumes(ros_domain):
     t_cf = min(r['t_s'] for r in during)
     assert t_cf <= t_last + cf_timeout + 2 * H
     predicted = [r for r in during if r['t_s'] - t_last <= MAX_PREDICTION_S - 1e-6]
-    assert predicted and all(r['predictor'] == PREDICTOR_CODES[scn.controller['predictor']] for r in predicted)
+    # the last received preview first (it covers the first preview_n periods of the outage), while
+    # the whole horizon lies inside it; the configured predictor beyond (ReferenceTracker._reference)
+    preview_end = t_last + int(scn.leader['preview']['n']) * H
+    horizon_s = int(scn.controller['Np']) * H
+    assert predicted
+    for r in predicted:
+        inside = r['t_s'] + horizon_s <= preview_end - H / 2
+        beyond = r['t_s'] + horizon_s > preview_end + 1.5 * H
+        want = {PREDICTOR_CODES['preview']} if inside else {PREDICTOR_CODES[scn.controller['predictor']]} \
+            if beyond else {PREDICTOR_CODES['preview'], PREDICTOR_CODES[scn.controller['predictor']]}
+        assert r['predictor'] in want, (r['t_s'], t_last, preview_end, r['predictor'], want)
     states = w.by_stamp('state')
     k_start = min(k for k in states if k > (t_last + MAX_PREDICTION_S) * 1e9)
     k_end = max(k for k in states if k < t_heard * 1e9 - 1)
