@@ -49,6 +49,7 @@ from typing import Any, Callable, Iterable
 import numpy as np
 import yaml
 
+from ffsm_graph.campaign_report import num as _num
 from ffsm_graph.campaign_spec import CampaignSpec, draw_scenario, load_spec, scenario_dict
 from ffsm_model.errors import ConfigError
 
@@ -125,7 +126,6 @@ def evaluate_index(spec_data: dict[str, Any], spec_source: str, index: int, mode
         ``min_clearance_substep_m``; about doubles the cost of a run with one obstacle). The figures
         of the table are computed at the control ticks, as in graph mode."""
     from ffsm_graph.campaign_metrics import body_clearances, scenario_metrics, screen
-    from ffsm_graph.campaign_spec import spec_from_dict
     from ffsm_graph.scenario import scenario_from_dict
     from ffsm_graph.scenario_loop import run_scenario_pure
     from ffsm_model import model as fm
@@ -134,7 +134,6 @@ def evaluate_index(spec_data: dict[str, Any], spec_source: str, index: int, mode
     t_wall = time.monotonic()
     spec = CampaignSpec(name=spec_data.get('name', 'campaign'), seed=int(spec_data.get('seed', 0)),
                         count=int(spec_data.get('count', 1)), data=spec_data, source=spec_source)
-    del spec_from_dict
     drawn = draw_scenario(spec, index)
     info = drawn['_draw']
     plain = scenario_dict(drawn)
@@ -405,18 +404,6 @@ def _load_results(out: Path) -> list[dict[str, Any]]:
         res.append(json.loads(f.read_text()))
     res.sort(key=lambda r: r['row']['index'])
     return res
-
-
-def _num(x: Any) -> float:
-    if isinstance(x, bool) or x is None:
-        return math.nan
-    if isinstance(x, (int, float)):
-        return float(x)
-    if x == 'inf':
-        return math.inf
-    if x == '-inf':
-        return -math.inf
-    return math.nan
 
 
 def _q(xs: Iterable[float], p: float) -> float | None:

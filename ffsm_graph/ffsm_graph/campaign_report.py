@@ -12,10 +12,11 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ['write_report']
+__all__ = ['write_report', 'num']
 
 
-def _num(x: Any) -> float:
+def num(x: Any) -> float:
+    """A figure of a result JSON as a float: None / bool -> nan, 'inf' / '-inf' -> +-inf."""
     if isinstance(x, bool) or x is None:
         return math.nan
     if isinstance(x, (int, float)):
@@ -24,7 +25,7 @@ def _num(x: Any) -> float:
 
 
 def _fmt(x: Any, unit: str = '', scale: float = 1.0, nd: int = 3) -> str:
-    v = _num(x)
+    v = num(x)
     if math.isnan(v):
         return 'n/a'
     if math.isinf(v):
@@ -41,7 +42,7 @@ def _plots(out: Path, results: list[dict[str, Any]], d_uf: float) -> list[str]:
     ran = [r for r in rows if r['class'] in ('safe', 'below_d_uf', 'collision') and r.get('obstacles', 0) > 0]
 
     # clearance histogram
-    cl = np.array([_num(r['min_clearance_m']) for r in ran])
+    cl = np.array([num(r['min_clearance_m']) for r in ran])
     cl = cl[np.isfinite(cl)]
     fig, ax = plt.subplots(figsize=(6, 3.5))
     if cl.size:
@@ -63,8 +64,8 @@ def _plots(out: Path, results: list[dict[str, Any]], d_uf: float) -> list[str]:
             (axs[1], 'max_obstacle_speed', [(0.0, 0.2), (0.2, 0.35), (0.35, 0.6)], 'fastest obstacle [m/s]')):
         names, safe, below, coll = [], [], [], []
         for lo, hi in bands:
-            sel = [r for r in ran if lo <= _num(r.get(key)) <= hi] if key == 'obstacles' else \
-                [r for r in ran if lo <= _num(r.get(key)) < hi]
+            sel = [r for r in ran if lo <= num(r.get(key)) <= hi] if key == 'obstacles' else \
+                [r for r in ran if lo <= num(r.get(key)) < hi]
             names.append(f'{lo}' if lo == hi else f'{lo}-{hi}')
             k = max(1, len(sel))
             safe.append(sum(r['class'] == 'safe' for r in sel) / k)
@@ -84,11 +85,11 @@ def _plots(out: Path, results: list[dict[str, Any]], d_uf: float) -> list[str]:
     made.append('success_by_obstacles.png')
 
     # detour vs needed
-    enc = [e for r in results if r['row'] in ran for e in r['detail'].get('encounters', []) if _num(e['needed_m']) > 0]
+    enc = [e for r in results if r['row'] in ran for e in r['detail'].get('encounters', []) if num(e['needed_m']) > 0]
     fig, ax = plt.subplots(figsize=(5, 4))
     if enc:
-        nd = np.array([_num(e['needed_m']) for e in enc])
-        dt = np.array([_num(e['detour_m']) for e in enc])
+        nd = np.array([num(e['needed_m']) for e in enc])
+        dt = np.array([num(e['detour_m']) for e in enc])
         ax.scatter(nd, dt, s=10)
         hi = float(max(nd.max(), 1e-3))
         ax.plot([0, hi], [0, hi], 'k--', lw=1, label='detour = needed')
@@ -105,11 +106,11 @@ def _plots(out: Path, results: list[dict[str, Any]], d_uf: float) -> list[str]:
     fig, ax = plt.subplots(figsize=(6, 3.5))
     positive = False
     for r in results:
-        nz = _num(r['row'].get('noise_std'))
+        nz = num(r['row'].get('noise_std'))
         for o in r['detail'].get('outages', []):
-            err = 1e3 * _num(o['max_error_m'])
+            err = 1e3 * num(o['max_error_m'])
             positive |= bool(err > 0)
-            ax.scatter(_num(o['length_s']), err, s=10,
+            ax.scatter(num(o['length_s']), err, s=10,
                        c='tab:blue' if not nz else 'tab:red', marker='o' if not nz else 'x')
     ax.scatter([], [], c='tab:blue', marker='o', label='no noise')
     ax.scatter([], [], c='tab:red', marker='x', label='pose noise')
@@ -125,8 +126,8 @@ def _plots(out: Path, results: list[dict[str, Any]], d_uf: float) -> list[str]:
 
     # step time distribution
     fig, ax = plt.subplots(figsize=(6, 3.5))
-    p50 = np.array([_num(r.get('step_ms_p50')) for r in rows])
-    p99 = np.array([_num(r.get('step_ms_p99')) for r in rows])
+    p50 = np.array([num(r.get('step_ms_p50')) for r in rows])
+    p99 = np.array([num(r.get('step_ms_p99')) for r in rows])
     for arr, lab in ((p50, 'p50'), (p99, 'p99')):
         arr = arr[np.isfinite(arr)]
         if arr.size:

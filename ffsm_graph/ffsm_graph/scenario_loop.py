@@ -36,10 +36,18 @@ def scenario_functions(scn: Scenario):
     return ref, obstacles
 
 
-def _leader(params: dict[str, Any]):
-    from virtual_leader.params import LeaderCore, leader_config
-    p = {k: v for k, v in params.items() if k != 'use_sim_time'}
-    return LeaderCore(leader_config(p))
+class _RecordingLeader:
+    """The leader node's core, remembering whether it published at each tick (the trace's link_up)."""
+
+    def __init__(self, params: dict[str, Any]) -> None:
+        from virtual_leader.params import LeaderCore, leader_config
+        self.core = LeaderCore(leader_config({k: v for k, v in params.items() if k != 'use_sim_time'}))
+        self.published: list[bool] = []
+
+    def tick(self, t_ns: int):
+        lt = self.core.tick(t_ns)
+        self.published.append(bool(lt.publish))
+        return lt
 
 
 def run_scenario_pure(scn: Scenario, *, obstacles: bool = True, substep_clearance: bool = True) -> Trace:
@@ -73,16 +81,15 @@ def run_scenario_pure(scn: Scenario, *, obstacles: bool = True, substep_clearanc
     q0 = fm.configuration_at_rest(plant_model, theta0, float(sim['initial_psi0']))
     qd0 = np.concatenate([fm.base_velocity(plant_model, q0, thd0), thd0])
     ctrl = NmpcController(model, cfg)
+    leader = _RecordingLeader(params['virtual_leader'])
     log = run_closed_loop(model, cfg, float(scn.run['duration_s']), reference=lambda t: ref(t),
                           obstacles=obst if have_obs else None, q0=q0, qd0=qd0,
                           substeps=int(sim['substeps']), check_substeps=have_obs and substep_clearance,
-                          controller=ctrl, plant_model=plant_model, leader=_leader(params['virtual_leader']))
+                          controller=ctrl, plant_model=plant_model, leader=leader)
     K = log.t.size
     obs = np.array([obst(float(tk)) for tk in log.t]) if have_obs else np.zeros((K, 0, 5))
     sn, fn_ = status_names()
-    # link_up: the leader published at this tick (replayed on its pure core, as the node decides)
-    leader = _leader(params['virtual_leader'])
-    link_up = np.array([leader.tick(int(round(float(tk) * 1e9))).publish for tk in log.t], bool)
+    link_up = np.asarray(leader.published, bool)         # the leader published at this tick
     return Trace(t=log.t, q=log.q, ref=log.ref, tau=log.tau, obstacles=obs, link_up=link_up,
                  cf=np.asarray(log.lambda_cf, float) >= 0.5, status=np.asarray(log.status, float),
                  fallback=np.asarray(log.fallback, float), step_ms=1e3 * np.asarray(log.step_time, float),
