@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     'eval': ('ffsm_graph.cmd_eval', 'evaluate a recorded bag: metrics table, JSON, plots, report'),
     'bag': ('ffsm_graph.cmd_bag', 'bag tools: info, reindex'),
     'topic': ('ffsm_graph.topic_tool', 'inspect a live ROS 2 graph: list, info, echo, hz'),
+    'param': ('ffsm_graph.param_tool', "a running node's parameters: list, get, describe, set, dump"),
     'campaign': ('ffsm_graph.campaign', 'scenario campaigns: draw, run (pure or graph, parallel, Dask), '
                  'measure safety, tracking and CF over many scenarios; report'),
     'bench': ('ffsm_graph.cmd_bench', 'benchmarks: controller step, plant, graph, IPOPT peer'),

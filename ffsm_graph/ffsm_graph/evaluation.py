@@ -80,7 +80,7 @@ METRIC_KEYS = (
     'torque_saturation_fraction', 'solve_ms', 'step_ms', 'missed_periods', 'control_steps', 'fallbacks',
     'fallback_codes', 'status_codes', 'predictor',
     't_start_s', 't_end_s', 'duration_s', 'samples', 'settle_s', 'period_s', 'tau_max', 'd_uf', 'd_if',
-    'clearance_below_d_uf', 'ee_source', 'skipped_messages',
+    'clearance_below_d_uf', 'ee_source', 'skipped_messages', 'parameter_changes',
 )
 
 _NS = 1_000_000_000
@@ -143,6 +143,8 @@ class RunData:
         obstacles: id -> dict(t (K,), x, y, vx, vy, radius (K,)).
         step (dict label -> (P,)): the controller's step_info rows (``t_s`` included).
         cmd_t (C,) [s]: stamps of the torque commands.
+        parameter_changes: run-time parameter changes from ``/parameter_events`` (declarations at
+            start are not changes), each ``{'t_s', 'node', 'name', 'value'}``, in time order.
     """
     model: Any
     gt_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
@@ -157,6 +159,7 @@ class RunData:
     step: dict[str, np.ndarray] = field(default_factory=dict)
     cmd_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
     malformed: dict[str, dict[str, int]] = field(default_factory=dict)   # topic -> reason -> count
+    parameter_changes: list[dict[str, Any]] = field(default_factory=list)
 
 
 def _not_entitled(bag_dir: Path) -> dict[str, set[int]]:
@@ -170,10 +173,28 @@ def _not_entitled(bag_dir: Path) -> dict[str, set[int]]:
         return {}
 
 
+_PARAM_VALUE_FIELDS = {1: 'bool_value', 2: 'integer_value', 3: 'double_value', 4: 'string_value',
+                       5: 'byte_array_value', 6: 'bool_array_value', 7: 'integer_array_value',
+                       8: 'double_array_value', 9: 'string_array_value'}
+
+
+def parameter_value(value: Any) -> Any:
+    """Python value of an ``rcl_interfaces/msg/ParameterValue`` (None for NOT_SET / unknown)."""
+    name = _PARAM_VALUE_FIELDS.get(int(value.type))
+    if name is None:
+        return None
+    v = getattr(value, name)
+    return v if isinstance(v, (bool, int, float, str)) else [x.item() if hasattr(x, 'item') else x for x in v]
+
+
 def _take(topic, msg, names, n, gt_rows, gt_labels, step_rows, step_labels, ee, joints, base, obst, cmd,
-          finite) -> str | None:
+          finite, params=None) -> str | None:
     """Store one decoded message of ``topic``; returns the reason when it is skipped."""
-    if topic in (T.TOPIC_LEADER_TRUTH, T.TOPIC_STEP_INFO):
+    if topic == T.TOPIC_PARAMETER_EVENTS:
+        for p in msg.changed_parameters:
+            params.append({'t_s': _stamp_ns(msg.stamp) / _NS, 'node': str(msg.node), 'name': str(p.name),
+                           'value': parameter_value(p.value)})
+    elif topic in (T.TOPIC_LEADER_TRUTH, T.TOPIC_STEP_INFO):
         parsed = labelled_rows(msg)
         if parsed is None or 't_s' not in parsed[0]:
             return 'bad_labels'
@@ -247,7 +268,8 @@ def load_run(bag_dir: Path | str, model: Any = None) -> RunData:
     names = T.joint_names(n)
     store = get_typestore(Stores.ROS2_JAZZY)
     wanted = {T.TOPIC_LEADER_TRUTH, T.TOPIC_EE_POSE, T.TOPIC_JOINT_STATES, T.TOPIC_BASE_ODOM,
-              T.TOPIC_OBSTACLES, T.TOPIC_STEP_INFO, T.TOPIC_TORQUE_CMD}
+              T.TOPIC_OBSTACLES, T.TOPIC_STEP_INFO, T.TOPIC_TORQUE_CMD, T.TOPIC_PARAMETER_EVENTS}
+    params: list[dict[str, Any]] = []
     gt_rows: dict[int, dict[str, float]] = {}
     step_rows: dict[int, dict[str, float]] = {}
     gt_labels: list[str] = []
@@ -297,13 +319,14 @@ def load_run(bag_dir: Path | str, model: Any = None) -> RunData:
                 continue
             try:
                 reason = _take(topic, msg, names, n, gt_rows, gt_labels, step_rows, step_labels, ee, joints, base,
-                               obst, cmd, finite)
+                               obst, cmd, finite, params)
             except Exception:  # noqa: BLE001 - whatever else a hostile message holds: skipped, counted
                 reason = 'undecodable'
             if reason is not None:
                 bad(topic, reason)
 
-    run = RunData(model=model, malformed=malformed)
+    run = RunData(model=model, malformed=malformed,
+                  parameter_changes=sorted(params, key=lambda p: p['t_s']))
     if gt_rows:
         cols = _rows_to_columns(gt_rows, gt_labels)
         run.gt_t, run.gt = cols['t_s'], cols
@@ -462,7 +485,8 @@ def analyse(run: RunData, *, settle_s: float = DEFAULT_SETTLE_S, period_s: float
     m: dict[str, Any] = dict.fromkeys(METRIC_KEYS)
     m.update(settle_s=settle_s, period_s=period_s, d_uf=d_uf, d_if=d_if, ee_source=run.ee_source,
              skipped_messages={t: dict(r) for t, r in sorted(run.malformed.items())},
-             cf_events=[], obstacles=[], avoidance_events=[], fallback_codes={}, status_codes={})
+             cf_events=[], obstacles=[], avoidance_events=[], fallback_codes={}, status_codes={},
+             parameter_changes=list(run.parameter_changes))
     status_names, fallback_names, predictor_names = _code_names()
 
     # --- tracking error, Eq. (26): e = |r(t) - p_ee(t)|, r from the ground truth at the EE stamps

@@ -134,9 +134,11 @@ class Bridge:
 def _ros_values(node: Any, cli: dict[str, Any]) -> dict[str, Any]:
     import dataclasses
 
-    from ffsm_graph.rosparams import declare_and_get
+    from ffsm_graph.rosparams import declare_and_get, reject_unknown_overrides
     specs = [dataclasses.replace(sp, default=cli.get(sp.name, sp.default)) for sp in BRIDGE_SPECS]
-    return declare_and_get(node, specs)
+    values = declare_and_get(node, specs)
+    reject_unknown_overrides(node)
+    return values
 
 
 def run(ros_args: Sequence[str], cli: dict[str, Any]) -> int:

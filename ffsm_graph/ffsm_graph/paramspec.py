@@ -12,7 +12,7 @@ from typing import Any, Sequence
 
 from ffsm_model.errors import ConfigError
 
-__all__ = ['ParamSpec', 'validate_value', 'validate_params', 'defaults']
+__all__ = ['ParamSpec', 'validate_value', 'validate_params', 'defaults', 'parameter_table']
 
 _TYPES = ('bool', 'int', 'float', 'str', 'float_list', 'str_list', 'int_list')
 
@@ -30,6 +30,9 @@ class ParamSpec:
         choices: allowed values for ``str`` parameters.
         min_len, max_len: allowed list lengths.
         exclusive_min: if true, ``min`` itself is not allowed (``> min``).
+        allow_inf: accept +-inf (e.g. an unbounded joint limit).
+        live: may change while the node runs (``set_parameters``; applied between two steps).
+            False (the default): read at start only, declared ``read_only`` on the node.
     """
     name: str
     type: str
@@ -42,6 +45,7 @@ class ParamSpec:
     max_len: int | None = None
     exclusive_min: bool = False
     allow_inf: bool = False
+    live: bool = False
 
     def __post_init__(self) -> None:
         if self.type not in _TYPES:
@@ -120,3 +124,27 @@ def validate_params(specs: Sequence[ParamSpec], values: dict[str, Any], prefix: 
 
 def defaults(specs: Sequence[ParamSpec]) -> dict[str, Any]:
     return {s.name: s.default for s in specs}
+
+
+def _range_text(s: ParamSpec) -> str:
+    parts = []
+    if s.min is not None:
+        parts.append(f'{">" if s.exclusive_min else ">="} {s.min:g}')
+    if s.max is not None:
+        parts.append(f'<= {s.max:g}')
+    if s.choices:
+        parts.append('|'.join(s.choices))
+    return ', '.join(parts)
+
+
+def parameter_table(specs: Sequence[ParamSpec]) -> str:
+    """Plain-text table of the specs (``NODE --help``): name, type, default, range, live, description."""
+    rows = [('parameter', 'type', 'default', 'range', 'live', 'description')]
+    for s in specs:
+        d = s.default
+        default = 'required' if d is None else (str(list(d)) if isinstance(d, (list, tuple)) else str(d))
+        if len(default) > 32:
+            default = default[:29] + '...'
+        rows.append((s.name, s.type, default, _range_text(s), 'yes' if s.live else '', s.description))
+    widths = [max(len(r[i]) for r in rows) for i in range(5)]
+    return '\n'.join('  '.join(c.ljust(w) for c, w in zip(r[:5], widths)) + '  ' + r[5] for r in rows)

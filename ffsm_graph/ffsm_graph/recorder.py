@@ -107,7 +107,8 @@ def fix_metadata_yaml(bag_dir: Path) -> None:
 RECORDER_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec('out', 'str', None, 'bag directory to create (may exist if it holds no bag yet) [path]'),
     ParamSpec('topics', 'str_list', [], 'topics to record; empty = every topic of the graph [names]'),
-    ParamSpec('exclude', 'str_list', ['/parameter_events'], 'topics never recorded [names]'),
+    ParamSpec('exclude', 'str_list', [], 'topics never recorded [names] (/parameter_events is recorded: '
+              'the run-time parameter changes of the nodes)'),
     ParamSpec('compression', 'str', 'zstd', 'MCAP chunk compression', choices=('zstd', 'none')),
     ParamSpec('discovery_period_s', 'float', 0.25, 'period of the topic discovery [s]',
               min=0.0, exclusive_min=True),
@@ -138,7 +139,7 @@ class RecorderConfig:
     """Validated recorder settings (see ``RECORDER_SPECS`` for meanings and units)."""
     out: Path
     topics: tuple[str, ...] = ()
-    exclude: tuple[str, ...] = ('/parameter_events',)
+    exclude: tuple[str, ...] = ()
     compression: str = 'zstd'
     discovery_period_s: float = 0.25
     flush_period_s: float = 1.0
@@ -510,7 +511,7 @@ def _ros_values(node: Any, cli: dict[str, Any]) -> dict[str, Any]:
     and return their values: a params file (the launcher's) overrides the command line."""
     import dataclasses
 
-    from ffsm_graph.rosparams import declare_and_get
+    from ffsm_graph.rosparams import declare_and_get, reject_unknown_overrides
     specs = []
     for sp in RECORDER_SPECS:
         default = cli.get(sp.name, sp.default)
@@ -518,6 +519,7 @@ def _ros_values(node: Any, cli: dict[str, Any]) -> dict[str, Any]:
             default = ''
         specs.append(dataclasses.replace(sp, default=default))
     values = declare_and_get(node, specs)
+    reject_unknown_overrides(node)
     if not values.get('out'):
         raise ConfigError('out', 'is required (--out DIR or the ROS parameter out)')
     return values

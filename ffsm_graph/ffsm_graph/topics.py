@@ -49,6 +49,7 @@ TOPIC_PREDICTED_PATH = '/nmpc/predicted_path'
 TOPIC_STEP_INFO = '/nmpc/step_info'
 TOPIC_DIAGNOSTICS = '/diagnostics'
 TOPIC_START = '/ffsm/start'
+TOPIC_PARAMETER_EVENTS = '/parameter_events'   # rclpy's own; recorded: run-time parameter changes
 
 GROUND_TRUTH_FIELDS = ('t_s', 'x_m', 'y_m', 'vx_mps', 'vy_mps', 'link_up', 'published')
 OBSTACLE_FIELDS = ('x', 'y', 'z', 'vx', 'vy', 'vz', 'radius', 'id')

@@ -7,20 +7,34 @@ tests build a config with :func:`config_from_dict`. Every invalid value raises
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import Any, Mapping
 
 from ffsm_graph.paramspec import ParamSpec, validate_params
 from ffsm_model.errors import ConfigError
 
-__all__ = ['NMPC_PARAMS', 'NmpcConfig', 'config_from_dict', 'PREDICTOR_TYPES', 'QP_SOLVERS']
+__all__ = ['NMPC_PARAMS', 'LIVE_PARAMS', 'NmpcConfig', 'config_from_dict', 'PREDICTOR_TYPES', 'QP_SOLVERS']
 
 PREDICTOR_TYPES = ('auto', 'poly', 'circle', 'conic', 'fourier', 'cv', 'ca', 'hold')  # predictor.PREDICTOR_KINDS
 QP_SOLVERS = ('daqp', 'osqp')
 
 _INF = math.inf
 
-NMPC_PARAMS: tuple[ParamSpec, ...] = (
+#: What may change on a running controller (``set_parameters``, applied at the next step, see
+#: ``NmpcController.reconfigure``): weights, limits, damper and reference-shaping gains, the CF
+#: settings and the predictor choice. Everything that sizes the QP or the buffers (h, Np, Nc,
+#: strides, max_obstacles, predictor_N/K/history, joint position bounds), the solver and its
+#: settings are read at start only.
+LIVE_PARAMS = frozenset({
+    'Q', 'Q_terminal', 'T', 'tau_max', 'xi', 'd_if', 'd_sr', 'd_uf', 'damper_margin', 'brake_accel',
+    'closing_gain', 'stopping_activation', 'damper_braking', 'braking_share', 'stopping_decel_share',
+    'held_torque_weight', 'slack_weight_soft', 'slack_weight_hard', 'slack_quadratic', 'ref_shaping',
+    'ref_clearance', 'ref_slope', 'brake_weight', 'cf_timeout', 'cf_clear_count', 'predictor',
+    'max_prediction_horizon', 'prediction_trust_max', 'trusted_prediction_horizon', 'rejoin',
+    'rejoin_accel', 'rejoin_speed', 'rejoin_threshold', 'obstacle_timeout', 'obstacle_margin_rate',
+})
+
+_NMPC_PARAMS: tuple[ParamSpec, ...] = (
     # --- horizon and cost (Eq. 10-16)
     ParamSpec('h', 'float', 0.01, 'control period / prediction step [s]', min=1e-4, max=1.0),
     ParamSpec('Np', 'int', 20, 'prediction horizon [steps]', min=1, max=200),
@@ -154,6 +168,8 @@ NMPC_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('obstacle_margin_rate', 'float', 0.2, 'growth rate of the radius of an extrapolated '
               'obstacle [m/s]', min=0.0),
 )
+NMPC_PARAMS: tuple[ParamSpec, ...] = tuple(replace(s, live=s.name in LIVE_PARAMS) for s in _NMPC_PARAMS)
+assert LIVE_PARAMS <= {s.name for s in NMPC_PARAMS}, LIVE_PARAMS - {s.name for s in NMPC_PARAMS}
 
 
 @dataclass(frozen=True)

@@ -27,15 +27,16 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
 
+from ffsm_model.errors import ConfigError
 from ffsm_model.model import FfsmModel
 from ffsm_nmpc_node.barycentric import BarycentricModel, perp
 from ffsm_nmpc_node.condensed import condense
-from ffsm_nmpc_node.config import NmpcConfig
+from ffsm_nmpc_node.config import LIVE_PARAMS, NmpcConfig
 from ffsm_nmpc_node.dampers import BodyClearance, clearances, rotate
 from ffsm_nmpc_node.predictor import PREDICTOR_CODES
 from ffsm_nmpc_node.qp import (PiqpBackend, Qp, QpLayout, QpSolution, assemble, is_finite_qp, make_backend,
@@ -265,8 +266,7 @@ class NmpcController:
         self.config = c = config or NmpcConfig()
         self.n = n = model.n
         self.bm = BarycentricModel(model)
-        tau_max, th_min, th_max, thd_max = c.joint_limits(n)
-        self.tau_max = np.array(tau_max)
+        _, th_min, th_max, thd_max = c.joint_limits(n)
         self.th_min, self.th_max = np.array(th_min), np.array(th_max)
         self.thd_max = np.array(thd_max)
         self.cm = condense(n, c.h, c.Np, c.Nc)
@@ -294,16 +294,38 @@ class NmpcController:
         self._jj = jj
         self._wmask = np.where(jj[:, None] > jj[None, :], c.h,
                                np.where(jj[:, None] == jj[None, :], 0.5 * c.h, 0.0))[:, :, None]
-        self._tmax_rows = np.tile(self.tau_max, nt)
-        self._T_eye = c.T * np.eye(L.n_u)
         self._psi0_zero = np.zeros(Np + 1)
-        wq = np.full(Np, c.Q)
-        wq[-1] *= c.Q_terminal
-        self._wq2 = np.repeat(wq, 2)
+        self._apply_live(c)
         self._brake_rows = (np.arange(Np)[:, None] * 2 * n + n + np.arange(n)[None, :]).ravel()
         self.solver = make_backend(c.qp_solver, c)
         self.backstop = PiqpBackend() if c.qp_solver == 'daqp' else None
         self.reset()
+
+    def _apply_live(self, c: NmpcConfig) -> None:
+        """The arrays derived from live parameters (``config.LIVE_PARAMS``): torque limits, weights."""
+        self.tau_max = np.array(c.per_joint('tau_max', self.n))
+        self._tmax_rows = np.tile(self.tau_max, len(self.L.tau_steps))
+        self._T_eye = c.T * np.eye(self.L.n_u)
+        wq = np.full(c.Np, c.Q)
+        wq[-1] *= c.Q_terminal
+        self._wq2 = np.repeat(wq, 2)
+
+    def reconfigure(self, config: NmpcConfig) -> list[str]:
+        """Switch to ``config`` from the next step on, keeping the plan and the counters.
+
+        Only live parameters (``config.LIVE_PARAMS``) may differ from the current configuration;
+        anything else raises ``ConfigError`` naming the first such parameter. Returns the names
+        that changed.
+        """
+        changed = [f.name for f in fields(NmpcConfig) if getattr(config, f.name) != getattr(self.config, f.name)]
+        for name in changed:
+            if name not in LIVE_PARAMS:
+                raise ConfigError(name, 'read at start only; restart the controller to change it',
+                                  getattr(config, name))
+        config.joint_limits(self.n)          # per-joint lengths, named on error
+        self.config = config
+        self._apply_live(config)
+        return changed
 
     def reset(self) -> None:
         """Forget the plan and the counters (a new run)."""

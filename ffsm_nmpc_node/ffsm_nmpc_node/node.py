@@ -65,7 +65,7 @@ from std_msgs.msg import Float64MultiArray
 from ffsm_graph import topics as tp
 from ffsm_graph.cdr import joint_state_cdr, labelled_row_cdr, path_cdr
 from ffsm_graph.convert import InvalidMessage, cloud_to_obstacles, joint_state_arrays, odometry_to_base, stamp_to_ns
-from ffsm_graph.rosparams import declare_and_get
+from ffsm_graph.rosparams import declare_and_get, reject_unknown_overrides
 from ffsm_graph.admission import PUBLISHER_REASONS, PUBLISHER_SPECS, judge_stamp
 from ffsm_graph.spin import TakeLoop, input_key, install_gate
 from ffsm_model import model as fm
@@ -137,7 +137,9 @@ class NmpcNode(Node):
         """``diagnostics_timer``: publish ``/diagnostics`` from an rclpy timer (any executor); False
         when the spin loop calls :meth:`diagnostics_tick` itself (:func:`main`, ``TakeLoop``)."""
         super().__init__(node_name, **kwargs)
-        self.cfg: NodeConfig = node_config(declare_and_get(self, NODE_PARAMS))
+        self._param_values = declare_and_get(self, NODE_PARAMS, on_change=self._on_param_change)
+        self.cfg: NodeConfig = node_config(self._param_values)
+        self._pending_cfg: NodeConfig | None = None
         cfg = self.cfg
         self.use_sim_time = bool(self.get_parameter('use_sim_time').value)
         self.n = cfg.n
@@ -150,7 +152,8 @@ class NmpcNode(Node):
             'steps': 0, 'duplicate_states': 0, 'states_superseded': 0, 'states_without_odom': 0,
             'waiting_for_odom': 0, 'time_resets': 0, 'step_exceptions': 0, 'torque_non_finite': 0,
             'torque_clamped_node': 0, 'brake_steps': 0, 'callback_exceptions': 0,
-            'lockstep_input_waits': 0, 'lockstep_inputs_missing': 0, 'startup_holds': 0}
+            'lockstep_input_waits': 0, 'lockstep_inputs_missing': 0, 'startup_holds': 0,
+            'parameter_changes': 0}
         self._startup_done = False
         self._startup_held = False
         for topic, reasons in REJECT_REASONS.items():
@@ -192,6 +195,7 @@ class NmpcNode(Node):
         legacy = os.environ.get('FFSM_NMPC_LOOP', '').strip().lower() == 'executor'
         self._gate = install_gate(self, declare_and_get(self, PUBLISHER_SPECS), self._on_refused,
                                   unchecked_loop='FFSM_NMPC_LOOP=executor' if legacy else '')
+        reject_unknown_overrides(self)
         for sub in self.subscriptions:
             if self._gate.guards(sub.topic_name):
                 for r in PUBLISHER_REASONS:
@@ -204,6 +208,26 @@ class NmpcNode(Node):
             f'{"lockstep (sim time)" if self.use_sim_time else "realtime"}: n={cfg.n}, h={c.h} s, '
             f'Np={c.Np}, Nc={c.Nc}, tau_max={cfg.tau_max.tolist()} N m, predictor={c.predictor}, '
             f'max_obstacles={c.max_obstacles}, base velocity from {cfg.base_velocity_source}')
+
+    # ------------------------------------------------------------------------- live parameters
+    def _on_param_change(self, changes: dict[str, Any]) -> None:
+        """``set_parameters`` of live parameters (already validated one by one): the whole
+        configuration is re-validated (cross-checks such as d_uf < d_sr < d_if raise ConfigError,
+        which refuses the change) and applied before the next step."""
+        values = {**self._param_values, **changes}
+        new = node_config(values)
+        self._param_values = values
+        self._pending_cfg = new
+
+    def _apply_pending_config(self) -> None:
+        new, self._pending_cfg = self._pending_cfg, None
+        changed = self.ctrl.reconfigure(new.nmpc)
+        self.ref.reconfigure(new.nmpc)
+        self.obst.config = new.nmpc
+        self.cfg = new
+        self.counters['parameter_changes'] += 1
+        self.get_logger().info(f'parameters applied at the next step: '
+                               f'{", ".join(changed) if changed else "(adapter settings)"}')
 
     # ------------------------------------------------------------------------------ run state
     def _new_run(self) -> None:
@@ -550,6 +574,8 @@ class NmpcNode(Node):
         return True
 
     def _step(self, stamp_ns: int, theta: np.ndarray, theta_dot: np.ndarray, odom) -> None:
+        if self._pending_cfg is not None:
+            self._apply_pending_config()
         cfg = self.cfg
         t = stamp_ns * 1e-9
         _, pose, twist = odom

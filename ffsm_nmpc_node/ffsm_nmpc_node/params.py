@@ -57,9 +57,10 @@ ADAPTER_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec('lockstep_startup_wait_s', 'float', 3.0, 'lockstep: before its first step the node waits '
               'at most this (wall, from its start) for publishers of the leader pose, preview and '
               'obstacles to be matched [s] (0: never wait)', min=0.0, max=3600.0),
-    ParamSpec('publish_predicted_path', 'bool', True, 'publish /nmpc/predicted_path'),
+    ParamSpec('publish_predicted_path', 'bool', True, 'publish /nmpc/predicted_path', live=True),
     ParamSpec('predicted_path_every', 'int', 5, 'publish the predicted path every k-th control step '
-              '[1] (1: every step; each 20-pose Path costs ~0.3-0.6 ms of CPU)', min=1, max=100000),
+              '[1] (1: every step; each 20-pose Path costs ~0.3-0.6 ms of CPU)', min=1, max=100000,
+              live=True),
     ParamSpec('diagnostics_period_s', 'float', 1.0, 'wall-clock period of /diagnostics [s]', min=0.0,
               exclusive_min=True, max=3600.0),
 )

@@ -169,6 +169,19 @@ class ReferenceTracker:
         self.last_plan: CatchUp | None = None
         self.rejected = {'non_finite': 0, 'out_of_order': 0}
 
+    def reconfigure(self, config: NmpcConfig) -> None:
+        """Use ``config`` from the next call on (live changes: the CF timeout, the predictor choice,
+        trust and rejoin settings). The received history is kept; a switch to ``auto`` enlarges the
+        buffer to its history window (older samples than the buffer held are not recovered)."""
+        size = max(config.predictor_N, self._t.maxlen or 0, 4)
+        if config.predictor == 'auto':
+            size = max(size, int(math.ceil(config.predictor_history / config.h)) + 1)
+        if size != self._t.maxlen:
+            self._t, self._r = deque(self._t, maxlen=size), deque(self._r, maxlen=size)
+        if config.predictor != self.config.predictor:
+            self._model, self._model_key = None, None      # refit with the new model family
+        self.config = config
+
     @property
     def newest_stamp(self) -> float:
         return self._t[-1] if self._t else -math.inf

@@ -67,7 +67,7 @@ from ffsm_graph.cdr import (clock_cdr, decode_labelled_row, header_stamp_ns, joi
                             pose_stamped_cdr)
 from ffsm_graph.convert import (InvalidMessage, labelled_row, ns_to_stamp, odometry_values, stamp_to_ns,
                                 yaw_to_quaternion)
-from ffsm_graph.rosparams import declare_and_get
+from ffsm_graph.rosparams import declare_and_get, reject_unknown_overrides
 from ffsm_graph.admission import PUBLISHER_REASONS, PUBLISHER_SPECS
 from ffsm_graph.spin import input_key, install_gate, spin
 from ffsm_model import model as fm
@@ -210,6 +210,7 @@ class SimNode(Node):
             self.create_timer(cfg.control_period_s, self._realtime_tick, clock=self._steady)
         # publisher identity of every input (dropped before the callbacks, counted here)
         self._gate = install_gate(self, declare_and_get(self, PUBLISHER_SPECS), self._on_refused)
+        reject_unknown_overrides(self)
         for sub in self.subscriptions:
             if self._gate.guards(sub.topic_name):
                 for r in PUBLISHER_REASONS:
@@ -447,7 +448,10 @@ class SimNode(Node):
                 vals[f'{name}_max_ms'] = f'{a.max():.3f}' if a.size else ''
         st.values = [KeyValue(key=k, value=v) for k, v in vals.items()]
         arr = DiagnosticArray()
-        arr.header.stamp = self.get_clock().now().to_msg()
+        # lockstep: stamped with the simulated time, as every other node's /diagnostics of the run
+        # (they run on sim time); the simulator itself owns that clock, its node clock is wall time
+        arr.header.stamp = (ns_to_stamp(self.t_k_ns) if self.cfg.mode == 'lockstep'
+                            else self.get_clock().now().to_msg())
         arr.status = [st]
         self.pub_diag.publish(arr)
 

@@ -20,7 +20,7 @@ from ffsm_graph import topics as T
 from ffsm_graph.cdr import point_cloud_cdr
 from ffsm_graph.convert import (OBSTACLE_POINT_STEP, diagnostic_array, ns_to_stamp, obstacles_to_cloud_fields,
                                 stamp_to_ns)
-from ffsm_graph.rosparams import declare_and_get, resolve_clock_mode
+from ffsm_graph.rosparams import declare_and_get, reject_unknown_overrides, resolve_clock_mode
 from ffsm_graph.admission import PUBLISHER_REASONS, PUBLISHER_SPECS
 from ffsm_graph.spin import input_key, install_gate
 from obstacle_node.params import OBSTACLE_NODE_SPECS, ObstacleCore, obstacle_config
@@ -72,6 +72,7 @@ class ObstacleNode(Node):
             self.create_timer(1.0 / self.cfg.rate_hz, self._on_timer)
         # publisher identity of /clock (its own subscription and rclpy's TimeSource one)
         self._gate = install_gate(self, declare_and_get(self, PUBLISHER_SPECS), self._on_refused)
+        reject_unknown_overrides(self)
         self._refused = {f'rejected_{input_key(t)}_{r}': 0 for t in sorted({s.topic_name for s in self.subscriptions})
                          if self._gate.guards(t) for r in PUBLISHER_REASONS}
         self.create_timer(self.cfg.diagnostics_period_s, self._publish_diagnostics,

@@ -22,7 +22,7 @@ from std_msgs.msg import Float64MultiArray
 from ffsm_graph import topics as T
 from ffsm_graph.cdr import labelled_row_cdr, path_cdr, pose_stamped_cdr
 from ffsm_graph.convert import diagnostic_array, stamp_to_ns
-from ffsm_graph.rosparams import declare_and_get, resolve_clock_mode
+from ffsm_graph.rosparams import declare_and_get, reject_unknown_overrides, resolve_clock_mode
 from ffsm_graph.admission import PUBLISHER_REASONS, PUBLISHER_SPECS
 from ffsm_graph.spin import input_key, install_gate
 from virtual_leader.params import LEADER_SPECS, LeaderCore, LeaderTick, leader_config
@@ -58,6 +58,7 @@ class VirtualLeaderNode(Node):
             self.create_timer(1.0 / self.cfg.rate_hz, self._on_timer)
         # publisher identity of /clock (its own subscription and rclpy's TimeSource one)
         self._gate = install_gate(self, declare_and_get(self, PUBLISHER_SPECS), self._on_refused)
+        reject_unknown_overrides(self)
         self._refused = {f'rejected_{input_key(t)}_{r}': 0 for t in sorted({s.topic_name for s in self.subscriptions})
                          if self._gate.guards(t) for r in PUBLISHER_REASONS}
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
