@@ -283,3 +283,30 @@ def test_node_help_prints_the_parameters_and_does_not_start_the_node(exe, param)
     row = [ln for ln in r.stdout.splitlines() if ln.split()[:1] == [param]]
     assert row, r.stdout
     assert '[INFO]' not in r.stdout + r.stderr          # no node was started
+
+
+@pytest.mark.ros
+def test_a_live_change_is_recorded_in_the_bag_and_evaluated(ros_domain, tmp_path):
+    """Controller + recorder: ``./ffsm param set`` -> /parameter_events in the bag -> ``parameter_changes``."""
+    from rosnode import stop_node
+
+    from ffsm_graph.evaluation import load_run
+    node = _start('allow_foreign_publishers:=true')
+    rec = subprocess.Popen([str(BIN / 'ffsm_recorder'), '--out', str(tmp_path / 'bag')], stdout=subprocess.PIPE,
+                           stderr=subprocess.STDOUT, text=True, start_new_session=True, env=dict(os.environ))
+    try:
+        assert _param('get', 'ffsm_nmpc', 'xi').returncode == 0        # node up
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:                             # recorder subscribed to it
+            info = subprocess.run([sys.executable, '-m', 'ffsm_graph.cli', 'topic', 'info', '/parameter_events'],
+                                  capture_output=True, text=True, timeout=60, cwd=ROOT).stdout
+            if 'Subscription count: 0' not in info and 'Subscription count' in info:
+                break
+            time.sleep(0.5)
+        assert _param('set', 'ffsm_nmpc', 'xi', '0.8').returncode == 0
+        time.sleep(1.0)
+    finally:
+        rec_out = stop_node(rec)
+        stop_node(node)
+    changes = load_run(tmp_path / 'bag').parameter_changes
+    assert [(c['node'], c['name'], c['value']) for c in changes] == [('/ffsm_nmpc', 'xi', 0.8)], rec_out
