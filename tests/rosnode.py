@@ -13,7 +13,7 @@ import subprocess
 import time
 from typing import Callable
 
-__all__ = ['TestSideNode', 'stop_node']
+__all__ = ['TestSideNode', 'stop_node', 'exit_output']
 
 
 class TestSideNode:
@@ -58,4 +58,15 @@ def stop_node(proc: subprocess.Popen) -> str:
     procs.stop_group(proc)
     out = proc.stdout.read() if proc.stdout else ''
     proc.wait(timeout=10)
+    return out
+
+
+def exit_output(proc: subprocess.Popen, timeout: float = 30.0) -> str:
+    """Wait for a node process that should exit by itself (e.g. on an invalid parameter) and return
+    what it printed; a process still running after ``timeout`` [s] is stopped (its return code is
+    then not the one the test expects)."""
+    try:
+        out, _ = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        out = stop_node(proc)
     return out

@@ -44,7 +44,7 @@ def test_descriptors_carry_the_type_the_range_and_read_only():
     q = by['Q']
     assert q.type == ParameterType.PARAMETER_DOUBLE and not q.read_only
     assert q.floating_point_range[0].from_value == 0.0 and q.floating_point_range[0].to_value == math.inf
-    assert '> 0.0' in q.additional_constraints and '[1/m^2]' in q.description
+    assert '> 0;' in q.additional_constraints and '[1/m^2]' in q.description
     assert by['predictor'].type == ParameterType.PARAMETER_STRING and 'one of auto' in by['predictor'].additional_constraints
     assert by['tau_max'].type == ParameterType.PARAMETER_DOUBLE_ARRAY
     for s in NODE_PARAMS:
@@ -190,16 +190,12 @@ def _start(*params: str, params_file: Path | None = None) -> subprocess.Popen:
 
 @pytest.mark.ros
 def test_a_misspelt_key_stops_the_node_naming_it(ros_domain, tmp_path):
-    from rosnode import stop_node
+    from rosnode import exit_output
     bad_file = tmp_path / 'p.yaml'
     bad_file.write_text(PARAMS_FILE.read_text().replace('    Q_terminal:', '    Q_terminl:', 1))
     assert 'Q_terminl' in bad_file.read_text()
     for proc, key in ((_start('dampr_margin:=0.02'), 'dampr_margin'), (_start(params_file=bad_file), 'Q_terminl')):
-        try:
-            out, _ = proc.communicate(timeout=30)
-        finally:
-            if proc.poll() is None:
-                stop_node(proc)
+        out = exit_output(proc)
         assert proc.returncode == 2, out
         assert f'invalid parameter {key}: unknown parameter of node ffsm_nmpc' in out
         assert 'Traceback' not in out

@@ -25,7 +25,7 @@ from ffsm_graph.paramspec import defaults
 from ffsm_model import model as fm
 from ffsm_model.errors import ConfigError
 from ffsm_nmpc_node.params import NODE_PARAMS, REJECT_REASONS, node_config
-from rosnode import TestSideNode, stop_node
+from rosnode import TestSideNode, exit_output, stop_node
 
 ROOT = Path(__file__).resolve().parents[1]
 EXE = str(Path(sys.executable).with_name('ffsm_nmpc_node'))
@@ -86,11 +86,7 @@ def start_node(*params: str, params_file: Path | None = None) -> subprocess.Pope
 ])
 def test_invalid_parameter_exits_2_naming_it(ros_domain, param, name):
     proc = start_node(param)
-    try:
-        out, _ = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            stop_node(proc)
+    out = exit_output(proc)
     assert proc.returncode == 2, out
     assert f'invalid parameter {name}:' in out
     assert 'Traceback' not in out

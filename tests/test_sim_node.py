@@ -20,7 +20,7 @@ import pytest
 
 from ffsm_model import model as fm
 from ffsm_sim.plant import simulate
-from rosnode import TestSideNode, stop_node
+from rosnode import TestSideNode, exit_output, stop_node
 
 pytestmark = pytest.mark.ros
 
@@ -209,11 +209,7 @@ def test_realtime_zero_torque_without_commands_then_applies_commands(ros_domain)
 ])
 def test_invalid_parameter_exits_2_naming_it(ros_domain, param, name):
     proc = start_node(param)
-    try:
-        out, _ = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            stop_node(proc)
+    out = exit_output(proc)
     assert proc.returncode == 2, out
     assert f'invalid parameter {name}:' in out
     assert 'Traceback' not in out

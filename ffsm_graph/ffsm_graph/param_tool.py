@@ -35,17 +35,11 @@ _FIELDS = {1: 'bool_value', 2: 'integer_value', 3: 'double_value', 4: 'string_va
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from ffsm_graph.topic_tool import _common
-    _common(parser, None)
-    sub = parser.add_subparsers(dest='param_command', metavar='VERB')
-    sub_add = sub.add_parser
+    from ffsm_graph.topic_tool import verb_parsers
 
-    def add_parser(name, **kw):
-        p = sub_add(name, **kw)
-        _common(p, argparse.SUPPRESS)
+    def timeout(p):
         p.add_argument('--timeout', type=float, default=5.0, help='[s] wait for the node and its answer')
-        return p
-    sub.add_parser = add_parser
+    sub = verb_parsers(parser, 'param_command', timeout)
     p = sub.add_parser('list', help='parameter names')
     p.add_argument('node', nargs='?', default=None)
     p = sub.add_parser('get', help="a parameter's value")

@@ -12,7 +12,7 @@ from typing import Any, Sequence
 
 from ffsm_model.errors import ConfigError
 
-__all__ = ['ParamSpec', 'validate_value', 'validate_params', 'defaults', 'parameter_table']
+__all__ = ['ParamSpec', 'validate_value', 'validate_params', 'defaults', 'parameter_table', 'range_text']
 
 _TYPES = ('bool', 'int', 'float', 'str', 'float_list', 'str_list', 'int_list')
 
@@ -126,15 +126,16 @@ def defaults(specs: Sequence[ParamSpec]) -> dict[str, Any]:
     return {s.name: s.default for s in specs}
 
 
-def _range_text(s: ParamSpec) -> str:
+def range_text(s: ParamSpec, sep: str = ', ', choice_sep: str = '|', choice_prefix: str = '') -> str:
+    """The spec's range as text: ``> 0, <= 1`` and the choices (``auto|poly``, after ``choice_prefix``)."""
     parts = []
     if s.min is not None:
         parts.append(f'{">" if s.exclusive_min else ">="} {s.min:g}')
     if s.max is not None:
         parts.append(f'<= {s.max:g}')
     if s.choices:
-        parts.append('|'.join(s.choices))
-    return ', '.join(parts)
+        parts.append(choice_prefix + choice_sep.join(s.choices))
+    return sep.join(parts)
 
 
 def parameter_table(specs: Sequence[ParamSpec]) -> str:
@@ -145,6 +146,6 @@ def parameter_table(specs: Sequence[ParamSpec]) -> str:
         default = 'required' if d is None else (str(list(d)) if isinstance(d, (list, tuple)) else str(d))
         if len(default) > 32:
             default = default[:29] + '...'
-        rows.append((s.name, s.type, default, _range_text(s), 'yes' if s.live else '', s.description))
+        rows.append((s.name, s.type, default, range_text(s), 'yes' if s.live else '', s.description))
     widths = [max(len(r[i]) for r in rows) for i in range(5)]
     return '\n'.join('  '.join(c.ljust(w) for c, w in zip(r[:5], widths)) + '  ' + r[5] for r in rows)

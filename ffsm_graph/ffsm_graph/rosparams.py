@@ -23,7 +23,7 @@ from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from ffsm_graph.paramspec import ParamSpec, validate_value
+from ffsm_graph.paramspec import ParamSpec, range_text, validate_value
 from ffsm_model.errors import ConfigError
 
 __all__ = ['declare_and_get', 'descriptor', 'reject_unknown_overrides', 'resolve_clock_mode',
@@ -48,16 +48,12 @@ NODE_BUILTIN_PARAMETERS = ('use_sim_time', 'start_type_description_service')
 
 def _constraint_text(s: ParamSpec) -> str:
     parts = []
-    if s.min is not None:
-        parts.append(f'{">" if s.exclusive_min else ">="} {s.min}')
-    if s.max is not None:
-        parts.append(f'<= {s.max}')
-    if s.choices:
-        parts.append('one of ' + ', '.join(s.choices))
+    rng = range_text(s, sep='; ', choice_sep=', ', choice_prefix='one of ')
+    if rng:
+        bounded = s.min is not None or s.max is not None
+        parts.append(('each element ' if s.type.endswith('_list') and bounded else '') + rng)
     if s.min_len is not None or s.max_len is not None:
         parts.append(f'length {s.min_len or 0}..{s.max_len if s.max_len is not None else "any"}')
-    if s.type.endswith('_list') and (s.min is not None or s.max is not None):
-        parts[0] = 'each element ' + parts[0]
     parts.append('can change at run time (applied at the next step)' if s.live
                  else 'read at start only')
     return '; '.join(parts)

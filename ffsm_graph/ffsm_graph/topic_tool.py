@@ -23,7 +23,7 @@ import time
 from collections import deque
 from typing import Any
 
-__all__ = ['add_arguments', 'main', 'message_to_plain', 'resolve_type', 'matched_qos', 'format_message']
+__all__ = ['add_arguments', 'main', 'verb_parsers', 'message_to_plain', 'resolve_type', 'matched_qos', 'format_message']
 
 DEFAULT_TRUNCATE = 128
 
@@ -38,17 +38,26 @@ def _common(parser: argparse.ArgumentParser, default) -> None:
                         help='[s] longest wait for discovery (list/info stop earlier once the graph is stable)')
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
+def verb_parsers(parser: argparse.ArgumentParser, dest: str, extra=None) -> Any:
+    """Sub-parsers for the verbs of a graph tool (``topic``, ``param``): the common options
+    (``--domain`` ...) on the tool and after the verb too (``topic list --domain 5``); ``extra(p)``
+    adds more options to every verb."""
     _common(parser, None)
-    sub = parser.add_subparsers(dest='topic_command', metavar='VERB')
-    # the common options are accepted after the verb too (``topic list --domain 5``)
+    sub = parser.add_subparsers(dest=dest, metavar='VERB')
     sub_add = sub.add_parser
 
     def add_parser(name, **kw):
         p = sub_add(name, **kw)
         _common(p, argparse.SUPPRESS)
+        if extra is not None:
+            extra(p)
         return p
     sub.add_parser = add_parser
+    return sub
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = verb_parsers(parser, 'topic_command')
     p = sub.add_parser('list', help='list topics')
     p.add_argument('-t', '--show-types', action='store_true', help='show each topic\'s type')
     p = sub.add_parser('info', help='type, publishers and subscriptions of a topic')
