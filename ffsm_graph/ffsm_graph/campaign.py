@@ -328,7 +328,7 @@ def _executor(workers: int, scheduler: str | None):
 
 def run_campaign(spec: CampaignSpec, out: Path, *, workers: int = 1, mode: str = 'pure',
                  scheduler: str | None = None, resume: bool = False, limit: int | None = None,
-                 avoidability: bool = True, substep_clearance: bool = False,
+                 indices: Iterable[int] | None = None, avoidability: bool = True, substep_clearance: bool = False,
                  say: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Run the campaign into ``out``; returns the summary (also written to ``out/summary.json``)."""
     say = say or (lambda s: print(f'ffsm campaign: {s}', file=sys.stderr, flush=True))
@@ -347,6 +347,13 @@ def run_campaign(spec: CampaignSpec, out: Path, *, workers: int = 1, mode: str =
     total = spec.count if limit is None else min(limit, spec.count)
     done = _done_indices(out) if resume else set()
     todo = [i for i in range(total) if i not in done]
+    if indices is not None:         # a chosen subset (e.g. a campaign's failures): drawn exactly as in the full run
+        chosen = sorted(set(int(i) for i in indices))
+        bad = [i for i in chosen if not 0 <= i < spec.count]
+        if bad:
+            raise ConfigError('--indices', f'outside 0..{spec.count - 1}', bad)
+        total = len(chosen)
+        todo = [i for i in chosen if i not in done]
     say(f'{spec.name}: {total} scenarios ({len(done)} done already, {len(todo)} to run), mode {mode}, '
         f'{"Dask " + scheduler if scheduler else f"{workers} worker process(es)"} -> {out}')
     work_dir = str(out / 'graph') if mode == 'graph' else None
@@ -533,11 +540,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--scheduler', help='Dask scheduler address (tcp://host:8786), or "local" for a LocalCluster')
     p.add_argument('--resume', action='store_true', help='continue a campaign in --out: skip finished scenarios')
     p.add_argument('--limit', type=int, help='only the first K scenarios of the spec')
+    p.add_argument('--indices', help='only these scenario indices of the spec, comma-separated (17,25,26): '
+                   'each drawn exactly as in the full campaign')
     p.add_argument('--no-avoidability', action='store_true',
                    help='skip the long-horizon avoidability check of the runs that come below d_uf')
     p.add_argument('--substep-clearance', action='store_true',
                    help='pure mode: also measure the clearance at every plant substep (about 2x the cost)')
     p.add_argument('--summarise-only', action='store_true', help='rewrite results.csv / summary / report from results/')
+
+
+def _parse_indices(text: str) -> list[int]:
+    try:
+        return [int(x) for x in text.replace(' ', '').split(',') if x]
+    except ValueError:
+        raise ConfigError('--indices', 'comma-separated integers', text) from None
 
 
 def main(args: argparse.Namespace) -> int:
@@ -549,7 +565,8 @@ def main(args: argparse.Namespace) -> int:
             return 0
         spec = load_spec(args.spec)
         s = run_campaign(spec, Path(args.out), workers=args.workers, mode=args.mode, scheduler=args.scheduler,
-                         resume=args.resume, limit=args.limit, avoidability=not args.no_avoidability,
+                         resume=args.resume, limit=args.limit,
+                         indices=_parse_indices(args.indices) if args.indices else None, avoidability=not args.no_avoidability,
                          substep_clearance=args.substep_clearance)
     except ConfigError as exc:
         print(f'ffsm campaign: error: {exc}', file=sys.stderr)
