@@ -67,6 +67,9 @@ NMPC_PARAMS: tuple[ParamSpec, ...] = (
               'not converge on the stiff rows)'),
     ParamSpec('braking_share', 'float', 0.5, 'damper_braking: share of min(brake_accel, the torque-limited '
               'deceleration) the braking curve assumes [1]', min=0.0, exclusive_min=True, max=1.0),
+    ParamSpec('braking_rows_hard', 'bool', True, 'damper_braking: every active row whose gain is the '
+              'braking curve\'s carries the hard exact-penalty weight slack_weight_hard (it is the '
+              "body's stopping condition), not only the rows below d_sr (false: the former split at d_sr)"),
     ParamSpec('stopping_decel_share', 'float', 1.0, 'share of that torque-limited deceleration the '
               'stopping distance assumes [1]', min=0.0, exclusive_min=True, max=1.0),
     ParamSpec('max_obstacles', 'int', 1, 'obstacles handled per step (fixed QP size; the nearest '
@@ -180,6 +183,7 @@ class NmpcConfig:
     stopping_activation: bool = True
     damper_braking: bool = True
     braking_share: float = 0.5
+    braking_rows_hard: bool = True
     stopping_decel_share: float = 1.0
     max_obstacles: int = 1
     damper_stride: int = 1

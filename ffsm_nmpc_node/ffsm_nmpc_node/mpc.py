@@ -43,7 +43,7 @@ from ffsm_nmpc_node.qp import (PiqpBackend, Qp, QpLayout, QpSolution, assemble, 
 from ffsm_nmpc_node.safety import filter_input
 
 __all__ = ['NmpcController', 'StepResult', 'STATUS_CODES', 'FALLBACK_CODES', 'PREDICTOR_CODES',
-           'MODE_CODES', 'step_info_labels', 'step_info_row', 'shape_reference', 'braking_gain']
+           'MODE_CODES', 'step_info_labels', 'step_info_row', 'shape_reference', 'braking_gain', 'row_weights']
 
 STATUS_CODES = {
     'solved': 0,               # solved to tolerance (DAQP: optimal; or its backstop PIQP solved)
@@ -131,6 +131,20 @@ def braking_gain(gap: np.ndarray, accel: np.ndarray, h: float) -> np.ndarray:
     g = np.asarray(gap, float)
     k = np.sqrt(2.0 * np.asarray(accel, float) / np.maximum(g, 1e-12))
     return np.minimum(k, 0.5 / h)
+
+
+def row_weights(d_nom: np.ndarray, braking: np.ndarray, c: NmpcConfig) -> np.ndarray:
+    """Exact-penalty weight [s/m] of each active damper row's slack: ``slack_weight_hard`` below
+    ``d_sr`` (nominal clearance ``d_nom`` [m]) and, with ``braking_rows_hard``, on every row whose
+    gain is the braking curve's (``braking`` (r,) bool): such a row is the body's stopping condition
+    (close in no faster than a share of the torque-limited deceleration still stops it at ``d_u``);
+    a soft weight there let the tracking cost buy closing speed the arm could no longer brake
+    (docs/avoidance_failures.md: 5 of the 8 avoidable campaign failures). ``slack_weight_soft``
+    elsewhere (the constant-gain rows far out)."""
+    hard = np.asarray(d_nom) <= c.d_sr
+    if c.braking_rows_hard:
+        hard = hard | np.asarray(braking, bool)
+    return np.where(hard, c.slack_weight_hard, c.slack_weight_soft)
 
 
 def shape_reference(R: np.ndarray, obs: np.ndarray, ee: np.ndarray, shoulder: np.ndarray, h: float,
@@ -593,11 +607,10 @@ class NmpcController:
         oa = np.flatnonzero(act.any(axis=(0, 2)))
         ks = np.flatnonzero(act.any(axis=(1, 2)))
         sub = BodyClearance(*(f[ks][:, oa] for f in cl))
-        rows_idx, pairs, G, lb, d_r, Gd = self._active_damper_rows(
+        rows_idx, pairs, G, lb, d_r, Gd, braking = self._active_damper_rows(
             nom, sub, act[ks][:, oa], ks, oa, obs[oa], ob[ks][:, oa], xi_e[oa], D_e[oa], d_u,
             a_brk[oa] if c.damper_braking else None)
-        # exact-penalty weight per row: hard below d_sr (nominal clearance)
-        w = np.where(d_r <= c.d_sr, c.slack_weight_hard, c.slack_weight_soft)
+        w = row_weights(d_r, braking, c)
         rest = float(dnom[~act].min()) if (~act).any() else math.inf
 
         def dlin(dU: np.ndarray) -> float:
@@ -632,9 +645,10 @@ class NmpcController:
         the damper steps ``steps[ks]`` and the obstacles ``oa`` with an active row; ``a_brk`` (ma, B)
         the braking deceleration of ``damper_braking`` (None: the constant gain ``xi_e / D_e``).
 
-        Returns ``(rows, pairs, G, lb, d, Gd)``: full-layout row index, (obstacle, body) pair index,
-        ``G dU + s >= lb`` ((r, n_u), (r,)), the nominal clearance of each row [m] and its gradient
-        ``d d / d dU`` (r, n_u), in the layout's row order.
+        Returns ``(rows, pairs, G, lb, d, Gd, braking)``: full-layout row index, (obstacle, body) pair
+        index, ``G dU + s >= lb`` ((r, n_u), (r,)), the nominal clearance of each row [m], its gradient
+        ``d d / d dU`` (r, n_u), and whether the row's gain is the braking curve's (``damper_braking``:
+        ``braking_gain`` >= ``xi_e / D_e``), in the layout's row order.
         """
         c, L, n = self.config, self.L, self.n
         ev, psi_all, Xall, Dpsi, dU_nom = nom.ev, nom.psi_all, nom.X, nom.Dpsi, nom.dU_nom
@@ -686,8 +700,11 @@ class NmpcController:
         dd_dX[r_, s1, :n] += cl.dd_dtheta[jk, om, bb]
         gain = xi_e[om] / D_e[om, bb]                              # (r,)
         d_r = cl.d[jk, om, bb]
+        braking = np.zeros(jk.size, bool)
         if a_brk is not None:
-            gain = np.maximum(gain, braking_gain(d_r - d_u, a_brk[om, bb], c.h))
+            k_brk = braking_gain(d_r - d_u, a_brk[om, bb], c.h)
+            braking = k_brk >= gain                                # the row is the braking curve
+            gain = np.maximum(gain, k_brk)
         # row . dX = gain dd/dX - nJ (theta_dot_j slot) + d d_dot / d psi_j Dpsi_j + d d_dot / d theta_j
         row_x = gain[:, None, None] * dd_dX + dddot_dpsi[:, None, None] * Dpsi[s1]
         row_x[r_, s1, n:] -= nJ
@@ -700,7 +717,7 @@ class NmpcController:
         pairs = oa[om] * B + bb
         rows = L.rows_damp.start + pairs * nd + ks[jk]
         o = np.argsort(rows)                                      # the layout's row order
-        return rows[o], pairs[o], row_u[o], lb[o], d_r[o], Gd[o]
+        return rows[o], pairs[o], row_u[o], lb[o], d_r[o], Gd[o], braking[o]
 
     # ------------------------------------------------------------------ fallbacks
     def _first_step_rows(self, damp: _Dampers, u_prev: np.ndarray):

@@ -28,6 +28,7 @@ ffsm_nmpc:
     stopping_decel_share: 1.0             # share of that torque-limited deceleration the stopping distance assumes [1]
     damper_braking: true                  # damper gain per row at least the chord of the braking curve sqrt(2 a (d - d_u)) (close in as fast as the body can still stop)
     braking_share: 0.5                    # damper_braking: share of min(brake_accel, the torque-limited deceleration) the braking curve assumes [1]
+    braking_rows_hard: true               # damper_braking: the rows whose gain is the braking curve's are hard (exact penalty slack_weight_hard), not only those below d_sr
     max_obstacles: 1                      # obstacles handled per step (fixed QP size; the nearest ones are kept)
     damper_stride: 1                      # damper rows at j < Nc, then every damper_stride-th step of the held input and the last [steps]
     torque_stride: 5                      # torque rows at j < Nc, then every torque_stride-th step of the held input and the last [steps]

@@ -8,6 +8,7 @@
     T: 0.01
     brake_accel: 2.0
     brake_weight: 1000.0
+    braking_rows_hard: true
     braking_share: 0.5
     cf_clear_count: 3
     cf_timeout: 0.05
