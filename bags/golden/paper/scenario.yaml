@@ -58,6 +58,7 @@ controller:
   stopping_activation: true
   damper_braking: true
   braking_share: 0.5
+  braking_rows_hard: true
   stopping_decel_share: 1.0
   max_obstacles: 1
   damper_stride: 1
@@ -92,6 +93,7 @@ controller:
   trusted_prediction_horizon: 10.0
   rejoin: false
   rejoin_accel: 1.0
+  rejoin_speed: 1.5
   rejoin_threshold: 0.005
   obstacle_timeout: 0.05
   obstacle_margin_rate: 0.2
