@@ -23,8 +23,9 @@ no rclpy).
 4. ``s >= 0``, one row per slack.
 
 Cost ``1/2 z' P z + q' z``; a slack's cost is ``slack_quadratic s^2 / 2 + w s`` with ``w`` the
-exact-penalty weight (``slack_weight_hard`` when the pair's nominal clearance is below ``d_sr``, else
-``slack_weight_soft``): whenever the damper rows can hold, the optimum has ``s = 0`` and is the
+exact-penalty weight (``slack_weight_hard`` when the pair's nominal clearance is below ``d_sr`` or,
+with ``braking_rows_hard``, the row's gain is the braking curve's; else ``slack_weight_soft``;
+``mpc.row_weights``): whenever the damper rows can hold, the optimum has ``s = 0`` and is the
 hard-constrained optimum; when they cannot, only the rows that cannot hold give way (an L1 penalty
 per row: one slack shared by a pair's rows over the horizon let an infeasible row at the end of
 the horizon relax the first steps' rows by the same amount, measured 0.8 m/s on a torque-saturated
