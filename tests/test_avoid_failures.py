@@ -67,3 +67,16 @@ def test_constant_gain_rows_keep_the_soft_weight():
         w.append(ctrl.last_qp['damp'].weight)
     assert w[0].size and np.array_equal(w[0], w[1])
     assert np.any(w[0] == NmpcConfig().slack_weight_soft)
+
+
+def test_campaign_indices_parse_and_range(tmp_path):
+    """--indices: comma-separated, each index inside the spec's count (checked before any run)."""
+    from ffsm_graph.campaign import _parse_indices, run_campaign
+    from ffsm_graph.campaign_spec import load_spec
+    from ffsm_model.errors import ConfigError
+    assert _parse_indices('17, 25,3') == [17, 25, 3]
+    with pytest.raises(ConfigError):
+        _parse_indices('1,x')
+    spec = load_spec('campaigns/quick.yaml')
+    with pytest.raises(ConfigError, match='--indices'):
+        run_campaign(spec, tmp_path / 'c', indices=[0, spec.count], say=lambda s: None)
