@@ -389,8 +389,11 @@ def reference_solution(qp: Qp, tol: float = 1e-7) -> np.ndarray:
     K[:nz, nz:] = Aa.T
     K[nz:, :nz] = Aa
     x = np.linalg.solve(K, np.concatenate([-qp.q, b]))[:nz]
-    # keep the polished point only if it is at least as good (feasible and not worse)
-    if violation(qp, x) <= max(violation(qp, z), 1e-9) and objective(qp, x) <= objective(qp, z) + 1e-9 * (
+    # keep the polished point only if it is at least as good: no more infeasible than PIQP's (to
+    # rounding) and not worse. The tolerance must stay at rounding level: a slack pushed 1e-11 below
+    # its bound "gains" 1e9 * 1e-11 = 0.01 of objective through the exact-penalty weight (measured on
+    # the braking_rows_hard QPs with a 1e-9 tolerance: a reference 1e-6 better than PIQP and DAQP)
+    if violation(qp, x) <= violation(qp, z) + 1e-13 and objective(qp, x) <= objective(qp, z) + 1e-9 * (
             1 + abs(objective(qp, z))):
         return x
     return z
