@@ -43,7 +43,7 @@ def default_publishers() -> dict[str, str]:
     """topic -> entitled node of the standard graph (``ffsm_graph.topics.TOPICS``)."""
     out = {}
     for info in T.TOPICS:
-        if info.name == T.TOPIC_START:
+        if info.name in (T.TOPIC_START, T.TOPIC_START_AT):
             out[info.name] = RUN_MONITOR
         elif info.name != T.TOPIC_DIAGNOSTICS:
             out[info.name] = info.publisher

@@ -578,7 +578,7 @@ def _run_realtime(scn: Any, out: Any, wall_s: float) -> dict[str, Any]:
     """
     from pathlib import Path
 
-    from ffsm_graph.cmd_run import build_graph
+    from ffsm_graph.cmd_run import _Progress, build_graph, open_run
     from ffsm_graph.launcher import Launcher
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -589,15 +589,21 @@ def _run_realtime(scn: Any, out: Any, wall_s: float) -> dict[str, Any]:
                         log_dir=out / 'logs')
     launcher.spec = launcher.spec.__class__((recorder,) + launcher.spec.nodes, launcher.spec.name)
     code = 0
+    progress = None
     try:
         launcher.start()
-        t_end = time.monotonic() + wall_s
+        # the common start (ffsm_graph.startgate): the nodes hold their first tick until it is given
+        progress = _Progress(launcher.env, scn.period_s)
+        start_ns = open_run(progress, scn, lambda _s: None) or time.time_ns()
+        t_end = time.monotonic() + wall_s + max(0.0, (start_ns - time.time_ns()) * 1e-9)
         while time.monotonic() < t_end:
             if launcher.failure is not None and launcher.failure.kind != 'finished':
                 code = 1
                 break
             time.sleep(0.1)
     finally:
+        if progress is not None:
+            progress.close()
         launcher.stop()
     return {'code': code, 'bag_dir': str(bag_dir), 'sim_time_s': wall_s}
 

@@ -88,6 +88,11 @@ def build_graph(scn: Scenario, bag_dir: Path):
         # ticks every time
         params[NODE_SIM]['lockstep_start_topic'] = T.TOPIC_START
         params[NODE_SIM]['lockstep_stop_at_s'] = float(scn.run['duration_s'])
+    else:
+        # the common start (ffsm_graph.startgate): simulator, leader and obstacle node hold their
+        # first tick until the run is opened, then all start at the same wall instant
+        for name in (NODE_SIM, NODE_LEADER, NODE_OBSTACLES):
+            params[name]['realtime_start_topic'] = T.TOPIC_START_AT
     nodes = [
         NodeSpec(NODE_SIM, executable='ffsm_sim_node', parameters=params[NODE_SIM]),
         NodeSpec(NODE_LEADER, executable='virtual_leader_node', parameters=params[NODE_LEADER]),
@@ -101,7 +106,7 @@ def build_graph(scn: Scenario, bag_dir: Path):
 class _Progress:
     """Watches the graph from this process: sim time, live tracking error."""
 
-    def __init__(self, domain_env: dict[str, str]) -> None:
+    def __init__(self, domain_env: dict[str, str], period_s: float = 0.01) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
 
         import rclpy
@@ -121,6 +126,11 @@ class _Progress:
         self.t_sim = -1.0                 # elapsed simulated time since the first state [s]
         self._t_first: float | None = None  # stamp of the first state (0 in lockstep, epoch in realtime)
         self.ee: dict[int, tuple[float, float]] = {}
+        # the EE and the ground truth are paired by period index k = round((stamp - t0) / T): t0 = 0
+        # in lockstep (stamps are k T exactly), the common start instant in realtime (the simulator's
+        # and the leader's wall stamps differ by their timer jitter, never by a period)
+        self._period_ns = max(1, int(round(period_s * 1e9)))
+        self._t0_ns = 0
         self.err = math.nan
         self.max_err = 0.0
         self._lock = threading.Lock()
@@ -133,6 +143,9 @@ class _Progress:
         from std_msgs.msg import Empty
         self._empty = Empty
         self.pub_start = self.node.create_publisher(Empty, T.TOPIC_START, T.qos(T.QOS_START))
+        from std_msgs.msg import Header
+        self._header = Header
+        self.pub_start_at = self.node.create_publisher(Header, T.TOPIC_START_AT, T.qos(T.QOS_START))
         self.executor = SingleThreadedExecutor(context=self.ctx)
         self.executor.add_node(self.node)
         self._loop = TakeLoop(self.node, self.executor)
@@ -179,8 +192,11 @@ class _Progress:
                 self._t_first = 0.0 if t < 1e6 else t
             self.t_sim = max(self.t_sim, t - self._t_first)
 
+    def _index(self, stamp_ns: int) -> int:
+        return int(round((stamp_ns - self._t0_ns) / self._period_ns))
+
     def _on_ee(self, msg) -> None:
-        k = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        k = self._index(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
         with self._lock:
             self.ee[k] = (msg.pose.position.x, msg.pose.position.y)
             if len(self.ee) > 2000:
@@ -191,15 +207,15 @@ class _Progress:
         labels = msg.layout.dim[0].label.split(',') if msg.layout.dim else list(T.GROUND_TRUTH_FIELDS)
         try:
             row = dict(zip(labels, msg.data))
-            k = int(round(row['t_s'] * 1e9))
+            t_ns = int(round(row['t_s'] * 1e9))
             x, y = float(row['x_m']), float(row['y_m'])
         except (KeyError, ValueError, TypeError, OverflowError):
             return
         with self._lock:
-            ee = self.ee.get(k)
+            ee = self.ee.get(self._index(t_ns))
             if ee is not None:
                 self.err = math.hypot(ee[0] - x, ee[1] - y)
-                if row['t_s'] >= 1.0:
+                if (t_ns - self._t0_ns) * 1e-9 >= 1.0:
                     self.max_err = max(self.max_err, self.err)
 
     def recorder_missing(self, recorder: str, recorded: tuple[str, ...] = ()) -> list[str]:
@@ -210,7 +226,7 @@ class _Progress:
         graph_nodes = (NODE_SIM, NODE_NMPC, NODE_LEADER, NODE_OBSTACLES)
         missing = []
         for info in T.TOPICS:
-            if info.name == T.TOPIC_START or (recorded and info.name not in recorded):
+            if info.name in (T.TOPIC_START, T.TOPIC_START_AT) or (recorded and info.name not in recorded):
                 continue
             pubs = self.node.get_publishers_info_by_topic(info.name)
             if info.publisher in graph_nodes:
@@ -225,7 +241,19 @@ class _Progress:
         return missing
 
     def open_run(self) -> None:
+        """Lockstep: the start signal (the simulator holds tick 0 until it arrives)."""
         self.pub_start.publish(self._empty())
+
+    def open_realtime_run(self, start_ns: int) -> None:
+        """Realtime: the common start instant (``ffsm_graph.startgate``); elapsed time counts from it."""
+        from ffsm_graph.convert import ns_to_stamp
+        with self._lock:
+            self._t0_ns = int(start_ns)
+            self._t_first = start_ns * 1e-9
+            self.ee.clear()
+        msg = self._header()
+        msg.stamp = ns_to_stamp(int(start_ns))
+        self.pub_start_at.publish(msg)
 
     def close(self) -> None:
         self._stop.set()
@@ -237,6 +265,31 @@ class _Progress:
             self._rclpy.shutdown(context=self.ctx)
         except Exception:
             pass
+
+
+def open_run(progress: _Progress, scn: Scenario, say) -> int | None:
+    """Wait until the recorder is subscribed to every recorded topic (at most 20 s), then open the
+    run: lockstep, the start signal; realtime, the common start instant S (returned, wall ns)."""
+    from ffsm_graph import startgate
+    t_gate = time.monotonic()
+    recorded = tuple(scn.recording['topics'])
+    missing = progress.recorder_missing(NODE_RECORDER, recorded)
+    while missing and time.monotonic() - t_gate < 20.0:
+        time.sleep(0.1)
+        missing = progress.recorder_missing(NODE_RECORDER, recorded)
+    time.sleep(0.2)      # every endpoint is seen here: the recorder's own matching follows
+    if missing:
+        say(f'warning: the recorder has not subscribed to {", ".join(missing)} after 20 s; starting anyway')
+    waited = time.monotonic() - t_gate
+    if scn.run['mode'] == 'lockstep':
+        progress.open_run()
+        say(f'recorder subscribed to every topic after {waited:.1f} s: run started')
+        return None
+    start_ns = startgate.start_instant_ns(time.time_ns())
+    progress.open_realtime_run(start_ns)
+    say(f'recorder subscribed to every topic after {waited:.1f} s: every node starts at the common instant '
+        f'{start_ns} ns (in {startgate.START_MARGIN_S:g} s)')
+    return start_ns
 
 
 def run_scenario(scn: Scenario, out: Path, *, domain: int | None = None, discovery_range: str = 'LOCALHOST',
@@ -274,19 +327,8 @@ def run_scenario(scn: Scenario, out: Path, *, domain: int | None = None, discove
     try:
         launcher.start()
         say(f'graph up on ROS_DOMAIN_ID={launcher.domain_id} after {time.monotonic() - t_wall0:.1f} s')
-        progress = _Progress(launcher.env)
-        if mode == 'lockstep':
-            t_gate = time.monotonic()
-            recorded = tuple(scn.recording['topics'])
-            missing = progress.recorder_missing(NODE_RECORDER, recorded)
-            while missing and time.monotonic() - t_gate < 20.0:
-                time.sleep(0.1)
-                missing = progress.recorder_missing(NODE_RECORDER, recorded)
-            time.sleep(0.2)      # every endpoint is seen here: the recorder's own matching follows
-            if missing:
-                say(f'warning: the recorder has not subscribed to {", ".join(missing)} after 20 s; starting anyway')
-            progress.open_run()
-            say(f'recorder subscribed to every topic after {time.monotonic() - t_gate:.1f} s: run started')
+        progress = _Progress(launcher.env, scn.period_s)
+        open_run(progress, scn, say)
         last_print = 0.0
         t_start = time.monotonic()
         stall_since = time.monotonic()

@@ -13,7 +13,7 @@ __all__ = [
     'TOPIC_CLOCK', 'TOPIC_JOINT_STATES', 'TOPIC_BASE_ODOM', 'TOPIC_EE_POSE', 'TOPIC_SIM_MARKERS',
     'TOPIC_TORQUE_CMD', 'TOPIC_LEADER_POSE', 'TOPIC_LEADER_PREVIEW', 'TOPIC_LEADER_TRUTH',
     'TOPIC_OBSTACLES', 'TOPIC_OBSTACLE_MARKERS', 'TOPIC_PREDICTED_PATH', 'TOPIC_STEP_INFO',
-    'TOPIC_DIAGNOSTICS', 'TOPIC_START', 'GROUND_TRUTH_FIELDS', 'OBSTACLE_FIELDS',
+    'TOPIC_DIAGNOSTICS', 'TOPIC_START', 'TOPIC_START_AT', 'GROUND_TRUTH_FIELDS', 'OBSTACLE_FIELDS',
 ]
 
 WORLD_FRAME = 'world'
@@ -49,6 +49,7 @@ TOPIC_PREDICTED_PATH = '/nmpc/predicted_path'
 TOPIC_STEP_INFO = '/nmpc/step_info'
 TOPIC_DIAGNOSTICS = '/diagnostics'
 TOPIC_START = '/ffsm/start'
+TOPIC_START_AT = '/ffsm/start_at'
 
 GROUND_TRUTH_FIELDS = ('t_s', 'x_m', 'y_m', 'vx_mps', 'vy_mps', 'link_up', 'published')
 OBSTACLE_FIELDS = ('x', 'y', 'z', 'vx', 'vy', 'vz', 'radius', 'id')
@@ -88,6 +89,8 @@ TOPICS: tuple[TopicInfo, ...] = (
               'per-step solver record, labelled fields'),
     TopicInfo(TOPIC_START, 'std_msgs/msg/Empty', QOS_START, 'ffsm run',
               'lockstep start signal: the simulator holds tick 0 until it arrives (latched)'),
+    TopicInfo(TOPIC_START_AT, 'std_msgs/msg/Header', QOS_START, 'ffsm run',
+              'realtime common start: header.stamp = the wall instant every node starts at (latched)'),
     TopicInfo(TOPIC_DIAGNOSTICS, 'diagnostic_msgs/msg/DiagnosticArray', QOS_STATE, 'every node',
               'status and rejection counters, 1 Hz'),
 )

@@ -34,6 +34,11 @@ message changes nothing else: the lockstep input watermarks move only on admitte
 sim time a joint state stamped after the node's clock is not stepped on until the clock reaches it
 (a state that is due supersedes it), so no message can move the controller's time ahead.
 
+Pairing by stamp (lockstep, issue 16): the leader and the obstacle node publish the inputs of tick
+k+1 ahead, on ``/clock`` t_k. A checked input stamped after this node's clock is held and applied just
+before the step on the first state stamped at or after it, so the step on state t_k sees exactly the
+inputs stamped <= t_k (counted ``deferred_dropped`` if more than 64 are held).
+
 A repeated joint state (the simulator's lockstep resend) re-publishes the command already computed
 for that stamp. If the ROS clock jumps back (a restarted simulator in lockstep), the node forgets its
 plan, references and obstacles and starts over (``time_resets``).
@@ -81,6 +86,7 @@ NODE_NAME = 'ffsm_nmpc'
 PREVIEW_QOS = tp.QosSpec(tp.QOS_LATEST.reliability, tp.QOS_LATEST.durability, 100)
 _ERROR_COUNTERS = ('step_exceptions', 'torque_non_finite')
 _TICK_INPUTS = ('leader_pose', 'leader_preview', 'obstacles')
+_DEFERRED_MAX = 64
 
 
 def decode_path_cdr(raw: bytes, max_poses: int):
@@ -150,7 +156,8 @@ class NmpcNode(Node):
             'steps': 0, 'duplicate_states': 0, 'states_superseded': 0, 'states_without_odom': 0,
             'waiting_for_odom': 0, 'time_resets': 0, 'step_exceptions': 0, 'torque_non_finite': 0,
             'torque_clamped_node': 0, 'brake_steps': 0, 'callback_exceptions': 0,
-            'lockstep_input_waits': 0, 'lockstep_inputs_missing': 0, 'startup_holds': 0}
+            'lockstep_input_waits': 0, 'lockstep_inputs_missing': 0, 'startup_holds': 0,
+            'deferred_dropped': 0}
         self._startup_done = False
         self._startup_held = False
         for topic, reasons in REJECT_REASONS.items():
@@ -221,6 +228,9 @@ class NmpcNode(Node):
         self._obst_stamp_ns: int | None = None
         # lockstep: newest stamp received per tick input, and whether it was in at the last two steps
         self._rx: dict[str, int] = {k: -1 for k in _TICK_INPUTS}
+        # lockstep: checked tick inputs stamped after the clock, held until their step (_defer)
+        self._deferred: list[tuple[int, int, Any, tuple]] = []
+        self._defer_seq = 0
         self._had: dict[str, tuple[bool, bool]] = {k: (False, False) for k in _TICK_INPUTS}
         self._last_info = None
 
@@ -355,6 +365,11 @@ class NmpcNode(Node):
             return self._reject(topic, 'future_stamp')
         if self._stale(stamp_ns):
             return self._reject(topic, 'stale_stamp')
+        if not self._defer(topic, stamp_ns, self._apply_pose, stamp_ns, xy):
+            self._apply_pose(stamp_ns, xy)
+
+    def _apply_pose(self, stamp_ns: int, xy: np.ndarray) -> None:
+        topic = 'leader_pose'
         t = stamp_ns * 1e-9
         if t == self.ref.newest_stamp:
             return                                            # lockstep resend of the same pose
@@ -398,6 +413,11 @@ class NmpcNode(Node):
             return self._reject(topic, 'future_stamp')
         if self._stale(stamp_ns):
             return self._reject(topic, 'stale_stamp')
+        if not self._defer(topic, stamp_ns, self._apply_preview, stamp_ns, times, xys):
+            self._apply_preview(stamp_ns, times, xys)
+
+    def _apply_preview(self, stamp_ns: int, times: np.ndarray, xys: np.ndarray) -> None:
+        topic = 'leader_preview'
         if not self.ref.on_preview(times, xys):
             return self._reject(topic, 'out_of_order')        # pose stamps not increasing
         self._rx[topic] = max(self._rx[topic], stamp_ns)
@@ -421,6 +441,11 @@ class NmpcNode(Node):
             return self._reject(topic, 'future_stamp')
         if self._stale(stamp_ns):
             return self._reject(topic, 'stale_stamp')
+        if not self._defer(topic, stamp_ns, self._apply_obstacles, stamp_ns, states):
+            self._apply_obstacles(stamp_ns, states)
+
+    def _apply_obstacles(self, stamp_ns: int, states: np.ndarray) -> None:
+        topic = 'obstacles'
         if self._obst_stamp_ns is not None and stamp_ns <= self._obst_stamp_ns:
             if stamp_ns < self._obst_stamp_ns:
                 self._reject(topic, 'out_of_order')
@@ -430,6 +455,36 @@ class NmpcNode(Node):
             self._rx[topic] = max(self._rx[topic], stamp_ns)
         else:
             self._reject(topic, 'non_finite')
+
+    # ------------------------------------------------------------------ pairing by stamp (lockstep)
+    def _defer(self, topic: str, stamp_ns: int, apply, *args) -> bool:
+        """Sim time: a checked tick input stamped after this node's clock (the leader and the
+        obstacle node publish tick k+1 ahead, on /clock t_k) is held, and applied just before the step
+        on the first state stamped at or after it (:meth:`_apply_deferred`): the step on state t_k
+        sees exactly the inputs stamped <= t_k, whatever order DDS delivered them in. Its arrival
+        counts for the input wait at once (the watermark ``_rx``). Returns True if held."""
+        if not self.use_sim_time or stamp_ns <= self._now_ns():
+            return False
+        q = self._deferred
+        if len(q) >= _DEFERRED_MAX:                 # bounded: ahead means one or two ticks per input
+            self.counters['deferred_dropped'] += 1
+            q.pop(0)
+        self._defer_seq += 1
+        q.append((stamp_ns, self._defer_seq, apply, args))
+        self._rx[topic] = max(self._rx[topic], stamp_ns)
+        return True
+
+    def _apply_deferred(self, upto_ns: int) -> None:
+        """Apply the held inputs stamped <= ``upto_ns`` (by stamp, then arrival), keep the rest."""
+        q = self._deferred
+        if not q:
+            return
+        due = sorted((d for d in q if d[0] <= upto_ns), key=lambda d: (d[0], d[1]))
+        if not due:
+            return
+        self._deferred = [d for d in q if d[0] > upto_ns]
+        for _stamp, _seq, apply, args in due:
+            apply(*args)
 
     # ------------------------------------------------------------------------------ the step
     def drain(self, loop) -> None:
@@ -519,6 +574,7 @@ class NmpcNode(Node):
             return False
         drain_ms = 1e3 * (time.perf_counter() - t0)
         stamp_ns, pos, vel = self._pending
+        self._apply_deferred(stamp_ns)
         tol = self.cfg.odom_stamp_tolerance_s * 1e9
         odom = None
         for rec in reversed(self._odom):

@@ -15,12 +15,17 @@ Topics (names and QoS from ``ffsm_graph.topics``, encodings in docs/ARCHITECTURE
 Modes (docs/sim.md has the user's view):
 
 - ``lockstep``: tick k has time ``t_k = k * T`` (integer ns). Publish ``/clock = t_k``; wait for the
-  inputs in ``lockstep_wait_for`` stamped t_k; publish the state stamped t_k; on the command stamped
+  inputs in ``lockstep_wait_for`` stamped t_k (inputs stamped for a later tick are kept: the leader
+  and the obstacle node publish tick k+1 ahead, on ``/clock`` t_k); publish the state stamped t_k; on the command stamped
   t_k integrate one period (zero-order hold), k += 1. If nothing happens for ``lockstep_resend_s``
   (wall) tick k is re-published (clock, and the state if it was already out).
-- ``realtime``: a wall-clock timer at T; each tick integrates one period with the newest accepted
-  command and publishes the state stamped with the node clock; a command whose stamp is older than
-  ``command_timeout_s`` gives zero torque (counted as ``zero_torque_timeouts``).
+- ``realtime``: a wall-clock timer at T; each tick publishes the state stamped with the node clock.
+  The period after a state is integrated with the newest accepted command: as soon as the command
+  answering that state arrives (``integrated_early``; the state of the next tick is then ready at
+  its start), else at the tick with the command held (counted ``missed_periods``); only a held
+  command whose stamp is older than ``command_timeout_s`` is replaced by zero torque (counted as
+  ``zero_torque_timeouts``). With ``realtime_start_topic`` the first tick waits for the common start
+  instant (``ffsm_graph.startgate``).
 
 Command checks (``ffsm_sim.params.check_torque_command`` and the stamp checks here): rejected
 (counted ``rejected_<reason>``): non_finite, wrong_length, unknown_joint, missing_joint,
@@ -38,6 +43,7 @@ turns this off).
 """
 from __future__ import annotations
 
+import math
 import struct
 import sys
 import time
@@ -75,7 +81,7 @@ from ffsm_model.errors import ConfigError
 from ffsm_sim.params import REJECT_REASONS, SIM_SPECS, SimConfig, check_torque_command, sim_config
 from ffsm_sim.plant import Plant
 
-__all__ = ['SimNode', 'main', 'markers_msg']
+__all__ = ['SimNode', 'main', 'markers_msg', 'markers_delete_all', 'MARKER_NS', 'MARKER_IDS']
 
 NODE_NAME = 'ffsm_sim'
 #: realtime: the command latencies [ms] and tick intervals the diagnostics' percentiles are taken over
@@ -85,8 +91,32 @@ _WARN_COUNTERS = frozenset(['rejected_' + r for r in REJECT_REASONS] + ['clamped
                                                                         'zero_torque_timeouts'])
 
 
+#: marker namespace and ids of the simulator's shapes (base, links, joints, end effector)
+MARKER_NS = 'ffsm'
+MARKER_IDS = (0, 1, 2, 3)
+
+
+def markers_delete_all(stamp_ns: int) -> MarkerArray:
+    """One DELETEALL marker: every marker of this publisher goes (shutdown, a state that cannot be drawn)."""
+    m = Marker()
+    m.header.stamp = ns_to_stamp(stamp_ns)
+    m.header.frame_id = tp.WORLD_FRAME
+    m.ns = MARKER_NS
+    m.action = Marker.DELETEALL
+    out = MarkerArray()
+    out.markers = [m]
+    return out
+
+
 def markers_msg(model: fm.FfsmModel, q: np.ndarray, stamp_ns: int) -> MarkerArray:
-    """Base (CUBE), links (LINE_STRIP), joints (SPHERE_LIST) and end effector (SPHERE) in world."""
+    """Base (CUBE), links (LINE_STRIP), joints (SPHERE_LIST) and end effector (SPHERE) in world.
+
+    ``frame_locked`` is False: the shapes are given in the world frame, re-published with the state
+    (they must not follow a later transform of their frame). A state that is not finite cannot be
+    drawn: then the markers are deleted (DELETEALL) instead of being drawn at NaN."""
+    q = np.asarray(q, dtype=float)
+    if not np.all(np.isfinite(q)):
+        return markers_delete_all(stamp_ns)
     stamp = ns_to_stamp(stamp_ns)
     pts = fm.joint_positions(model, q)
     out = MarkerArray()
@@ -95,27 +125,28 @@ def markers_msg(model: fm.FfsmModel, q: np.ndarray, stamp_ns: int) -> MarkerArra
         m = Marker()
         m.header.stamp = stamp
         m.header.frame_id = tp.WORLD_FRAME
-        m.ns = 'ffsm'
+        m.ns = MARKER_NS
         m.id = mid
         m.type = kind
         m.action = Marker.ADD
+        m.frame_locked = False
         m.pose.orientation.w = 1.0
         m.color.r, m.color.g, m.color.b, m.color.a = rgba
         m.lifetime = Duration(sec=0, nanosec=0)
         return m
 
-    base = marker(0, Marker.CUBE, (0.6, 0.6, 0.7, 0.9))
+    base = marker(MARKER_IDS[0], Marker.CUBE, (0.6, 0.6, 0.7, 0.9))
     base.pose.position.x, base.pose.position.y = float(q[0]), float(q[1])
     o = base.pose.orientation
     o.x, o.y, o.z, o.w = yaw_to_quaternion(float(q[2]))
     base.scale.x, base.scale.y, base.scale.z = model.base_size[0], model.base_size[1], 0.1
-    links = marker(1, Marker.LINE_STRIP, (0.2, 0.4, 0.9, 1.0))
+    links = marker(MARKER_IDS[1], Marker.LINE_STRIP, (0.2, 0.4, 0.9, 1.0))
     links.scale.x = 0.06
     links.points = [Point(x=float(p[0]), y=float(p[1]), z=0.0) for p in pts]
-    joints = marker(2, Marker.SPHERE_LIST, (0.1, 0.1, 0.1, 1.0))
+    joints = marker(MARKER_IDS[2], Marker.SPHERE_LIST, (0.1, 0.1, 0.1, 1.0))
     joints.scale.x = joints.scale.y = joints.scale.z = 0.1
     joints.points = [Point(x=float(p[0]), y=float(p[1]), z=0.0) for p in pts[:-1]]
-    ee = marker(3, Marker.SPHERE, (0.9, 0.3, 0.1, 1.0))
+    ee = marker(MARKER_IDS[3], Marker.SPHERE, (0.9, 0.3, 0.1, 1.0))
     ee.pose.position.x, ee.pose.position.y = float(pts[-1, 0]), float(pts[-1, 1])
     ee.scale.x = ee.scale.y = ee.scale.z = 0.12
     out.markers = [base, links, joints, ee]
@@ -159,6 +190,8 @@ class SimNode(Node):
             self.counters['rejected_' + r] = 0
         self._level = DiagnosticStatus.OK
         self._states_published = 0
+        self.start_instant_ns: int | None = None          # realtime, common start: the instant S
+        self.start_lag_ms: float | None = None            # first tick - S [ms]
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
 
         self.pub_js = self.create_publisher(JointState, tp.TOPIC_JOINT_STATES, tp.qos(tp.QOS_STATE))
@@ -174,6 +207,10 @@ class SimNode(Node):
             self.k = 0
             self._state_out = False
             self._waiting: set[str] = set()
+            # stamps [ns] received per awaited input, from the current tick on: the leader and the
+            # obstacle node publish tick k+1 ahead, on /clock t_k (issue 16), so a tick's inputs are
+            # usually in before the tick starts
+            self._got: dict[str, set[int]] = {w: set() for w in cfg.lockstep_wait_for}
             self._last_progress = time.monotonic()
             # raw: only the tick's time is read from these (ffsm_graph.cdr), the Python messages
             # (a PointCloud2 with its PointField objects) are never built
@@ -206,8 +243,15 @@ class SimNode(Node):
             self._tick_ms: deque[float] = deque(maxlen=REALTIME_WINDOW)
             self._last_tick_mono = None
             self._lat_stamp_ns = -1
-            self.counters.update({'missed_periods': 0, 'late_ticks': 0, 'commands_late': 0})
-            self.create_timer(cfg.control_period_s, self._realtime_tick, clock=self._steady)
+            self._integrated_for = -1            # stamp of the state whose period is integrated already
+            self.counters.update({'missed_periods': 0, 'late_ticks': 0, 'commands_late': 0,
+                                  'integrated_early': 0})
+            timer = self.create_timer(cfg.control_period_s, self._realtime_tick, clock=self._steady)
+            if cfg.realtime_start_topic:
+                # the common start (ffsm_graph.startgate): the first state at the instant S
+                from ffsm_graph import startgate
+                startgate.install(self, cfg.realtime_start_topic, [timer], self._on_realtime_start,
+                                  lambda why: self.get_logger().warn(why))
         # publisher identity of every input (dropped before the callbacks, counted here)
         self._gate = install_gate(self, declare_and_get(self, PUBLISHER_SPECS), self._on_refused)
         for sub in self.subscriptions:
@@ -243,6 +287,15 @@ class SimNode(Node):
             self.pub_markers.publish(markers_msg(self.model, q, stamp_ns))
         self._states_published += 1
 
+    def clear_markers(self) -> None:
+        """Delete this node's markers (DELETEALL) in every viewer: at shutdown the arm is gone."""
+        if not self.cfg.markers_every or not self._states_published:
+            return
+        try:
+            self.pub_markers.publish(markers_delete_all(self.get_clock().now().nanoseconds))
+        except Exception:  # noqa: BLE001 - the context may already be shut down (SIGINT)
+            pass
+
     def _count(self, key: str) -> None:
         self.counters[key] = self.counters.get(key, 0) + 1
         if self._level == DiagnosticStatus.OK and key in self._warn:
@@ -255,8 +308,26 @@ class SimNode(Node):
         return check_torque_command(msg.name, msg.effort, self.joint_names, self.cfg.tau_max)
 
     # ----------------------------------------------------------------------------- lockstep
+    def _has_input(self, key: str, t_ns: int) -> bool:
+        return any(abs(s - t_ns) < 1000 for s in self._got[key])
+
+    def _got_input(self, key: str, stamp_ns: int) -> None:
+        """An awaited input stamped ``stamp_ns``: kept if it is for this tick or a later one."""
+        t_k = self.t_k_ns
+        if stamp_ns < t_k - 1000:
+            return
+        got = self._got[key]
+        if len(got) < 64:                       # (a bounded set: ahead means one or two ticks)
+            got.add(stamp_ns)
+        if key in self._waiting and abs(stamp_ns - t_k) < 1000:
+            self._waiting.discard(key)
+            self._maybe_publish_state()
+
     def _start_tick(self, publish_state: bool = True) -> None:
-        self._waiting = set(self.cfg.lockstep_wait_for)
+        t_k = self.t_k_ns
+        for key, got in self._got.items():
+            got.difference_update([s for s in got if s < t_k - 1000])
+        self._waiting = {w for w in self.cfg.lockstep_wait_for if not self._has_input(w, t_k)}
         self._state_out = False
         self._last_progress = time.monotonic()
         self.pub_clock.publish(clock_cdr(self.t_k_ns))
@@ -284,9 +355,8 @@ class SimNode(Node):
         except Exception:  # noqa: BLE001 - bytes rclpy cannot decode either: dropped, counted
             self._count('rejected_leader_ground_truth_malformed')
             return
-        if abs(t_s * 1e9 - self.t_k_ns) < 1000.0 and 'leader' in self._waiting:
-            self._waiting.discard('leader')
-            self._maybe_publish_state()
+        if 'leader' in self._got and math.isfinite(t_s):
+            self._got_input('leader', int(round(t_s * 1e9)))
 
     def _on_obstacles(self, msg: PointCloud2 | bytes) -> None:
         try:
@@ -300,9 +370,8 @@ class SimNode(Node):
         except Exception:  # noqa: BLE001 - bytes rclpy cannot decode either: dropped, counted
             self._count('rejected_obstacles_malformed')
             return
-        if stamp == self.t_k_ns and 'obstacles' in self._waiting:
-            self._waiting.discard('obstacles')
-            self._maybe_publish_state()
+        if 'obstacles' in self._got:
+            self._got_input('obstacles', stamp)
 
     def _on_start(self, _msg: Empty) -> None:
         if not self._started:
@@ -389,6 +458,20 @@ class SimNode(Node):
         if chk.clamped:
             self._count('clamped_beyond_limits')
         self._last_cmd, self._last_cmd_ns = chk.tau, stamp
+        if stamp == self._last_state_ns and self._integrated_for != stamp:
+            # the answer to the newest state: integrate the period now, while waiting for the tick,
+            # so the next state goes out at the start of its period (issue 16). The same torque the
+            # tick would apply (the newest accepted command at the tick), only earlier.
+            self._integrated_for = stamp
+            self.plant.step(chk.tau)
+            self.applied = np.array(chk.tau, dtype=float)
+            self.counters['integrated_early'] += 1
+
+    def _on_realtime_start(self, start_ns: int) -> None:
+        self.start_instant_ns = start_ns
+        self.start_lag_ms = (self.get_clock().now().nanoseconds - start_ns) * 1e-6
+        self.get_logger().info(f'common start at {start_ns} ns (first tick {self.start_lag_ms:.3f} ms after it)')
+        self._realtime_tick()
 
     def _realtime_tick(self) -> None:
         now_ns = self.get_clock().now().nanoseconds
@@ -401,8 +484,10 @@ class SimNode(Node):
         self._last_tick_mono = mono
         if self._first:
             self._first = False
-        else:
-            if 0 <= self._last_cmd_ns < self._last_state_ns:   # the previous state was not answered
+        elif self._integrated_for != self._last_state_ns:
+            # the previous state was not answered in its period: hold the newest command until its
+            # stamp is command_timeout_s old, zero torque only after that (the documented timeout)
+            if 0 <= self._last_cmd_ns < self._last_state_ns:
                 self.counters['missed_periods'] += 1            # (counted from the first command on)
             fresh = (self._last_cmd is not None
                      and now_ns - self._last_cmd_ns <= self.cfg.command_timeout_s * 1e9)
@@ -438,6 +523,9 @@ class SimNode(Node):
                 'momentum_px': f'{p[0]:.3e}', 'momentum_py': f'{p[1]:.3e}', 'momentum_L': f'{p[2]:.3e}',
                 'com_x_m': f'{com[0]:.3e}', 'com_y_m': f'{com[1]:.3e}'}
         vals.update({k: str(v) for k, v in self.counters.items()})
+        if self.start_instant_ns is not None:
+            vals['start_instant_ns'] = str(self.start_instant_ns)
+            vals['start_lag_ms'] = f'{self.start_lag_ms:.3f}'
         if self.cfg.mode == 'realtime':
             for name, dq in (('cmd_latency', self._latency_ms), ('tick', self._tick_ms)):
                 a = np.fromiter(dq, float) if dq else np.zeros(0)
@@ -468,6 +556,7 @@ def main(args: list[str] | None = None) -> int:
         try:
             spin(node)
         finally:
+            node.clear_markers()
             node.destroy_node()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

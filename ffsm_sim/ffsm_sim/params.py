@@ -24,6 +24,7 @@ node with exit code 2 and a message naming the parameter)::
                                             (['none'] or []: nothing; an empty list cannot be typed in a params file)
                                             (subset of leader, obstacles)
     lockstep_start_topic        str         lockstep: hold tick 0 until std_msgs/Empty arrives here ('' = go)
+    realtime_start_topic        str         realtime: start at the instant (std_msgs/Header stamp) received here ('' = go)
     lockstep_stop_at_s          float       lockstep: stop advancing at the first tick >= this time (0 = never)
     lockstep_resend_s           float       lockstep: wall time without progress before tick k is
                                             re-published [s]
@@ -73,6 +74,7 @@ SIM_SPECS: tuple[ParamSpec, ...] = MODEL_SPECS + (   # model part shared with th
               choices=WAIT_FOR_CHOICES, max_len=2),
     ParamSpec('lockstep_start_topic', 'str', '', "lockstep: hold tick 0 until a std_msgs/Empty arrives on this "
               "topic (transient local; '' = start at once). ./ffsm run opens it once the recorder is subscribed"),
+    ParamSpec('realtime_start_topic', 'str', '', "realtime: hold the first tick until the common start instant arrives on this topic (std_msgs/Header, stamp = the instant, latched; ffsm_graph.startgate) and start at it; '' = start at once"),
     ParamSpec('lockstep_stop_at_s', 'float', 0.0, 'lockstep: do not advance beyond the first tick at or after this '
               'time (the run is over; 0 = never) [s]', min=0.0),
     ParamSpec('lockstep_resend_s', 'float', 0.2, 'lockstep: wall time without progress before tick k '
@@ -99,6 +101,7 @@ class SimConfig:
     lockstep_wait_for: tuple[str, ...]
     lockstep_resend_s: float           # [s]
     lockstep_start_topic: str
+    realtime_start_topic: str
     lockstep_stop_at_s: float          # [s]
     diagnostics_period_s: float        # [s]
     markers_every: int
@@ -145,7 +148,7 @@ def sim_config(values: Mapping[str, Any]) -> SimConfig:
         substeps=int(v['substeps']), tau_max=np.broadcast_to(tau, (n,)).copy(), mode=v['mode'],
         command_timeout_s=float(v['command_timeout_s']), lockstep_wait_for=tuple(w for w in v['lockstep_wait_for'] if w != 'none'),
         lockstep_resend_s=float(v['lockstep_resend_s']),
-        lockstep_start_topic=v['lockstep_start_topic'], lockstep_stop_at_s=float(v['lockstep_stop_at_s']), diagnostics_period_s=float(v['diagnostics_period_s']),
+        lockstep_start_topic=v['lockstep_start_topic'], realtime_start_topic=v['realtime_start_topic'], lockstep_stop_at_s=float(v['lockstep_stop_at_s']), diagnostics_period_s=float(v['diagnostics_period_s']),
         markers_every=int(v['markers_every']))
 
 

@@ -2,8 +2,11 @@
 
 Thin adapter around :class:`obstacle_node.params.ObstacleCore`. Lockstep (``use_sim_time`` true):
 one message per new ``/clock`` value (a repeated stamp re-publishes the same states so a simulator
-that missed them can proceed). Realtime: a wall timer at ``rate_hz``, motion time starting at the
-first tick. ``/diagnostics`` on a wall (steady) timer. Encoding: ``ffsm_graph.convert``.
+that missed them can proceed). **Ahead of the clock** (issue 16): on ``/clock`` t_k the node also
+publishes the states of t_{k+1} = t_k + T (T = the smallest step between two clock values; t_k
+itself only if it was not already published), so the simulator and the controller, which pair by
+stamp, have them before they need them. Realtime: a wall timer at ``rate_hz``, motion time starting
+at the first tick, or at the common start instant when ``realtime_start_topic`` is set. ``/diagnostics`` on a wall (steady) timer. Encoding: ``ffsm_graph.convert``.
 """
 from __future__ import annotations
 
@@ -30,9 +33,19 @@ __all__ = ['ObstacleNode', 'main', 'markers']
 NODE_NAME = 'obstacle_node'
 
 
-def markers(stamp_ns: int, frame_id: str, states, ids) -> MarkerArray:
-    """One SPHERE per obstacle (scale = diameter), namespace ``obstacles``, marker id = obstacle id."""
+def markers(stamp_ns: int, frame_id: str, states, ids, gone=()) -> MarkerArray:
+    """One SPHERE per obstacle (scale = diameter), namespace ``obstacles``, marker id = obstacle id,
+    ``frame_locked`` False (world-frame positions, re-published); a DELETE for every id in ``gone``
+    (obstacles drawn before that are not in this message: they vanished)."""
     arr = MarkerArray()
+    for i in sorted(int(g) for g in gone):
+        m = Marker()
+        m.header.stamp = ns_to_stamp(stamp_ns)
+        m.header.frame_id = frame_id
+        m.ns = 'obstacles'
+        m.id = i
+        m.action = Marker.DELETE
+        arr.markers.append(m)
     for s, i in zip(states, ids):
         m = Marker()
         m.header.stamp = ns_to_stamp(stamp_ns)
@@ -41,6 +54,7 @@ def markers(stamp_ns: int, frame_id: str, states, ids) -> MarkerArray:
         m.id = int(i)
         m.type = Marker.SPHERE
         m.action = Marker.ADD
+        m.frame_locked = False
         m.pose.position.x = float(s[0])
         m.pose.position.y = float(s[1])
         m.pose.orientation.w = 1.0
@@ -55,21 +69,32 @@ class ObstacleNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        self.cfg = obstacle_config(declare_and_get(self, OBSTACLE_NODE_SPECS))
+        values = declare_and_get(self, OBSTACLE_NODE_SPECS)
+        self.cfg = obstacle_config(values)
+        self.start_topic = values['realtime_start_topic']
         self.mode = mode = resolve_clock_mode(self, self.cfg.mode)
         self.core = ObstacleCore(self.cfg)
         self.pub_states = self.create_publisher(PointCloud2, T.TOPIC_OBSTACLES, T.qos(T.QOS_STATE))
         self.pub_markers = self.create_publisher(MarkerArray, T.TOPIC_OBSTACLE_MARKERS, T.qos(T.QOS_LATEST))
         self.pub_diag = self.create_publisher(DiagnosticArray, T.TOPIC_DIAGNOSTICS, T.qos(T.QOS_STATE))
         self._last_clock_ns: int | None = None
-        self._last_msg: bytes | None = None                    # serialized PointCloud2
+        self._step_ns: int | None = None                # lockstep: the clock's period [ns]
+        # lockstep: tick stamp -> serialized PointCloud2, for the ticks published (the newest two)
+        self._msgs: dict[int, bytes] = {}
         self.repeats = 0
+        self._marker_ids: set[int] = set()                    # ids drawn by the last marker array
         self.callback_exceptions = 0
         self._epoch_ns: int | None = 0 if mode == 'lockstep' else None
+        self.start_instant_ns: int | None = None          # realtime, common start: the instant S
+        self.start_lag_ms: float | None = None            # first tick - S [ms]
         if mode == 'lockstep':
             self.create_subscription(ClockMsg, T.TOPIC_CLOCK, self._on_clock, T.qos(T.QOS_LATEST))
         else:
-            self.create_timer(1.0 / self.cfg.rate_hz, self._on_timer)
+            timer = self.create_timer(1.0 / self.cfg.rate_hz, self._on_timer)
+            if self.start_topic:
+                from ffsm_graph import startgate
+                startgate.install(self, self.start_topic, [timer], self._on_start,
+                                  lambda why: self.get_logger().warn(why))
         # publisher identity of /clock (its own subscription and rclpy's TimeSource one)
         self._gate = install_gate(self, declare_and_get(self, PUBLISHER_SPECS), self._on_refused)
         self._refused = {f'rejected_{input_key(t)}_{r}': 0 for t in sorted({s.topic_name for s in self.subscriptions})
@@ -90,11 +115,35 @@ class ObstacleNode(Node):
             return
         if t_ns == self._last_clock_ns:
             self.repeats += 1
-            if self._last_msg is not None:
-                self.pub_states.publish(self._last_msg)
+            for stamp in sorted(self._msgs):            # this tick's states and the ones ahead
+                if stamp >= t_ns:
+                    self.pub_states.publish(self._msgs[stamp])
             return
-        self._last_clock_ns = t_ns
-        self._publish(t_ns, 0)
+        prev, self._last_clock_ns = self._last_clock_ns, t_ns
+        if prev is not None and t_ns < prev:            # the clock went back (a restarted simulator)
+            self._msgs.clear()
+            self._step_ns = None
+            prev = None
+        if t_ns not in self._msgs:
+            self._publish(t_ns, 0)
+        if prev is not None and t_ns > prev:
+            # ahead of the clock: tick t_k + T, while the simulator and the controller work on t_k.
+            # T = the smallest clock step seen: /clock is keep-last 1, so a node that lags behind sees
+            # a skipped value as a double step; predicting with that would publish out of order
+            step = t_ns - prev
+            self._step_ns = step if self._step_ns is None else min(self._step_ns, step)
+            nxt = t_ns + self._step_ns
+            if nxt not in self._msgs:
+                self._publish(nxt, 0)
+        for stamp in [s for s in self._msgs if s < t_ns]:
+            del self._msgs[stamp]
+
+    def _on_start(self, start_ns: int) -> None:
+        """Realtime common start: motion time 0 is the instant S itself; first tick now."""
+        self.start_instant_ns = self._epoch_ns = start_ns
+        self.start_lag_ms = (self.get_clock().now().nanoseconds - start_ns) * 1e-6
+        self.get_logger().info(f'common start at {start_ns} ns (first tick {self.start_lag_ms:.3f} ms after it)')
+        self._on_timer()
 
     def _on_timer(self) -> None:
         t_ns = self.get_clock().now().nanoseconds
@@ -108,10 +157,13 @@ class ObstacleNode(Node):
         fields, data = obstacles_to_cloud_fields(states, ids)
         msg = point_cloud_cdr(t_ns, self.cfg.frame_id, fields, 1, len(data) // OBSTACLE_POINT_STEP,
                               OBSTACLE_POINT_STEP, data)
-        self._last_msg = msg
+        if self.mode == 'lockstep':
+            self._msgs[t_ns] = msg
         self.pub_states.publish(msg)
         if markers_due:
-            self.pub_markers.publish(markers(t_ns, self.cfg.frame_id, states, ids))
+            now_ids = {int(i) for i in ids}
+            self.pub_markers.publish(markers(t_ns, self.cfg.frame_id, states, ids, self._marker_ids - now_ids))
+            self._marker_ids = now_ids
 
     def _publish_diagnostics(self) -> None:
         c = dict(self.core.counters)
@@ -119,6 +171,9 @@ class ObstacleNode(Node):
         c['callback_exceptions'] = self.callback_exceptions
         c.update(self._refused)
         c['mode'] = self.mode
+        if self.start_instant_ns is not None:
+            c['start_instant_ns'] = self.start_instant_ns
+            c['start_lag_ms'] = f'{self.start_lag_ms:.3f}'
         self.pub_diag.publish(diagnostic_array(self.get_clock().now().to_msg(), self.get_name(), 'obstacle_node',
                                                f'{self.mode}, {len(self.cfg.obstacles)} obstacle(s)', c))
 

@@ -10,6 +10,7 @@ holding the scenario's ``obstacles`` list verbatim (JSON text, which is YAML too
     obstacles_yaml  str    the obstacles list, e.g. '[{"radius": 0.1, "motion": {"type": "paper"}}]'
                            ('' = the paper's single obstacle, '[]' = none)
     diagnostics_period_s float  wall-clock period of /diagnostics [s]
+    realtime_start_topic str    realtime: start at the common instant received here (ffsm_graph.startgate; '' = at once)
 
 Scenario section (``obstacles:`` is the list; the node settings sit beside it under ``obstacle_node:``)::
 
@@ -47,6 +48,7 @@ OBSTACLE_NODE_SPECS = (
     ParamSpec('obstacles_yaml', 'str', '', "obstacle list as YAML/JSON text ('' = the paper obstacle)"),
     ParamSpec('diagnostics_period_s', 'float', 1.0, 'wall-clock period of /diagnostics [s]', min=0.0,
               exclusive_min=True),
+    ParamSpec('realtime_start_topic', 'str', '', "realtime: hold the first tick until the common start instant arrives on this topic (std_msgs/Header, stamp = the instant, latched; ffsm_graph.startgate) and start at it; '' = start at once"),
 )
 _NODE_KEYS = ('mode', 'rate_hz', 'markers_rate_hz', 'frame_id', 'diagnostics_period_s')
 

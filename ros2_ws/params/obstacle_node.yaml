@@ -12,3 +12,4 @@ obstacle_node:
     frame_id: world
     obstacles_yaml: '[{"id": 0, "radius": 0.1, "motion": {"type": "paper", "start": [-2.0, 0.5], "velocity": [0.4, 0.0], "t0": 0.0}}]'
     diagnostics_period_s: 1.0  # wall clock [s]
+    realtime_start_topic: ''   # realtime: start at the common instant received here (std_msgs/Header; '' = at once)

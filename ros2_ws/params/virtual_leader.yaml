@@ -17,3 +17,4 @@ virtual_leader:
     # e.g. '{"windows": [[5.0, 7.0], [12.0, 13.5]], "random": {"model": "bernoulli", "p": 0.02}, "seed": 1}'
     dropouts_yaml: '{"windows": [], "random": {"model": "none"}, "seed": 0}'
     diagnostics_period_s: 1.0  # wall clock [s]
+    realtime_start_topic: ''   # realtime: start at the common instant received here (std_msgs/Header; '' = at once)

@@ -2,8 +2,14 @@
 
 Thin adapter around :class:`virtual_leader.params.LeaderCore`. Lockstep (``use_sim_time`` true):
 one tick per new ``/clock`` value (deduplicated by stamp; a repeated stamp re-publishes the same
-ground-truth row so a simulator that missed it can proceed). Realtime: a wall timer at ``rate_hz``;
-trajectory time starts at the first tick. ``/diagnostics`` on a wall (steady) timer.
+ground-truth rows so a simulator that missed them can proceed). **Ahead of the clock** (issue 16):
+the messages of tick k+1 depend only on its time, so on ``/clock`` t_k the node publishes tick
+t_{k+1} = t_k + T as well (T = the smallest step between two clock values; tick t_k itself is
+published only if it was not already, i.e. at the first clocks or after an irregular step). The
+simulator and the controller pair these messages by stamp, so the leader's hop is off the tick's
+critical path. Realtime: a wall timer at ``rate_hz``; trajectory time starts at the first tick, or
+at the common start instant when ``realtime_start_topic`` is set (``ffsm_graph.startgate``).
+``/diagnostics`` on a wall (steady) timer.
 
     virtual_leader_node --ros-args -p use_sim_time:=true -p "dropouts_yaml:='{windows: [[5, 7]]}'"
 """
@@ -39,6 +45,7 @@ class VirtualLeaderNode(Node):
         super().__init__(NODE_NAME, **kwargs)
         values = declare_and_get(self, LEADER_SPECS)
         self.cfg = leader_config(values)
+        self.start_topic = values['realtime_start_topic']
         self.mode = mode = resolve_clock_mode(self, self.cfg.mode)
         self.core = LeaderCore(self.cfg)
         self.pub_pose = self.create_publisher(PoseStamped, T.TOPIC_LEADER_POSE, T.qos(T.QOS_STATE))
@@ -46,16 +53,24 @@ class VirtualLeaderNode(Node):
         self.pub_truth = self.create_publisher(Float64MultiArray, T.TOPIC_LEADER_TRUTH, T.qos(T.QOS_LOG))
         self.pub_diag = self.create_publisher(DiagnosticArray, T.TOPIC_DIAGNOSTICS, T.qos(T.QOS_STATE))
         self._last_clock_ns: int | None = None
-        self._last_truth: bytes | None = None                  # serialized Float64MultiArray
+        self._step_ns: int | None = None                # lockstep: the clock's period [ns]
+        # lockstep: tick stamp -> serialized ground-truth row, for the ticks published (the newest two)
+        self._truths: dict[int, bytes] = {}
         self._truth_label = ','.join(T.GROUND_TRUTH_FIELDS)
         self.repeats = 0
         self.callback_exceptions = 0
         self._epoch_ns: int | None = 0 if mode == 'lockstep' else None
         self._counter = 0
+        self.start_instant_ns: int | None = None          # realtime, common start: the instant S
+        self.start_lag_ms: float | None = None            # first tick - S [ms]
         if mode == 'lockstep':
             self.create_subscription(ClockMsg, T.TOPIC_CLOCK, self._on_clock, T.qos(T.QOS_LATEST))
         else:
-            self.create_timer(1.0 / self.cfg.rate_hz, self._on_timer)
+            timer = self.create_timer(1.0 / self.cfg.rate_hz, self._on_timer)
+            if self.start_topic:
+                from ffsm_graph import startgate
+                startgate.install(self, self.start_topic, [timer], self._on_start,
+                                  lambda why: self.get_logger().warn(why))
         # publisher identity of /clock (its own subscription and rclpy's TimeSource one)
         self._gate = install_gate(self, declare_and_get(self, PUBLISHER_SPECS), self._on_refused)
         self._refused = {f'rejected_{input_key(t)}_{r}': 0 for t in sorted({s.topic_name for s in self.subscriptions})
@@ -79,11 +94,35 @@ class VirtualLeaderNode(Node):
             return
         if t_ns == self._last_clock_ns:
             self.repeats += 1
-            if self._last_truth is not None:
-                self.pub_truth.publish(self._last_truth)
+            for stamp in sorted(self._truths):          # this tick's row and the one ahead
+                if stamp >= t_ns:
+                    self.pub_truth.publish(self._truths[stamp])
             return
-        self._last_clock_ns = t_ns
-        self._publish(self.core.tick(t_ns, 0))
+        prev, self._last_clock_ns = self._last_clock_ns, t_ns
+        if prev is not None and t_ns < prev:            # the clock went back (a restarted simulator)
+            self._truths.clear()
+            self._step_ns = None
+            prev = None
+        if t_ns not in self._truths:
+            self._publish(self.core.tick(t_ns, 0))
+        if prev is not None and t_ns > prev:
+            # ahead of the clock: tick t_k + T, while the simulator and the controller work on t_k.
+            # T = the smallest clock step seen: /clock is keep-last 1, so a node that lags behind sees
+            # a skipped value as a double step; predicting with that would publish out of order
+            step = t_ns - prev
+            self._step_ns = step if self._step_ns is None else min(self._step_ns, step)
+            nxt = t_ns + self._step_ns
+            if nxt not in self._truths:
+                self._publish(self.core.tick(nxt, 0))
+        for stamp in [s for s in self._truths if s < t_ns]:
+            del self._truths[stamp]
+
+    def _on_start(self, start_ns: int) -> None:
+        """Realtime common start: trajectory time 0 is the instant S itself; first tick now."""
+        self.start_instant_ns = self._epoch_ns = start_ns
+        self.start_lag_ms = (self.get_clock().now().nanoseconds - start_ns) * 1e-6
+        self.get_logger().info(f'common start at {start_ns} ns (first tick {self.start_lag_ms:.3f} ms after it)')
+        self._on_timer()
 
     def _on_timer(self) -> None:
         t_ns = self.get_clock().now().nanoseconds
@@ -100,7 +139,8 @@ class VirtualLeaderNode(Node):
             self.pub_pose.publish(pose_stamped_cdr(tick.t_ns, frame, tick.pose[0], tick.pose[1]))
             self.pub_preview.publish(path_cdr(tick.t_ns, frame, tick.preview_ns.tolist(), tick.preview))
         truth = labelled_row_cdr(self._truth_label, tick.truth)
-        self._last_truth = truth
+        if self.mode == 'lockstep':
+            self._truths[tick.t_ns] = truth
         self.pub_truth.publish(truth)
 
     # ------------------------------------------------------------------ diagnostics
@@ -111,6 +151,9 @@ class VirtualLeaderNode(Node):
         c['callback_exceptions'] = self.callback_exceptions
         c.update(self._refused)
         c['mode'] = self.mode
+        if self.start_instant_ns is not None:
+            c['start_instant_ns'] = self.start_instant_ns
+            c['start_lag_ms'] = f'{self.start_lag_ms:.3f}'
         self.pub_diag.publish(diagnostic_array(self.get_clock().now().to_msg(), self.get_name(), 'virtual_leader',
                                                f'{self.mode}, trajectory {self.cfg.trajectory_dict["type"]}', c))
 

@@ -13,6 +13,7 @@ parameters that hold the scenario's nested sections verbatim (JSON text, which i
     trajectory_yaml str    the scenario's leader.trajectory mapping, e.g. '{"type": "circle", "radius": 1.0}'
     dropouts_yaml   str    the scenario's leader.dropouts mapping, e.g. '{"windows": [[5.0, 7.0]]}'
     diagnostics_period_s float  wall-clock period of /diagnostics [s]
+    realtime_start_topic str    realtime: start at the common instant received here (ffsm_graph.startgate; '' = at once)
 
 The scenario section (``leader:``) this maps from and back to::
 
@@ -63,6 +64,7 @@ LEADER_SPECS = (
     ParamSpec('dropouts_yaml', 'str', '{}', 'dropout mapping as YAML/JSON text ({} = no dropouts)'),
     ParamSpec('diagnostics_period_s', 'float', 1.0, 'wall-clock period of /diagnostics [s]', min=0.0,
               exclusive_min=True),
+    ParamSpec('realtime_start_topic', 'str', '', "realtime: hold the first tick until the common start instant arrives on this topic (std_msgs/Header, stamp = the instant, latched; ffsm_graph.startgate) and start at it; '' = start at once"),
 )
 
 _SECTION_KEYS = ('rate_hz', 'preview', 'frame_id', 'mode', 'trajectory', 'dropouts', 'noise',
