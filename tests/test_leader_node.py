@@ -31,7 +31,7 @@ def test_to_params_from_params_round_trip():
                'noise': {'std': 0.001, 'seed': 9}}
     p = to_params(section)
     assert set(p) == {'mode', 'rate_hz', 'preview_n', 'preview_dt', 'frame_id', 'noise_std', 'noise_seed',
-                      'trajectory_yaml', 'dropouts_yaml', 'diagnostics_period_s'}
+                      'trajectory_yaml', 'dropouts_yaml', 'diagnostics_period_s', 'realtime_start_topic'}
     assert all(isinstance(v, (bool, int, float, str)) for v in p.values())      # flat ROS parameter values
     back = from_params(p)
     assert back['trajectory']['omega'] == [1.0, 2.0] and back['dropouts']['windows'] == [[5.0, 7.0]]
@@ -161,8 +161,9 @@ def test_lockstep_dropout_window_on_dds(ros_domain, tmp_path):
                     break
             assert have(), f'no ground truth for tick {k}'
         spin_until(lambda: False, 0.5)           # stragglers
+        # ahead of the clock: on /clock t_k the node has published tick k+1 too
         assert spin_until(lambda: any(s.name == 'virtual_leader' and dict((v.key, v.value) for v in s.values)
-                                      .get('ticks') == str(n_ticks) for d in diags for s in d.status), 5.0)
+                                      .get('ticks') == str(n_ticks + 1) for d in diags for s in d.status), 5.0)
     finally:
         ex.shutdown()
         node.destroy_node()
@@ -170,13 +171,19 @@ def test_lockstep_dropout_window_on_dds(ros_domain, tmp_path):
         rc, out = _stop(proc)
     assert rc == 0, out
 
+    firsts = []                                  # ticks in the order they were first published
+    for m in truth:
+        k = round(labelled_row(m)['t_s'] * 100)
+        if k not in firsts:
+            firsts.append(k)
+    assert firsts == list(range(n_ticks + 1))    # in order, one tick ahead of the last clock
     rows = {}
     for m in truth:                              # repeated stamps re-publish identical rows
         r = labelled_row(m)
         assert list(r) == list(T.GROUND_TRUTH_FIELDS)
         key = round(r['t_s'] * 100)
         assert rows.setdefault(key, r) == r
-    assert sorted(rows) == list(range(n_ticks))  # ground truth every tick, dropouts included
+    assert sorted(rows) == list(range(n_ticks + 1))  # ground truth every tick, dropouts included
     inside = {k for k in range(n_ticks) if WINDOW[0] <= k * 0.01 < WINDOW[1]}
     assert inside == {5, 6, 7, 8, 9}
     for k, r in rows.items():
@@ -186,14 +193,14 @@ def test_lockstep_dropout_window_on_dds(ros_domain, tmp_path):
                                    [math.cos(t), math.sin(t), -math.sin(t), math.cos(t)], atol=1e-12)
 
     pose_ticks = sorted({stamp_to_ns(p.header.stamp) // DT_NS for p in poses})
-    assert pose_ticks == sorted(set(range(n_ticks)) - inside)      # first missing 5, last missing 9
+    assert pose_ticks == sorted(set(range(n_ticks + 1)) - inside)  # first missing 5, last missing 9
     for p in poses:
         t = stamp_to_ns(p.header.stamp) * 1e-9
         assert p.header.frame_id == 'world'
         assert (p.pose.position.x, p.pose.position.y) == pytest.approx((math.cos(t), math.sin(t)), abs=1e-12)
     prev_ticks = sorted({stamp_to_ns(p.header.stamp) // DT_NS for p in previews})
     assert set(prev_ticks) <= set(pose_ticks) and not set(prev_ticks) & inside
-    assert prev_ticks and prev_ticks[-1] == n_ticks - 1              # keep_last 1: at least the newest
+    assert prev_ticks and prev_ticks[-1] == n_ticks                  # keep_last 1: at least the newest
     for path in previews:
         t0 = stamp_to_ns(path.header.stamp)
         assert [stamp_to_ns(q.header.stamp) - t0 for q in path.poses] == [i * DT_NS for i in range(1, 6)]
@@ -201,8 +208,8 @@ def test_lockstep_dropout_window_on_dds(ros_domain, tmp_path):
             t = stamp_to_ns(q.header.stamp) * 1e-9
             assert (q.pose.position.x, q.pose.position.y) == pytest.approx((math.cos(t), math.sin(t)), abs=1e-12)
     last = [dict((v.key, v.value) for v in s.values) for d in diags for s in d.status if s.name == 'virtual_leader']
-    final = [c for c in last if c.get('ticks') == str(n_ticks)][-1]
-    assert final['published'] == str(n_ticks - 5) and final['dropped'] == '5' and final['dropped_window'] == '5'
+    final = [c for c in last if c.get('ticks') == str(n_ticks + 1)][-1]
+    assert final['published'] == str(n_ticks + 1 - 5) and final['dropped'] == '5' and final['dropped_window'] == '5'
 
 
 @pytest.mark.ros

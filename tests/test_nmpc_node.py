@@ -305,3 +305,70 @@ def test_preview_cdr_decoder_matches_rclpy_deserialization():
             assert decode_path_cdr(raw, m - 1)[3:] == (None, None, None)    # too long: not decoded
             with pytest.raises(Exception):
                 decode_path_cdr(raw[:-8], 10000)                            # truncated: refused
+
+
+# ------------------------------------------------------------------ pairing by stamp (issue 16)
+def _step_with_inputs(feed_ahead: bool, ahead_first: bool = True) -> bytes:
+    """An in-process controller in sim time at t0; fed the tick inputs of t0 and (``feed_ahead``)
+    those of t0 + 10 ms (far away: a different reference and obstacle), then the state of t0.
+    Returns the serialized command for t0."""
+    import rclpy
+    from nav_msgs.msg import Path as PathMsg
+    from rclpy.parameter import Parameter
+    from rclpy.time import Time
+
+    from ffsm_graph.convert import joint_state_msg, obstacles_to_cloud, odometry_msg, pose_stamped_msg
+    from ffsm_nmpc_node.closed_loop import initial_configuration
+    from ffsm_nmpc_node.node import NmpcNode
+    model = fm.default_model()
+    q0 = initial_configuration(model, (1.0, 0.0))
+    t0, t1 = 1_000_000_000, 1_010_000_000
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        node = NmpcNode(context=ctx, parameter_overrides=[Parameter('use_sim_time', value=True),
+                                                          Parameter('lockstep_startup_wait_s', value=0.0)])
+        try:
+            clock = node.get_clock()
+            clock._set_ros_time_is_active(True)
+            clock.set_ros_time_override(Time(nanoseconds=t0, clock_type=clock.clock_type))
+
+            def leader(t_ns, x):
+                node._on_leader_pose(pose_stamped_msg(t_ns, [x, 0.0]))
+                path = PathMsg()
+                path.header = pose_stamped_msg(t_ns, [0, 0]).header
+                path.poses = [pose_stamped_msg(t_ns + i * 10_000_000, [x, 0.01 * i]) for i in range(1, 41)]
+                node._on_leader_preview(path)
+
+            def obstacles(t_ns, x):
+                node._on_obstacles(obstacles_to_cloud(t_ns, np.array([[x, 0.0, 0.0, 0.0, 0.1]]), [0]))
+
+            def ahead():
+                leader(t1, -1.5)
+                obstacles(t1, 1.2)
+            if feed_ahead and ahead_first:
+                ahead()
+            leader(t0, 1.0)
+            obstacles(t0, 2.5)
+            if feed_ahead and not ahead_first:
+                ahead()
+            node._on_odom(odometry_msg(t0, q0[:3], [0.0, 0.0, 0.0]))
+            node._on_joint_state(joint_state_msg(t0, ['joint1', 'joint2'], q0[3:], [0.0, 0.0]))
+            assert node.service(None), 'no step on the state of t0'
+            assert node._last_stamp_ns == t0
+            held = sorted(d[0] for d in node._deferred)
+            assert held == ([t1, t1, t1] if feed_ahead else [])       # pose, preview, obstacles of t1
+            return node._last_cmd
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)
+
+
+def test_tick_inputs_stamped_ahead_wait_for_their_own_step():
+    """Lockstep pairing by stamp: inputs of the next tick (the leader and the obstacle node publish
+    them ahead, on /clock t_k) are held; the step on state t0 sees exactly the inputs stamped <= t0,
+    whether the next tick's inputs came before or after this tick's."""
+    alone = _step_with_inputs(feed_ahead=False)
+    assert _step_with_inputs(feed_ahead=True, ahead_first=True) == alone
+    assert _step_with_inputs(feed_ahead=True, ahead_first=False) == alone

@@ -174,6 +174,12 @@ def test_lockstep_states_on_dds(ros_domain, tmp_path):
                 proc.wait(timeout=10)
     assert proc.returncode == 0, proc.stdout.read().decode(errors='replace')
 
+    firsts = []                                  # ticks in the order they were first published
+    for c in clouds:
+        k = stamp_to_ns(c.header.stamp) // DT_NS
+        if k not in firsts:
+            firsts.append(k)
+    assert firsts == list(range(n_ticks + 1))    # in order, one tick ahead of the last clock
     seen = set()
     for c in clouds:
         t_ns = stamp_to_ns(c.header.stamp)
@@ -187,7 +193,7 @@ def test_lockstep_states_on_dds(ros_domain, tmp_path):
         a = w * t + ph
         np.testing.assert_allclose(states[1], [c[0] + R * math.cos(a), c[1] + R * math.sin(a),
                                                -R * w * math.sin(a), R * w * math.cos(a), 0.1], atol=1e-12)
-    assert seen == set(range(n_ticks))
+    assert seen == set(range(n_ticks + 1))
     assert marks, 'no markers'
     for arr in marks:
         assert [m.type for m in arr.markers] == [Marker.SPHERE, Marker.SPHERE]

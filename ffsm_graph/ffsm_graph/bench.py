@@ -578,8 +578,10 @@ def _run_realtime(scn: Any, out: Any, wall_s: float) -> dict[str, Any]:
     """
     from pathlib import Path
 
-    from ffsm_graph.cmd_run import _Progress, build_graph, open_run
+    from ffsm_graph.cmd_run import _Progress, build_graph, open_run, run_pids
+    from ffsm_graph.cpu_budget import CpuBudget
     from ffsm_graph.launcher import Launcher
+    cpu: dict[str, float] = {}
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     bag_dir = out / 'bag'
@@ -595,17 +597,22 @@ def _run_realtime(scn: Any, out: Any, wall_s: float) -> dict[str, Any]:
         # the common start (ffsm_graph.startgate): the nodes hold their first tick until it is given
         progress = _Progress(launcher.env, scn.period_s)
         start_ns = open_run(progress, scn, lambda _s: None) or time.time_ns()
-        t_end = time.monotonic() + wall_s + max(0.0, (start_ns - time.time_ns()) * 1e-9)
+        time.sleep(max(0.0, (start_ns - time.time_ns()) * 1e-9))
+        budget = CpuBudget(run_pids(launcher))
+        states0 = progress.states
+        t_end = time.monotonic() + wall_s
         while time.monotonic() < t_end:
             if launcher.failure is not None and launcher.failure.kind != 'finished':
                 code = 1
                 break
             time.sleep(0.1)
+        budget.stop()
+        cpu = budget.per_tick_ms(progress.states - states0)
     finally:
         if progress is not None:
             progress.close()
         launcher.stop()
-    return {'code': code, 'bag_dir': str(bag_dir), 'sim_time_s': wall_s}
+    return {'code': code, 'bag_dir': str(bag_dir), 'sim_time_s': wall_s, 'cpu_ms_per_tick': cpu}
 
 
 def bench_graph(opts: BenchOptions, log: Log) -> dict[str, Any]:
@@ -640,7 +647,8 @@ def bench_graph(opts: BenchOptions, log: Log) -> dict[str, Any]:
                 rr = _run_realtime(sc, tmp / name, float(opts.realtime_s))
             wall = time.perf_counter() - t0
             fig: dict[str, Any] = {'code': int(rr['code']), 'duration_s': float(sc.run['duration_s']),
-                                   'sim_time_s': float(rr['sim_time_s']), 'wall_incl_startup_s': wall}
+                                   'sim_time_s': float(rr['sim_time_s']), 'wall_incl_startup_s': wall,
+                                   'cpu_ms_per_tick': dict(rr.get('cpu_ms_per_tick') or {})}
             bag = Path(rr['bag_dir'])
             if (bag / 'metadata.yaml').exists():
                 fig.update(bag_timing(bag, sc.period_s))
@@ -661,6 +669,9 @@ def bench_graph(opts: BenchOptions, log: Log) -> dict[str, Any]:
         shutil.rmtree(tmp, ignore_errors=True)
     out['notes'].append('lockstep: sim s / wall s between the first and the last state in the bag (startup and '
                         'shutdown excluded)')
+    out['notes'].append('CPU budget per tick: user + system CPU of each node process (all threads, /proc/<pid>/stat) '
+                        'from the run\'s start to its end, divided by the states the simulator published meanwhile; '
+                        '"run monitor" = the process running the launcher and the progress monitor')
     out['notes'].append('realtime at the simulator: its own /diagnostics (the newest in the bag): arrival of the '
                         'first command for a state minus that state stamp (taken at the start of the tick, before '
                         'the plant integrates and the state is published), over the newest 10000 states; missed '
@@ -1025,6 +1036,10 @@ def _sections(res: dict[str, Any]) -> list[tuple[str, list[str], list[list[Any]]
                 ['realtime, recorder view: missed periods', _f(rt.get('missed_periods'), 'd')],
                 ['realtime, recorder view: latency p50 / p99 / max ms',
                  f"{_f(lat.get('p50'))} / {_f(lat.get('p99'))} / {_f(lat.get('max'))}"]]
+        lc, rc = lock.get('cpu_ms_per_tick') or {}, rt.get('cpu_ms_per_tick') or {}
+        for name in sorted(set(lc) | set(rc), key=lambda n: (n == 'total', n)):
+            rows.append([f'CPU budget per tick, {name}: lockstep / realtime ms',
+                         f"{_f(lc.get(name))} / {_f(rc.get(name))}"])
         secs.append(('Node graph', ['quantity', 'value'], rows, graph.get('notes', [])))
     else:
         secs.append(('Node graph', [], [], [graph.get('reason', 'not run')]))

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from ffsm_graph import topics as T
+from ffsm_graph.cpu_budget import CpuBudget
 from ffsm_graph.scenario import Scenario, load_scenario, resolve_scenario
 from ffsm_model.errors import ConfigError
 
@@ -47,13 +48,28 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--no-eval', action='store_true', help='record only, skip the evaluation')
     p.add_argument('--force', action='store_true', help='allow a non-empty output directory (its bag/ is replaced)')
     p.add_argument('--quiet', action='store_true', help="do not echo the nodes' log lines")
+    p.add_argument('--rt', action='store_true',
+                   help='real-time scheduling for the simulator and the controller: SCHED_FIFO (priority '
+                        '10) and one pinned CPU, when this process may set them (CAP_SYS_NICE or ulimit -r); '
+                        'says so clearly when not permitted (ffsm_graph.rt_sched)')
     p.add_argument('--foxglove', nargs='?', type=int, const=8765, default=None, metavar='PORT',
                    help='live view: serve the run over the Foxglove WebSocket protocol on ws://127.0.0.1:PORT '
                         '(default 8765; ffsm_graph.foxglove_bridge)')
 
 
 class RunResult(dict):
-    """``{'code', 'out_dir', 'bag_dir', 'sim_time_s', 'wall_s', 'metrics' (or None)}``."""
+    """``{'code', 'out_dir', 'bag_dir', 'sim_time_s', 'wall_s', 'metrics' (or None), 'sim_tick',
+    'cpu_ms_per_tick' (per node process and total, from the run's start to its end; ffsm_graph.cpu_budget),
+    'rt' (the --rt report lines, or None)}``."""
+
+
+def run_pids(launcher) -> dict[str, int | None]:
+    """pid of every node process of the run, and of this process (the launcher and the run monitor)."""
+    pids: dict[str, int | None] = {name: launcher.pid(name) for name in
+                                   (NODE_SIM, NODE_LEADER, NODE_OBSTACLES, NODE_NMPC, NODE_RECORDER)
+                                   if name in launcher._procs}
+    pids['run monitor'] = os.getpid()
+    return pids
 
 
 def check_output_dir(out: Path, force: bool = False) -> None:
@@ -124,6 +140,7 @@ class _Progress:
         self.sim_report: dict[str, str] = {}     # the simulator's newest /diagnostics values
         self.refused = 0                         # messages of other publishers, dropped
         self.t_sim = -1.0                 # elapsed simulated time since the first state [s]
+        self.states = 0                   # joint states received (one per simulator tick)
         self._t_first: float | None = None  # stamp of the first state (0 in lockstep, epoch in realtime)
         self.ee: dict[int, tuple[float, float]] = {}
         # the EE and the ground truth are paired by period index k = round((stamp - t0) / T): t0 = 0
@@ -187,6 +204,7 @@ class _Progress:
     def _on_js(self, msg) -> None:
         t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
         with self._lock:
+            self.states += 1
             if self._t_first is None:
                 # lockstep stamps start at 0; realtime stamps are wall (epoch) time
                 self._t_first = 0.0 if t < 1e6 else t
@@ -294,7 +312,7 @@ def open_run(progress: _Progress, scn: Scenario, say) -> int | None:
 
 def run_scenario(scn: Scenario, out: Path, *, domain: int | None = None, discovery_range: str = 'LOCALHOST',
                  evaluate: bool = True, echo: bool = True, force: bool = False,
-                 progress_stream=sys.stderr, foxglove_port: int | None = None) -> RunResult:
+                 progress_stream=sys.stderr, foxglove_port: int | None = None, rt: bool = False) -> RunResult:
     """Run ``scn`` into ``out`` (see the module docstring). Raises ConfigError on bad input."""
     from ffsm_graph.launcher import LaunchError, Launcher
     out = Path(out)
@@ -324,11 +342,25 @@ def run_scenario(scn: Scenario, out: Path, *, domain: int | None = None, discove
     # first, the graph waits for the lockstep handshake anyway.
     launcher.spec = launcher.spec.__class__((recorder,) + launcher.spec.nodes, launcher.spec.name)
     progress = None
+    budget = None
+    rt_report = None
+    cpu: dict[str, float] = {}
     try:
         launcher.start()
         say(f'graph up on ROS_DOMAIN_ID={launcher.domain_id} after {time.monotonic() - t_wall0:.1f} s')
+        if rt:
+            from ffsm_graph import rt_sched
+            ok, rt_report = rt_sched.apply({NODE_SIM: launcher.pid(NODE_SIM), NODE_NMPC: launcher.pid(NODE_NMPC)})
+            for line in rt_report:
+                say('--rt: ' + line)
+            if not ok:
+                say('--rt: WARNING: real-time scheduling was not (fully) permitted; the run continues without it')
         progress = _Progress(launcher.env, scn.period_s)
-        open_run(progress, scn, say)
+        start_ns = open_run(progress, scn, say)
+        if start_ns is not None:
+            time.sleep(max(0.0, (start_ns - time.time_ns()) * 1e-9))
+        budget = CpuBudget(run_pids(launcher))
+        states0 = progress.states
         last_print = 0.0
         t_start = time.monotonic()
         stall_since = time.monotonic()
@@ -351,6 +383,8 @@ def run_scenario(scn: Scenario, out: Path, *, domain: int | None = None, discove
                 last_t, stall_since = sim_t, now
             done = sim_t >= duration - 1e-9
             if done:
+                budget.stop()
+                cpu = budget.per_tick_ms(progress.states - states0)
                 code = 0
                 if mode == 'lockstep':
                     time.sleep(1.0)      # the simulator holds the last tick: let the last messages land
@@ -396,8 +430,10 @@ def run_scenario(scn: Scenario, out: Path, *, domain: int | None = None, discove
         say(f'monitor: {refused} message(s) from publishers other than the graph\'s nodes ignored')
     say(f'graph stopped; simulated {max(sim_t, 0.0):.2f} s in {wall:.1f} s wall'
         + ('' if code == 0 else ' (run not completed)' if code == 1 else ''))
+    if cpu:
+        say('CPU budget per tick [ms]: ' + ', '.join(f'{k} {v:.2f}' for k, v in cpu.items()))
     result = RunResult(code=code, out_dir=str(out), bag_dir=str(bag_dir), sim_time_s=max(sim_t, 0.0),
-                       wall_s=wall, metrics=None, sim_tick=sim_tick)
+                       wall_s=wall, metrics=None, sim_tick=sim_tick, cpu_ms_per_tick=cpu, rt=rt_report)
     if evaluate and (bag_dir / 'metadata.yaml').exists():
         from ffsm_graph.cmd_eval import evaluate_run
         result['metrics'] = evaluate_run(out, scn)
@@ -414,7 +450,7 @@ def main(args: argparse.Namespace) -> int:
         scn = scn.with_overrides(mode=args.mode, duration_s=args.duration)
         res = run_scenario(scn, Path(args.out), domain=args.domain, discovery_range=args.discovery_range,
                            evaluate=not args.no_eval, echo=not args.quiet, force=args.force,
-                           foxglove_port=getattr(args, 'foxglove', None))
+                           foxglove_port=getattr(args, 'foxglove', None), rt=getattr(args, 'rt', False))
     except ConfigError as exc:
         print(f'ffsm run: error: {exc}', file=sys.stderr)
         return 2

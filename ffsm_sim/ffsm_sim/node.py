@@ -211,6 +211,7 @@ class SimNode(Node):
             # obstacle node publish tick k+1 ahead, on /clock t_k (issue 16), so a tick's inputs are
             # usually in before the tick starts
             self._got: dict[str, set[int]] = {w: set() for w in cfg.lockstep_wait_for}
+            self.counters.update({'lockstep_inputs_ahead': 0, 'lockstep_inputs_awaited': 0})
             self._last_progress = time.monotonic()
             # raw: only the tick's time is read from these (ffsm_graph.cdr), the Python messages
             # (a PointCloud2 with its PointField objects) are never built
@@ -328,6 +329,8 @@ class SimNode(Node):
         for key, got in self._got.items():
             got.difference_update([s for s in got if s < t_k - 1000])
         self._waiting = {w for w in self.cfg.lockstep_wait_for if not self._has_input(w, t_k)}
+        # ticks whose inputs were all in at the tick's start (published ahead) / still awaited then
+        self.counters['lockstep_inputs_ahead' if not self._waiting else 'lockstep_inputs_awaited'] += 1
         self._state_out = False
         self._last_progress = time.monotonic()
         self.pub_clock.publish(clock_cdr(self.t_k_ns))

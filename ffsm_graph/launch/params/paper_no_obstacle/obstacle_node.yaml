@@ -7,4 +7,5 @@
     mode: lockstep
     obstacles_yaml: '[]'
     rate_hz: 100.0
+    realtime_start_topic: ''
     use_sim_time: true
