@@ -236,7 +236,7 @@ class _Progress:
                 if (t_ns - self._t0_ns) * 1e-9 >= 1.0:
                     self.max_err = max(self.max_err, self.err)
 
-    def recorder_missing(self, recorder: str, recorded: tuple[str, ...] = ()) -> list[str]:
+    def recorder_missing(self, recorder: str, recorded: tuple[str, ...] = (), realtime: bool = False) -> list[str]:
         """Graph topics (of ffsm_graph.topics; only ``recorded`` if given) whose publishing node
         (``TopicInfo.publisher``) is not seen yet as a publisher, or that the ``recorder`` does not
         subscribe yet. Waiting for the publisher too matters: a node that starts late (a loaded
@@ -246,6 +246,8 @@ class _Progress:
         for info in T.TOPICS:
             if info.name in (T.TOPIC_START, T.TOPIC_START_AT) or (recorded and info.name not in recorded):
                 continue
+            if realtime and info.name == T.TOPIC_CLOCK:
+                continue                          # realtime: no /clock
             pubs = self.node.get_publishers_info_by_topic(info.name)
             if info.publisher in graph_nodes:
                 if not any(p.node_name == info.publisher for p in pubs):
@@ -291,10 +293,11 @@ def open_run(progress: _Progress, scn: Scenario, say) -> int | None:
     from ffsm_graph import startgate
     t_gate = time.monotonic()
     recorded = tuple(scn.recording['topics'])
-    missing = progress.recorder_missing(NODE_RECORDER, recorded)
+    realtime = scn.run['mode'] != 'lockstep'
+    missing = progress.recorder_missing(NODE_RECORDER, recorded, realtime)
     while missing and time.monotonic() - t_gate < 20.0:
         time.sleep(0.1)
-        missing = progress.recorder_missing(NODE_RECORDER, recorded)
+        missing = progress.recorder_missing(NODE_RECORDER, recorded, realtime)
     time.sleep(0.2)      # every endpoint is seen here: the recorder's own matching follows
     if missing:
         say(f'warning: the recorder has not subscribed to {", ".join(missing)} after 20 s; starting anyway')
