@@ -175,16 +175,20 @@ def test_realtime_zero_torque_without_commands_then_applies_commands(ros_domain)
         first = h.states[min(h.states)]
         np.testing.assert_allclose(first.position, THETA0, atol=0)
         assert list(first.effort) == [0.0, 0.0]
-        assert h.spin_until(lambda: any(int(counters(d).get('zero_torque_timeouts', 0)) > 0
+        # zero torque before the first command: counted as such, not as a timeout
+        assert h.spin_until(lambda: any(int(counters(d).get('ticks_before_first_command', 0)) > 0
                                         for d in h.diags), 10.0)
+        assert all(int(counters(d).get('zero_torque_timeouts', 0)) == 0 for d in h.diags)
         # answer every new state with a constant torque
         h.new_states.clear()
         answered = 0
         deadline = time.monotonic() + 20.0
+        last_answered = None
         while answered < 30 and time.monotonic() < deadline:
             h.executor.spin_once(timeout_sec=0.02)
             while h.new_states:
-                h.send(h.new_states.pop(0), [1.0, -0.5])
+                last_answered = h.new_states.pop(0)
+                h.send(last_answered, [1.0, -0.5])
                 answered += 1
         assert answered >= 30
         assert h.spin_until(lambda: any(list(m.effort) == [1.0, -0.5] for m in h.states.values()), 5.0)
@@ -194,6 +198,15 @@ def test_realtime_zero_torque_without_commands_then_applies_commands(ros_domain)
         h.new_states.clear()
         assert h.spin_until(lambda: h.new_states and list(h.states[h.new_states[-1]].effort) == [0.0, 0.0]
                             and len(h.new_states) > 20, 10.0)
+        # ... and not before: the states stamped up to half the timeout (0.05 s; the answer to the last
+        # state is in by then) after the last answered one carry the held command, every state stamped
+        # later than command_timeout_s (0.1 s) zero torque (decided on the stamps alone)
+        assert h.spin_until(lambda: any(int(counters(d).get('zero_torque_timeouts', 0)) > 0
+                                        for d in h.diags), 5.0)
+        after = sorted(s for s in h.states if s > last_answered)
+        assert [list(h.states[t].effort) for t in after if t - last_answered <= 50_000_000] == \
+            [[1.0, -0.5]] * sum(1 for t in after if t - last_answered <= 50_000_000)
+        assert all(list(h.states[t].effort) == [0.0, 0.0] for t in after if t - last_answered > 100_000_000)
     finally:
         h.close()
         stop_node(proc)

@@ -24,7 +24,8 @@ Modes (docs/sim.md has the user's view):
   answering that state arrives (``integrated_early``; the state of the next tick is then ready at
   its start), else at the tick with the command held (counted ``missed_periods``); only a held
   command whose stamp is older than ``command_timeout_s`` is replaced by zero torque (counted as
-  ``zero_torque_timeouts``). With ``realtime_start_topic`` the first tick waits for the common start
+  ``zero_torque_timeouts``; before the first command the torque is zero too, counted
+  ``ticks_before_first_command``). With ``realtime_start_topic`` the first tick waits for the common start
   instant (``ffsm_graph.startgate``).
 
 Command checks (``ffsm_sim.params.check_torque_command`` and the stamp checks here): rejected
@@ -246,7 +247,7 @@ class SimNode(Node):
             self._lat_stamp_ns = -1
             self._integrated_for = -1            # stamp of the state whose period is integrated already
             self.counters.update({'missed_periods': 0, 'late_ticks': 0, 'commands_late': 0,
-                                  'integrated_early': 0})
+                                  'integrated_early': 0, 'ticks_before_first_command': 0})
             timer = self.create_timer(cfg.control_period_s, self._realtime_tick, clock=self._steady)
             if cfg.realtime_start_topic:
                 # the common start (ffsm_graph.startgate): the first state at the instant S
@@ -496,6 +497,9 @@ class SimNode(Node):
                      and now_ns - self._last_cmd_ns <= self.cfg.command_timeout_s * 1e9)
             if fresh:
                 tau = self._last_cmd
+            elif self._last_cmd is None:
+                tau = np.zeros(self.cfg.n)                      # no command yet: not a timeout
+                self.counters['ticks_before_first_command'] += 1
             else:
                 tau = np.zeros(self.cfg.n)
                 self._count('zero_torque_timeouts')
