@@ -132,3 +132,19 @@ def test_obstacle_markers_delete_the_obstacles_that_vanished():
     assert all(m.frame_locked is False and m.ns == 'obstacles' for m in arr.markers)
     assert arr.markers[3].scale.x == pytest.approx(0.4)
     assert [m.action for m in markers(10, 'world', states[:0], [], gone=()).markers] == []
+
+
+def test_pose_stamped_reader_matches_rclpy_serialization():
+    from rclpy.serialization import serialize_message
+
+    from ffsm_graph.cdr import pose_stamped_cdr, pose_stamped_xy
+    from ffsm_graph.convert import pose_stamped_msg
+    for frame in ('world', '', 'a_much_longer_frame_name'):
+        raw = serialize_message(pose_stamped_msg(1_234_567_891, [0.125, -3.5], frame_id=frame))
+        assert pose_stamped_xy(raw) == (1_234_567_891, 0.125, -3.5)
+    assert pose_stamped_xy(pose_stamped_cdr(5, 'world', 1.0, 2.0)) == (5, 1.0, 2.0)
+    import struct
+    with pytest.raises((ValueError, struct.error)):
+        pose_stamped_xy(b'\x00\x01\x00\x00' + b'\x00' * 8)
+    with pytest.raises(ValueError):
+        pose_stamped_xy(b'\x00\x01\x00\x00' + b'\x00' * 8 + b'\x06\x00\x00\x00world\x00')

@@ -26,7 +26,7 @@ from typing import Sequence
 import numpy as np
 
 __all__ = ['CdrWriter', 'clock_cdr', 'pose_stamped_cdr', 'path_cdr', 'joint_state_cdr', 'odometry_cdr',
-           'labelled_row_cdr', 'point_cloud_cdr', 'header_stamp_ns', 'decode_labelled_row']
+           'labelled_row_cdr', 'point_cloud_cdr', 'header_stamp_ns', 'decode_labelled_row', 'pose_stamped_xy']
 
 _HEAD = b'\x00\x01\x00\x00'            # CDR little endian, no options
 _U32 = struct.Struct('<I')
@@ -223,6 +223,19 @@ def header_stamp_ns(raw: bytes) -> int:
     ``rosgraph_msgs/Clock``). ValueError / struct.error on a buffer it cannot read."""
     sec, nsec = struct.unpack_from(_endian(raw) + 'iI', raw, 4)
     return sec * 1_000_000_000 + nsec
+
+
+def pose_stamped_xy(raw: bytes) -> tuple[int, float, float]:
+    """``(header.stamp [ns], pose.position.x, pose.position.y)`` of a serialized
+    ``geometry_msgs/PoseStamped``. ValueError / struct.error on a buffer it cannot read."""
+    e = _endian(raw)
+    sec, nsec, n = struct.unpack_from(e + 'iII', raw, 4)
+    p = 12 + n                                          # payload offset after the frame id
+    p = (p + 7) & ~7
+    if 4 + p + 16 > len(raw):
+        raise ValueError('pose beyond the buffer')
+    x, y = struct.unpack_from(e + 'dd', raw, 4 + p)
+    return sec * 1_000_000_000 + nsec, x, y
 
 
 def decode_labelled_row(raw: bytes) -> tuple[list[str], list[float], int]:

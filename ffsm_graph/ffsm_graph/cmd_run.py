@@ -20,6 +20,7 @@ import argparse
 import math
 import os
 import shutil
+import struct
 import sys
 import threading
 import time
@@ -151,9 +152,12 @@ class _Progress:
         self.err = math.nan
         self.max_err = 0.0
         self._lock = threading.Lock()
-        self.node.create_subscription(JointState, T.TOPIC_JOINT_STATES, self._on_js, T.qos(T.QOS_STATE))
-        self.node.create_subscription(PoseStamped, T.TOPIC_EE_POSE, self._on_ee, T.qos(T.QOS_STATE))
-        self.node.create_subscription(Float64MultiArray, T.TOPIC_LEADER_TRUTH, self._on_truth, T.qos(T.QOS_LOG))
+        # raw (ffsm_graph.cdr reads the stamps and positions): the monitor runs beside the graph, at
+        # 100 Hz the Python messages cost it ~1 ms of CPU per tick
+        self.node.create_subscription(JointState, T.TOPIC_JOINT_STATES, self._on_js, T.qos(T.QOS_STATE), raw=True)
+        self.node.create_subscription(PoseStamped, T.TOPIC_EE_POSE, self._on_ee, T.qos(T.QOS_STATE), raw=True)
+        self.node.create_subscription(Float64MultiArray, T.TOPIC_LEADER_TRUTH, self._on_truth, T.qos(T.QOS_LOG),
+                                      raw=True)
         self.node.create_subscription(DiagnosticArray, T.TOPIC_DIAGNOSTICS, self._on_diag, T.qos(T.QOS_STATE))
         from ffsm_graph.spin import TakeLoop, install_gate
         install_gate(self.node, {'input_publishers': [f'{T.TOPIC_DIAGNOSTICS}={NODE_SIM}']}, self._on_refused)
@@ -202,7 +206,11 @@ class _Progress:
             return None, None
 
     def _on_js(self, msg) -> None:
-        t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        from ffsm_graph.cdr import header_stamp_ns
+        try:
+            t = header_stamp_ns(bytes(msg)) * 1e-9
+        except (ValueError, struct.error):
+            return
         with self._lock:
             self.states += 1
             if self._t_first is None:
@@ -214,17 +222,27 @@ class _Progress:
         return int(round((stamp_ns - self._t0_ns) / self._period_ns))
 
     def _on_ee(self, msg) -> None:
-        k = self._index(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+        from ffsm_graph.cdr import pose_stamped_xy
+        try:
+            stamp, x, y = pose_stamped_xy(bytes(msg))
+        except (ValueError, struct.error):
+            return
+        k = self._index(stamp)
         with self._lock:
-            self.ee[k] = (msg.pose.position.x, msg.pose.position.y)
+            self.ee[k] = (x, y)
             if len(self.ee) > 2000:
                 for key in sorted(self.ee)[:1000]:
                     del self.ee[key]
 
     def _on_truth(self, msg) -> None:
-        labels = msg.layout.dim[0].label.split(',') if msg.layout.dim else list(T.GROUND_TRUTH_FIELDS)
+        from ffsm_graph.cdr import decode_labelled_row
         try:
-            row = dict(zip(labels, msg.data))
+            labels, data, _off = decode_labelled_row(bytes(msg))
+        except (ValueError, struct.error, UnicodeDecodeError):
+            return
+        labels = labels or list(T.GROUND_TRUTH_FIELDS)
+        try:
+            row = dict(zip(labels, data))
             t_ns = int(round(row['t_s'] * 1e9))
             x, y = float(row['x_m']), float(row['y_m'])
         except (KeyError, ValueError, TypeError, OverflowError):
