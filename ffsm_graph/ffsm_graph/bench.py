@@ -673,8 +673,9 @@ def bench_graph(opts: BenchOptions, log: Log) -> dict[str, Any]:
                         'from the run\'s start to its end, divided by the states the simulator published meanwhile; '
                         '"run monitor" = the process running the launcher and the progress monitor')
     out['notes'].append('realtime at the simulator: its own /diagnostics (the newest in the bag): arrival of the '
-                        'first command for a state minus that state stamp (taken at the start of the tick, before '
-                        'the plant integrates and the state is published), over the newest 10000 states; missed '
+                        'first command for a state minus that state stamp (taken at the start of the tick; the period '
+                        'was integrated when the previous command arrived, so the state goes out at once), over the '
+                        'newest 10000 states; missed '
                         'periods = ticks at which the command for the previous state had not arrived')
     out['notes'].append('realtime, recorder view: recorder receive time of /ffsm/torque_cmd minus its header stamp '
                         '(the state stamp, wall clock); missed periods = states never answered + commands later '
