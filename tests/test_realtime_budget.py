@@ -92,13 +92,25 @@ def test_rt_apply_reports_fifo_or_refusal_and_does_what_it_says():
             assert 'SCHED_FIFO NOT permitted' in child
             assert all(rt_sched.policy_of(t) == 'other' for t in rt_sched.threads_of(p.pid))
         if 'pinned to CPU' in child:
-            want = rt_sched.default_cpus()
+            want = rt_sched.default_cpu_plan(2)[0]              # child is the first of two processes
+            assert f'pinned to CPU {sorted(want)}' in child
             assert all(os.sched_getaffinity(t) == want for t in rt_sched.threads_of(p.pid))
     finally:
         p.kill()
         p.wait()
     with pytest.raises(ValueError):
         rt_sched.apply({}, priority=0)
+
+
+def test_default_cpu_plan_gives_each_process_its_own_cpu_when_there_are_enough():
+    usable = sorted(os.sched_getaffinity(0))
+    plan = rt_sched.default_cpu_plan(2)
+    assert len(plan) == 2 and all(len(c) == 1 and c <= set(usable) for c in plan)
+    if len(usable) >= 2:
+        assert plan[0] != plan[1] and plan[1] == {usable[-1]}
+    else:
+        assert plan == [{usable[0]}, {usable[0]}]
+    assert rt_sched.default_cpu_plan(len(usable) + 1) == [{usable[-1]}] * (len(usable) + 1)
 
 
 # ------------------------------------------------------------------------------------ markers

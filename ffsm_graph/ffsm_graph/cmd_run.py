@@ -51,7 +51,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--quiet', action='store_true', help="do not echo the nodes' log lines")
     p.add_argument('--rt', action='store_true',
                    help='real-time scheduling for the simulator and the controller: SCHED_FIFO (priority '
-                        '10) and one pinned CPU, when this process may set them (CAP_SYS_NICE or ulimit -r); '
+                        '10) and one CPU each (pinned), when this process may set them (CAP_SYS_NICE or ulimit -r); '
                         'says so clearly when not permitted (ffsm_graph.rt_sched)')
     p.add_argument('--foxglove', nargs='?', type=int, const=8765, default=None, metavar='PORT',
                    help='live view: serve the run over the Foxglove WebSocket protocol on ws://127.0.0.1:PORT '

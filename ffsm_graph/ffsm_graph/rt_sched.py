@@ -1,9 +1,12 @@
 """Real-time scheduling for the control loop's processes (``./ffsm run --rt``; issue 16; pure, no rclpy).
 
 :func:`apply` puts every thread of the given processes (the simulator and the controller) under
-``SCHED_FIFO`` at a priority (``os.sched_setscheduler``) and pins them to a CPU set
-(``os.sched_setaffinity``; default: the last usable CPU, so the rest of the graph and the machine
-keep the others). Each step is reported, and so is a refusal: ``SCHED_FIFO`` needs CAP_SYS_NICE or
+``SCHED_FIFO`` at a priority (``os.sched_setscheduler``) and pins each process to a CPU
+(``os.sched_setaffinity``; default :func:`default_cpu_plan`: one CPU per process, the last usable
+ones, the simulator and the controller on different CPUs). Measured (docs/performance.md): both on
+one CPU was worse (their 15 FIFO threads each - DDS receive, events - queue behind each other: 83
+missed periods in 20 s, p99 35.6 ms) than one CPU each (3 missed, p99 4.9-6.2 ms) or no pinning
+(0-2 missed, p99 5.4-5.5 ms). Each step is reported, and so is a refusal: ``SCHED_FIFO`` needs CAP_SYS_NICE or
 an ``RLIMIT_RTPRIO`` (``ulimit -r``) of at least the priority; without it the run goes on at normal
 priority and says so. The kernel's RT throttling (``/proc/sys/kernel/sched_rt_runtime_us``, 95 % of
 each second by default) still bounds what the FIFO threads can take from the rest of the machine.
@@ -14,15 +17,18 @@ import os
 from pathlib import Path
 from typing import Iterable, Mapping
 
-__all__ = ['DEFAULT_PRIORITY', 'default_cpus', 'threads_of', 'apply', 'policy_of']
+__all__ = ['DEFAULT_PRIORITY', 'default_cpu_plan', 'threads_of', 'apply', 'policy_of']
 
 DEFAULT_PRIORITY = 10
 
 
-def default_cpus() -> set[int]:
-    """The last CPU this process may use (one core for the control loop)."""
+def default_cpu_plan(n: int) -> list[set[int]]:
+    """One CPU for each of ``n`` processes: the last ``n`` usable CPUs, in order (fewer usable CPUs
+    than processes: all on the last one)."""
     usable = sorted(os.sched_getaffinity(0))
-    return {usable[-1]}
+    if n <= len(usable):
+        return [{c} for c in usable[len(usable) - n:]]
+    return [{usable[-1]} for _ in range(n)]
 
 
 def threads_of(pid: int) -> list[int]:
@@ -44,14 +50,15 @@ def policy_of(tid: int) -> str:
 
 def apply(pids: Mapping[str, int | None], priority: int = DEFAULT_PRIORITY,
           cpus: Iterable[int] | None = None) -> tuple[bool, list[str]]:
-    """SCHED_FIFO ``priority`` and affinity ``cpus`` for every thread of every process in ``pids``
-    (name -> pid). Returns ``(all_permitted, report lines)``; never raises for a refusal."""
+    """SCHED_FIFO ``priority`` for every thread of every process in ``pids`` (name -> pid), and
+    affinity: ``cpus`` for all of them, or (None) :func:`default_cpu_plan`. Returns
+    ``(all_permitted, report lines)``; never raises for a refusal."""
     if not 1 <= int(priority) <= 99:
         raise ValueError(f'SCHED_FIFO priority must be 1..99, got {priority!r}')
-    cpu_set = set(default_cpus() if cpus is None else cpus)
+    plan = default_cpu_plan(len(pids)) if cpus is None else [set(cpus) for _ in pids]
     lines: list[str] = []
     ok = True
-    for name, pid in pids.items():
+    for (name, pid), cpu_set in zip(pids.items(), plan):
         if pid is None:
             lines.append(f'{name}: not running, nothing applied')
             ok = False
