@@ -488,9 +488,13 @@ def analyse(run: RunData, *, settle_s: float = DEFAULT_SETTLE_S, period_s: float
     # messages (every link_up = 0 row of the ground truth) are counted separately
     cf_windows: list[tuple[float, float]] = []
     if run.gt_t.size and 'link_up' in run.gt:
-        up = run.gt['link_up'] >= 0.5
-        m['dropped_messages'] = _dropped(run.gt_t, up)
-        events = _cf_events(run.gt_t, up, run.step.get('t_s'), run.step.get('lambda_cf'), cf_timeout)
+        # the run ends with its last state: in lockstep the leader publishes one tick ahead of the
+        # clock (issue 16), so its last ground-truth row lies one period beyond the last state
+        keep = (run.gt_t <= run.ee_t[-1] + 1e-9) if run.ee_t.size else np.ones(run.gt_t.size, bool)
+        gt_t = run.gt_t[keep]
+        up = run.gt['link_up'][keep] >= 0.5
+        m['dropped_messages'] = _dropped(gt_t, up)
+        events = _cf_events(gt_t, up, run.step.get('t_s'), run.step.get('lambda_cf'), cf_timeout)
         for k, (start, end, det) in enumerate(events):
             cf_windows.append((start, end))
             nxt = events[k + 1][0] if k + 1 < len(events) else math.inf
