@@ -129,14 +129,14 @@ FAMILIES = {
     'circle': (lambda t: tj.circle(center=(0.2, -0.1), radius=0.9, omega=0.8, phase=0.3).position(t),
                ('circle',)),
     'ellipse': (lambda t: tj.ellipse(center=(0.1, 0.2), a=1.1, b=0.7, omega=0.6, rotation=0.4).position(t),
-                ('conic',)),
+                ('harmonic', 'conic')),
     'lissajous': (lambda t: tj.lissajous(center=(0.9, 0.0), amplitude=(0.3, 0.4), omega=(0.4, 0.6),
                                          phase=(0.0, 0.5)).position(t), ('fourier1', 'fourier2')),
     'figure_eight': (lambda t: tj.figure_eight(center=(1.1, 0.0), amplitude=(0.4, 0.3), omega=0.5).position(t),
                      ('fourier1', 'fourier2')),
 }
 OWN = {'cv': ['line'], 'ca': ['line', 'parabola'], 'circle': ['circle', 'line'],   # (line fallback)
-       'conic': ['circle', 'ellipse'],
+       'conic': ['circle', 'ellipse'], 'harmonic': ['circle', 'ellipse'],
        'fourier': ['circle', 'ellipse', 'lissajous', 'figure_eight']}
 
 
@@ -153,8 +153,8 @@ def test_each_model_is_exact_on_its_family_and_bounded_elsewhere(kind):
         e, m = _err(kind, fam)
         assert np.all(np.isfinite(e))
         if fam in OWN[kind]:
-            # exact up to rounding (the Fourier fit: up to its frequency search, measured 5e-6 m)
-            assert e.max() < (2e-5 if kind == 'fourier' else 1e-6), (kind, fam, e.max())
+            # exact up to rounding (the Fourier / harmonic fits: up to their frequency search, measured 5e-6 m)
+            assert e.max() < (2e-5 if kind in ('fourier', 'harmonic') else 1e-6), (kind, fam, e.max())
         else:
             assert 1e-4 < e.max() < 50.0, (kind, fam, e.max())   # wrong model: off, but finite
 
@@ -175,9 +175,64 @@ def test_selection_with_2_mm_noise(fam):
     after 2 s and 3 s, and the trust bound above the actual error."""
     for seed in range(3):
         e, m = _err('auto', fam, noise=0.002, seed=seed)
-        assert m.name in ('circle', 'conic', 'fourier1', 'fourier2'), (fam, m.name, m.scores)
+        assert m.name in ('circle', 'harmonic', 'conic', 'fourier1', 'fourier2'), (fam, m.name, m.scores)
         assert e[199] < 0.010 and e.max() < 0.020, (fam, seed, e[199], e.max())
         assert np.all(m.bound(TQ) >= e), (fam, seed)
+
+
+def test_error_growth_orders():
+    # a degree-k polynomial misses the Taylor term of degree k + 1; the periodic models drift in phase
+    assert [P.error_growth(n) for n in ('cv', 'ca', 'circle', 'harmonic', 'conic', 'fourier1', 'fourier2')] \
+        == [2, 3, 1, 1, 1, 1, 1]
+    assert P.error_growth('poly', K=5) == 6 and P.error_growth('poly', K=3) == 4
+
+
+T_SHORT = H * np.arange(241)     # 2.4 s: an outage early in a run (1.5 s of poses + the 0.4 s preview)
+TQ_SHORT = T_SHORT[-1] + np.array([1.0, 2.0, 3.0])
+SHORT = {'figure_eight': tj.figure_eight(center=(1.1, 0.0), amplitude=(0.4, 0.3), omega=0.7),
+         'lissajous': tj.lissajous(center=(1.1, 0.0), amplitude=(0.35, 0.4), omega=(1.2, 0.8), phase=(0.3, 1.0)),
+         'ellipse': tj.ellipse(a=1.2, b=0.9, omega=0.6, phase=1.0),
+         'circle': tj.circle(radius=1.1, omega=0.6, phase=0.5)}
+
+
+@pytest.mark.parametrize('fam', list(SHORT))
+def test_short_history_selects_by_the_extrapolated_error(fam):
+    """2.4 s of exact history: ranked by the held-out error alone, the paper's polynomial won on
+    the figure-eight and the Lissajous curve (it matches the 0.6 s holdout and is 1.5 m / 0.44 m off
+    3 s later, measured); ranked by that error extrapolated to a 2 s lead with each model's growth
+    order, a periodic model wins and is exact."""
+    tr = SHORT[fam]
+    m = P.select_model(T_SHORT, tr.position(T_SHORT))
+    assert m.growth == 1 and m.name in ('circle', 'harmonic', 'conic', 'fourier1', 'fourier2'), (m.name, m.lead_scores)
+    e = np.linalg.norm(m.xy(TQ_SHORT) - tr.position(TQ_SHORT), axis=1)
+    assert e.max() < 2e-5, e          # the Fourier fit's frequency search: measured 5e-6 m on 6 s
+    assert np.all(m.bound(TQ_SHORT) < 1e-3)
+
+
+@pytest.mark.parametrize('fam,at_2s', [('figure_eight', 0.04), ('circle', 0.01), ('ellipse', 0.6)])
+def test_short_history_with_2_mm_noise(fam, at_2s):
+    """2.4 s of history with 2 mm noise (4 draws): a periodic model, never a polynomial; the error
+    2 s ahead measured 22 mm (figure-eight), 4 mm (circle) and 314 mm (ellipse: a 2.4 s arc of a
+    1.2 x 0.9 m ellipse at 0.6 rad/s does not determine its shape under 2 mm noise; was 561 mm
+    with the constant-acceleration model chosen before). Limits about 2x the measured values."""
+    tr = SHORT[fam]
+    for seed in range(4):
+        r = tr.position(T_SHORT) + np.random.default_rng(seed).normal(0.0, 0.002, (len(T_SHORT), 2))
+        m = P.select_model(T_SHORT, r)
+        assert m.growth == 1, (seed, m.name, m.lead_scores)
+        e = np.linalg.norm(m.xy(TQ_SHORT) - tr.position(TQ_SHORT), axis=1)
+        assert e[1] < at_2s, (seed, m.name, e)
+
+
+def test_harmonic_fit_shares_one_rate():
+    tr = tj.ellipse(center=(0.2, -0.1), a=1.0, b=0.6, omega=0.9, rotation=1.1)
+    m = P.fit_model('harmonic', T_HIST, tr.position(T_HIST))
+    assert m.name == 'harmonic' and m.code == P.PREDICTOR_CODES['harmonic']
+    assert np.linalg.norm(m.xy(TQ) - tr.position(TQ), axis=1).max() < 2e-5
+    # a 2:3 Lissajous curve has two rates: one shared rate cannot follow it
+    liss = FAMILIES['lissajous'][0]
+    m = P.fit_model('harmonic', T_HIST, liss(T_HIST))
+    assert np.linalg.norm(m.xy(TQ) - liss(TQ), axis=1).max() > 0.01
 
 
 def test_huber_weights_ignore_a_glitch():

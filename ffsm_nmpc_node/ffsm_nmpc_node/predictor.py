@@ -17,13 +17,16 @@
 - ``conic``: the direct least-squares ellipse (Fitzgibbon's fit in the stable form of Halir and
   Flusser) and a constant rate of the eccentric anomaly: exact on ``c + Rot [a cos(w t + p), b
   sin(w t + p)]`` (circles included).
+- ``harmonic``: ``c + a cos(w t) + b sin(w t)`` with one rate for both axes (7 parameters): exact
+  on any ellipse traversed harmonically in time (circles included); steadier than ``conic`` and
+  the per-axis Fourier fit on a short noisy arc.
 - ``fourier``: a truncated Fourier series in time per axis, each axis with its own fundamental
   (grid search and golden-section refinement of the frequency, the coefficients by least squares),
   one or two harmonics: exact on circles, ellipses, Lissajous curves and figure-eights.
 - ``auto``: model selection (:func:`select_model`) among all of the above: each candidate is fitted
   on the older part of the history and scored on the newest ``holdout`` seconds (the out-of-sample
-  residual, RMS); the simplest candidate within 15 % of the best wins and is refitted on all
-  samples. Every fit is a Huber-weighted least-squares fit (one reweighting pass: pose noise and
+  residual, extrapolated to a 2 s lead with each model's error-growth order); the simplest
+  candidate within 15 % of the best wins and is refitted on all samples. Every fit is a Huber-weighted least-squares fit (one reweighting pass: pose noise and
   glitches), and ``auto`` also reports a *trust bound* growing with the extrapolation time (the
   noise level plus the held-out residual grown quadratically, see :class:`FittedModel`).
 
@@ -39,14 +42,14 @@ import numpy as np
 
 __all__ = ['Prediction', 'FittedModel', 'normal_equations', 'cramer_solve', 'fit_polynomial',
            'predict', 'predict_hold', 'predict_poly', 'predict_circle', 'fit_model', 'select_model',
-           'PREDICTOR_CODES', 'PREDICTOR_KINDS', 'AUTO_CANDIDATES']
+           'PREDICTOR_CODES', 'PREDICTOR_KINDS', 'AUTO_CANDIDATES', 'error_growth']
 
 PREDICTOR_CODES = {'none': 0, 'hold': 1, 'poly': 2, 'circle': 3, 'circle_line_fallback': 4,
-                   'cv': 5, 'ca': 6, 'conic': 7, 'fourier': 8, 'preview': 9}
+                   'cv': 5, 'ca': 6, 'conic': 7, 'fourier': 8, 'preview': 9, 'harmonic': 10}
 """``predictor`` column of /nmpc/step_info: 0 = leader reference in use (no CF); ``preview`` = the
 last received preview, used first during a CF (``ReferenceTracker``)."""
 
-PREDICTOR_KINDS = ('auto', 'poly', 'circle', 'conic', 'fourier', 'cv', 'ca', 'hold')
+PREDICTOR_KINDS = ('auto', 'poly', 'circle', 'conic', 'harmonic', 'fourier', 'cv', 'ca', 'hold')
 
 _MAX_POLY_COND = 1e14     # normal matrix beyond this: the fit is rounding noise, use a lower degree
 
@@ -173,8 +176,23 @@ _MAX_FIT_POINTS = 240      # long-window fits use at most this many samples (eve
 _SELECT_TOL = 0.15         # the simplest candidate within 15 % of the best held-out residual wins
 _SELECT_ATOL = 1e-6       # [m] ... and within 1 um (noise-free data: rounding differences)
 _OMEGA_GRID = np.geomspace(0.05, 8.0, 120)    # [rad/s] candidate fundamentals of the Fourier fit
-AUTO_CANDIDATES = ('cv', 'ca', 'circle', 'conic', 'fourier1', 'fourier2', 'poly')
+_SELECT_LEAD = 2.0         # [s] candidates are ranked by their error extrapolated to this lead
+AUTO_CANDIDATES = ('cv', 'ca', 'circle', 'harmonic', 'conic', 'fourier1', 'fourier2', 'poly')
 """Candidates of ``auto`` in order of complexity (``fourierM``: M harmonics)."""
+
+
+def error_growth(name: str, K: int = 5) -> int:
+    """Order ``p`` of the growth of a candidate's extrapolation error with the lead ``d``, ``e ~ d^p``.
+
+    A degree-k polynomial in time (cv: 1, ca: 2, the paper's poly: K) leaves out the term of degree
+    k + 1 of the reference's Taylor series: its error grows like ``d^(k+1)``. The constant-rate
+    periodic models (circle, conic, Fourier) are bounded; a rate error ``dw`` shifts the phase by
+    ``dw d``: their error grows linearly (until it saturates at the path's size)."""
+    if name in ('cv', 'ca'):
+        return 2 if name == 'cv' else 3
+    if name == 'poly':
+        return int(K) + 1
+    return 1
 
 
 def _wlstsq(A: np.ndarray, b: np.ndarray, w: np.ndarray | None) -> np.ndarray:
@@ -287,12 +305,17 @@ def _fourier_design(om: float, s: np.ndarray, harmonics: int) -> np.ndarray:
 
 
 def _fourier_axis(s, x, w, harmonics, span):
-    """``x(s) = c + sum_m a_m cos(m w s) + b_m sin(m w s)``: the fundamental w by a grid search and
-    a golden-section refinement of the least-squares residual. Returns (coefficients, w) or None."""
+    return _fourier_fit(s, x[:, None], w, harmonics, span)
+
+
+def _fourier_fit(s, x, w, harmonics, span):
+    """``x(s) = c + sum_m a_m cos(m w s) + b_m sin(m w s)``, x (n, d) (every column with the same
+    fundamental w): w by a grid search and a golden-section refinement of the least-squares
+    residual. Returns (coefficients (p, d), w) or None."""
     def cost(om):
         A = _fourier_design(om, s, harmonics)
         c = _wlstsq(A, x, w)
-        return float(np.sum(w * (A @ c - x) ** 2)), c
+        return float(np.sum(w[:, None] * (A @ c - x) ** 2)), c
     # the data must cover at least a quarter of the slowest period (else: a polynomial trend)
     grid = _OMEGA_GRID[_OMEGA_GRID * span >= np.pi / 2]
     if grid.size < 3:
@@ -303,8 +326,8 @@ def _fourier_axis(s, x, w, harmonics, span):
     A = np.concatenate([np.ones(arg.shape[:2] + (1,)), np.cos(arg), np.sin(arg)], axis=2)
     Aw = A * w[None, :, None]
     G = np.einsum('gni,gnj->gij', Aw, A) + 1e-12 * np.eye(A.shape[2])
-    c = np.linalg.solve(G, np.einsum('gni,n->gi', Aw, x)[..., None])[..., 0]
-    k = int(np.argmin(np.einsum('gn,n->g', (np.einsum('gni,gi->gn', A, c) - x) ** 2, w)))
+    c = np.linalg.solve(G, np.einsum('gni,nd->gid', Aw, x))                         # (G, p, d)
+    k = int(np.argmin(np.einsum('gnd,n->g', (np.einsum('gni,gid->gnd', A, c) - x[None]) ** 2, w)))
     lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
     g = (math.sqrt(5.0) - 1.0) / 2.0
     a, b = hi - g * (hi - lo), lo + g * (hi - lo)
@@ -322,22 +345,40 @@ def _fourier_axis(s, x, w, harmonics, span):
     return cost(om)[1], om
 
 
-def _fourier_model(t, r, w, harmonics):
-    """Truncated Fourier series in time, each axis with its own fundamental."""
+def _fourier_model(t, r, w, harmonics, span=None):
+    """Truncated Fourier series in time, each axis with its own fundamental. ``span`` [s]: the
+    lowest fundamental searched covers a quarter period over this (default: the samples' span)."""
     if len(t) < 4 * harmonics + 4 or not t[-1] - t[0] > _MIN_SPAN:
         return None
-    t_end, span = float(t[-1]), float(t[-1] - t[0])
+    t_end = float(t[-1])
+    span = float(t[-1] - t[0]) if span is None else float(span)
     fits = [_fourier_axis(t - t_end, r[:, j], w, harmonics, span) for j in range(2)]
     if fits[0] is None or fits[1] is None:
         return None
 
     def f(tq):
         s = np.asarray(tq, float) - t_end
-        return np.column_stack([_fourier_design(om, s, harmonics) @ c for c, om in fits])
+        return np.column_stack([_fourier_design(om, s, harmonics) @ c[:, 0] for c, om in fits])
     return f
 
 
-def _fit(name: str, t: np.ndarray, r: np.ndarray, w: np.ndarray, K: int):
+def _harmonic_model(t, r, w, span=None):
+    """``c + a cos(w t) + b sin(w t)`` with vectors c, a, b (2,) and one rate w for both axes: any
+    ellipse (circles included, any orientation) traversed by a harmonic motion in time, 7
+    parameters (the per-axis Fourier fit has a rate per axis, 8, and is looser under noise on a
+    short arc)."""
+    if len(t) < 8 or not t[-1] - t[0] > _MIN_SPAN:
+        return None
+    t_end = float(t[-1])
+    span = float(t[-1] - t[0]) if span is None else float(span)
+    fit = _fourier_fit(t - t_end, r, w, 1, span)
+    if fit is None:
+        return None
+    c, om = fit
+    return lambda tq: _fourier_design(om, np.asarray(tq, float) - t_end, 1) @ c
+
+
+def _fit(name: str, t: np.ndarray, r: np.ndarray, w: np.ndarray, K: int, span=None):
     if name == 'cv':
         return _line_model(t, r, w, 1)
     if name == 'ca':
@@ -346,25 +387,29 @@ def _fit(name: str, t: np.ndarray, r: np.ndarray, w: np.ndarray, K: int):
         return _circle_model(t, r, w)
     if name == 'conic':
         return _conic_model(t, r, w)
+    if name == 'harmonic':
+        return _harmonic_model(t, r, w, span)
     if name.startswith('fourier'):
-        return _fourier_model(t, r, w, int(name[7:] or 1))
+        return _fourier_model(t, r, w, int(name[7:] or 1), span)
     if name == 'poly':       # the paper's Cramer fit (unweighted, as in the paper)
         return lambda tq: predict_poly(t, r, np.asarray(tq, float), K).xy
     raise ValueError(f'unknown model {name!r}')
 
 
-def _robust(name: str, t: np.ndarray, r: np.ndarray, K: int):
-    """Fit, then refit once with Huber weights from the residuals (``poly``: the plain fit)."""
+def _robust(name: str, t: np.ndarray, r: np.ndarray, K: int, span=None):
+    """Fit, then refit once with Huber weights from the residuals (``poly``: the plain fit).
+    ``span``: the Fourier fits' frequency range as for samples spanning this long (see
+    :func:`_fourier_model`)."""
     ones = np.ones(len(t))
     try:
         with np.errstate(all='ignore'):
-            f = _fit(name, t, r, ones, K)
+            f = _fit(name, t, r, ones, K, span)
             if f is None or name == 'poly':
                 return f
             res = np.linalg.norm(f(t) - r, axis=1)
             if not np.all(np.isfinite(res)):
                 return None
-            f2 = _fit(name, t, r, _huber_weights(res), K)
+            f2 = _fit(name, t, r, _huber_weights(res), K, span)
     except (np.linalg.LinAlgError, ValueError, FloatingPointError):
         return None
     return f2 if f2 is not None else f
@@ -395,20 +440,24 @@ def _thin(t: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 class FittedModel:
     """A fitted predictor: ``xy(tq)`` (M, 2) [m] and the trust bound ``bound(tq)`` (M,) [m].
 
-    ``bound(tq) = 2 sigma + e_out ((tq - t_end) / holdout)^2`` for tq after the last sample
+    ``bound(tq) = 2 sigma + e_out ((tq - t_end) / holdout)^p`` for tq after the last sample
     ``t_end`` (``2 sigma`` before): sigma is the RMS residual of the final fit (the noise level),
     e_out the out-of-sample error beyond noise (``sqrt(max(e^2 - sigma^2, 0))``, e the RMS error of
-    the holdout fit over the newest third of the holdout), grown quadratically with the
-    extrapolation time (a wrong acceleration, or a rate error that grows linearly, stays under it).
-    NaN when no holdout was scored (every kind except ``auto``).
+    the holdout fit over the newest third of the holdout), grown with the extrapolation time with
+    the model's own order ``p = growth`` (:func:`error_growth`: 1 for the periodic models, whose
+    error is a phase drift, k + 1 for a degree-k polynomial). The holdout fit had ``holdout``
+    seconds less data than the final one, so its error over-states the final fit's. NaN when no
+    holdout was scored (every kind except ``auto``).
     """
 
     def __init__(self, name: str, code: int, f, cond: float, t_end: float, sigma: float = math.nan,
                  e_out: float = math.nan, holdout: float = math.nan,
-                 scores: dict[str, float] | None = None) -> None:
+                 scores: dict[str, float] | None = None, growth: int = 2,
+                 lead_scores: dict[str, float] | None = None) -> None:
         self.name, self.code, self._f, self.cond, self.t_end = name, code, f, cond, t_end
-        self.sigma, self.e_out, self.holdout = sigma, e_out, holdout
+        self.sigma, self.e_out, self.holdout, self.growth = sigma, e_out, holdout, growth
         self.scores = scores or {}
+        self.lead_scores = lead_scores or {}
 
     def xy(self, tq) -> np.ndarray:
         tq = np.asarray(tq, float).reshape(-1)
@@ -421,7 +470,7 @@ class FittedModel:
         if not (math.isfinite(self.sigma) and math.isfinite(self.e_out) and self.holdout > 0):
             return np.full(len(tq), math.nan)
         d = np.maximum(tq - self.t_end, 0.0) / self.holdout
-        return 2.0 * self.sigma + self.e_out * d * d
+        return 2.0 * self.sigma + self.e_out * d ** self.growth
 
     def prediction(self, tq) -> Prediction:
         return Prediction(self.xy(tq), self.cond, self.code, self.bound(tq))
@@ -469,12 +518,17 @@ def select_model(t: np.ndarray, r: np.ndarray, K: int = 5, N: int = 40, short_wi
                  holdout: float = 1.0, candidates: tuple[str, ...] = AUTO_CANDIDATES) -> FittedModel:
     """Model selection by out-of-sample residual (the ``auto`` predictor).
 
-    The newest ``min(holdout, span / 4)`` seconds of the samples are held out; every candidate is
-    fitted (Huber-weighted least squares, its own window, see ``_window``) on the samples before
-    them and scored by the RMS distance of its prediction to the held-out samples. The simplest
-    candidate (order of ``candidates``) whose score is within ``_SELECT_TOL`` of the best is refitted
-    on all samples. The result's ``scores`` maps candidate -> held-out RMS [m] (inf: not
-    determined). Fewer than 8 samples before the holdout: constant velocity, no bound.
+    The newest ``V = min(holdout, span / 4)`` seconds of the samples are held out; every candidate
+    is fitted (Huber-weighted least squares, its own window, see ``_window``) on the samples before
+    them and its prediction compared with the held-out samples: ``scores`` (RMS over the holdout)
+    and the RMS ``e`` over its newest third (lead about V). A CF lasts seconds, far longer than V
+    (0.5 s with 2 s of history): the candidates are ranked by that error extrapolated to the lead
+    ``L = max(_SELECT_LEAD, V)`` with each model's own growth order p (:func:`error_growth`),
+    ``lead_scores = e (L / V)^p`` -- a polynomial that matches the held-out half second (and would
+    diverge like ``d^3`` for ``ca``) loses to a periodic model that is a little worse there. The
+    simplest candidate (order of ``candidates``) whose lead score is within ``_SELECT_TOL`` of the
+    best is refitted on all samples. Fewer than 8 samples before the holdout: constant velocity, no
+    bound.
     """
     t = np.asarray(t, float).reshape(-1)
     r = np.asarray(r, float).reshape(-1, 2)
@@ -489,16 +543,29 @@ def select_model(t: np.ndarray, r: np.ndarray, K: int = 5, N: int = 40, short_wi
     third = t_new >= t_new[-1] - V / 3 - 1e-9
     scores: dict[str, float] = {}
     tail: dict[str, float] = {}
+    fit_rms: dict[str, float] = {}
     for name in candidates:
         sl = _window(name, t_old, N, short_window)
         tt, rr = _thin(t_old[sl], r_old[sl])
-        f = _robust(name, tt, rr, K)
+        # the same model family as the final fit: the Fourier frequencies of the full span
+        f = _robust(name, tt, rr, K, span)
         e = np.linalg.norm(f(t_new) - r_new, axis=1) if f is not None else np.array([np.inf])
         ok = np.all(np.isfinite(e))
         scores[name] = float(np.sqrt(np.mean(e ** 2))) if ok else math.inf
         tail[name] = float(np.sqrt(np.mean(e[third] ** 2))) if ok else math.inf
-    best = min(scores.values())
-    order = [c for c in candidates if scores[c] <= (1.0 + _SELECT_TOL) * best + _SELECT_ATOL]
+        if ok:
+            with np.errstate(all='ignore'):
+                fit_rms[name] = float(np.sqrt(np.mean(np.sum((f(tt) - rr) ** 2, axis=1))))
+    lead = max(_SELECT_LEAD, V)
+    lead_scores = {}
+    for c in candidates:
+        # the held-out error beyond the candidate's own fit residual (the noise it fits, or
+        # over-fits) grows with the lead; the residual level itself does not
+        s_in = fit_rms.get(c, 0.0) if math.isfinite(fit_rms.get(c, 0.0)) else 0.0
+        gap = math.sqrt(max(tail[c] ** 2 - s_in ** 2, 0.0)) if math.isfinite(tail[c]) else math.inf
+        lead_scores[c] = gap * (lead / V) ** error_growth(c, K) + min(s_in, tail[c])
+    best = min(lead_scores.values())
+    order = [c for c in candidates if lead_scores[c] <= (1.0 + _SELECT_TOL) * best + _SELECT_ATOL]
     for name in order:
         sl = _window(name, t, N, short_window)
         tt, rr = _thin(t[sl], r[sl])
@@ -515,7 +582,7 @@ def select_model(t: np.ndarray, r: np.ndarray, K: int = 5, N: int = 40, short_wi
         if name == 'poly':
             cond = predict_poly(t[sl], r[sl], np.array([t[-1]]), K).cond
         return FittedModel(name, PREDICTOR_CODES[name.rstrip('12')], f, cond, float(t[-1]),
-                           sigma, e_out, V, scores)
+                           sigma, e_out, V, scores, error_growth(name, K), lead_scores)
     return _hold_model(t, r)
 
 
