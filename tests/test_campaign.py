@@ -89,6 +89,34 @@ def test_metrics_count_contacts_and_time_below_d_uf():
     assert hit['time_below_d_uf_s'] == pytest.approx(0.01 * over, abs=0.011)
 
 
+def test_outage_figures_with_the_dropout_free_twin():
+    """One outage: link down over ticks [80, 125), the controller in CF over [85, 130); the run's
+    reference is 50 mm off the arm over [100, 150). With a twin that shows the same error the
+    reference is not trackable (the outage is not the predictor's); with an exact twin it is."""
+    model = fm.default_model()
+    K = 400
+    tr = _synthetic_trace(model, np.full(K, 9.0))
+    tr.obstacles = np.zeros((K, 0, 5))
+    twin = _synthetic_trace(model, np.full(K, 9.0))
+    tr.link_up[80:125] = False
+    tr.cf[85:130] = True
+    tr.ref = tr.ref.copy()
+    tr.ref[100:150, 0] += 0.05
+    kw = dict(d_uf=0.05, d_if=0.3, tau_max=np.array([10.0, 10.0]), settle_s=0.0, cf_timeout_s=0.05)
+    m = scenario_metrics(model, tr, nocf=twin, **kw)
+    (o,) = m['outages']
+    assert o['start_s'] == pytest.approx(0.80) and o['length_s'] == pytest.approx(0.50)
+    assert o['max_error_m'] == pytest.approx(0.05, abs=1e-12)
+    assert o['recovery_s'] == pytest.approx(0.20)            # under 10 mm from tick 150, 130 + 20
+    assert o['window_s'] == pytest.approx(2.70)              # to the end of the run
+    assert o['twin_max_error_m'] == 0.0 and o['reference_trackable']
+    twin.ref = tr.ref
+    (o,) = scenario_metrics(model, tr, nocf=twin, **kw)['outages']
+    assert o['twin_max_error_m'] == pytest.approx(0.05, abs=1e-12) and not o['reference_trackable']
+    (o,) = scenario_metrics(model, tr, **kw)['outages']
+    assert 'reference_trackable' not in o
+
+
 def test_screen_flags_start_in_conflict_and_a_pass_through_the_base():
     model = fm.default_model()
     q0 = straight_arm()
@@ -143,6 +171,19 @@ def test_plant_mismatch_reaches_the_simulator_only():
     d['sim'] = {'model': {'links': [{}, {'m': -1.0}]}}
     with pytest.raises(Exception, match=r'sim\.model\.links\[1\]\.m'):
         scenario_from_dict(d)
+
+
+def test_the_dropout_free_twin_publishes_every_tick_and_keeps_the_rest():
+    d = scenario_dict(draw_scenario(spec_from_dict(tiny_spec(duration=1.2)), 0))
+    d['obstacles'] = []
+    d['leader']['dropouts'] = {'windows': [[0.5, 0.9]], 'seed': 3}
+    scn = scenario_from_dict(d)
+    from ffsm_graph.scenario_loop import run_scenario_pure
+    run = run_scenario_pure(scn)
+    twin = run_scenario_pure(scn, dropouts=False)
+    assert not run.link_up[55:85].any() and run.cf[60:85].all()
+    assert twin.link_up.all() and not twin.cf.any()
+    assert np.array_equal(twin.ref, run.ref) and np.array_equal(twin.q[:50], run.q[:50])
 
 
 # ---------------------------------------------------------------------------------------- campaigns

@@ -49,6 +49,7 @@ from typing import Any, Callable, Iterable
 import numpy as np
 import yaml
 
+from ffsm_graph.campaign_metrics import RECOVERY_WINDOW_S
 from ffsm_graph.campaign_report import num as _num
 from ffsm_graph.campaign_spec import CampaignSpec, draw_scenario, load_spec, scenario_dict
 from ffsm_model.errors import ConfigError
@@ -62,7 +63,7 @@ TABLE_COLUMNS = (
     'min_clearance_body', 'min_clearance_substep_m', 'collisions', 'time_below_d_uf_s', 'max_tau_ratio',
     'non_finite', 'qp_solved', 'qp_iteration_cap', 'fallbacks', 'fallback_counts', 'step_ms_p50',
     'step_ms_p99', 'step_ms_max', 'tracking_rms_m', 'rms_error_m', 'cf_events', 'cf_max_error_m',
-    'cf_recovery_max_s', 'cf_unrecovered', 'encounter_count', 'detour_m', 'needed_m',
+    'cf_recovery_max_s', 'cf_unrecovered', 'cf_untrackable', 'encounter_count', 'detour_m', 'needed_m',
     'avoid_recovery_max_s', 'avoidability', 'avoid_best_clearance_m', 'avoid_min_deviation_m',
     'dropped_messages', 'longest_gap_s', 'wall_s', 'scenario')
 
@@ -118,13 +119,15 @@ def _tau_limits(cfg, n: int) -> np.ndarray:
 
 def evaluate_index(spec_data: dict[str, Any], spec_source: str, index: int, mode: str = 'pure',
                    avoidability: bool = True, work_dir: str | None = None,
-                   substep_clearance: bool = False) -> dict[str, Any]:
+                   substep_clearance: bool = False, cf_twin: bool = True) -> dict[str, Any]:
     """Draw, run and measure scenario ``index``; returns ``{'row', 'detail', 'yaml'}`` (plain data:
     runs in a worker process or on a Dask worker).
 
     substep_clearance : pure mode, also measure the clearance at every plant substep (the column
         ``min_clearance_substep_m``; about doubles the cost of a run with one obstacle). The figures
-        of the table are computed at the control ticks, as in graph mode."""
+        of the table are computed at the control ticks, as in graph mode.
+    cf_twin : with dropouts, also run the scenario without obstacles and dropouts (pure): each
+        outage's ``twin_max_error_m`` / ``reference_trackable`` (``campaign_metrics``)."""
     from ffsm_graph.campaign_metrics import body_clearances, scenario_metrics, screen
     from ffsm_graph.scenario import scenario_from_dict
     from ffsm_graph.scenario_loop import run_scenario_pure
@@ -183,8 +186,13 @@ def evaluate_index(spec_data: dict[str, Any], spec_source: str, index: int, mode
         tr = _graph_trace(scn, work_dir)
     else:
         tr = run_scenario_pure(scn, substep_clearance=substep_clearance)
+    # the outages' twin: no obstacle and no dropout (only where the leader drops messages) -- can
+    # the arm follow this reference at all under its torque limits?
+    nocf = (run_scenario_pure(scn, obstacles=False, dropouts=False, substep_clearance=False)
+            if cf_twin and scn.leader.get('dropouts') and not np.all(tr.link_up) else None)
     m = scenario_metrics(plant, tr, d_uf=float(cfg.d_uf), d_if=float(cfg.d_if), tau_max=_tau_limits(cfg, n),
-                         settle_s=float(scn.evaluation['settle_s']), cf_timeout_s=float(cfg.cf_timeout), free=free)
+                         settle_s=float(scn.evaluation['settle_s']), cf_timeout_s=float(cfg.cf_timeout), free=free,
+                         nocf=nocf)
     detail.update({k: m[k] for k in ('min_clearance_per', 'status_counts', 'fallback_counts', 'outages', 'encounters')})
     for k in TABLE_COLUMNS:
         if k in m and k not in ('obstacles',):
@@ -195,6 +203,7 @@ def evaluate_index(spec_data: dict[str, Any], spec_source: str, index: int, mode
     rec = [o['recovery_s'] for o in outs]
     row['cf_recovery_max_s'] = max(rec, default=math.nan)
     row['cf_unrecovered'] = int(sum(1 for r in rec if not math.isfinite(r)))
+    row['cf_untrackable'] = int(sum(1 for o in outs if not o.get('reference_trackable', True)))
     enc = [e for e in m['encounters'] if e['needed_m'] > 0]
     row['detour_m'] = max((e['detour_m'] for e in enc), default=math.nan)
     row['needed_m'] = max((e['needed_m'] for e in enc), default=math.nan)
@@ -452,9 +461,10 @@ def summarise(out: Path) -> dict[str, Any]:
         tab = []
         for lo, hi in bins:
             sel = [o for o in outages if lo <= _num(o['length_s']) < hi and o.get('tracking_before', True)
-                   and not o.get('_encounter')]
+                   and not o.get('_encounter') and o.get('reference_trackable', True)]
             if key is not None:
-                sel = [o for o in sel if o.get('_noise') == key]
+                sel = [o for o in sel if (o.get('_noise') == key if not isinstance(key, tuple)
+                                          else (o.get('_family'), o.get('_noise')) == key)]
             errs = [_num(o['max_error_m']) for o in sel]
             recs = [_num(o['recovery_s']) for o in sel]
             tab.append({'length_s': [lo, hi], 'outages': len(sel), 'max_error_median_m': _q(errs, 50),
@@ -466,6 +476,7 @@ def summarise(out: Path) -> dict[str, Any]:
         encs_r = r['detail'].get('encounters', [])
         for o in r['detail'].get('outages', []):
             o['_noise'] = r['row'].get('noise_std', 0.0)
+            o['_family'] = r['row'].get('family', '')
             # an obstacle encounter during the outage or its recovery is not the predictor's error
             o['_encounter'] = any(_num(e['start_s']) < _num(o['end_s']) + 2.0 and _num(e['end_s']) > _num(o['start_s'])
                                   for e in encs_r)
@@ -497,8 +508,14 @@ def summarise(out: Path) -> dict[str, Any]:
         'max_tau_ratio': _q([_num(r.get('max_tau_ratio')) for r in ran_all], 100),
         'cf_outages': len(outages),
         'cf_outages_tracking_before': sum(1 for o in outages if o.get('tracking_before', True)),
-        'cf_outages_in_tables': sum(1 for o in outages if o.get('tracking_before', True) and not o.get('_encounter')),
+        'cf_outages_in_tables': sum(1 for o in outages if o.get('tracking_before', True) and not o.get('_encounter')
+                                    and o.get('reference_trackable', True)),
         'cf_outages_with_encounter': sum(1 for o in outages if o.get('_encounter')),
+        'cf_outages_untrackable': sum(1 for o in outages if not o.get('reference_trackable', True)),
+        'cf_outages_cut': sum(1 for o in outages if not math.isfinite(_num(o['recovery_s']))
+                              and _num(o.get('window_s', math.inf)) < RECOVERY_WINDOW_S),
+        'cf_by_family_noise': {f'{fam} {nz}': cf_table((fam, nz), bins)
+                               for fam, nz in sorted({(o['_family'], o['_noise']) for o in outages})},
         'cf_by_length': cf_table(None, bins),
         'cf_by_length_noise': {str(nz): cf_table(nz, bins) for nz in sorted({o['_noise'] for o in outages})},
         'cf_unrecovered': sum(1 for o in outages if not math.isfinite(_num(o['recovery_s']))),
@@ -515,6 +532,7 @@ def summarise(out: Path) -> dict[str, Any]:
     }
     for o in outages:
         o.pop('_noise', None)
+        o.pop('_family', None)
         o.pop('_encounter', None)
     (out / 'summary.json').write_text(json.dumps(_finite(summary), indent=1))
     from ffsm_graph.campaign_report import write_report

@@ -15,7 +15,13 @@ obstacle motion of the scenario, independently of what the controller believed:
   controller): max error during it, recovery time after the link returns (error back under
   ``RECOVERED_M`` and staying there until the next disturbance or the end), the max error over the
   ``BEFORE_S`` before it and whether the arm was tracking then (under ``TRACKED_BEFORE_M``: an arm
-  that cannot follow the reference under its torque limits is not the predictor's error);
+  that cannot follow the reference under its torque limits is not the predictor's error), the
+  time from the link's return to the next outage or the end (``window_s``), and with the
+  dropout-free twin (``nocf``: the same scenario without obstacles and without any dropout) the
+  twin's max error over the outage and the ``RECOVERY_WINDOW_S`` after it (``twin_max_error_m``):
+  ``reference_trackable`` is False when that is over ``RECOVERED_M`` -- the arm cannot follow the
+  reference there even without an outage (the torque limit), so the outage's error is not the
+  predictor's;
 - per encounter (an obstacle within ``d_if`` of the obstacle-free twin run's arm, i.e. where the
   arm would have gone had it just tracked): the *needed* deviation ``max(0, d_uf - twin clearance)``
   (how far the tracking arm comes inside r + d_uf) and the *detour*, the largest distance between
@@ -138,11 +144,16 @@ def _pct(x: np.ndarray, p: float) -> float:
 
 
 def scenario_metrics(model: fm.FfsmModel, tr: Trace, *, d_uf: float, d_if: float, tau_max: np.ndarray,
-                     settle_s: float, cf_timeout_s: float, free: Trace | None = None) -> dict[str, Any]:
+                     settle_s: float, cf_timeout_s: float, free: Trace | None = None,
+                     nocf: Trace | None = None) -> dict[str, Any]:
     """The campaign row of one run (flat dict of numbers, strings and lists; see the module doc).
 
     free : the same scenario without obstacles (the twin), for encounters and detours.
+    nocf : the same scenario without obstacles and without dropouts, for the outages' twin figures.
     """
+    err_nocf = None
+    if nocf is not None and nocf.q.shape == tr.q.shape:
+        err_nocf = np.linalg.norm(fm.end_effector_position(model, nocf.q) - nocf.ref, axis=1)
     t, K = tr.t, tr.t.size
     h = float(np.median(np.diff(t))) if K > 1 else 0.01
     ee = fm.end_effector_position(model, tr.q)
@@ -205,12 +216,16 @@ def scenario_metrics(model: fm.FfsmModel, tr: Trace, *, d_uf: float, d_if: float
         nxt = cf_runs[n_o + 1][0] if n_o + 1 < len(cf_runs) else K
         rec = _recovery(t, err, j, nxt, RECOVERED_M) if j < K else math.inf
         before = err[max(0, start - int(round(BEFORE_S / h))):start]
-        outages.append({'start_s': float(t[start]), 'end_s': float(t[j - 1] + h), 'length_s': float((j - start) * h),
-                        'max_error_m': float(err[start:j].max()), 'recovery_s': rec,
-                        'recovered': bool(math.isfinite(rec)),
-                        'error_before_m': float(before.max()) if before.size else math.nan,
-                        'tracking_before': bool(before.size and before.max() < TRACKED_BEFORE_M)})
         stop = min(K, j + int(round(RECOVERY_WINDOW_S / h)))
+        o = {'start_s': float(t[start]), 'end_s': float(t[j - 1] + h), 'length_s': float((j - start) * h),
+             'max_error_m': float(err[start:j].max()), 'recovery_s': rec,
+             'recovered': bool(math.isfinite(rec)), 'window_s': float((nxt - j) * h),
+             'error_before_m': float(before.max()) if before.size else math.nan,
+             'tracking_before': bool(before.size and before.max() < TRACKED_BEFORE_M)}
+        if err_nocf is not None:
+            o['twin_max_error_m'] = float(err_nocf[start:stop].max())
+            o['reference_trackable'] = bool(o['twin_max_error_m'] < RECOVERED_M)
+        outages.append(o)
         disturbed[start:stop] = True
     row['outages'] = outages
     row['cf_events'] = len(outages)

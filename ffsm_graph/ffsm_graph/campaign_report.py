@@ -185,10 +185,13 @@ def write_report(out: Path, s: dict[str, Any], results: list[dict[str, Any]]) ->
          f'| back under 1 mm within 2 s after an encounter | {_fmt(s["avoid_recovery_within_2s"], " %", 100, 1)} |', '',
          '## Communication failures', '',
          f'{s["cf_outages"]} detected outages, {s["cf_unrecovered"]} not back under 10 mm before the next '
-         f'disturbance or the end. The tables use the {s.get("cf_outages_in_tables", "")} outages that '
-         'began with the arm tracking (error under 5 mm over the 0.5 s before) and had no obstacle encounter '
-         f'during them or the 2 s after ({s.get("cf_outages_with_encounter", "")} had one): the others measure a '
-         'reference the arm could not follow under its torque limit, or an avoidance, not the predictor.', '',
+         f'disturbance or the end ({s.get("cf_outages_cut", "")} of them with less than 2 s before the next '
+         f'outage or the end). {s.get("cf_outages_untrackable", "")} lie where the dropout-free, obstacle-free '
+         'twin run is itself more than 10 mm off during the outage or the 2 s after (a reference the arm cannot '
+         f'follow under its torque limit). The tables use the {s.get("cf_outages_in_tables", "")} outages that '
+         'began with the arm tracking (error under 5 mm over the 0.5 s before), on a reference the twin follows, '
+         f'and had no obstacle encounter during them or the 2 s after ({s.get("cf_outages_with_encounter", "")} '
+         'had one): the others measure the torque limit or an avoidance, not the predictor.', '',
          '| outage length [s] | outages | max error median / p90 / max [mm] | recovery p50 / p90 [s] | unrecovered |',
          '|---|---|---|---|---|']
     for b in s['cf_by_length']:
@@ -203,6 +206,16 @@ def write_report(out: Path, s: dict[str, Any], results: list[dict[str, Any]]) ->
             f'{b["length_s"][0]}-{b["length_s"][1]} s: {b["outages"]} outages, '
             f'{_fmt(b["max_error_median_m"], "", 1e3, 1)} / {_fmt(b["max_error_max_m"], "", 1e3, 1)}'
             for b in tab if b['outages']))
+    fam = s.get('cf_by_family_noise') or {}
+    if any(b['outages'] for tab in fam.values() for b in tab):
+        L += ['', 'By reference family and pose noise std [m] (max error median / max [mm], recovery p90 [s], '
+              'unrecovered per length band):', '']
+        for key, tab in fam.items():
+            if any(b['outages'] for b in tab):
+                L.append(f'- {key}: ' + '; '.join(
+                    f'{b["length_s"][0]}-{b["length_s"][1]} s: {b["outages"]} outages, '
+                    f'{_fmt(b["max_error_median_m"], "", 1e3, 1)} / {_fmt(b["max_error_max_m"], "", 1e3, 1)}, '
+                    f'{_fmt(b["recovery_p90_s"], "", 1, 2)}, {b["unrecovered"]}' for b in tab if b['outages']))
     L += ['', '## Worst scenarios', '', '| scenario | class | min clearance [m] | body | avoidability | file |',
           '|---|---|---|---|---|---|']
     for w in s['worst']:

@@ -50,10 +50,13 @@ class _RecordingLeader:
         return lt
 
 
-def run_scenario_pure(scn: Scenario, *, obstacles: bool = True, substep_clearance: bool = True) -> Trace:
+def run_scenario_pure(scn: Scenario, *, obstacles: bool = True, substep_clearance: bool = True,
+                      dropouts: bool = True) -> Trace:
     """Run ``scn`` (lockstep semantics) and return its :class:`Trace`.
 
     obstacles : False runs the obstacle-free twin (same everything, no obstacle).
+    dropouts : False runs it without the leader's dropouts (no CF window, no random loss; the
+        pose noise stays): the reference the arm can follow without an outage.
     substep_clearance : also measure the clearance at every plant substep (``min_clearance_substep_m``).
     """
     from ffsm_graph.scenario_params import node_parameters
@@ -62,9 +65,12 @@ def run_scenario_pure(scn: Scenario, *, obstacles: bool = True, substep_clearanc
     from ffsm_nmpc_node.config import config_from_dict
     from ffsm_nmpc_node.mpc import NmpcController
 
-    if not obstacles and scn.obstacles:
+    if (not obstacles and scn.obstacles) or (not dropouts and scn.leader.get('dropouts')):
         d = scn.to_dict()
-        d['obstacles'] = []
+        if not obstacles:
+            d['obstacles'] = []
+        if not dropouts:
+            d['leader'] = {k: v for k, v in d['leader'].items() if k != 'dropouts'}
         from ffsm_graph.scenario import scenario_from_dict
         scn = scenario_from_dict(d, source=scn.source, base_dir=scn.base_dir)
     params = node_parameters(scn)
