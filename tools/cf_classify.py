@@ -11,12 +11,13 @@ outages are the campaign's (``campaign_metrics.scenario_metrics``: the controlle
 - ``pred_err``: max distance between the reference the controller tracked (R[0], for t + h) and the
   true reference r(t + h) over the ticks of the outage where it was not braking [m];
 - ``braked``: seconds of the outage in brake mode;
-- ``twin_err``: max error of the twin (no outage) over the outage and the 2 s after, and the error
-  over the 0.5 s before the outage (the arm's tracking, no predictor involved) [m];
+- ``twin_err``: max error of the twin (no outage) over the outage and the 2 s after (``twin_to_next``:
+  up to the next outage or the end), and the error over the 0.5 s before the outage [m];
 - ``window``: time from the link's return to the next outage or the end of the run [s].
 
-Class (first that applies): (c) torque-limited reference: the twin's error over the window or the
-error before exceeds 10 mm; (a) predictor wrong: pred_err > 10 mm; (b) braked; (d) metrics: the
+Class (first that applies): (c) torque-limited reference: the twin's error over the outage and 2 s
+after, or the run's error before it, exceeds 10 mm, or the outage never recovered and the twin is
+over 10 mm before the next outage; (a) predictor wrong: pred_err > 10 mm; (b) braked; (d) metrics: the
 recovery window is shorter than 1 s (cut by the next outage or the end); ok: none of these.
 """
 from __future__ import annotations
@@ -164,10 +165,12 @@ def classify(spec, indices, quiet=False):
                    'braked_s': float(np.sum(brake[sel]) * h),
                    'twin_err': float(twin.err[a:w_end].max()),
                    'twin_before': float(twin.err[max(0, a - 50):a].max()) if a > 0 else math.nan,
+                   'twin_to_next': float(twin.err[a:max(w_end, nxt)].max()),
                    'window_s': float((nxt - b) * h),
                    'tau_need': float(tau_req[(ts >= o['start_s'] - 0.5) & (ts < o['end_s'] + 2.0)].max()) / tau_lim,
                    'predictors': sorted({int(x) for x in np.asarray(log.predictor)[sel]})}
-            if row['twin_err'] > RECOVERED_M or not (row['err_before'] < RECOVERED_M):
+            if row['twin_err'] > RECOVERED_M or not (row['err_before'] < RECOVERED_M) or (
+                    not math.isfinite(row['recovery_s']) and row['twin_to_next'] > RECOVERED_M):
                 row['cls'] = 'c'
             elif row['pred_err'] > RECOVERED_M:
                 row['cls'] = 'a'
@@ -182,7 +185,7 @@ def classify(spec, indices, quiet=False):
                 print(f"{d['name']} {traj['type']:12s} noise {1e3 * noise:g} mm tau {row['tau_max']:.1f} "
                       f"[{o['start_s']:.2f}+{o['length_s']:.2f} s] max {1e3 * o['max_error_m']:.1f} mm "
                       f"pred {1e3 * row['pred_err']:.1f} mm brake {row['braked_s']:.2f} s twin "
-                      f"{1e3 * row['twin_err']:.1f} mm need {row['tau_need']:.2f} before {1e3 * o['error_before_m']:.1f} mm rec "
+                      f"{1e3 * row['twin_err']:.1f} / {1e3 * row['twin_to_next']:.1f} mm need {row['tau_need']:.2f} before {1e3 * o['error_before_m']:.1f} mm rec "
                       f"{o['recovery_s']:.2f} s win {row['window_s']:.2f} s pred {row['predictors']} -> {row['cls']}",
                       flush=True)
         if not quiet:

@@ -543,7 +543,6 @@ def select_model(t: np.ndarray, r: np.ndarray, K: int = 5, N: int = 40, short_wi
     third = t_new >= t_new[-1] - V / 3 - 1e-9
     scores: dict[str, float] = {}
     tail: dict[str, float] = {}
-    fit_rms: dict[str, float] = {}
     for name in candidates:
         sl = _window(name, t_old, N, short_window)
         tt, rr = _thin(t_old[sl], r_old[sl])
@@ -553,17 +552,8 @@ def select_model(t: np.ndarray, r: np.ndarray, K: int = 5, N: int = 40, short_wi
         ok = np.all(np.isfinite(e))
         scores[name] = float(np.sqrt(np.mean(e ** 2))) if ok else math.inf
         tail[name] = float(np.sqrt(np.mean(e[third] ** 2))) if ok else math.inf
-        if ok:
-            with np.errstate(all='ignore'):
-                fit_rms[name] = float(np.sqrt(np.mean(np.sum((f(tt) - rr) ** 2, axis=1))))
     lead = max(_SELECT_LEAD, V)
-    lead_scores = {}
-    for c in candidates:
-        # the held-out error beyond the candidate's own fit residual (the noise it fits, or
-        # over-fits) grows with the lead; the residual level itself does not
-        s_in = fit_rms.get(c, 0.0) if math.isfinite(fit_rms.get(c, 0.0)) else 0.0
-        gap = math.sqrt(max(tail[c] ** 2 - s_in ** 2, 0.0)) if math.isfinite(tail[c]) else math.inf
-        lead_scores[c] = gap * (lead / V) ** error_growth(c, K) + min(s_in, tail[c])
+    lead_scores = {c: tail[c] * (lead / V) ** error_growth(c, K) for c in candidates}
     best = min(lead_scores.values())
     order = [c for c in candidates if lead_scores[c] <= (1.0 + _SELECT_TOL) * best + _SELECT_ATOL]
     for name in order:
