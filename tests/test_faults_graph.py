@@ -399,7 +399,11 @@ def test_obstacle_node_killed_last_obstacle_kept_with_growing_margin(ros_domain)
             assert w.spin_until(lambda: w.newest('state') >= kill_ns, 45.0), 'graph too slow to reach the kill time'
             graph.send_signal('obstacle_node', signal.SIGKILL)
             wait_restarted(w, graph, 'obstacle_node')
-            assert w.spin_until(lambda: w.newest('state') >= end_ns and w.newest('odom') >= end_ns, 60.0)
+            # the simulator does not wait for the obstacles: under load the restarted process can
+            # come up after end_ns (its start is seconds of wall time), so wait for its states too
+            assert w.spin_until(lambda: w.newest('state') >= end_ns and w.newest('odom') >= end_ns
+                                and max(cloud_stamps, default=0) > kill_ns + 0.2e9, 60.0), \
+                'no obstacle state from the restarted node'
             w.spin_for(0.4)
             graph.check()
             kinds = node_events(graph, 'obstacle_node')
