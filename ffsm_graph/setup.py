@@ -45,13 +45,11 @@ setup(
     zip_safe=True,
     maintainer='ffsm-nmpc maintainers',
     maintainer_email='maintainers@ffsm-nmpc.invalid',
-    description='Graph glue for ffsm-nmpc: topic names, QoS, message conversion, parameter specs, launcher, recorder, bag tools, evaluation, scenarios, ./ffsm CLI.',
+    description='The graph of ffsm-nmpc: scenarios, launcher, ROS domains, golden runs, topic and parameter tools, campaigns, launch files, the ./ffsm CLI.',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
             'ffsm = ffsm_graph.cli:main',
-            'ffsm_foxglove_bridge = ffsm_graph.foxglove_bridge:main',
-            'ffsm_recorder = ffsm_graph.entry:recorder',
         ],
     },
 )

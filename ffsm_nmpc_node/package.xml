@@ -19,10 +19,7 @@
   <exec_depend>python3-daqp-pip</exec_depend>
   <exec_depend>python3-piqp-pip</exec_depend>
   <exec_depend>ffsm_model</exec_depend>
-  <exec_depend>ffsm_graph</exec_depend>
-  <!-- closed_loop.py (the pure closed loop of tests and campaigns) runs the plant and the obstacle motions -->
-  <exec_depend>ffsm_sim</exec_depend>
-  <exec_depend>obstacle_node</exec_depend>
+  <exec_depend>ffsm_interfaces</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

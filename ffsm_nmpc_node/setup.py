@@ -23,7 +23,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'ffsm_nmpc_node = ffsm_graph.entry:nmpc'
+            'ffsm_nmpc_node = ffsm_nmpc_node.entry:main'
         ],
     },
 )

@@ -18,7 +18,7 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>ffsm_model</exec_depend>
-  <exec_depend>ffsm_graph</exec_depend>
+  <exec_depend>ffsm_interfaces</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -23,7 +23,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'ffsm_sim_node = ffsm_graph.entry:sim'
+            'ffsm_sim_node = ffsm_sim.entry:main'
         ],
     },
 )

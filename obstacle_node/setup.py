@@ -23,7 +23,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'obstacle_node = ffsm_graph.entry:obstacles'
+            'obstacle_node = obstacle_node.entry:main'
         ],
     },
 )

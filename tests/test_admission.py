@@ -1,11 +1,11 @@
-"""Admission rules without DDS (ffsm_graph.admission): publisher gate, stamps against the own clock,
+"""Admission rules without DDS (ffsm_interfaces.admission): publisher gate, stamps against the own clock,
 the entitled publishers the launcher derives from the graph it starts (issue 15)."""
 from __future__ import annotations
 
 import pytest
 
-from ffsm_graph import topics as T
-from ffsm_graph.admission import (PublisherGate, default_publishers, format_input_publishers, gate_config,
+from ffsm_interfaces import topics as T
+from ffsm_interfaces.admission import (PublisherGate, default_publishers, format_input_publishers, gate_config,
                                   graph_publishers, judge_stamp, parse_input_publishers)
 from ffsm_model.errors import ConfigError
 
@@ -119,7 +119,7 @@ def test_launcher_gives_every_admitting_node_the_graphs_publishers():
 
 
 def test_recorder_ledger_uses_the_input_publishers():
-    from ffsm_graph.recorder import PublisherLedger, config_from_values
+    from ffsm_recorder.recorder import PublisherLedger, config_from_values
     cfg = config_from_values({'out': '/tmp/x', 'input_publishers': ['/ffsm/joint_states=my_sim']})
     led = PublisherLedger()
     led.entitled.update(dict(cfg.input_publishers))

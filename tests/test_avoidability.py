@@ -1,4 +1,4 @@
-"""ffsm_graph.avoidability against known answers.
+"""ffsm_eval.avoidability against known answers.
 
 * the optimiser's CoM-frame model (Routh reduction, any momentum) against the real plant;
 * its symbolic clearance (links as segments, base as rectangle) against ffsm_model.geometry and
@@ -28,8 +28,8 @@ pytest.importorskip('casadi')
 
 from ffsm_model import model as fm  # noqa: E402
 from ffsm_model.errors import ConfigError  # noqa: E402
-from ffsm_graph import avoidability as av  # noqa: E402
-from ffsm_nmpc_node.closed_loop import initial_configuration, on_reference_velocity, true_clearance  # noqa: E402
+from ffsm_eval import avoidability as av  # noqa: E402
+from ffsm_eval.closed_loop import initial_configuration, on_reference_velocity, true_clearance  # noqa: E402
 
 MODEL = fm.default_model()
 W = 0.5                                   # reference angular rate [rad/s] on the unit circle

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from ffsm_graph.bagtools import BagError, bag_info, format_info, reindex
+from ffsm_recorder.bagtools import BagError, bag_info, format_info, reindex
 
 
 def _chunked_bag(path: Path, n_chunks: int, per_chunk: int):
@@ -123,7 +123,7 @@ def test_recorded_bag_is_jazzy_shaped(tmp_path):
     rosbag2 Jazzy writes them; kept by reindex."""
     from mcap.reader import make_reader
 
-    from ffsm_graph.recorder import BagSink
+    from ffsm_recorder.recorder import BagSink
     from rosbags.typesys import Stores, get_typestore
     store = get_typestore(Stores.ROS2_JAZZY)
     bag = tmp_path / 'jz'
@@ -175,14 +175,14 @@ def test_sigkill_recorder_then_reindex(ros_domain, tmp_path):
     from rosbags.typesys import Stores, get_typestore
     from std_msgs.msg import Int64
     out = tmp_path / 'killed'
-    proc = subprocess.Popen([sys.executable, '-m', 'ffsm_graph.recorder', '--out', str(out),
+    proc = subprocess.Popen([sys.executable, '-m', 'ffsm_recorder.recorder', '--out', str(out),
                              '--flush-period', '0.2'], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             env=dict(os.environ))
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node('kill_test_pub', context=context)
     try:
-        from ffsm_graph import topics as T
+        from ffsm_interfaces import topics as T
         pubs = [node.create_publisher(Int64, f'/kill/t{i}', T.qos(T.QOS_STATE)) for i in range(3)]
         deadline = time.monotonic() + 15
         while any(p.get_subscription_count() == 0 for p in pubs):

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ffsm_graph import bench
+from ffsm_bench import bench
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -197,7 +197,7 @@ def test_sim_realtime_diagnostics_takes_the_newest_simulator_status(tmp_path):
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
-    from ffsm_graph.bench import sim_realtime_diagnostics
+    from ffsm_bench.bench import sim_realtime_diagnostics
     store = get_typestore(Stores.ROS2_JAZZY)
     ty = store.types
     Header, Time = ty['std_msgs/msg/Header'], ty['builtin_interfaces/msg/Time']

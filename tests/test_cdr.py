@@ -1,4 +1,4 @@
-"""ffsm_graph.cdr: every encoder byte for byte against rclpy's own serialization of the same message
+"""ffsm_interfaces.cdr: every encoder byte for byte against rclpy's own serialization of the same message
 (no DDS needed: rclpy.serialization only uses the type support).
 
 rclpy leaves the alignment padding uninitialised (whatever was in its buffer), so the comparison
@@ -16,8 +16,8 @@ pytest.importorskip('rclpy')
 
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 
-from ffsm_graph import cdr  # noqa: E402
-from ffsm_graph.convert import (joint_state_msg, make_labelled_row, ns_to_stamp, obstacles_to_cloud,  # noqa: E402
+from ffsm_interfaces import cdr  # noqa: E402
+from ffsm_interfaces.convert import (joint_state_msg, make_labelled_row, ns_to_stamp, obstacles_to_cloud,  # noqa: E402
                                 obstacles_to_cloud_fields, odometry_msg, pose_stamped_msg, yaw_to_quaternion)
 
 RNG = np.random.default_rng(7)
@@ -188,7 +188,7 @@ def test_golden_bag_messages():
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState, PointCloud2
     from std_msgs.msg import Float64MultiArray
-    from ffsm_graph.convert import stamp_to_ns
+    from ffsm_interfaces.convert import stamp_to_ns
     bag = FsPath(__file__).resolve().parents[1] / 'bags' / 'golden' / 'paper' / 'bag'
     if not (bag / 'metadata.yaml').exists():
         pytest.skip('no golden bag')

@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from ffsm_model import model as fm
-from ffsm_nmpc_node.closed_loop import circle, run_closed_loop, second_lap_error
+from ffsm_eval.closed_loop import circle, run_closed_loop, second_lap_error
 from ffsm_nmpc_node.config import NmpcConfig
-from ffsm_nmpc_node.mpc import FALLBACK_CODES, STATUS_CODES
+from ffsm_interfaces.step_info import FALLBACK_CODES
+from ffsm_interfaces.step_info import STATUS_CODES
 
 MODEL = fm.default_model()
 

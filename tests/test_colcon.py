@@ -23,7 +23,8 @@ import yaml
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ('ffsm_model', 'ffsm_graph', 'ffsm_sim', 'ffsm_nmpc_node', 'virtual_leader', 'obstacle_node')
+PACKAGES = ('ffsm_model', 'ffsm_interfaces', 'ffsm_sim', 'ffsm_nmpc_node', 'virtual_leader', 'obstacle_node',
+            'ffsm_recorder', 'ffsm_eval', 'ffsm_graph', 'ffsm_bench')
 
 pytestmark = pytest.mark.colcon
 

@@ -26,8 +26,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ffsm_graph import topics as T
-from ffsm_graph.evaluation import METRIC_KEYS, analyse, evaluate, labelled_rows, load_run
+from ffsm_interfaces import topics as T
+from ffsm_eval.evaluation import METRIC_KEYS, analyse, evaluate, labelled_rows, load_run
 
 DT = 0.01
 N = 1401            # t = 0 .. 14 s
@@ -248,14 +248,14 @@ def test_cli_outputs(bag, tmp_path):
 def test_eval_does_not_import_rclpy():
     import subprocess
     import sys
-    code = ('import sys, ffsm_graph.evaluation, ffsm_graph.plots, ffsm_graph.report, ffsm_graph.cmd_eval, '
-            'ffsm_graph.bagtools; sys.exit(1 if "rclpy" in sys.modules else 0)')
+    code = ('import sys, ffsm_eval.evaluation, ffsm_eval.plots, ffsm_eval.report, ffsm_graph.cmd_eval, '
+            'ffsm_recorder.bagtools; sys.exit(1 if "rclpy" in sys.modules else 0)')
     assert subprocess.run([sys.executable, '-c', code], timeout=60).returncode == 0
 
 
 def _cf_run(link_up: np.ndarray, lam: np.ndarray | None, err: np.ndarray):
     """A RunData on t = 0, 0.01, ..: reference (t, 0), EE (t, err), the given link / lambda rows."""
-    from ffsm_graph.evaluation import RunData
+    from ffsm_eval.evaluation import RunData
     from ffsm_model.model import default_model
     t = 0.01 * np.arange(link_up.size)
     run = RunData(model=default_model())

@@ -17,9 +17,11 @@ import math
 import numpy as np
 
 from ffsm_model import model as fm
-from ffsm_nmpc_node.closed_loop import initial_configuration, circle, run_closed_loop, true_clearance
+from ffsm_eval.closed_loop import initial_configuration, circle, run_closed_loop, true_clearance
 from ffsm_nmpc_node.config import NmpcConfig
-from ffsm_nmpc_node.mpc import FALLBACK_CODES, STATUS_CODES, NmpcController
+from ffsm_nmpc_node.mpc import NmpcController
+from ffsm_interfaces.step_info import FALLBACK_CODES
+from ffsm_interfaces.step_info import STATUS_CODES
 
 MODEL = fm.default_model()
 OBS_PHI, OBS_RC, OBS_RHO, OBS_R, OBS_V = 3.0, 1.4, 0.4, 0.1, 0.4

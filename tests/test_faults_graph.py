@@ -100,7 +100,7 @@ class Watcher(TestSideNode):
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64MultiArray
 
-        from ffsm_graph import topics as tp
+        from ffsm_interfaces import topics as tp
         super().__init__('fault_test_watcher', start_parameter_services=False)
         self.names = tp.joint_names(n)
         self.rec: dict[str, list] = {k: [] for k in ('state', 'odom', 'ee', 'cmd', 'info', 'pose', 'truth', 'diag')}
@@ -125,33 +125,33 @@ class Watcher(TestSideNode):
         self.rec[topic].append((time.monotonic(), self._run.get(topic, 0), stamp_ns, payload))
 
     def _on_state(self, msg):
-        from ffsm_graph.convert import joint_state_arrays, stamp_to_ns
+        from ffsm_interfaces.convert import joint_state_arrays, stamp_to_ns
         pos, vel, eff = joint_state_arrays(msg, self.names)
         self._add('state', stamp_to_ns(msg.header.stamp), (pos, vel, eff))
 
     def _on_odom(self, msg):
-        from ffsm_graph.convert import odometry_to_base, stamp_to_ns
+        from ffsm_interfaces.convert import odometry_to_base, stamp_to_ns
         self._add('odom', stamp_to_ns(msg.header.stamp), odometry_to_base(msg)[0])
 
     def _on_ee(self, msg):
-        from ffsm_graph.convert import stamp_to_ns
+        from ffsm_interfaces.convert import stamp_to_ns
         self._add('ee', stamp_to_ns(msg.header.stamp), np.array([msg.pose.position.x, msg.pose.position.y]))
 
     def _on_cmd(self, msg):
-        from ffsm_graph.convert import stamp_to_ns
+        from ffsm_interfaces.convert import stamp_to_ns
         self._add('cmd', stamp_to_ns(msg.header.stamp), (list(msg.name), np.array(msg.effort, float)))
 
     def _on_info(self, msg):
-        from ffsm_graph.convert import labelled_row
+        from ffsm_interfaces.convert import labelled_row
         row = labelled_row(msg)
         self._add('info', int(round(row['t_s'] * 1e9)), row)
 
     def _on_pose(self, msg):
-        from ffsm_graph.convert import stamp_to_ns
+        from ffsm_interfaces.convert import stamp_to_ns
         self._add('pose', stamp_to_ns(msg.header.stamp), None)
 
     def _on_truth(self, msg):
-        from ffsm_graph.convert import labelled_row
+        from ffsm_interfaces.convert import labelled_row
         row = labelled_row(msg)
         self._add('truth', int(round(row['t_s'] * 1e9)), np.array([row['x_m'], row['y_m']]))
 
@@ -199,7 +199,7 @@ def true_clearances(scn, t: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Clearance [m] between the arm (base + links) and the scenario's obstacles at their true
     position at each t (inf without obstacles)."""
     from ffsm_model.model import model_from_dict
-    from ffsm_nmpc_node.closed_loop import true_clearance
+    from ffsm_eval.closed_loop import true_clearance
     from obstacle_node.motions import obstacle_states, obstacles_from_list
     model = model_from_dict(scn.model)
     obs = obstacles_from_list(scn.obstacles)
@@ -251,7 +251,7 @@ def test_leader_killed_cf_predictor_brake_then_tracking_resumes(ros_domain):
     leader's poses reach the controller, lambda back to 0 within CF_CLEAR_PERIODS periods and the
     EE back within EE_BOUND of the reference no later than the pure closed loop with the same CF
     window (x EE_RECOVERY_FACTOR + EE_RECOVERY_SLACK_S)."""
-    from ffsm_nmpc_node.mpc import PREDICTOR_CODES
+    from ffsm_interfaces.step_info import PREDICTOR_CODES
     scn = scenario('paper_no_obstacle', leader={'dropouts': {'windows': []}, 'trajectory': LEADER_CIRCLE},
                    controller={'max_prediction_horizon': MAX_PREDICTION_S})
     tau_max = float(scn.controller['tau_max'][0])
@@ -349,7 +349,7 @@ def pure_recovery(scn, t_last: float, t_back: float):
     (log, time after t_back from which its EE error stays below EE_BOUND [s])."""
     from ffsm_graph.scenario_params import node_parameters
     from ffsm_model import model as fm
-    from ffsm_nmpc_node.closed_loop import run_closed_loop
+    from ffsm_eval.closed_loop import run_closed_loop
     from virtual_leader.trajectories import trajectory_from_dict
     from ffsm_nmpc_node.config import config_from_dict
     model = fm.model_from_dict(scn.model)
@@ -389,7 +389,7 @@ def test_obstacle_node_killed_last_obstacle_kept_with_growing_margin(ros_domain)
     w = Watcher()
     from sensor_msgs.msg import PointCloud2
 
-    from ffsm_graph import topics as tp
+    from ffsm_interfaces import topics as tp
     cloud_stamps: list[int] = []
     w.node.create_subscription(PointCloud2, tp.TOPIC_OBSTACLES,
                                lambda m: cloud_stamps.append(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec),

@@ -1,4 +1,4 @@
-"""Live view over the Foxglove WebSocket protocol (ffsm_graph.foxglove_bridge), seen by a WebSocket client.
+"""Live view over the Foxglove WebSocket protocol (ffsm_recorder.foxglove_bridge), seen by a WebSocket client.
 
 1. The bridge's Foxglove side alone (no DDS): a ``websockets`` client speaking ``foxglove.sdk.v1`` gets
    serverInfo and the advertised channels (cdr + ros2msg schemas), subscribes, and decodes what the
@@ -22,9 +22,9 @@ from pathlib import Path
 
 import pytest
 
-from ffsm_graph import tf_tree
-from ffsm_graph.foxglove_bridge import BRIDGE_SPECS, Bridge
-from ffsm_graph.paramspec import validate_params
+from ffsm_recorder import tf_tree
+from ffsm_recorder.foxglove_bridge import BRIDGE_SPECS, Bridge
+from ffsm_model.paramspec import validate_params
 
 websockets = pytest.importorskip('websockets')
 ROOT = Path(__file__).resolve().parents[1]
@@ -209,8 +209,8 @@ def _field_type(msgtype: str, path: list[str]) -> None:
 
 def test_layout_is_generated_and_every_panel_and_path_resolves():
     from ffsm_graph import foxglove_layout as FL
-    from ffsm_graph import topics as T
-    from ffsm_nmpc_node.mpc import step_info_labels
+    from ffsm_interfaces import topics as T
+    from ffsm_interfaces.step_info import step_info_labels
     path = ROOT / 'ffsm_graph' / 'foxglove' / 'ffsm_layout.json'
     assert path.read_text() == FL.text(), 'stale: run python -m ffsm_graph.foxglove_layout'
     lay = json.loads(path.read_text())

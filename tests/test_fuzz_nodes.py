@@ -28,9 +28,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ffsm_graph import fuzz
-from ffsm_graph import topics as T
-from ffsm_graph.convert import (joint_state_msg, labelled_row, ns_to_stamp, obstacles_to_cloud,
+import fuzz
+from ffsm_interfaces import topics as T
+from ffsm_interfaces.convert import (joint_state_msg, labelled_row, ns_to_stamp, obstacles_to_cloud,
                                 odometry_msg, pose_stamped_msg, stamp_to_ns)
 from ffsm_model import model as fm
 from rosnode import TestSideNode
@@ -229,7 +229,7 @@ def test_fuzz_controller_inputs(ros_domain):
     from sensor_msgs.msg import JointState, PointCloud2
     from std_msgs.msg import Float64MultiArray
     from ffsm_nmpc_node.params import ADAPTER_SPECS
-    from ffsm_nmpc_node.mpc import STATUS_CODES
+    from ffsm_interfaces.step_info import STATUS_CODES
     spec = {s.name: s.default for s in ADAPTER_SPECS}
     max_pos, max_rate, max_poses = spec['max_abs_position'], spec['max_abs_rate'], spec['max_preview_poses']
     tau_max = np.array([10.0, 6.0])
@@ -335,7 +335,7 @@ def test_fuzz_clock_of_leader_and_obstacle_node(ros_domain):
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import PointCloud2
     from std_msgs.msg import Float64MultiArray
-    from ffsm_graph.convert import cloud_to_obstacles
+    from ffsm_interfaces.convert import cloud_to_obstacles
     rng = np.random.default_rng(5)
     leader = start('virtual_leader_node', 'use_sim_time:=true', 'diagnostics_period_s:=0.2',
                    "dropouts_yaml:='{windows: [[0.05, 0.08]], random: {model: bernoulli, p: 0.2}}'")

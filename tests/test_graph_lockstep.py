@@ -20,7 +20,7 @@ import signal
 
 from ffsm_graph.launcher import GraphSpec, Launcher, NodeSpec, RestartPolicy
 from ffsm_model import model as fm
-from ffsm_nmpc_node.closed_loop import initial_configuration
+from ffsm_eval.closed_loop import initial_configuration
 from rosnode import TestSideNode
 
 pytestmark = pytest.mark.ros
@@ -41,7 +41,7 @@ class Watcher(TestSideNode):
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64MultiArray
 
-        from ffsm_graph import topics as tp
+        from ffsm_interfaces import topics as tp
         super().__init__('graph_test_watcher')
         self.states: dict[int, object] = {}
         self.cmds: list = []
@@ -66,7 +66,7 @@ class Watcher(TestSideNode):
         self.pub_start = self.node.create_publisher(Empty, tp.TOPIC_START, tp.qos(tp.QOS_START))
 
     def _on_state(self, msg):
-        from ffsm_graph.convert import stamp_to_ns
+        from ffsm_interfaces.convert import stamp_to_ns
         k = stamp_to_ns(msg.header.stamp)
         if k not in self.states:
             self.states[k] = msg
@@ -81,11 +81,11 @@ class Watcher(TestSideNode):
         self.info_wall.append(time.monotonic())
 
     def _on_ee(self, msg):
-        from ffsm_graph.convert import stamp_to_ns
+        from ffsm_interfaces.convert import stamp_to_ns
         self.ee[stamp_to_ns(msg.header.stamp)] = np.array([msg.pose.position.x, msg.pose.position.y])
 
     def _on_truth(self, msg):
-        from ffsm_graph.convert import labelled_row
+        from ffsm_interfaces.convert import labelled_row
         row = labelled_row(msg)
         self.truth[int(round(row['t_s'] * 1e9))] = np.array([row['x_m'], row['y_m']])
 
@@ -120,7 +120,7 @@ def graph_spec(restart: RestartPolicy | None = None) -> GraphSpec:
 
 
 def test_lockstep_graph_tracks_the_circle(ros_domain):
-    from ffsm_graph.convert import stamp_to_ns
+    from ffsm_interfaces.convert import stamp_to_ns
     last = int(round(SIM_S * 1e9 / PERIOD_NS)) * PERIOD_NS
     w = Watcher()
     try:
@@ -162,7 +162,7 @@ def test_lockstep_graph_tracks_the_circle(ros_domain):
     assert err[sel].max() < EE_BOUND
 
     # the per-step records are labelled and complete; the diagnostics report no rejection
-    from ffsm_graph.convert import labelled_row
+    from ffsm_interfaces.convert import labelled_row
     rows = [labelled_row(m) for m in w.info]
     assert rows and {'t_s', 'solve_ms', 'status', 'tau_1', 'tau_2'} <= set(rows[0])
     steps_ms = np.array([r['step_ms'] for r in rows])
@@ -184,7 +184,7 @@ def test_restarted_controller_resumes_tracking_within_a_few_periods(ros_domain):
     holds tick k meanwhile (no command, re-sends). Counted from the first tick the new process
     answers: the number of periods until a step tracks the leader again (lambda_cf = 0, no
     fallback), and the EE error afterwards."""
-    from ffsm_graph.convert import labelled_row, stamp_to_ns
+    from ffsm_interfaces.convert import labelled_row, stamp_to_ns
     kill_at = 2_600_000_000
     w = Watcher()
     try:

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ffsm_graph import topics as T
+from ffsm_interfaces import topics as T
 
 pytestmark = [pytest.mark.ros, pytest.mark.flaky(reruns=0)]
 
@@ -65,7 +65,7 @@ class Clients:
         self.thread = threading.Thread(target=self._run, daemon=True)
 
     def _on_info(self, msg) -> None:
-        from ffsm_graph.convert import labelled_row
+        from ffsm_interfaces.convert import labelled_row
         try:
             self.t_now = max(self.t_now, int(round(labelled_row(msg)['t_s'] * 1e9)))
         except Exception:  # noqa: BLE001
@@ -86,8 +86,8 @@ class Clients:
         from sensor_msgs.msg import JointState, PointCloud2
         from std_msgs.msg import Empty, Float64MultiArray
 
-        from ffsm_graph import fuzz
-        from ffsm_graph.convert import (joint_state_msg, make_labelled_row, ns_to_stamp, obstacles_to_cloud,
+        import fuzz
+        from ffsm_interfaces.convert import (joint_state_msg, make_labelled_row, ns_to_stamp, obstacles_to_cloud,
                                         odometry_msg, pose_stamped_msg)
         t = self.t_now
         nxt = t + PERIOD_NS
@@ -238,7 +238,7 @@ def test_hostile_clients_on_every_subscription_do_not_change_a_lockstep_paper_ru
     from ffsm_graph import golden
     from ffsm_graph.cmd_eval import eval_kwargs_from_scenario
     from ffsm_graph.cmd_run import run_scenario
-    from ffsm_graph.evaluation import analyse, load_run
+    from ffsm_eval.evaluation import analyse, load_run
     from ffsm_graph.scenario import load_scenario, resolve_scenario
     gold = golden.GOLDEN_DIR / 'paper'
     if not (gold / 'metrics.json').exists():

@@ -63,7 +63,7 @@ def test_same_params_tolerance_is_absolute_and_small():
 
 def _scripts() -> dict[str, str]:
     """console script -> the ROS package whose setup.py declares it (its lib/<pkg>/ in an install;
-    the targets are ffsm_graph.entry for the nodes, which set up the stop signals first)."""
+    the targets are ffsm_interfaces.entry for the nodes, which set up the stop signals first)."""
     import re
     out = {}
     for setup in ROOT.glob('*/setup.py'):
@@ -91,9 +91,9 @@ def test_launch_file_ast_matches_graphspec(name):
     assert consts['SCENARIO'] == name and consts['MODE'] == scn.run['mode']
     want = [(LF.EXECUTABLE_PACKAGE[s.executable], s.executable, s.name) for s in graph.nodes]
     assert [tuple(x) for x in consts['NODES']] == want
-    assert tuple(consts['RECORDER']) == ('ffsm_graph', recorder.executable, recorder.name)
+    assert tuple(consts['RECORDER']) == ('ffsm_recorder', recorder.executable, recorder.name)
     scripts = _scripts()
-    for package, executable, _ in want + [tuple(consts['RECORDER']), ('ffsm_graph', 'ffsm_foxglove_bridge', '')]:
+    for package, executable, _ in want + [tuple(consts['RECORDER']), ('ffsm_recorder', 'ffsm_foxglove_bridge', '')]:
         assert scripts.get(executable) == package, (executable, package)
     # Node(...) calls name their package, executable, name and parameters
     calls = [n for n in ast.walk(tree) if isinstance(n, ast.Call) and getattr(n.func, 'id', '') == 'Node']

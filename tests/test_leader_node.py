@@ -115,8 +115,8 @@ def test_lockstep_dropout_window_on_dds(ros_domain, tmp_path):
     from rosgraph_msgs.msg import Clock
     from std_msgs.msg import Float64MultiArray
 
-    from ffsm_graph import topics as T
-    from ffsm_graph.convert import labelled_row, ns_to_stamp, stamp_to_ns
+    from ffsm_interfaces import topics as T
+    from ffsm_interfaces.convert import labelled_row, ns_to_stamp, stamp_to_ns
 
     f = tmp_path / 'leader.yaml'
     f.write_text('virtual_leader:\n  ros__parameters:\n    use_sim_time: true\n    mode: lockstep\n'
@@ -214,8 +214,8 @@ def test_realtime_random_drops_withhold_pose_and_preview(ros_domain, tmp_path):
     from rclpy.executors import SingleThreadedExecutor
     from std_msgs.msg import Float64MultiArray
 
-    from ffsm_graph import topics as T
-    from ffsm_graph.convert import labelled_row, stamp_to_ns
+    from ffsm_interfaces import topics as T
+    from ffsm_interfaces.convert import labelled_row, stamp_to_ns
 
     f = tmp_path / 'leader.yaml'
     f.write_text('virtual_leader:\n  ros__parameters:\n    rate_hz: 50.0\n    preview_n: 3\n'

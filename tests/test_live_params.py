@@ -36,7 +36,7 @@ PARAMS_FILE = ROOT / 'ros2_ws/params/ffsm_nmpc.yaml'
 def test_descriptors_carry_the_type_the_range_and_read_only():
     from rcl_interfaces.msg import ParameterType
 
-    from ffsm_graph.rosparams import descriptor
+    from ffsm_interfaces.rosparams import descriptor
     by = {s.name: descriptor(s) for s in NODE_PARAMS}
     np_ = by['Np']
     assert np_.type == ParameterType.PARAMETER_INTEGER and np_.read_only and not np_.dynamic_typing
@@ -130,7 +130,7 @@ def test_param_tool_parses_values_to_the_declared_type():
 
 def test_describe_text_is_ros2_param_describe():
     from ffsm_graph.param_tool import describe_text
-    from ffsm_graph.rosparams import descriptor
+    from ffsm_interfaces.rosparams import descriptor
     spec = {s.name: s for s in NMPC_PARAMS}['Np']
     text = describe_text(descriptor(spec))
     assert text.splitlines()[:3] == ['Parameter name: Np', '  Type: integer',
@@ -144,7 +144,7 @@ def test_parameter_changes_are_read_back_from_a_bag(tmp_path):
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
-    from ffsm_graph.evaluation import load_run
+    from ffsm_eval.evaluation import load_run
     ts = get_typestore(Stores.ROS2_JAZZY)
     M = ts.types
     Time = M['builtin_interfaces/msg/Time']
@@ -290,7 +290,7 @@ def test_a_live_change_is_recorded_in_the_bag_and_evaluated(ros_domain, tmp_path
     """Controller + recorder: ``./ffsm param set`` -> /parameter_events in the bag -> ``parameter_changes``."""
     from rosnode import stop_node
 
-    from ffsm_graph.evaluation import load_run
+    from ffsm_eval.evaluation import load_run
     node = _start('allow_foreign_publishers:=true')
     rec = subprocess.Popen([str(BIN / 'ffsm_recorder'), '--out', str(tmp_path / 'bag')], stdout=subprocess.PIPE,
                            stderr=subprocess.STDOUT, text=True, start_new_session=True, env=dict(os.environ))

@@ -10,8 +10,8 @@ every imported top-level module that is not in the standard library maps to one 
   explained in ``DECLARED_NOT_IMPORTED`` (message types recorded by name, tools the launch files run),
 - a key is neither a rosdistro key (``ROSDISTRO_KEYS``, checked against ros/rosdistro 8468e88ccd:
   rosdep/python.yaml and jazzy/distribution.yaml) nor defined in ``ros2_ws/rosdep.yaml``,
-- a workspace dependency is left out for a reason other than the one accepted cycle: ffsm_graph
-  imports the four node packages (which depend on it) only inside functions (``LAZY_CYCLE``).
+- a workspace dependency is left out (there is no accepted cycle: tests/test_layers.py checks that
+  the imports point one way).
 
 Pure: no ROS, no rosdep, runs on every supported Python.
 """
@@ -26,7 +26,8 @@ import pytest
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ('ffsm_model', 'ffsm_graph', 'ffsm_sim', 'ffsm_nmpc_node', 'virtual_leader', 'obstacle_node')
+PACKAGES = ('ffsm_model', 'ffsm_interfaces', 'ffsm_sim', 'ffsm_nmpc_node', 'virtual_leader', 'obstacle_node',
+            'ffsm_recorder', 'ffsm_eval', 'ffsm_graph', 'ffsm_bench')
 
 # imported top-level module -> rosdep key (ROS packages map to themselves, see _key)
 IMPORT_KEYS = {
@@ -49,7 +50,7 @@ ROS_PACKAGES = {'rclpy', 'ament_index_python', 'launch', 'launch_ros', 'builtin_
                 'std_msgs', 'sensor_msgs', 'geometry_msgs', 'nav_msgs', 'visualization_msgs', 'diagnostic_msgs',
                 'rosgraph_msgs', 'tf2_msgs'}
 # optional imports with a fallback (the caller catches ImportError): not a dependency
-OPTIONAL = {('ffsm_graph', 'pyinstrument'): 'bench profiler; ./ffsm bench falls back to cProfile'}
+OPTIONAL = {('ffsm_bench', 'pyinstrument'): 'bench profiler; ./ffsm bench falls back to cProfile'}
 
 # rosdistro keys used here (ros/rosdistro 8468e88ccd): rosdep/python.yaml ...
 ROSDISTRO_KEYS = {'python3-numpy', 'python3-scipy', 'python3-yaml', 'python3-matplotlib', 'python3-rosbags-pip',
@@ -60,15 +61,17 @@ ROSDISTRO_KEYS = {'python3-numpy', 'python3-scipy', 'python3-yaml', 'python3-mat
                   'launch', 'launch_ros', 'ros2launch', 'ros2topic'}
 
 DECLARED_NOT_IMPORTED = {
-    'ffsm_graph': {
+    'ffsm_recorder': {
         'visualization_msgs': 'the recorder and the Foxglove bridge import message classes by type name',
         'rosgraph_msgs': 'the recorder and the Foxglove bridge import message classes by type name',
+    },
+    'ffsm_graph': {
         'ros2launch': 'ros2 launch ffsm_graph <scenario>.launch.py',
         'ros2topic': 'the lockstep launch files send the start signal with ros2 topic pub',
     },
 }
-# ffsm_graph -> node packages: imported inside functions only (the node packages depend on ffsm_graph)
-LAZY_CYCLE = {'ffsm_graph': {'ffsm_sim', 'ffsm_nmpc_node', 'virtual_leader', 'obstacle_node'}}
+# no accepted cycle any more: imports point one way (tests/test_layers.py, issue 18)
+LAZY_CYCLE: dict[str, set[str]] = {}
 
 
 def _key(module: str) -> str | None:

@@ -9,11 +9,13 @@ import pytest
 from ffsm_model import model as fm
 from ffsm_model.errors import ConfigError
 from ffsm_nmpc_node.barycentric import BarycentricModel
-from ffsm_nmpc_node.closed_loop import circle, initial_configuration
+from ffsm_eval.closed_loop import circle, initial_configuration
 from ffsm_nmpc_node.condensed import condense, discrete_double_integrator, rollout
 from ffsm_nmpc_node.config import NMPC_PARAMS, NmpcConfig, config_from_dict
-from ffsm_nmpc_node.mpc import (FALLBACK_CODES, STATUS_CODES, NmpcController, step_info_labels,
-                                step_info_row)
+from ffsm_nmpc_node.mpc import NmpcController, step_info_row
+from ffsm_interfaces.step_info import step_info_labels
+from ffsm_interfaces.step_info import FALLBACK_CODES
+from ffsm_interfaces.step_info import STATUS_CODES
 
 MODEL = fm.default_model()
 

@@ -20,8 +20,8 @@ import numpy as np
 import pytest
 import yaml
 
-from ffsm_graph.model_params import MODEL_SPECS, model_from_params, model_to_params
-from ffsm_graph.paramspec import defaults
+from ffsm_model.model_params import MODEL_SPECS, model_from_params, model_to_params
+from ffsm_model.paramspec import defaults
 from ffsm_model import model as fm
 from ffsm_model.errors import ConfigError
 from ffsm_nmpc_node.params import NODE_PARAMS, REJECT_REASONS, node_config
@@ -105,7 +105,7 @@ class Harness(TestSideNode):
         from nav_msgs.msg import Odometry, Path as PathMsg
         from sensor_msgs.msg import JointState, PointCloud2
 
-        from ffsm_graph import topics as tp
+        from ffsm_interfaces import topics as tp
         super().__init__('nmpc_test_harness')
         self.cmds: list = []
         self.diags: list = []
@@ -157,11 +157,11 @@ def test_reject_reasons_cover_the_documented_cases():
 
 @pytest.mark.ros
 def test_hostile_input_is_rejected_counted_and_never_yields_a_bad_torque(ros_domain):
-    from ffsm_graph.convert import (joint_state_msg, obstacles_to_cloud, odometry_msg, pose_stamped_msg,
+    from ffsm_interfaces.convert import (joint_state_msg, obstacles_to_cloud, odometry_msg, pose_stamped_msg,
                                     stamp_to_ns)
     from nav_msgs.msg import Path as PathMsg
 
-    from ffsm_nmpc_node.closed_loop import initial_configuration
+    from ffsm_eval.closed_loop import initial_configuration
     model = fm.default_model()
     q0 = initial_configuration(model, (1.0, 0.0))
     names = ['joint1', 'joint2']
@@ -282,7 +282,7 @@ def test_preview_cdr_decoder_matches_rclpy_deserialization():
     from nav_msgs.msg import Path as PathMsg
     from rclpy.serialization import deserialize_message, serialize_message
 
-    from ffsm_graph.convert import pose_stamped_msg
+    from ffsm_interfaces.convert import pose_stamped_msg
     from ffsm_nmpc_node.node import decode_path_cdr
     rng = np.random.default_rng(7)
     for m in (0, 1, 3, 20, 41):

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import pytest
 
-from ffsm_graph import topics as T
-from ffsm_graph.recorder import SIDECAR_NAME
+from ffsm_interfaces import topics as T
+from ffsm_recorder.recorder import SIDECAR_NAME
 
 ROOT = Path(__file__).resolve().parents[1]
 WARMUP_S = 1.0
@@ -39,7 +39,7 @@ def _message_class(type_name: str):
 @pytest.mark.ros
 @pytest.mark.slow
 def test_burst_10x_on_every_topic_for_10_s(ros_domain, tmp_path):
-    """Every topic of ``ffsm_graph.topics.TOPICS`` at 1 kHz (10x the 100 Hz control rate) for 10 s:
+    """Every topic of ``ffsm_interfaces.topics.TOPICS`` at 1 kHz (10x the 100 Hz control rate) for 10 s:
     the recorder writes exactly what it receives (received == written == in the bag, per topic), and
     published == recorded on an idle machine. Load-sensitive: with the recorder starved of CPU (load
     average ~10 on 2 cores) DDS dropped 0.03-0.8 % before the recorder received them
@@ -49,7 +49,7 @@ def test_burst_10x_on_every_topic_for_10_s(ros_domain, tmp_path):
     import rclpy
     from rosbags.rosbag2 import Reader
     out = tmp_path / 'burst'
-    proc = subprocess.Popen([sys.executable, '-m', 'ffsm_graph.recorder', '--out', str(out), *RECORDER_ARGS],
+    proc = subprocess.Popen([sys.executable, '-m', 'ffsm_recorder.recorder', '--out', str(out), *RECORDER_ARGS],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
     ctx = rclpy.Context()
     rclpy.init(context=ctx)

@@ -1,4 +1,4 @@
-"""obstacle_node: the PointCloud2 encoding (ffsm_graph.convert) and a lockstep run on a real DDS domain."""
+"""obstacle_node: the PointCloud2 encoding (ffsm_interfaces.convert) and a lockstep run on a real DDS domain."""
 from __future__ import annotations
 
 import math
@@ -14,9 +14,9 @@ import numpy as np
 from obstacle_node.motions import PAPER_DEFAULTS
 import pytest
 
-from ffsm_graph.convert import (FLOAT64, InvalidMessage, cloud_to_obstacles, obstacles_to_cloud,
+from ffsm_interfaces.convert import (FLOAT64, InvalidMessage, cloud_to_obstacles, obstacles_to_cloud,
                                 obstacles_to_cloud_fields)
-from ffsm_graph.topics import OBSTACLE_FIELDS
+from ffsm_interfaces.topics import OBSTACLE_FIELDS
 
 DT_NS = 10_000_000
 STATES = np.array([[1.0, -2.0, 0.3, 0.4, 0.1], [0.5, 0.25, -1.0, 0.0, 0.35]])
@@ -121,8 +121,8 @@ def test_lockstep_states_on_dds(ros_domain, tmp_path):
     from sensor_msgs.msg import PointCloud2
     from visualization_msgs.msg import Marker, MarkerArray
 
-    from ffsm_graph import topics as T
-    from ffsm_graph.convert import ns_to_stamp, stamp_to_ns
+    from ffsm_interfaces import topics as T
+    from ffsm_interfaces.convert import ns_to_stamp, stamp_to_ns
 
     f = tmp_path / 'obs.yaml'
     f.write_text('obstacle_node:\n  ros__parameters:\n    use_sim_time: true\n    markers_rate_hz: 50.0\n'

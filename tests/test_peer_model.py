@@ -11,7 +11,7 @@ import pytest
 casadi = pytest.importorskip('casadi')
 
 from ffsm_model import model as fm  # noqa: E402
-from ffsm_graph import peer_ipopt as pi  # noqa: E402
+from ffsm_bench import peer_ipopt as pi  # noqa: E402
 
 
 def _models():

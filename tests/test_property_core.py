@@ -26,9 +26,13 @@ from hypothesis import strategies as st
 
 from ffsm_model import model as fm
 from ffsm_nmpc_node.config import NmpcConfig
-from ffsm_nmpc_node.mpc import FALLBACK_CODES, MODE_CODES, STATUS_CODES, NmpcController
+from ffsm_nmpc_node.mpc import NmpcController
+from ffsm_interfaces.step_info import MODE_CODES
+from ffsm_interfaces.step_info import FALLBACK_CODES
+from ffsm_interfaces.step_info import STATUS_CODES
 from ffsm_nmpc_node.obstacles import ObstacleTracker
-from ffsm_nmpc_node.predictor import PREDICTOR_CODES, predict
+from ffsm_nmpc_node.predictor import predict
+from ffsm_interfaces.step_info import PREDICTOR_CODES
 from ffsm_nmpc_node.reference import ReferenceTracker
 
 MODEL = fm.default_model()

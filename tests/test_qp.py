@@ -18,9 +18,10 @@ import pytest
 from ffsm_model import model as fm
 from ffsm_model.errors import ConfigError
 from ffsm_nmpc_node import mpc, qp as qpm
-from ffsm_nmpc_node.closed_loop import initial_configuration
+from ffsm_eval.closed_loop import initial_configuration
 from ffsm_nmpc_node.config import NmpcConfig, config_from_dict
-from ffsm_nmpc_node.mpc import STATUS_CODES, NmpcController
+from ffsm_nmpc_node.mpc import NmpcController
+from ffsm_interfaces.step_info import STATUS_CODES
 
 MODEL = fm.default_model()
 

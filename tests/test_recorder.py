@@ -16,15 +16,15 @@ from pathlib import Path
 
 import pytest
 
-from ffsm_graph import topics as T
-from ffsm_graph.recorder import SIDECAR_NAME, BagSink, RecorderError, check_output_dir, config_from_values
+from ffsm_interfaces import topics as T
+from ffsm_recorder.recorder import SIDECAR_NAME, BagSink, RecorderError, check_output_dir, config_from_values
 from ffsm_model.errors import ConfigError
 
 pytestmark = pytest.mark.ros
 
 
 def start_recorder(out: Path, *extra: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, '-m', 'ffsm_graph.recorder', '--out', str(out), *extra],
+    return subprocess.Popen([sys.executable, '-m', 'ffsm_recorder.recorder', '--out', str(out), *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
 
 
@@ -228,7 +228,7 @@ def test_unwritable_or_full_output_is_a_clear_error(tmp_path):
         ([str(tmp_path / 'ok'), '--compression', 'lz77'], 'compression'),
     ]
     for args, expected in cases:
-        r = subprocess.run([sys.executable, '-m', 'ffsm_graph.recorder', '--out', *args],
+        r = subprocess.run([sys.executable, '-m', 'ffsm_recorder.recorder', '--out', *args],
                            capture_output=True, text=True, timeout=60)
         assert r.returncode == 2, (args, r.stderr)
         assert expected in r.stderr, (args, r.stderr)
@@ -280,7 +280,7 @@ def test_parameters_from_a_params_file_like_the_launcher(ros_domain, tmp_path):
     params = tmp_path / 'rec.params.yaml'
     params.write_text('/**:\n  ros__parameters:\n'
                       f'    out: {out}\n    topics: [/only/this]\n    compression: none\n')
-    proc = subprocess.Popen([sys.executable, '-m', 'ffsm_graph.recorder', '--ros-args', '-r',
+    proc = subprocess.Popen([sys.executable, '-m', 'ffsm_recorder.recorder', '--ros-args', '-r',
                              '__node:=ffsm_recorder', '--params-file', str(params)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
     import rclpy
@@ -309,6 +309,6 @@ def test_parameters_from_a_params_file_like_the_launcher(ros_domain, tmp_path):
 
     bad = tmp_path / 'bad.params.yaml'
     bad.write_text('/**:\n  ros__parameters:\n    out: /proc/nope/bag\n')
-    r = subprocess.run([sys.executable, '-m', 'ffsm_graph.recorder', '--ros-args', '--params-file', str(bad)],
+    r = subprocess.run([sys.executable, '-m', 'ffsm_recorder.recorder', '--ros-args', '--params-file', str(bad)],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and 'not writable' in r.stderr and 'Traceback' not in r.stderr

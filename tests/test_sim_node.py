@@ -55,7 +55,7 @@ class Harness(TestSideNode):
         from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import JointState
 
-        from ffsm_graph import topics as tp
+        from ffsm_interfaces import topics as tp
         super().__init__('sim_test_harness')
         self.states: dict[int, JointState] = {}
         self.diags: list = []
@@ -68,18 +68,18 @@ class Harness(TestSideNode):
         self.new_states: list[int] = []
 
     def _on_state(self, msg):
-        from ffsm_graph.convert import stamp_to_ns
+        from ffsm_interfaces.convert import stamp_to_ns
         t = stamp_to_ns(msg.header.stamp)
         if t not in self.states:
             self.states[t] = msg
             self.new_states.append(t)
 
     def _on_clock(self, msg):
-        from ffsm_graph.convert import stamp_to_ns
+        from ffsm_interfaces.convert import stamp_to_ns
         self.clocks.append(stamp_to_ns(msg.clock))
 
     def send(self, stamp_ns: int, effort, names=('joint1', 'joint2')):
-        from ffsm_graph.convert import joint_state_msg
+        from ffsm_interfaces.convert import joint_state_msg
         self.pub.publish(joint_state_msg(stamp_ns, list(names), effort=list(effort)))
 
 

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import yaml
 
-from ffsm_graph import convert
-from ffsm_graph.paramspec import defaults
+from ffsm_interfaces import convert
+from ffsm_model.paramspec import defaults
 from ffsm_model import model as fm
 from ffsm_model.errors import ConfigError
 from ffsm_sim.params import REJECT_REASONS, SIM_SPECS, check_torque_command, sim_config

@@ -1,4 +1,4 @@
-"""TF chain and URDF of the FFSM (ffsm_graph.tf_tree), and /tf in a bag read by independent readers.
+"""TF chain and URDF of the FFSM (ffsm_recorder.tf_tree), and /tf in a bag read by independent readers.
 
 Pure: the messages are built and decoded with the rosbags typestore (tf2_msgs has no wheel), the bag is
 written by the recorder's BagSink and read back with rosbags and with mcap + mcap-ros2-support.
@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ffsm_graph import tf_tree
-from ffsm_graph.recorder import BagSink
+from ffsm_recorder import tf_tree
+from ffsm_recorder.recorder import BagSink
 from ffsm_model.model import default_model, joint_positions, model_from_dict
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -21,7 +21,7 @@ from typing import Any
 import pytest
 import yaml
 
-from ffsm_graph.paramspec import ParamSpec, validate_params
+from ffsm_model.paramspec import ParamSpec, validate_params
 from ffsm_graph.scenario import (EVALUATION_SPECS, INITIAL_STATE_SPECS, RECORDING_SPECS, RUN_SPECS,
                                  SCENARIO_DIR, scenario_from_dict)
 from ffsm_model.errors import ConfigError
@@ -216,7 +216,7 @@ def test_paper_scenario_itself_is_valid():
 # --------------------------------------------------------------------------------------------- nodes
 
 def _node_tables():
-    from ffsm_graph.recorder import RECORDER_SPECS, config_from_values
+    from ffsm_recorder.recorder import RECORDER_SPECS, config_from_values
     from ffsm_nmpc_node.params import NODE_PARAMS, node_config
     from ffsm_sim.params import SIM_SPECS, sim_config
     from obstacle_node.params import OBSTACLE_NODE_SPECS, obstacle_config

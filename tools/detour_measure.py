@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from ffsm_graph.campaign_metrics import body_clearances, intervals
+from ffsm_eval.campaign_metrics import body_clearances, intervals
 from ffsm_graph.scenario import load_scenario, scenario_from_dict
 from ffsm_graph.scenario_loop import run_scenario_pure
 from ffsm_model import model as fm

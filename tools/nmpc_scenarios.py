@@ -22,7 +22,7 @@ import numpy as np
 from ffsm_graph.scenario import list_scenarios, load_scenario
 from ffsm_graph.scenario_params import initial_theta, initial_theta_dot
 from ffsm_model import model as fm
-from ffsm_nmpc_node.closed_loop import run_closed_loop
+from ffsm_eval.closed_loop import run_closed_loop
 from ffsm_nmpc_node.config import config_from_dict
 from ffsm_nmpc_node.mpc import NmpcController
 from obstacle_node.motions import obstacle_states, obstacles_from_list

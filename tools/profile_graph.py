@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from ffsm_graph.cdr import header_stamp_ns
+from ffsm_interfaces.cdr import header_stamp_ns
 
 __all__ = ['lockstep_stages', 'realtime_from_bag', 'sim_diagnostics', 'profile_run', 'plant_step_cost',
            'read_bag_times', 'ProcSampler']

@@ -1,5 +1,5 @@
 """Both QP backends side by side on the bench's controller loop (Np 20, Nc 10, paper circle,
-obstacles on the 1.3 m ring of ``ffsm_graph.bench.obstacles_near_arm``): step thread-CPU and wall
+obstacles on the 1.3 m ring of ``ffsm_bench.bench.obstacles_near_arm``): step thread-CPU and wall
 p50 / p99, solve p50 / p99, active damper rows, fallbacks, backstop uses. A targeted run of the
 ``./ffsm bench`` controller grid for a loaded machine (a measurement, not a test):
 
@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from ffsm_graph import bench
+from ffsm_bench import bench
 from ffsm_model import model as fm
 
 

@@ -23,7 +23,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'virtual_leader_node = ffsm_graph.entry:leader'
+            'virtual_leader_node = virtual_leader.entry:main'
         ],
     },
 )

@@ -1,1 +1,1 @@
-"""Graph glue for ffsm-nmpc: topic names, QoS, message conversion, parameter specs, launcher, recorder, bag tools, evaluation, scenarios, ./ffsm CLI."""
+"""The graph of ffsm-nmpc: scenarios, launcher, ROS domains, golden runs, topic and parameter tools, campaigns, launch files, the ./ffsm CLI."""

@@ -5,7 +5,7 @@
 
 For every index ``i < count`` of the spec (:mod:`ffsm_graph.campaign_spec`) one scenario is drawn
 and written to ``DIR/scenarios/<name>.yaml`` (a plain scenario file: ``./ffsm run`` on it reproduces
-the run), then run and measured (:mod:`ffsm_graph.campaign_metrics`); its result lands at once in
+the run), then run and measured (:mod:`ffsm_eval.campaign_metrics`); its result lands at once in
 ``DIR/results/<name>.json``, so a killed campaign loses only the scenarios in flight and
 ``--resume`` skips every finished one. At the end (and on ``--resume`` with nothing left)
 ``DIR/results.csv``, ``DIR/summary.json`` and ``DIR/report.md`` (+ ``DIR/plots/*.png``) are
@@ -20,7 +20,7 @@ Each scenario gets one *class*:
 - ``safe`` (clearance >= d_uf throughout), ``below_d_uf`` (0 < clearance < d_uf) or ``collision``.
 
 For ``below_d_uf`` and ``collision`` runs the avoidability check
-(:mod:`ffsm_graph.avoidability`, a long-horizon trajectory optimisation with full knowledge of the
+(:mod:`ffsm_eval.avoidability`, a long-horizon trajectory optimisation with full knowledge of the
 obstacle motion) decides ``avoidable`` / ``likely_unavoidable`` from the state a second before the
 clearance minimum.
 
@@ -89,10 +89,10 @@ AVOID_DT = 0.02             # torque hold of the optimised motion [s]
 
 
 def _avoidability(scn, tr, row: dict[str, Any], cfg) -> dict[str, Any]:
-    """The long-horizon check (:mod:`ffsm_graph.avoidability`) from ``AVOID_LEAD_S`` before the
+    """The long-horizon check (:mod:`ffsm_eval.avoidability`) from ``AVOID_LEAD_S`` before the
     clearance minimum: the optimiser uses the controller's model (its NLP is built once per
     process and obstacle count), every motion it finds is verified on the plant's model."""
-    from ffsm_graph import avoidability
+    from ffsm_eval import avoidability
     from ffsm_graph.scenario_loop import scenario_functions
     from ffsm_model import model as fm
     ref, obst = scenario_functions(scn)
@@ -125,7 +125,7 @@ def evaluate_index(spec_data: dict[str, Any], spec_source: str, index: int, mode
     substep_clearance : pure mode, also measure the clearance at every plant substep (the column
         ``min_clearance_substep_m``; about doubles the cost of a run with one obstacle). The figures
         of the table are computed at the control ticks, as in graph mode."""
-    from ffsm_graph.campaign_metrics import body_clearances, scenario_metrics, screen
+    from ffsm_eval.campaign_metrics import body_clearances, scenario_metrics, screen
     from ffsm_graph.scenario import scenario_from_dict
     from ffsm_graph.scenario_loop import run_scenario_pure
     from ffsm_model import model as fm
@@ -220,9 +220,9 @@ def evaluate_index(spec_data: dict[str, Any], spec_source: str, index: int, mode
 
 def _graph_trace(scn, work_dir: str | None):
     """Run ``scn`` on the real node graph (its own leased domain) and read the bag back."""
-    from ffsm_graph.campaign_metrics import trace_from_run
+    from ffsm_eval.campaign_metrics import trace_from_run
     from ffsm_graph.cmd_run import run_scenario
-    from ffsm_graph.evaluation import load_run
+    from ffsm_eval.evaluation import load_run
     from ffsm_graph.scenario_loop import scenario_functions
     from ffsm_model import model as fm
     base = Path(work_dir) if work_dir else Path(tempfile.mkdtemp(prefix='ffsm-campaign-'))

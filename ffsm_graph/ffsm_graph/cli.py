@@ -15,7 +15,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 
-# sub-command -> (module, one-line help)
+# sub-command -> (module, one-line help). Looked up by name: 'bench' is a plugin from the package above
+# this one (ffsm_bench, optional: "not implemented" without it), not an import (tests/test_layers.py).
 COMMANDS: dict[str, tuple[str, str]] = {
     'demo': ('ffsm_graph.cmd_demo', 'run the paper scenario in lockstep, record, evaluate, print the figures'),
     'test': ('', 'run the test suite (pytest; extra arguments are passed to pytest)'),
@@ -26,7 +27,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     'param': ('ffsm_graph.param_tool', "a running node's parameters: list, get, describe, set, dump"),
     'campaign': ('ffsm_graph.campaign', 'scenario campaigns: draw, run (pure or graph, parallel, Dask), '
                  'measure safety, tracking and CF over many scenarios; report'),
-    'bench': ('ffsm_graph.cmd_bench', 'benchmarks: controller step, plant, graph, IPOPT peer'),
+    'bench': ('ffsm_bench.cmd_bench', 'benchmarks: controller step, plant, graph, IPOPT peer'),
     'golden': ('ffsm_graph.golden', 'golden runs: update (re-record on purpose) or check (re-run and compare)'),
 }
 

@@ -1,4 +1,4 @@
-"""``./ffsm bag info DIR`` and ``./ffsm bag reindex DIR [--no-backup]`` (see ffsm_graph.bagtools)."""
+"""``./ffsm bag info DIR`` and ``./ffsm bag reindex DIR [--no-backup]`` (see ffsm_recorder.bagtools)."""
 from __future__ import annotations
 
 import argparse
@@ -19,7 +19,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from ffsm_graph.bagtools import BagError, bag_info, format_info, format_reindex, reindex
+    from ffsm_recorder.bagtools import BagError, bag_info, format_info, format_reindex, reindex
     cmd = getattr(args, 'bag_command', None)
     if cmd is None:
         print('ffsm bag: choose a sub-command: info DIR | reindex DIR', file=sys.stderr)

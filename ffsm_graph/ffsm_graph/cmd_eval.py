@@ -83,7 +83,7 @@ def _scenario_kwargs(path: Path | None) -> tuple[dict[str, Any], str]:
 def write_outputs(analysis: Any, *, json_path: Path | None = None, plots_dir: Path | None = None,
                   report_path: Path | None = None, bag: str | None = None, title: str | None = None) -> dict:
     """Write the JSON, the PNGs and the report as requested; returns {'json','plots','report'} paths."""
-    from ffsm_graph.report import write_report
+    from ffsm_eval.report import write_report
     out: dict[str, Any] = {}
     if json_path is not None:
         json_path = Path(json_path)
@@ -92,7 +92,7 @@ def write_outputs(analysis: Any, *, json_path: Path | None = None, plots_dir: Pa
         out['json'] = json_path
     plots: dict[str, Path] = {}
     if plots_dir is not None:
-        from ffsm_graph.plots import make_plots
+        from ffsm_eval.plots import make_plots
         plots = make_plots(analysis, plots_dir)
         out['plots'] = plots
         if report_path is None:
@@ -107,8 +107,8 @@ def evaluate_run(out_dir: Path | str, scn: Any = None, *, echo: bool = True) -> 
     """Evaluate ``out_dir/bag`` of a ``./ffsm run`` and write ``metrics.json``, ``plots/*.png`` and
     ``report.md`` into ``out_dir``. ``scn`` (a Scenario) supplies the settings; None = read
     ``out_dir/scenario.yaml`` if present. Returns the metrics."""
-    from ffsm_graph.evaluation import analyse, load_run
-    from ffsm_graph.report import format_table
+    from ffsm_eval.evaluation import analyse, load_run
+    from ffsm_eval.report import format_table
     out_dir = Path(out_dir)
     bag, scn_path = resolve_bag(out_dir)
     kw = eval_kwargs_from_scenario(scn) if scn is not None else _scenario_kwargs(scn_path)[0]
@@ -124,8 +124,8 @@ def evaluate_run(out_dir: Path | str, scn: Any = None, *, echo: bool = True) -> 
 
 
 def main(args: argparse.Namespace) -> int:
-    from ffsm_graph.evaluation import analyse, load_run
-    from ffsm_graph.report import format_table
+    from ffsm_eval.evaluation import analyse, load_run
+    from ffsm_eval.report import format_table
     bag, scn_path = resolve_bag(Path(args.dir))
     if not (bag / 'metadata.yaml').exists():
         hint = f' (if its recorder was killed: ./ffsm bag reindex {bag})' if any(bag.glob('*.mcap')) else ''

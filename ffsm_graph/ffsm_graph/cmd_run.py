@@ -10,7 +10,7 @@ scenario or output directory.
 
 What the run reports is what the simulator did: progress from the simulator's own joint states, and
 at the end its tick count and time from its ``/diagnostics``; the monitor accepts both only from the
-``ffsm_sim`` node (publisher check, ``ffsm_graph.admission``), so a stray or hostile publisher on the
+``ffsm_sim`` node (publisher check, ``ffsm_interfaces.admission``), so a stray or hostile publisher on the
 domain cannot make a run look complete. A lockstep run completed when the simulator reports a time
 >= the duration.
 """
@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ffsm_graph import topics as T
+from ffsm_interfaces import topics as T
 from ffsm_graph.scenario import Scenario, load_scenario, resolve_scenario
 from ffsm_model.errors import ConfigError
 
@@ -34,6 +34,17 @@ __all__ = ['add_arguments', 'main', 'run_scenario', 'RunResult', 'check_output_d
 
 NODE_SIM, NODE_LEADER, NODE_OBSTACLES, NODE_NMPC, NODE_RECORDER = (
     'ffsm_sim', 'virtual_leader', 'obstacle_node', 'ffsm_nmpc', 'ffsm_recorder')
+
+
+
+def bridge_node_spec(model_params: dict[str, Any], port: int, host: str = '127.0.0.1'):
+    """The launcher's NodeSpec of the Foxglove bridge (``ffsm_recorder.foxglove_bridge``; imported
+    only with ``--foxglove``) for a graph whose plant has ``model_params``."""
+    from ffsm_graph.launcher import NodeSpec
+    from ffsm_recorder.foxglove_bridge import MODEL_SPECS, NODE_NAME
+    params = {k: v for k, v in model_params.items() if k in {s.name for s in MODEL_SPECS}}
+    params.update({'host': host, 'port': int(port), 'use_sim_time': False})
+    return NodeSpec(NODE_NAME, executable='ffsm_foxglove_bridge', parameters=params, required=False)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -49,7 +60,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--quiet', action='store_true', help="do not echo the nodes' log lines")
     p.add_argument('--foxglove', nargs='?', type=int, const=8765, default=None, metavar='PORT',
                    help='live view: serve the run over the Foxglove WebSocket protocol on ws://127.0.0.1:PORT '
-                        '(default 8765; ffsm_graph.foxglove_bridge)')
+                        '(default 8765; ffsm_recorder.foxglove_bridge)')
 
 
 class RunResult(dict):
@@ -113,7 +124,7 @@ class _Progress:
         self._rclpy = rclpy
         self.ctx = Context()
         rclpy.init(context=self.ctx, domain_id=int(domain_env['ROS_DOMAIN_ID']))
-        from ffsm_graph.admission import RUN_MONITOR
+        from ffsm_interfaces.admission import RUN_MONITOR
         self.node = rclpy.create_node(RUN_MONITOR, context=self.ctx,
                                       start_parameter_services=False, enable_rosout=False)
         self.sim_report: dict[str, str] = {}     # the simulator's newest /diagnostics values
@@ -128,7 +139,7 @@ class _Progress:
         self.node.create_subscription(PoseStamped, T.TOPIC_EE_POSE, self._on_ee, T.qos(T.QOS_STATE))
         self.node.create_subscription(Float64MultiArray, T.TOPIC_LEADER_TRUTH, self._on_truth, T.qos(T.QOS_LOG))
         self.node.create_subscription(DiagnosticArray, T.TOPIC_DIAGNOSTICS, self._on_diag, T.qos(T.QOS_STATE))
-        from ffsm_graph.spin import TakeLoop, install_gate
+        from ffsm_interfaces.spin import TakeLoop, install_gate
         install_gate(self.node, {'input_publishers': [f'{T.TOPIC_DIAGNOSTICS}={NODE_SIM}']}, self._on_refused)
         from std_msgs.msg import Empty
         self._empty = Empty
@@ -203,7 +214,7 @@ class _Progress:
                     self.max_err = max(self.max_err, self.err)
 
     def recorder_missing(self, recorder: str, recorded: tuple[str, ...] = ()) -> list[str]:
-        """Graph topics (of ffsm_graph.topics; only ``recorded`` if given) whose publishing node
+        """Graph topics (of ffsm_interfaces.topics; only ``recorded`` if given) whose publishing node
         (``TopicInfo.publisher``) is not seen yet as a publisher, or that the ``recorder`` does not
         subscribe yet. Waiting for the publisher too matters: a node that starts late (a loaded
         machine) would otherwise have its first messages published before the recorder matched it."""
@@ -254,7 +265,6 @@ def run_scenario(scn: Scenario, out: Path, *, domain: int | None = None, discove
     mode = scn.run['mode']
     graph, recorder = build_graph(scn, bag_dir)
     if foxglove_port is not None:
-        from ffsm_graph.foxglove_bridge import bridge_node_spec
         graph = graph.with_node(bridge_node_spec(recorder.parameters, foxglove_port))
     say = (lambda s: print(f'ffsm run: {s}', file=progress_stream, flush=True))
     from ffsm_graph.scenario_params import reach_warnings

@@ -8,7 +8,7 @@ the obstacles' markers, the leader's pose and preview, the predicted EE path), a
 tracking error (a user script: |EE - r| from ``/ffsm/ee_pose`` and ``/leader/ground_truth`` of the same
 tick), the minimum predicted clearance, the commanded torques, and the CF state (link up, lambda_cf,
 predictor). Column indices into ``/nmpc/step_info`` and ``/leader/ground_truth`` come from their label
-lists (``ffsm_nmpc_node.mpc.step_info_labels``, ``topics.GROUND_TRUTH_FIELDS``), so the layout follows
+lists (``ffsm_interfaces.step_info.step_info_labels``, ``topics.GROUND_TRUTH_FIELDS``), so the layout follows
 the messages. Works live (``./ffsm run --foxglove``) and on a recorded bag (the recorder writes
 ``/tf`` and ``/robot_description`` too).
 """
@@ -20,7 +20,7 @@ import sys
 from typing import Any
 
 from ffsm_graph import share
-from ffsm_graph import topics as T
+from ffsm_interfaces import topics as T
 
 __all__ = ['ERROR_TOPIC', 'layout', 'main']
 
@@ -67,7 +67,7 @@ def _path(value: str, label: str, **extra: Any) -> dict[str, Any]:
 
 def layout(n_joints: int = 2) -> dict[str, Any]:
     """The layout as a dict (a Foxglove layout export: configById, userNodes, layout tree)."""
-    from ffsm_nmpc_node.mpc import step_info_labels
+    from ffsm_interfaces.step_info import step_info_labels
     info = step_info_labels(n_joints)
     truth = list(T.GROUND_TRUTH_FIELDS)
     col = info.index

@@ -72,7 +72,7 @@ class Mismatch:
 
 def trajectory_from_bag(bag_dir: Path | str, model: Any = None) -> dict[str, np.ndarray]:
     """``{'t', 'q', 'ee'}`` per simulator tick, from the bag's joint states + base odometry."""
-    from ffsm_graph.evaluation import load_run
+    from ffsm_eval.evaluation import load_run
     from ffsm_model import model as fm
     run = load_run(bag_dir, model=model)
     m = run.model if run.model is not None else fm.default_model()
@@ -152,7 +152,7 @@ def pure_loop_trajectory(scenario: str = 'paper', perturb: float = 0.0,
     from ffsm_graph.scenario import load_scenario, resolve_scenario
     from ffsm_graph.scenario_params import initial_theta, initial_theta_dot
     from ffsm_model import model as fm
-    from ffsm_nmpc_node.closed_loop import run_closed_loop
+    from ffsm_eval.closed_loop import run_closed_loop
     from ffsm_nmpc_node.config import config_from_dict
     from obstacle_node.motions import obstacle_states, obstacles_from_list
     from virtual_leader.dropouts import dropouts_from_dict, noise_offsets

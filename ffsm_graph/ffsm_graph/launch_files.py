@@ -40,8 +40,8 @@ EXECUTABLE_PACKAGE = {
     'virtual_leader_node': 'virtual_leader',
     'obstacle_node': 'obstacle_node',
     'ffsm_nmpc_node': 'ffsm_nmpc_node',
-    'ffsm_recorder': 'ffsm_graph',
-    'ffsm_foxglove_bridge': 'ffsm_graph',
+    'ffsm_recorder': 'ffsm_recorder',
+    'ffsm_foxglove_bridge': 'ffsm_recorder',
 }
 START_DELAY_S = 3.0
 # Numbers in the params files are compared to this absolute tolerance, not bit for bit: some are
@@ -99,7 +99,7 @@ MODE = {mode!r}
 NODES = [
 {rows}
 ]
-RECORDER = ('ffsm_graph', 'ffsm_recorder', 'ffsm_recorder')
+RECORDER = ('ffsm_recorder', 'ffsm_recorder', 'ffsm_recorder')
 START_DELAY_S = {START_DELAY_S!r}
 
 
@@ -119,7 +119,7 @@ def generate_launch_description():
     actions.append(Node(package=package, executable=executable, name=name, output='screen',
                         parameters=[os.path.join(params, name + '.yaml'), {{'out': LaunchConfiguration('bag')}}],
                         condition=IfCondition(LaunchConfiguration('record'))))
-    actions.append(Node(package='ffsm_graph', executable='ffsm_foxglove_bridge', name='ffsm_foxglove_bridge',
+    actions.append(Node(package='ffsm_recorder', executable='ffsm_foxglove_bridge', name='ffsm_foxglove_bridge',
                         output='screen', condition=IfCondition(LaunchConfiguration('foxglove'))))
     if MODE == 'lockstep':
         # the simulator holds tick 0 until /ffsm/start (reliable, transient local)

@@ -542,7 +542,7 @@ class Launcher:
         remaps applied; ``admission.graph_publishers``), entries the spec gives itself win."""
         params = dict(spec.parameters)
         if spec.ros and spec.executable in ADMITTING:
-            from ffsm_graph.admission import format_input_publishers, graph_publishers, parse_input_publishers
+            from ffsm_interfaces.admission import format_input_publishers, graph_publishers, parse_input_publishers
             entitled = graph_publishers((n.name, n.executable, n.remaps) for n in self.spec.nodes)
             entitled.update(parse_input_publishers(list(params.get('input_publishers', ())),
                                                    f'{spec.name}.input_publishers'))

@@ -151,13 +151,13 @@ except OSError:
 def block_stop_signals() -> None:
     """preexec_fn part: SIGINT and SIGTERM blocked in the child (the mask is inherited through exec)
     until it installs its own handlers and unblocks them (the project's nodes do first thing,
-    ``ffsm_graph.stopsignal``): a stop signal during the interpreter's start-up stays pending and
+    ``ffsm_interfaces.stopsignal``): a stop signal during the interpreter's start-up stays pending and
     is then a clean stop, not a KeyboardInterrupt traceback or a death by signal (nor lost, as an
     ignored one would be)."""
     signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
 
 
-#: console scripts that install ffsm_graph.stopsignal handlers at start (may be started with the
+#: console scripts that install ffsm_interfaces.stopsignal handlers at start (may be started with the
 #: stop signals blocked, see block_stop_signals)
 STOP_AWARE = frozenset({'ffsm_sim_node', 'ffsm_nmpc_node', 'virtual_leader_node', 'obstacle_node',
                         'ffsm_recorder'})

@@ -52,7 +52,7 @@ from typing import Any, Mapping
 import yaml
 
 from ffsm_graph import share as _share
-from ffsm_graph.paramspec import ParamSpec, validate_params
+from ffsm_model.paramspec import ParamSpec, validate_params
 from ffsm_model.errors import ConfigError
 
 __all__ = ['Scenario', 'load_scenario', 'scenario_from_dict', 'merge_model', 'SECTIONS', 'RUN_SPECS', 'SCENARIO_DIR',

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from ffsm_graph.campaign_metrics import Trace, status_names
+from ffsm_eval.campaign_metrics import Trace, status_names
 from ffsm_graph.scenario import Scenario
 
 __all__ = ['run_scenario_pure', 'scenario_functions']
@@ -58,7 +58,7 @@ def run_scenario_pure(scn: Scenario, *, obstacles: bool = True, substep_clearanc
     """
     from ffsm_graph.scenario_params import node_parameters
     from ffsm_model import model as fm
-    from ffsm_nmpc_node.closed_loop import run_closed_loop
+    from ffsm_eval.closed_loop import run_closed_loop
     from ffsm_nmpc_node.config import config_from_dict
     from ffsm_nmpc_node.mpc import NmpcController
 

@@ -22,7 +22,7 @@ NODES = [
     ('obstacle_node', 'obstacle_node', 'obstacle_node'),
     ('ffsm_nmpc_node', 'ffsm_nmpc_node', 'ffsm_nmpc'),
 ]
-RECORDER = ('ffsm_graph', 'ffsm_recorder', 'ffsm_recorder')
+RECORDER = ('ffsm_recorder', 'ffsm_recorder', 'ffsm_recorder')
 START_DELAY_S = 3.0
 
 
@@ -42,7 +42,7 @@ def generate_launch_description():
     actions.append(Node(package=package, executable=executable, name=name, output='screen',
                         parameters=[os.path.join(params, name + '.yaml'), {'out': LaunchConfiguration('bag')}],
                         condition=IfCondition(LaunchConfiguration('record'))))
-    actions.append(Node(package='ffsm_graph', executable='ffsm_foxglove_bridge', name='ffsm_foxglove_bridge',
+    actions.append(Node(package='ffsm_recorder', executable='ffsm_foxglove_bridge', name='ffsm_foxglove_bridge',
                         output='screen', condition=IfCondition(LaunchConfiguration('foxglove'))))
     if MODE == 'lockstep':
         # the simulator holds tick 0 until /ffsm/start (reliable, transient local)

@@ -10,7 +10,7 @@ import math
 from dataclasses import dataclass, fields, replace
 from typing import Any, Mapping
 
-from ffsm_graph.paramspec import ParamSpec, validate_params
+from ffsm_model.paramspec import ParamSpec, validate_params
 from ffsm_model.errors import ConfigError
 
 __all__ = ['NMPC_PARAMS', 'LIVE_PARAMS', 'NmpcConfig', 'config_from_dict', 'PREDICTOR_TYPES', 'QP_SOLVERS']

@@ -20,8 +20,9 @@ Formulation (docs/controller.md has the derivation):
   ``_constraints``, ``_solve``, ``_torque``;
 - output torque ``tau = H(x_k) u_k + c(x_k)``, clamped to the limits.
 
-``STATUS_CODES`` / ``FALLBACK_CODES`` / ``PREDICTOR_CODES`` are the integer codes of the
-``status`` / ``fallback`` / ``predictor`` columns of ``/nmpc/step_info``.
+``STATUS_CODES`` / ``FALLBACK_CODES`` / ``PREDICTOR_CODES`` (the integer codes of the ``status`` /
+``fallback`` / ``predictor`` columns of ``/nmpc/step_info``) and ``step_info_labels`` are defined in
+``ffsm_interfaces.step_info`` and re-exported here.
 """
 from __future__ import annotations
 
@@ -33,12 +34,13 @@ from typing import Any
 import numpy as np
 
 from ffsm_model.errors import ConfigError
+from ffsm_interfaces.step_info import (FALLBACK_CODES, MODE_CODES, PREDICTOR_CODES, STATUS_CODES,  # noqa: F401
+                                     step_info_labels)
 from ffsm_model.model import FfsmModel
 from ffsm_nmpc_node.barycentric import BarycentricModel, perp
 from ffsm_nmpc_node.condensed import condense
 from ffsm_nmpc_node.config import LIVE_PARAMS, NmpcConfig
 from ffsm_nmpc_node.dampers import BodyClearance, clearances, rotate
-from ffsm_nmpc_node.predictor import PREDICTOR_CODES
 from ffsm_nmpc_node.qp import (PiqpBackend, Qp, QpLayout, QpSolution, assemble, is_finite_qp, make_backend,
                                violation)
 from ffsm_nmpc_node.safety import filter_input
@@ -46,18 +48,6 @@ from ffsm_nmpc_node.safety import filter_input
 __all__ = ['NmpcController', 'StepResult', 'STATUS_CODES', 'FALLBACK_CODES', 'PREDICTOR_CODES',
            'MODE_CODES', 'step_info_labels', 'step_info_row', 'shape_reference', 'braking_gain']
 
-STATUS_CODES = {
-    'solved': 0,               # solved to tolerance (DAQP: optimal; or its backstop PIQP solved)
-    'solved_inaccurate': 1,    # OSQP only: accepted
-    'max_iter_reached': 2,     # accepted if the iterate is primal feasible to 1e-3, else fallback
-    'time_limit_reached': 3,   # same rule
-    'primal_infeasible': 4,    # fallback (cannot happen by design: every damper row is slacked)
-    'dual_infeasible': 5,      # fallback
-    'non_finite': 6,           # non-finite data or solution: fallback
-    'other_failure': 7,        # any other solver status: fallback
-}
-FALLBACK_CODES = {'none': 0, 'shifted_plan': 1, 'zero_accel': 2, 'brake': 3, 'qp_iterate': 4}
-MODE_CODES = {'track': 0, 'brake': 1}
 
 # Measured for the parameters held_torque_weight (config): pure loop, at-cap steps on the review
 # scenario s01 (torque-saturated catch-up): 1e4 -> 242, 1e2 -> 26, 1 -> 13 (the diagonal-only torque
@@ -99,13 +89,6 @@ class StepResult:
     mode: int = 0
     max_slack: float = 0.0
     shaped_points: int = 0
-
-
-def step_info_labels(n: int) -> list[str]:
-    """Column labels of ``/nmpc/step_info`` (docs/ARCHITECTURE.md)."""
-    return (['t_s', 'solve_ms', 'step_ms', 'iterations', 'osqp_status', 'status', 'fallback',
-             'lambda_cf', 'predictor', 'cond_number', 'active_dampers', 'min_pred_clearance_m',
-             'clamped'] + [f'tau_{i + 1}' for i in range(n)] + [f'u_{i + 1}' for i in range(n)])
 
 
 def step_info_row(t: float, res: StepResult, lambda_cf: float = 0.0,

@@ -1,7 +1,7 @@
 """The controller node ``ffsm_nmpc`` (console script ``ffsm_nmpc_node``): a thin adapter around
 ``ffsm_nmpc_node.mpc.NmpcController`` (+ ``ReferenceTracker``, ``ObstacleTracker``).
 
-Topics (names and QoS from ``ffsm_graph.topics``, encodings in docs/ARCHITECTURE.md):
+Topics (names and QoS from ``ffsm_interfaces.topics``, encodings in docs/ARCHITECTURE.md):
 
 - subscribes ``/ffsm/joint_states`` (theta, theta_dot), ``/ffsm/base_odom`` (x0, y0, psi0 and the
   base twist), ``/leader/pose``, ``/leader/preview``, ``/obstacles/states``. Never
@@ -25,7 +25,7 @@ order / stale, frame ids, empty or overlong paths) and rejected with a counter
 The torque command is checked once more here: finite (else zero, ``torque_non_finite``) and within
 ``tau_max`` (else clamped, ``torque_clamped_node``).
 
-Admission (issue 15, ``ffsm_graph.admission``): every input, rclpy's own ``/clock`` subscription
+Admission (issue 15, ``ffsm_interfaces.admission``): every input, rclpy's own ``/clock`` subscription
 included, is accepted only from its entitled node (``input_publishers``; others are dropped before
 any check, ``rejected_<topic>_foreign_publisher`` / ``_unknown_publisher``; parameter
 ``allow_foreign_publishers``). Stamps are judged against this node's own clock, also before the first
@@ -62,15 +62,17 @@ from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import Float64MultiArray
 
-from ffsm_graph import topics as tp
-from ffsm_graph.cdr import joint_state_cdr, labelled_row_cdr, path_cdr
-from ffsm_graph.convert import InvalidMessage, cloud_to_obstacles, joint_state_arrays, odometry_to_base, stamp_to_ns
-from ffsm_graph.rosparams import declare_and_get, reject_unknown_overrides
-from ffsm_graph.admission import PUBLISHER_REASONS, PUBLISHER_SPECS, judge_stamp
-from ffsm_graph.spin import TakeLoop, input_key, install_gate
+from ffsm_interfaces import topics as tp
+from ffsm_interfaces.cdr import joint_state_cdr, labelled_row_cdr, path_cdr
+from ffsm_interfaces.convert import InvalidMessage, cloud_to_obstacles, joint_state_arrays, odometry_to_base, stamp_to_ns
+from ffsm_interfaces.rosparams import declare_and_get, reject_unknown_overrides
+from ffsm_interfaces.admission import PUBLISHER_REASONS, PUBLISHER_SPECS, judge_stamp
+from ffsm_interfaces.spin import TakeLoop, input_key, install_gate
 from ffsm_model import model as fm
 from ffsm_model.errors import ConfigError
-from ffsm_nmpc_node.mpc import PREDICTOR_CODES, NmpcController, step_info_labels, step_info_row
+from ffsm_nmpc_node.mpc import NmpcController, step_info_row
+from ffsm_interfaces.step_info import step_info_labels
+from ffsm_interfaces.step_info import PREDICTOR_CODES
 from ffsm_nmpc_node.obstacles import ObstacleTracker
 from ffsm_nmpc_node.params import NODE_PARAMS, REJECT_REASONS, NodeConfig, check_values, node_config
 from ffsm_nmpc_node.reference import ReferenceInfo, ReferenceTracker, end_effector_state
@@ -167,7 +169,7 @@ class NmpcNode(Node):
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._last_exc_log = -math.inf
         self._path_count = 0
-        # the step_info row and the command are published serialized (ffsm_graph.cdr: the bytes of
+        # the step_info row and the command are published serialized (ffsm_interfaces.cdr: the bytes of
         # make_labelled_row / joint_state_msg, without the Python messages)
         self._info_label = ','.join(self.labels)
         self._next_diag = time.monotonic() + cfg.diagnostics_period_s
@@ -459,7 +461,7 @@ class NmpcNode(Node):
     def drain(self, loop) -> None:
         """Serve the messages already received, at most ``drain_max``.
 
-        ``loop``: an ``ffsm_graph.spin.TakeLoop`` (messages taken from the subscriptions directly,
+        ``loop``: an ``ffsm_interfaces.spin.TakeLoop`` (messages taken from the subscriptions directly,
         rounds in creation order until one takes nothing: a few C calls when nothing is pending), or
         an rclpy executor (``spin_once(timeout_sec=0)`` until two calls in a row ran none of this
         node's callbacks; each such call builds a new wait set, ~0.3-1 ms of CPU)."""
@@ -683,12 +685,12 @@ class NmpcNode(Node):
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ffsm_nmpc_node``: 0 on a clean stop, 2 on an invalid parameter.
 
-    The spin loop is a ``ffsm_graph.spin.TakeLoop``; ``FFSM_NMPC_LOOP=executor`` in the environment
+    The spin loop is a ``ffsm_interfaces.spin.TakeLoop``; ``FFSM_NMPC_LOOP=executor`` in the environment
     selects the previous loop (``SingleThreadedExecutor.spin_once`` + a ``spin_once(0)`` drain), kept
     for A/B measurements (docs/performance.md)."""
     from rclpy.signals import SignalHandlerOptions
 
-    from ffsm_graph import stopsignal
+    from ffsm_interfaces import stopsignal
     legacy = os.environ.get('FFSM_NMPC_LOOP', '').strip().lower() == 'executor'
     stopsignal.install()        # SIGINT / SIGTERM: a flag the loop checks (clean stop at any moment)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)

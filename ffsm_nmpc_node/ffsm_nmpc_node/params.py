@@ -4,7 +4,7 @@
 
 - ``NMPC_PARAMS`` (``ffsm_nmpc_node.config``): the controller (h, Np, Nc, Q, T, limits, dampers,
   CF, predictor, OSQP);
-- ``MODEL_SPECS`` (``ffsm_graph.model_params``): the controller's model, same names as the
+- ``MODEL_SPECS`` (``ffsm_model.model_params``): the controller's model, same names as the
   simulator's (``model_m0``, ``link_a``, ...);
 - ``ADAPTER_SPECS``: what the ROS adapter itself needs (below).
 
@@ -22,8 +22,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ffsm_graph.model_params import MODEL_PARAM_NAMES, MODEL_SPECS, model_from_params
-from ffsm_graph.paramspec import ParamSpec, validate_params
+from ffsm_model.model_params import MODEL_PARAM_NAMES, MODEL_SPECS, model_from_params
+from ffsm_model.paramspec import ParamSpec, validate_params
 from ffsm_model.errors import ConfigError
 from ffsm_model.model import FfsmModel
 from ffsm_nmpc_node.config import NMPC_PARAMS, NmpcConfig, config_from_dict

@@ -37,14 +37,11 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ffsm_interfaces.step_info import PREDICTOR_CODES  # the predictor column of /nmpc/step_info
+
 __all__ = ['Prediction', 'FittedModel', 'normal_equations', 'cramer_solve', 'fit_polynomial',
            'predict', 'predict_hold', 'predict_poly', 'predict_circle', 'fit_model', 'select_model',
            'PREDICTOR_CODES', 'PREDICTOR_KINDS', 'AUTO_CANDIDATES']
-
-PREDICTOR_CODES = {'none': 0, 'hold': 1, 'poly': 2, 'circle': 3, 'circle_line_fallback': 4,
-                   'cv': 5, 'ca': 6, 'conic': 7, 'fourier': 8, 'preview': 9}
-"""``predictor`` column of /nmpc/step_info: 0 = leader reference in use (no CF); ``preview`` = the
-last received preview, used first during a CF (``ReferenceTracker``)."""
 
 PREDICTOR_KINDS = ('auto', 'poly', 'circle', 'conic', 'fourier', 'cv', 'ca', 'hold')
 

@@ -45,7 +45,8 @@ from typing import NamedTuple
 import numpy as np
 
 from ffsm_nmpc_node.config import NmpcConfig
-from ffsm_nmpc_node.predictor import PREDICTOR_CODES, FittedModel, fit_model
+from ffsm_nmpc_node.predictor import FittedModel, fit_model
+from ffsm_interfaces.step_info import PREDICTOR_CODES
 
 __all__ = ['CatchUp', 'ReferenceInfo', 'ReferenceTracker', 'catch_up', 'end_effector_state']
 

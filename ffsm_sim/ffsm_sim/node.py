@@ -1,7 +1,7 @@
 """The simulator node ``ffsm_sim`` (console script ``ffsm_sim_node``): a thin adapter around
 ``ffsm_sim.plant.Plant``.
 
-Topics (names and QoS from ``ffsm_graph.topics``, encodings in docs/ARCHITECTURE.md):
+Topics (names and QoS from ``ffsm_interfaces.topics``, encodings in docs/ARCHITECTURE.md):
 
 - subscribes ``/ffsm/torque_cmd`` (``sensor_msgs/JointState``: names ``joint1..N`` + effort [N m];
   ``header.stamp`` = stamp of the state the command answers). JointState rather than the ros2_control
@@ -30,7 +30,7 @@ tick (the tick waits for a valid command; ``lockstep_resend_s`` re-publishes the
 in realtime the previous command keeps holding until its timeout. Stamps are judged against this
 node's own time (the tick it is at, the last state it published), never against other messages.
 
-Publisher identity (``ffsm_graph.admission``): every input (``/ffsm/torque_cmd``,
+Publisher identity (``ffsm_interfaces.admission``): every input (``/ffsm/torque_cmd``,
 ``/leader/ground_truth``, ``/obstacles/states``, the start topic) is accepted only from its entitled
 node (``input_publishers``); others are dropped before any check and counted
 ``rejected_<input>_foreign_publisher`` / ``..._unknown_publisher`` (``allow_foreign_publishers``
@@ -62,14 +62,14 @@ from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import Empty, Float64MultiArray
 from visualization_msgs.msg import Marker, MarkerArray
 
-from ffsm_graph import topics as tp
-from ffsm_graph.cdr import (clock_cdr, decode_labelled_row, header_stamp_ns, joint_state_cdr, odometry_cdr,
+from ffsm_interfaces import topics as tp
+from ffsm_interfaces.cdr import (clock_cdr, decode_labelled_row, header_stamp_ns, joint_state_cdr, odometry_cdr,
                             pose_stamped_cdr)
-from ffsm_graph.convert import (InvalidMessage, labelled_row, ns_to_stamp, odometry_values, stamp_to_ns,
+from ffsm_interfaces.convert import (InvalidMessage, labelled_row, ns_to_stamp, odometry_values, stamp_to_ns,
                                 yaw_to_quaternion)
-from ffsm_graph.rosparams import declare_and_get, reject_unknown_overrides
-from ffsm_graph.admission import PUBLISHER_REASONS, PUBLISHER_SPECS
-from ffsm_graph.spin import input_key, install_gate, spin
+from ffsm_interfaces.rosparams import declare_and_get, reject_unknown_overrides
+from ffsm_interfaces.admission import PUBLISHER_REASONS, PUBLISHER_SPECS
+from ffsm_interfaces.spin import input_key, install_gate, spin
 from ffsm_model import model as fm
 from ffsm_model.errors import ConfigError
 from ffsm_sim.params import REJECT_REASONS, SIM_SPECS, SimConfig, check_torque_command, sim_config
@@ -123,7 +123,7 @@ def markers_msg(model: fm.FfsmModel, q: np.ndarray, stamp_ns: int) -> MarkerArra
 
 
 class _LabelledRow:
-    """What ``ffsm_graph.convert.labelled_row`` reads of a Float64MultiArray, from its raw decoding."""
+    """What ``ffsm_interfaces.convert.labelled_row`` reads of a Float64MultiArray, from its raw decoding."""
 
     class _Dim:
         def __init__(self, label: str) -> None:
@@ -175,7 +175,7 @@ class SimNode(Node):
             self._state_out = False
             self._waiting: set[str] = set()
             self._last_progress = time.monotonic()
-            # raw: only the tick's time is read from these (ffsm_graph.cdr), the Python messages
+            # raw: only the tick's time is read from these (ffsm_interfaces.cdr), the Python messages
             # (a PointCloud2 with its PointField objects) are never built
             if 'leader' in cfg.lockstep_wait_for:
                 self.create_subscription(Float64MultiArray, tp.TOPIC_LEADER_TRUTH, self._on_leader_truth,
@@ -228,7 +228,7 @@ class SimNode(Node):
         return self.k * self.cfg.period_ns
 
     def _publish_state(self, stamp_ns: int) -> None:
-        # serialized directly (ffsm_graph.cdr: the bytes of joint_state_msg / odometry_msg /
+        # serialized directly (ffsm_interfaces.cdr: the bytes of joint_state_msg / odometry_msg /
         # pose_stamped_msg, without building the Python messages)
         q, qd = self.plant.state
         n = self.cfg.n
@@ -460,7 +460,7 @@ def main(args: list[str] | None = None) -> int:
     """Entry point of ``ffsm_sim_node``: 0 on a clean stop, 2 on an invalid parameter."""
     from rclpy.signals import SignalHandlerOptions
 
-    from ffsm_graph import stopsignal
+    from ffsm_interfaces import stopsignal
     stopsignal.install()        # SIGINT / SIGTERM: a flag the spin loop checks (clean stop at any moment)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     try:

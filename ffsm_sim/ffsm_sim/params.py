@@ -1,6 +1,6 @@
 """Parameters of the simulator node and its torque-command checks (pure: no rclpy).
 
-The model parameters (``model_*``, ``link_*``) are ``ffsm_graph.model_params.MODEL_SPECS``, shared
+The model parameters (``model_*``, ``link_*``) are ``ffsm_model.model_params.MODEL_SPECS``, shared
 with the controller node (same names in both).
 
 ROS parameters (``SIM_SPECS``; every one has a description and a range, an invalid value stops the
@@ -40,8 +40,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from ffsm_graph.model_params import MODEL_SPECS, model_from_params
-from ffsm_graph.paramspec import ParamSpec, validate_params
+from ffsm_model.model_params import MODEL_SPECS, model_from_params
+from ffsm_model.paramspec import ParamSpec, validate_params
 from ffsm_model.errors import ConfigError
 from ffsm_model.model import FfsmModel
 

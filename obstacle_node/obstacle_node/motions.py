@@ -27,7 +27,7 @@ from typing import Any, Mapping, Protocol, Sequence
 
 import numpy as np
 
-from ffsm_graph.paramspec import ParamSpec, validate_params
+from ffsm_model.paramspec import ParamSpec, validate_params
 from ffsm_model.errors import ConfigError
 
 __all__ = ['Motion', 'ConstantVelocity', 'Circular', 'Waypoints', 'Obstacle', 'MOTION_TYPES', 'MOTION_SPECS',

@@ -3,7 +3,7 @@
 Thin adapter around :class:`obstacle_node.params.ObstacleCore`. Lockstep (``use_sim_time`` true):
 one message per new ``/clock`` value (a repeated stamp re-publishes the same states so a simulator
 that missed them can proceed). Realtime: a wall timer at ``rate_hz``, motion time starting at the
-first tick. ``/diagnostics`` on a wall (steady) timer. Encoding: ``ffsm_graph.convert``.
+first tick. ``/diagnostics`` on a wall (steady) timer. Encoding: ``ffsm_interfaces.convert``.
 """
 from __future__ import annotations
 
@@ -16,13 +16,13 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import Marker, MarkerArray
 
-from ffsm_graph import topics as T
-from ffsm_graph.cdr import point_cloud_cdr
-from ffsm_graph.convert import (OBSTACLE_POINT_STEP, diagnostic_array, ns_to_stamp, obstacles_to_cloud_fields,
+from ffsm_interfaces import topics as T
+from ffsm_interfaces.cdr import point_cloud_cdr
+from ffsm_interfaces.convert import (OBSTACLE_POINT_STEP, diagnostic_array, ns_to_stamp, obstacles_to_cloud_fields,
                                 stamp_to_ns)
-from ffsm_graph.rosparams import declare_and_get, reject_unknown_overrides, resolve_clock_mode
-from ffsm_graph.admission import PUBLISHER_REASONS, PUBLISHER_SPECS
-from ffsm_graph.spin import input_key, install_gate
+from ffsm_interfaces.rosparams import declare_and_get, reject_unknown_overrides, resolve_clock_mode
+from ffsm_interfaces.admission import PUBLISHER_REASONS, PUBLISHER_SPECS
+from ffsm_interfaces.spin import input_key, install_gate
 from obstacle_node.params import OBSTACLE_NODE_SPECS, ObstacleCore, obstacle_config
 
 __all__ = ['ObstacleNode', 'main', 'markers']
@@ -105,7 +105,7 @@ class ObstacleNode(Node):
 
     def _publish(self, t_ns: int, epoch_ns: int) -> None:
         states, ids, markers_due = self.core.tick(t_ns, epoch_ns)
-        # serialized directly (ffsm_graph.cdr: the bytes of obstacles_to_cloud's message)
+        # serialized directly (ffsm_interfaces.cdr: the bytes of obstacles_to_cloud's message)
         fields, data = obstacles_to_cloud_fields(states, ids)
         msg = point_cloud_cdr(t_ns, self.cfg.frame_id, fields, 1, len(data) // OBSTACLE_POINT_STEP,
                               OBSTACLE_POINT_STEP, data)
@@ -126,7 +126,7 @@ class ObstacleNode(Node):
 
 def main(args=None) -> int:
     """Console script ``obstacle_node``: 0 on a clean shutdown, 2 on an invalid parameter."""
-    from ffsm_graph.spin import run_node
+    from ffsm_interfaces.spin import run_node
     return run_node(ObstacleNode, NODE_NAME, args)
 
 

@@ -30,8 +30,8 @@ from typing import Any, Mapping
 import numpy as np
 import yaml
 
-from ffsm_graph.paramspec import ParamSpec, validate_params
-from ffsm_graph.topics import WORLD_FRAME
+from ffsm_model.paramspec import ParamSpec, validate_params
+from ffsm_interfaces.topics import WORLD_FRAME
 from ffsm_model.errors import ConfigError
 from obstacle_node.motions import Obstacle, obstacle_states, obstacles_from_list, obstacles_to_list
 

@@ -26,7 +26,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from ffsm_graph.paramspec import ParamSpec, validate_params
+from ffsm_model.paramspec import ParamSpec, validate_params
 from ffsm_model.errors import ConfigError
 
 __all__ = ['DropoutSchedule', 'Decision', 'RANDOM_MODELS', 'DROPOUT_SPECS', 'RANDOM_SPECS', 'NOISE_SPECS',

@@ -19,12 +19,12 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64MultiArray
 
-from ffsm_graph import topics as T
-from ffsm_graph.cdr import labelled_row_cdr, path_cdr, pose_stamped_cdr
-from ffsm_graph.convert import diagnostic_array, stamp_to_ns
-from ffsm_graph.rosparams import declare_and_get, reject_unknown_overrides, resolve_clock_mode
-from ffsm_graph.admission import PUBLISHER_REASONS, PUBLISHER_SPECS
-from ffsm_graph.spin import input_key, install_gate
+from ffsm_interfaces import topics as T
+from ffsm_interfaces.cdr import labelled_row_cdr, path_cdr, pose_stamped_cdr
+from ffsm_interfaces.convert import diagnostic_array, stamp_to_ns
+from ffsm_interfaces.rosparams import declare_and_get, reject_unknown_overrides, resolve_clock_mode
+from ffsm_interfaces.admission import PUBLISHER_REASONS, PUBLISHER_SPECS
+from ffsm_interfaces.spin import input_key, install_gate
 from virtual_leader.params import LEADER_SPECS, LeaderCore, LeaderTick, leader_config
 
 __all__ = ['VirtualLeaderNode', 'main']
@@ -94,7 +94,7 @@ class VirtualLeaderNode(Node):
         self._counter += 1
 
     def _publish(self, tick: LeaderTick) -> None:
-        # serialized directly (ffsm_graph.cdr, the bytes rclpy would send): building the preview as
+        # serialized directly (ffsm_interfaces.cdr, the bytes rclpy would send): building the preview as
         # a Path of preview_n PoseStamped objects cost ~1 ms of CPU per tick (docs/performance.md)
         frame = self.cfg.frame_id
         if tick.publish:
@@ -118,7 +118,7 @@ class VirtualLeaderNode(Node):
 
 def main(args=None) -> int:
     """Console script ``virtual_leader_node``: 0 on a clean shutdown, 2 on an invalid parameter."""
-    from ffsm_graph.spin import run_node
+    from ffsm_interfaces.spin import run_node
     return run_node(VirtualLeaderNode, NODE_NAME, args)
 
 

@@ -37,8 +37,8 @@ from typing import Any, Mapping
 import numpy as np
 import yaml
 
-from ffsm_graph.paramspec import ParamSpec, validate_params
-from ffsm_graph.topics import WORLD_FRAME
+from ffsm_model.paramspec import ParamSpec, validate_params
+from ffsm_interfaces.topics import WORLD_FRAME
 from ffsm_model.errors import ConfigError
 from virtual_leader.dropouts import (NOISE_SPECS, DropoutSchedule, dropouts_from_dict, dropouts_to_dict,
                                      noise_offsets)

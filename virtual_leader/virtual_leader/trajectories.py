@@ -33,7 +33,7 @@ from typing import Any, Mapping, Protocol, Sequence
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from ffsm_graph.paramspec import ParamSpec, validate_params
+from ffsm_model.paramspec import ParamSpec, validate_params
 from ffsm_model.errors import ConfigError
 
 __all__ = ['Trajectory', 'Harmonic', 'PiecewiseLinear', 'Spline', 'circle', 'ellipse', 'lissajous',

@@ -1,0 +1,1 @@
+"""Benchmarks of ffsm-nmpc: controller step, plant, graph, the CasADi/IPOPT peer, machine description."""

@@ -1,0 +1,489 @@
+"""The benchmark peer: a CasADi + IPOPT nonlinear MPC for the same tracking task.
+
+This is the yardstick our QP-based NMPC (``ffsm_nmpc_node.mpc``) is measured against in
+``./ffsm bench``: a full nonlinear solve of the tracking problem at every step, with no
+linearisation, warm-started from the shifted previous solution. It shares nothing with our
+controller: the model is derived here, symbolically, from the kinetic energy.
+
+Model (derived in :class:`SymbolicModel`, checked against ``ffsm_model.model`` in
+``tests/test_peer_model.py``):
+
+* planar base (body 0) + ``n`` revolute links, zero gravity, zero linear and angular momentum,
+  the system centre of mass fixed at the world origin;
+* the base position is eliminated by the fixed centre of mass; the base attitude ``psi0`` is kept
+  as a state and follows ``psi0_dot = a(theta) . theta_dot`` from zero angular momentum;
+* substituting the zero-momentum base velocity into the kinetic energy gives
+  ``T* = 1/2 theta_dot^T H(theta) theta_dot`` with ``H`` the generalized inertia of Eq. (3); the
+  reduced motion is the Euler-Lagrange equation of ``T*`` (exact at zero momentum):
+  ``tau = H theta_dd + c``, ``c = (dH/dt) theta_dot - 1/2 d/dtheta (theta_dot^T H theta_dot)``;
+* the output is the end-effector position in the world frame.
+
+NMPC (built once by :class:`IpoptPeer`, an ``nlpsol('ipopt')`` with parameters for the state,
+the previous torque, the reference and the obstacles):
+
+* state ``x = [theta (n), theta_dot (n), psi0]``, input ``tau (n)`` held over each period ``h``;
+* multiple shooting over ``Np`` intervals, one RK4 step per interval (``rk4_substeps`` to refine);
+* cost ``sum_k q_weight ||ee(x_k) - r_k||^2 + sum_k r_weight ||tau_k - tau_{k-1}||^2``, ``k = 1..Np``;
+* bounds ``|tau| <= tau_max``;
+* obstacles as nonlinear distance constraints: every link is sampled at ``points_per_link``
+  points evenly spaced at ``s`` (joint to joint, the EE included) and each sample must keep
+  ``||p - o_k|| >= r_o + margin + s/2`` from the obstacle centre ``o_k`` (constant-velocity
+  prediction ``o_k = o + k h v``). Since every point of a segment lies within ``s/2`` of a sample,
+  this guarantees a segment clearance ``>= r_o + margin`` (sound, smooth, no min/clamp). The
+  base is a disc of radius ``base_radius`` (circumscribed square by default). Each obstacle and
+  step has one slack ``>= 0`` with an exact (L1) penalty so the NLP is always feasible.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from ffsm_eval.symbolic import ArmParams, SymbolicModel, ensure_casadi, paper_params, params_from_model
+from ffsm_model.errors import ConfigError
+
+__all__ = ['ArmParams', 'paper_params', 'params_from_model', 'SymbolicModel', 'PeerConfig',
+           'PeerStep', 'IpoptPeer', 'paper_circle', 'initial_state_on_circle', 'PeerRun',
+           'run_peer_closed_loop', 'ensure_casadi']
+
+
+# --------------------------------------------------------------------------------------------
+# the NMPC
+
+@dataclass(frozen=True)
+class PeerConfig:
+    """Configuration of the IPOPT peer.
+
+    Attributes:
+        h: control period [s].  Np: prediction horizon [steps].
+        tau_max: symmetric torque limit [N m].
+        q_weight: weight of the squared EE tracking error [1/m^2].
+        r_weight: weight of the squared torque increment [1/(N m)^2].
+        max_obstacles: obstacle slots in the NLP (unused slots are parked far away).
+        points_per_link: collision samples per link (joint to joint).
+        margin: extra clearance required beyond the obstacle radius [m].
+        base_collision: include the base (circumscribed disc) in the obstacle constraints.
+        slack_weight: exact-penalty weight of the obstacle slacks [1/m^2].
+        rk4_substeps: RK4 steps per shooting interval.
+        max_iter, tol: IPOPT limits.  max_cpu_time: IPOPT wall limit per solve [s].
+    """
+    h: float = 0.01
+    Np: int = 20
+    tau_max: float = 10.0
+    q_weight: float = 1.0e4
+    r_weight: float = 1.0e-4
+    max_obstacles: int = 1
+    points_per_link: int = 5
+    margin: float = 0.05
+    base_collision: bool = True
+    slack_weight: float = 1.0e4
+    rk4_substeps: int = 1
+    max_iter: int = 100
+    tol: float = 1.0e-8
+    max_cpu_time: float = 5.0
+
+    def __post_init__(self) -> None:
+        if not self.h > 0:
+            raise ConfigError('peer.h', 'must be > 0', self.h)
+        if int(self.Np) != self.Np or self.Np < 1:
+            raise ConfigError('peer.Np', 'must be an integer >= 1', self.Np)
+        if not self.tau_max > 0:
+            raise ConfigError('peer.tau_max', 'must be > 0', self.tau_max)
+        if self.max_obstacles < 0:
+            raise ConfigError('peer.max_obstacles', 'must be >= 0', self.max_obstacles)
+        if self.points_per_link < 2:
+            raise ConfigError('peer.points_per_link', 'must be >= 2', self.points_per_link)
+        if self.max_iter < 1:
+            raise ConfigError('peer.max_iter', 'must be >= 1', self.max_iter)
+
+
+@dataclass(frozen=True)
+class PeerStep:
+    """Result of one peer step.
+
+    Attributes:
+        tau: (n,) torque to apply over the next period [N m].
+        solve_time_s: wall time of the ``nlpsol`` call [s].  step_time_s: whole step [s].
+        iterations: IPOPT iterations.  status: IPOPT return status string.  success: bool.
+        predicted_ee: (Np, 2) predicted EE positions in ``world`` at t + k h, k = 1..Np [m].
+        tau_plan: (Np, n) the planned torques [N m] (``tau == tau_plan[0]`` up to clipping).
+        max_slack: largest obstacle slack [m^2] (0 when every distance constraint holds).
+    """
+    tau: np.ndarray
+    solve_time_s: float
+    step_time_s: float
+    iterations: int
+    status: str
+    success: bool
+    predicted_ee: np.ndarray
+    max_slack: float
+    tau_plan: np.ndarray
+
+
+_FAR = 1.0e3  # parked obstacle position [m]
+
+
+class IpoptPeer:
+    """CasADi + IPOPT multiple-shooting NMPC (see the module docstring).
+
+    ``step(x, tau_prev, reference, obstacles)`` solves one NLP warm-started from the shifted
+    previous solution and returns the first torque.
+    """
+
+    def __init__(self, params: ArmParams, config: PeerConfig = PeerConfig(),
+                 model: SymbolicModel | None = None) -> None:
+        ca = ensure_casadi()
+        self.config = cfg = config
+        self.model = sm = model if model is not None else SymbolicModel(params)
+        n = sm.n
+        nx = 2 * n + 1
+        Np = int(cfg.Np)
+        M = int(cfg.max_obstacles)
+        self.n, self.nx, self.Np, self.M = n, nx, Np, M
+        pts_fun, half = sm.collision_points(cfg.points_per_link)
+        ph, pw = params.base_half_size
+        base_r = math.hypot(ph, pw)
+
+        # parameters: x0 (nx), tau_prev (n), reference (2 Np), obstacles (5 M) [x y vx vy r]
+        P_x0 = ca.SX.sym('x0', nx)
+        P_tau = ca.SX.sym('tau_prev', n)
+        P_ref = ca.SX.sym('ref', 2, Np)
+        P_obs = ca.SX.sym('obs', 5, M) if M else ca.SX(5, 0)
+        # decision vector, stage-ordered: [X0, (U_k, S_k, X_{k+1}) for k in 0..Np-1]
+        X = [ca.SX.sym(f'X{k}', nx) for k in range(Np + 1)]
+        U = [ca.SX.sym(f'U{k}', n) for k in range(Np)]
+        S = [ca.SX.sym(f'S{k}', M) for k in range(Np)]
+        w = [X[0]]
+        for k in range(Np):
+            w += [U[k], S[k], X[k + 1]]
+        self._stage_w = n + M + nx
+        dt = cfg.h / cfg.rk4_substeps
+        J = 0
+        g = [X[0] - P_x0]
+        nrows_obs = 0
+        for k in range(Np):
+            xk = X[k]
+            for _ in range(cfg.rk4_substeps):
+                xk = sm.rk4(xk, U[k], dt)
+            stage_g = [X[k + 1] - xk]
+            psi_k, th_k = X[k + 1][2 * n], X[k + 1][:n]
+            err = sm.ee(psi_k, th_k) - P_ref[:, k]
+            du = U[k] - (P_tau if k == 0 else U[k - 1])
+            J = J + cfg.q_weight * ca.dot(err, err) + cfg.r_weight * ca.dot(du, du)
+            if M:
+                pts = pts_fun(psi_k, th_k)
+                base_c = sm.base(psi_k, th_k)
+                rows = []
+                for o in range(M):
+                    oc = P_obs[0:2, o] + (k + 1) * cfg.h * P_obs[2:4, o]
+                    r_req = P_obs[4, o] + cfg.margin + half
+                    for j in range(pts.size2()):
+                        d = pts[:, j] - oc
+                        rows.append(ca.dot(d, d) - r_req ** 2 + S[k][o])
+                    if cfg.base_collision:
+                        d = base_c - oc
+                        rb = P_obs[4, o] + cfg.margin + base_r
+                        rows.append(ca.dot(d, d) - rb ** 2 + S[k][o])
+                    J = J + cfg.slack_weight * S[k][o]
+                stage_g += rows
+                nrows_obs = len(rows)
+            g += stage_g
+        self._stage_g = nx + nrows_obs
+        w = ca.vertcat(*w)
+        g = ca.vertcat(*g)
+        p = ca.vertcat(P_x0, P_tau, ca.vec(P_ref), ca.vec(P_obs))
+        ee_pred = ca.horzcat(*[sm.ee(X[k + 1][2 * n], X[k + 1][:n]) for k in range(Np)])
+        self._ee_pred = ca.Function('ee_pred', [w], [ee_pred])
+        opts = {
+            'ipopt.print_level': 0, 'print_time': False, 'ipopt.sb': 'yes',
+            'ipopt.max_iter': int(cfg.max_iter), 'ipopt.tol': float(cfg.tol),
+            'ipopt.max_cpu_time': float(cfg.max_cpu_time),
+            'ipopt.warm_start_init_point': 'yes',
+            'ipopt.warm_start_bound_push': 1e-8, 'ipopt.warm_start_mult_bound_push': 1e-8,
+            'ipopt.warm_start_bound_frac': 1e-8, 'ipopt.warm_start_slack_bound_frac': 1e-8,
+            'ipopt.mu_init': 1e-5,
+        }
+        self.solver = ca.nlpsol('peer', 'ipopt', {'x': w, 'p': p, 'f': J, 'g': g}, opts)
+        nw, ng = int(w.size1()), int(g.size1())
+        self.nw, self.ng = nw, ng
+        lbw = -np.inf * np.ones(nw)
+        ubw = np.inf * np.ones(nw)
+        for k in range(Np):
+            base = nx + k * self._stage_w
+            lbw[base:base + n] = -cfg.tau_max
+            ubw[base:base + n] = cfg.tau_max
+            lbw[base + n:base + n + M] = 0.0
+        self.lbw, self.ubw = lbw, ubw
+        lbg = np.zeros(ng)
+        ubg = np.zeros(ng)
+        for k in range(Np):
+            base = nx + k * self._stage_g
+            ubg[base + nx:base + self._stage_g] = np.inf
+        self.lbg, self.ubg = lbg, ubg
+        self._w0: np.ndarray | None = None
+        self._lam_x: np.ndarray | None = None
+        self._lam_g: np.ndarray | None = None
+
+    def reset(self) -> None:
+        """Forget the warm start."""
+        self._w0 = self._lam_x = self._lam_g = None
+
+    def _cold_guess(self, x0: np.ndarray, tau_prev: np.ndarray) -> np.ndarray:
+        w = np.zeros(self.nw)
+        w[:self.nx] = x0
+        for k in range(self.Np):
+            base = self.nx + k * self._stage_w
+            w[base:base + self.n] = tau_prev
+            w[base + self.n + self.M:base + self._stage_w] = x0
+        return w
+
+    def _shift(self, v: np.ndarray, head: int, stage: int) -> np.ndarray:
+        """Drop the first stage of a stage-ordered vector and repeat the last one."""
+        out = v.copy()
+        out[head:-stage] = v[head + stage:]
+        return out
+
+    def step(self, x: np.ndarray, tau_prev: np.ndarray, reference: np.ndarray,
+             obstacles: np.ndarray | None = None) -> PeerStep:
+        """One NMPC step.
+
+        Parameters
+        ----------
+        x : (2n+1,) [theta [rad], theta_dot [rad/s], psi0 [rad]] current state.
+        tau_prev : (n,) [N m] torque applied over the last period.
+        reference : (Np, 2) [m] EE reference in ``world`` at t + k h, k = 1..Np.
+        obstacles : (m, 5) [x, y, vx, vy, radius] in ``world`` [m, m/s], m <= max_obstacles.
+        """
+        t0 = time.perf_counter()
+        x = np.asarray(x, dtype=float).reshape(self.nx)
+        tau_prev = np.asarray(tau_prev, dtype=float).reshape(self.n)
+        ref = np.asarray(reference, dtype=float).reshape(self.Np, 2)
+        obs = np.zeros((5, self.M))
+        obs[0, :] = _FAR
+        obs[1, :] = _FAR * (1 + np.arange(self.M))
+        if obstacles is not None and len(obstacles):
+            o = np.asarray(obstacles, dtype=float).reshape(-1, 5)
+            if len(o) > self.M:
+                raise ConfigError('peer.max_obstacles', f'{len(o)} obstacles given', self.M)
+            obs[:, :len(o)] = o.T
+        p = np.concatenate([x, tau_prev, ref.T.reshape(-1, order='F'), obs.reshape(-1, order='F')])
+        if self._w0 is None:
+            w0 = self._cold_guess(x, tau_prev)
+            args = dict(x0=w0, p=p, lbx=self.lbw, ubx=self.ubw, lbg=self.lbg, ubg=self.ubg)
+        else:
+            w0 = self._shift(self._w0, self.nx, self._stage_w)
+            w0[:self.nx] = x
+            args = dict(x0=w0, p=p, lbx=self.lbw, ubx=self.ubw, lbg=self.lbg, ubg=self.ubg,
+                        lam_x0=self._shift(self._lam_x, self.nx, self._stage_w),
+                        lam_g0=self._shift(self._lam_g, self.nx, self._stage_g))
+        ts = time.perf_counter()
+        sol = self.solver(**args)
+        solve_time = time.perf_counter() - ts
+        st = self.solver.stats()
+        w = np.asarray(sol['x']).ravel()
+        success = bool(st.get('success', False))
+        status = str(st.get('return_status', ''))
+        if np.all(np.isfinite(w)):
+            self._w0 = w
+            self._lam_x = np.asarray(sol['lam_x']).ravel()
+            self._lam_g = np.asarray(sol['lam_g']).ravel()
+        else:
+            self.reset()
+            w = w0
+        tau = np.clip(w[self.nx:self.nx + self.n], -self.config.tau_max, self.config.tau_max)
+        slacks = [w[self.nx + k * self._stage_w + self.n:self.nx + k * self._stage_w + self.n + self.M]
+                  for k in range(self.Np)] if self.M else [np.zeros(1)]
+        pred = np.asarray(self._ee_pred(w)).T
+        plan = np.stack([w[self.nx + k * self._stage_w:self.nx + k * self._stage_w + self.n]
+                         for k in range(self.Np)])
+        return PeerStep(tau=tau, solve_time_s=solve_time, step_time_s=time.perf_counter() - t0,
+                        iterations=int(st.get('iter_count', -1)), status=status, success=success,
+                        predicted_ee=pred, max_slack=float(np.max(np.concatenate(slacks))),
+                        tau_plan=plan)
+
+
+# --------------------------------------------------------------------------------------------
+# the task and a closed loop
+
+def paper_circle(t: np.ndarray | float) -> np.ndarray:
+    """Paper reference x = cos t, y = sin t [m]; returns (..., 2)."""
+    t = np.asarray(t, dtype=float)
+    return np.stack([np.cos(t), np.sin(t)], axis=-1)
+
+
+def initial_state_on_circle(sm: SymbolicModel, elbow: float = 1.0,
+                            target: Sequence[float] = (1.0, 0.0), psi0: float = 0.0) -> np.ndarray:
+    """Joint angles at rest with the EE on ``target`` (world) for base attitude ``psi0``.
+
+    Solved by Newton on ``ee(psi0, theta) = target`` from an elbow-``elbow`` guess. Returns
+    ``x = [theta, 0, psi0]``.
+    """
+    n = sm.n
+    th = np.full(n, 0.0)
+    th[0] = -0.5 * elbow
+    if n > 1:
+        th[1] = 1.2 * elbow
+    tgt = np.asarray(target, dtype=float)
+    for _ in range(100):
+        e = np.asarray(sm.ee(psi0, th)).ravel() - tgt
+        if np.linalg.norm(e) < 1e-13:
+            break
+        Jn = np.zeros((2, n))
+        for i in range(n):
+            d = np.zeros(n)
+            d[i] = 1e-7
+            Jn[:, i] = (np.asarray(sm.ee(psi0, th + d)).ravel()
+                        - np.asarray(sm.ee(psi0, th - d)).ravel()) / 2e-7
+        th = th - np.linalg.lstsq(Jn, e, rcond=None)[0]
+    x = np.zeros(2 * n + 1)
+    x[:n] = th
+    x[2 * n] = psi0
+    return x
+
+
+@dataclass
+class PeerRun:
+    """Measured closed-loop run of the peer (every array per control step)."""
+    t: np.ndarray              # (K,) [s] time of the state the step was computed from
+    ee: np.ndarray             # (K, 2) [m] EE position at t
+    ref: np.ndarray            # (K, 2) [m] reference at t
+    step_time_s: np.ndarray    # (K,) [s] whole peer step
+    solve_time_s: np.ndarray   # (K,) [s] nlpsol call
+    iterations: np.ndarray     # (K,)
+    success: np.ndarray        # (K,) bool
+    tau: np.ndarray            # (K, n) [N m]
+    min_clearance: np.ndarray  # (K,) [m] min link-segment distance to obstacle surfaces (inf if none)
+    plant: str = ''
+    notes: list[str] = field(default_factory=list)
+
+    def error(self) -> np.ndarray:
+        return np.linalg.norm(self.ee - self.ref, axis=1)
+
+    def second_lap_rms(self, t_from: float = 2 * math.pi) -> float:
+        sel = self.t >= t_from
+        if not np.any(sel):
+            return float('nan')
+        return float(np.sqrt(np.mean(self.error()[sel] ** 2)))
+
+
+def _segment_clearance(joints_xy: np.ndarray, obstacles: np.ndarray) -> float:
+    """Min distance [m] from the polyline ``joints_xy`` (k, 2) to obstacle surfaces (m, 5)."""
+    best = math.inf
+    for o in obstacles:
+        c, r = o[:2], o[4]
+        for a, b in zip(joints_xy[:-1], joints_xy[1:]):
+            ab = b - a
+            s = np.clip(np.dot(c - a, ab) / max(np.dot(ab, ab), 1e-300), 0.0, 1.0)
+            best = min(best, float(np.linalg.norm(a + s * ab - c)) - r)
+    return best
+
+
+class _ReducedPlant:
+    """Fallback plant: RK4 on the peer's own reduced dynamics at ``substep`` [s].
+
+    Only used when ``ffsm_sim.plant`` is not importable; the run says so in ``PeerRun.plant``.
+    """
+
+    def __init__(self, sm: SymbolicModel, x0: np.ndarray, substep: float = 1e-3) -> None:
+        self.sm, self.x, self.substep = sm, np.array(x0, dtype=float), substep
+
+    def step(self, tau: np.ndarray, period: float) -> None:
+        k = max(1, int(round(period / self.substep)))
+        for _ in range(k):
+            self.x = np.asarray(self.sm.rk4(self.x, tau, period / k)).ravel()
+
+    def reduced_state(self) -> np.ndarray:
+        return self.x.copy()
+
+    def polyline(self) -> np.ndarray:
+        n = self.sm.n
+        psi, th = self.x[2 * n], self.x[:n]
+        return np.asarray(self.sm.joints(psi, th)).T
+
+
+class _FullPlant:
+    """Adapter around ``ffsm_sim.plant.Plant`` (full dynamics, the same plant as our controller)."""
+
+    def __init__(self, model: Any, x0: np.ndarray, substep: float = 1e-3, period: float = 0.01) -> None:
+        from ffsm_model import model as fm
+        from ffsm_sim import plant as fp
+        self.fm, self.model = fm, model
+        n = (len(x0) - 1) // 2
+        q0 = np.asarray(fm.configuration_at_rest(model, x0[:n], psi0=float(x0[2 * n])), dtype=float)
+        substeps = max(1, int(round(period / substep)))
+        self.plant = fp.Plant(model, period / substeps, substeps, q0=q0, qd0=np.zeros_like(q0))
+        self.n = n
+
+    def step(self, tau: np.ndarray, period: float) -> None:
+        self.plant.step(np.asarray(tau, dtype=float), period)
+
+    def reduced_state(self) -> np.ndarray:
+        q, qd = self.plant.state
+        n = self.n
+        return np.concatenate([np.asarray(q)[3:3 + n], np.asarray(qd)[3:3 + n], [np.asarray(q)[2]]])
+
+    def polyline(self) -> np.ndarray:
+        return np.asarray(self.fm.joint_positions(self.model, self.plant.q))
+
+
+def run_peer_closed_loop(peer: IpoptPeer, t_end: float, x0: np.ndarray | None = None,
+                         obstacles_fn: Callable[[float], np.ndarray] | None = None,
+                         model: Any = None, use_full_plant: bool = True,
+                         progress: Callable[[int, int], None] | None = None) -> PeerRun:
+    """Closed loop of the peer on the plant, tracking :func:`paper_circle` for ``t_end`` [s].
+
+    The plant is ``ffsm_sim.plant.Plant`` on ``model`` (an ``FfsmModel``) when available and
+    ``use_full_plant``; otherwise RK4 (1 ms) on the peer's own reduced model (recorded in
+    ``PeerRun.plant``). ``obstacles_fn(t) -> (m, 5)`` gives the obstacles at t.
+    """
+    cfg = peer.config
+    sm = peer.model
+    n = sm.n
+    if x0 is None:
+        x0 = initial_state_on_circle(sm)
+    plant: Any = None
+    notes: list[str] = []
+    if use_full_plant and model is not None:
+        try:
+            plant = _FullPlant(model, x0, period=cfg.h)
+            plant_name = 'ffsm_sim.plant.Plant (full dynamics)'
+        except (ImportError, AttributeError, TypeError) as exc:
+            notes.append(f'ffsm_sim.plant unavailable ({type(exc).__name__}: {exc}); '
+                         'used RK4 on the peer model')
+            plant = None
+    if plant is None:
+        plant = _ReducedPlant(sm, x0)
+        plant_name = "RK4 1 ms on the peer's reduced model (ffsm_sim.plant not available)"
+    K = int(round(t_end / cfg.h))
+    ts = np.arange(K) * cfg.h
+    ee = np.zeros((K, 2))
+    ref = paper_circle(ts)
+    step_t = np.zeros(K)
+    solve_t = np.zeros(K)
+    iters = np.zeros(K, dtype=int)
+    succ = np.zeros(K, dtype=bool)
+    taus = np.zeros((K, n))
+    clear = np.full(K, np.inf)
+    tau_prev = np.zeros(n)
+    peer.reset()
+    for k in range(K):
+        t = ts[k]
+        x = plant.reduced_state()
+        ee[k] = np.asarray(sm.ee(x[2 * n], x[:n])).ravel()
+        obs = obstacles_fn(t) if obstacles_fn is not None else np.zeros((0, 5))
+        if len(obs):
+            clear[k] = _segment_clearance(plant.polyline(), np.asarray(obs))
+        r = paper_circle(t + cfg.h * np.arange(1, cfg.Np + 1))
+        res = peer.step(x, tau_prev, r, obs)
+        step_t[k], solve_t[k], iters[k], succ[k] = (res.step_time_s, res.solve_time_s,
+                                                    res.iterations, res.success)
+        taus[k] = res.tau
+        plant.step(res.tau, cfg.h)
+        tau_prev = res.tau
+        if progress is not None:
+            progress(k + 1, K)
+    return PeerRun(t=ts, ee=ee, ref=ref, step_time_s=step_t, solve_time_s=solve_t, iterations=iters,
+                   success=succ, tau=taus, min_clearance=clear, plant=plant_name, notes=notes)

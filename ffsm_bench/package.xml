@@ -1,0 +1,26 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>ffsm_bench</name>
+  <version>0.1.0</version>
+  <description>Benchmarks of ffsm-nmpc: controller step, plant, graph, the CasADi/IPOPT peer, machine description.</description>
+  <maintainer email="maintainers@ffsm-nmpc.invalid">ffsm-nmpc maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <!-- Python libraries: rosdistro keys where rosdistro has one, else the pip keys of ros2_ws/rosdep.yaml -->
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-rosbags-pip</exec_depend>
+  <!-- this workspace (only packages below this one: tests/test_layers.py) -->
+  <exec_depend>ffsm_eval</exec_depend>
+  <exec_depend>ffsm_graph</exec_depend>
+  <exec_depend>ffsm_interfaces</exec_depend>
+  <exec_depend>ffsm_model</exec_depend>
+  <exec_depend>ffsm_nmpc_node</exec_depend>
+  <exec_depend>ffsm_sim</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

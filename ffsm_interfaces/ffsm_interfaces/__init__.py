@@ -1,0 +1,1 @@
+"""The ROS contract of ffsm-nmpc: topic names and QoS, CDR encoders/decoders, message conversion, /nmpc/step_info labels and codes, ROS parameter declaration, the spin loop, input admission, stop signals, node entry."""

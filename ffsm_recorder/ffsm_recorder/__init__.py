@@ -1,0 +1,1 @@
+"""Recorder of ffsm-nmpc (MCAP bags, /tf from the states), bag tools, Foxglove bridge."""
