@@ -14,7 +14,8 @@ import pytest
 import yaml
 
 from ffsm_graph.campaign import evaluate_index, run_campaign
-from ffsm_eval.campaign_metrics import Trace, body_clearances, scenario_metrics, screen
+from ffsm_eval.campaign_metrics import Trace, scenario_metrics, screen
+from ffsm_model.clearance import body_clearances
 from ffsm_graph.campaign_spec import draw_scenario, load_spec, scenario_dict, spec_from_dict
 from ffsm_graph.scenario import load_scenario, scenario_from_dict
 from ffsm_model import model as fm

@@ -7,7 +7,7 @@ import pytest
 from ffsm_model import model as fm
 from ffsm_model.geometry import polygon_circle_distance, segment_circle_distance
 from ffsm_nmpc_node.barycentric import BarycentricModel
-from ffsm_eval.closed_loop import initial_configuration
+from ffsm_model.ik import initial_configuration
 from ffsm_nmpc_node.condensed import rollout
 from ffsm_nmpc_node.config import NmpcConfig
 from ffsm_nmpc_node.dampers import clearances

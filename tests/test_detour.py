@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from ffsm_model import model as fm
-from ffsm_eval.closed_loop import initial_configuration
+from ffsm_model.ik import initial_configuration
 from ffsm_nmpc_node.config import NmpcConfig
 from ffsm_nmpc_node.mpc import NmpcController, braking_gain, shape_reference
 

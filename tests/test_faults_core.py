@@ -17,7 +17,9 @@ import math
 import numpy as np
 
 from ffsm_model import model as fm
-from ffsm_eval.closed_loop import initial_configuration, circle, run_closed_loop, true_clearance
+from ffsm_eval.closed_loop import circle, run_closed_loop
+from ffsm_model.clearance import true_clearance
+from ffsm_model.ik import initial_configuration
 from ffsm_nmpc_node.config import NmpcConfig
 from ffsm_nmpc_node.mpc import NmpcController
 from ffsm_interfaces.step_info import FALLBACK_CODES

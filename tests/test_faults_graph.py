@@ -199,7 +199,7 @@ def true_clearances(scn, t: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Clearance [m] between the arm (base + links) and the scenario's obstacles at their true
     position at each t (inf without obstacles)."""
     from ffsm_model.model import model_from_dict
-    from ffsm_eval.closed_loop import true_clearance
+    from ffsm_model.clearance import true_clearance
     from obstacle_node.motions import obstacle_states, obstacles_from_list
     model = model_from_dict(scn.model)
     obs = obstacles_from_list(scn.obstacles)

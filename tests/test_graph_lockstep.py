@@ -20,7 +20,7 @@ import signal
 
 from ffsm_graph.launcher import GraphSpec, Launcher, NodeSpec, RestartPolicy
 from ffsm_model import model as fm
-from ffsm_eval.closed_loop import initial_configuration
+from ffsm_model.ik import initial_configuration
 from rosnode import TestSideNode
 
 pytestmark = pytest.mark.ros

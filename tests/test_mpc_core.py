@@ -1,15 +1,19 @@
 """NMPC core known answers: config validation, condensed matrices, barycentric model, QP."""
 from __future__ import annotations
 
+import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from ffsm_model import model as fm
 from ffsm_model.errors import ConfigError
 from ffsm_nmpc_node.barycentric import BarycentricModel
-from ffsm_eval.closed_loop import circle, initial_configuration
+from ffsm_eval.closed_loop import circle
+from ffsm_model.ik import initial_configuration
 from ffsm_nmpc_node.condensed import condense, discrete_double_integrator, rollout
 from ffsm_nmpc_node.config import NMPC_PARAMS, NmpcConfig, config_from_dict
 from ffsm_nmpc_node.mpc import NmpcController, step_info_row
@@ -18,6 +22,7 @@ from ffsm_interfaces.step_info import FALLBACK_CODES
 from ffsm_interfaces.step_info import STATUS_CODES
 
 MODEL = fm.default_model()
+ROOT = Path(__file__).resolve().parents[1]
 
 
 # ------------------------------------------------------------------ config
@@ -38,10 +43,16 @@ def test_cross_checks_name_the_parameter(kw, name):
 
 
 def test_defaults_match_table_and_unknown_key_rejected():
-    cfg = config_from_dict({})
-    for s in NMPC_PARAMS:
-        v = getattr(cfg, s.name)
-        assert (list(v) if isinstance(v, tuple) else v) == s.default
+    """The NMPC defaults are written twice (the ParamSpec table and the dataclass fields) and once
+    more in the shipped params file: the three agree, and the validated config keeps them."""
+    plain = (lambda v: list(v) if isinstance(v, tuple) else v)
+    specs = {s.name: s.default for s in NMPC_PARAMS}
+    field_defaults = {f.name: plain(f.default) for f in dataclasses.fields(NmpcConfig)}
+    assert field_defaults == specs
+    shipped = yaml.safe_load((ROOT / 'ros2_ws/params/ffsm_nmpc.yaml').read_text())['ffsm_nmpc']['ros__parameters']
+    assert {k: shipped[k] for k in specs} == specs
+    for cfg in (config_from_dict({}), NmpcConfig()):
+        assert {k: plain(getattr(cfg, k)) for k in specs} == specs
     with pytest.raises(ConfigError, match='^nmpc.bogus'):
         config_from_dict({'bogus': 1}, prefix='nmpc.')
     with pytest.raises(ConfigError, match='tau_max'):

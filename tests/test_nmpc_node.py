@@ -161,7 +161,7 @@ def test_hostile_input_is_rejected_counted_and_never_yields_a_bad_torque(ros_dom
                                     stamp_to_ns)
     from nav_msgs.msg import Path as PathMsg
 
-    from ffsm_eval.closed_loop import initial_configuration
+    from ffsm_model.ik import initial_configuration
     model = fm.default_model()
     q0 = initial_configuration(model, (1.0, 0.0))
     names = ['joint1', 'joint2']

@@ -18,7 +18,7 @@ import pytest
 from ffsm_model import model as fm
 from ffsm_model.errors import ConfigError
 from ffsm_nmpc_node import mpc, qp as qpm
-from ffsm_eval.closed_loop import initial_configuration
+from ffsm_model.ik import initial_configuration
 from ffsm_nmpc_node.config import NmpcConfig, config_from_dict
 from ffsm_nmpc_node.mpc import NmpcController
 from ffsm_interfaces.step_info import STATUS_CODES

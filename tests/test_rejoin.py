@@ -128,7 +128,8 @@ def test_closed_loop_recovers_under_1mm_within_the_catch_up_bound_after_a_brake(
     under 1 mm for good by the catch-up time of the largest possible lag (the brake's start to the
     link's return, the arm at rest: the re-timing is monotone in both) plus a settling time."""
     from ffsm_model import model as fm
-    from ffsm_eval.closed_loop import on_reference_velocity, run_closed_loop, initial_configuration
+    from ffsm_eval.closed_loop import on_reference_velocity, run_closed_loop
+    from ffsm_model.ik import initial_configuration
     # the default bounds (1 m/s^2, 1.5x): followable under the 10 N m limits (measured: 3x / 3 m/s^2
     # are not, the arm falls behind its re-timed reference)
     cfg = NmpcConfig(predictor='circle', max_prediction_horizon=0.3, rejoin=True)

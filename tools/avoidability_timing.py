@@ -4,7 +4,8 @@ Run: .venv/bin/python tools/avoidability_timing.py (prints verdict, deviation, w
 """
 import numpy as np, time, math
 from ffsm_model import model as fm
-from ffsm_eval.closed_loop import initial_configuration, on_reference_velocity
+from ffsm_eval.closed_loop import on_reference_velocity
+from ffsm_model.ik import initial_configuration
 from ffsm_eval import avoidability as av
 m = fm.default_model()
 ref = lambda t: np.array([math.cos(t), math.sin(t)])

@@ -31,7 +31,8 @@ import time
 import numpy as np
 
 from ffsm_model import model as fm
-from ffsm_eval.closed_loop import initial_configuration, on_reference_velocity, run_closed_loop
+from ffsm_eval.closed_loop import on_reference_velocity, run_closed_loop
+from ffsm_model.ik import initial_configuration
 from ffsm_nmpc_node.config import NmpcConfig
 from virtual_leader import trajectories as tj
 from virtual_leader.dropouts import DropoutSchedule, noise_offsets

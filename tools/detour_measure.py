@@ -17,7 +17,8 @@ import time
 
 import numpy as np
 
-from ffsm_eval.campaign_metrics import body_clearances, intervals
+from ffsm_eval.campaign_metrics import intervals
+from ffsm_model.clearance import body_clearances
 from ffsm_graph.scenario import load_scenario, scenario_from_dict
 from ffsm_graph.scenario_loop import run_scenario_pure
 from ffsm_model import model as fm

@@ -21,6 +21,8 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from ffsm_bench.machine import format_machine, machine_info
+from ffsm_model.geometry import paper_circle
+from ffsm_model.ik import initial_theta
 
 __all__ = ['BenchOptions', 'run_benchmarks', 'format_report', 'render_markdown', 'TARGETS',
            'initial_theta_on_circle', 'obstacles_near_arm', 'growth_exponent', 'SCHEMA']
@@ -123,37 +125,14 @@ def growth_exponent(x: Sequence[float], y: Sequence[float]) -> float | None:
 # --------------------------------------------------------------------------------------------
 # the task
 
-def reference(t: float | np.ndarray) -> np.ndarray:
-    """Paper circle r(t) = (cos t, sin t) [m], (..., 2)."""
-    t = np.asarray(t, dtype=float)
-    return np.stack([np.cos(t), np.sin(t)], axis=-1)
+# the paper circle r(t) = (cos t, sin t) [m] (one definition, ffsm_model.geometry)
+reference = paper_circle
 
 
 def initial_theta_on_circle(model: Any, target: Sequence[float] = (1.0, 0.0), psi0: float = 0.0,
                             elbow: float = 1.0) -> np.ndarray:
-    """Joint angles [rad] at rest, zero momentum, with the EE on ``target`` (Newton on ffsm_model)."""
-    from ffsm_model import model as fm
-    n = model.n
-    th = np.zeros(n)
-    th[0] = -0.5 * elbow
-    if n > 1:
-        th[1] = 1.2 * elbow
-    tgt = np.asarray(target, dtype=float)
-
-    def ee(theta: np.ndarray) -> np.ndarray:
-        return fm.end_effector_position(model, fm.configuration_at_rest(model, theta, psi0))
-
-    for _ in range(100):
-        e = ee(th) - tgt
-        if np.linalg.norm(e) < 1e-13:
-            break
-        J = np.zeros((2, n))
-        for i in range(n):
-            d = np.zeros(n)
-            d[i] = 1e-7
-            J[:, i] = (ee(th + d) - ee(th - d)) / 2e-7
-        th = th - np.linalg.lstsq(J, e, rcond=None)[0]
-    return th
+    """Joint angles [rad] at rest, zero momentum, with the EE on ``target`` (``ffsm_model.ik``)."""
+    return initial_theta(model, target, psi0, elbow)
 
 
 def obstacles_near_arm(m: int, ring_radius: float = 1.3, radius: float = 0.05,

@@ -44,6 +44,8 @@ import numpy as np
 
 from ffsm_eval.symbolic import ArmParams, SymbolicModel, ensure_casadi, paper_params, params_from_model
 from ffsm_model.errors import ConfigError
+from ffsm_model.geometry import paper_circle, segment_circle_distance
+from ffsm_model.ik import newton_rest_ik
 
 __all__ = ['ArmParams', 'paper_params', 'params_from_model', 'SymbolicModel', 'PeerConfig',
            'PeerStep', 'IpoptPeer', 'paper_circle', 'initial_state_on_circle', 'PeerRun',
@@ -308,17 +310,12 @@ class IpoptPeer:
 # --------------------------------------------------------------------------------------------
 # the task and a closed loop
 
-def paper_circle(t: np.ndarray | float) -> np.ndarray:
-    """Paper reference x = cos t, y = sin t [m]; returns (..., 2)."""
-    t = np.asarray(t, dtype=float)
-    return np.stack([np.cos(t), np.sin(t)], axis=-1)
-
-
 def initial_state_on_circle(sm: SymbolicModel, elbow: float = 1.0,
                             target: Sequence[float] = (1.0, 0.0), psi0: float = 0.0) -> np.ndarray:
     """Joint angles at rest with the EE on ``target`` (world) for base attitude ``psi0``.
 
-    Solved by Newton on ``ee(psi0, theta) = target`` from an elbow-``elbow`` guess. Returns
+    Solved by ``ffsm_model.ik.newton_rest_ik`` on the peer's ``ee(psi0, theta) = target`` from an
+    elbow-``elbow`` guess. Returns
     ``x = [theta, 0, psi0]``.
     """
     n = sm.n
@@ -326,18 +323,19 @@ def initial_state_on_circle(sm: SymbolicModel, elbow: float = 1.0,
     th[0] = -0.5 * elbow
     if n > 1:
         th[1] = 1.2 * elbow
-    tgt = np.asarray(target, dtype=float)
-    for _ in range(100):
-        e = np.asarray(sm.ee(psi0, th)).ravel() - tgt
-        if np.linalg.norm(e) < 1e-13:
-            break
+
+    def ee(theta: np.ndarray) -> np.ndarray:
+        return np.asarray(sm.ee(psi0, theta)).ravel()
+
+    def jac(theta: np.ndarray) -> np.ndarray:       # central differences of the peer's own EE map
         Jn = np.zeros((2, n))
         for i in range(n):
             d = np.zeros(n)
             d[i] = 1e-7
-            Jn[:, i] = (np.asarray(sm.ee(psi0, th + d)).ravel()
-                        - np.asarray(sm.ee(psi0, th - d)).ravel()) / 2e-7
-        th = th - np.linalg.lstsq(Jn, e, rcond=None)[0]
+            Jn[:, i] = (ee(theta + d) - ee(theta - d)) / 2e-7
+        return Jn
+
+    th = newton_rest_ik(ee, jac, th, target)       # the one IK at rest (ffsm_model.ik), on the peer's model
     x = np.zeros(2 * n + 1)
     x[:n] = th
     x[2 * n] = psi0
@@ -370,15 +368,13 @@ class PeerRun:
 
 
 def _segment_clearance(joints_xy: np.ndarray, obstacles: np.ndarray) -> float:
-    """Min distance [m] from the polyline ``joints_xy`` (k, 2) to obstacle surfaces (m, 5)."""
-    best = math.inf
-    for o in obstacles:
-        c, r = o[:2], o[4]
-        for a, b in zip(joints_xy[:-1], joints_xy[1:]):
-            ab = b - a
-            s = np.clip(np.dot(c - a, ab) / max(np.dot(ab, ab), 1e-300), 0.0, 1.0)
-            best = min(best, float(np.linalg.norm(a + s * ab - c)) - r)
-    return best
+    """Min distance [m] from the polyline ``joints_xy`` (k, 2) to obstacle surfaces (m, 5): the link
+    segments of ``ffsm_model.clearance`` (the peer's reduced plant has no base geometry)."""
+    if not len(obstacles):
+        return math.inf
+    o = np.asarray(obstacles, float)
+    _, d = segment_circle_distance(joints_xy[None, :-1], joints_xy[None, 1:], o[:, None, 0:2], o[:, None, 4])
+    return float(d.min())
 
 
 class _ReducedPlant:

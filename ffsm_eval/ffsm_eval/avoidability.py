@@ -46,7 +46,7 @@ import numpy as np
 
 from ffsm_model import model as fm
 from ffsm_model.errors import ConfigError
-from ffsm_model.geometry import polygon_circle_distance, segment_circle_distance
+from ffsm_model.clearance import body_clearances
 
 __all__ = ['AvoidabilityResult', 'VerifiedMotion', 'check_avoidability', 'min_deviation',
            'verify_motion', 'clearance_history', 'reduced_state', 'GUESS_KINDS']
@@ -127,33 +127,9 @@ class AvoidabilityResult:
 # --------------------------------------------------------------------------------------------
 # true geometry (independent of the CasADi model)
 
-def clearance_history(model: fm.FfsmModel, q: np.ndarray, obstacles: np.ndarray) -> np.ndarray:
-    """Clearance of every body to every obstacle along a state history.
-
-    Parameters
-    ----------
-    q : (K, 3+n) plant states.
-    obstacles : (K, m, 5) rows ``x, y, vx, vy, radius`` at the same times [m, m/s].
-
-    Returns
-    -------
-    (K, m, 1+n) [m]: column 0 the base rectangle (signed: negative inside), columns 1..n the link
-    segments (distance of the segment to the disc, negative on overlap).
-    """
-    q = np.asarray(q, float)
-    obs = np.asarray(obstacles, float)
-    K, m = obs.shape[0], obs.shape[1]
-    out = np.empty((K, m, 1 + model.n))
-    if m == 0:
-        return out
-    pts = fm.joint_positions(model, q)                                  # (K, n+1, 2)
-    corners = fm.base_corners(model, q)                                 # (K, 4, 2)
-    c, r = obs[..., 0:2], obs[..., 4]
-    _, dl = segment_circle_distance(pts[:, None, :-1], pts[:, None, 1:], c[:, :, None, :], r[:, :, None])
-    _, db = polygon_circle_distance(corners[:, None], c, r)
-    out[..., 0] = db
-    out[..., 1:] = dl
-    return out
+# Clearance of every body to every obstacle along a state history, q (K, 3+n), obstacles (K, m, 5) ->
+# (K, m, 1+n) [m]: column 0 the base rectangle, 1..n the link segments (the one definition).
+clearance_history = body_clearances
 
 
 def verify_motion(model: fm.FfsmModel, q0: np.ndarray, qd0: np.ndarray, t0: float,

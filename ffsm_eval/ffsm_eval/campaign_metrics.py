@@ -31,7 +31,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ffsm_model import model as fm
-from ffsm_model.geometry import polygon_circle_distance, segment_circle_distance
+from ffsm_model.clearance import body_clearances  # the one true clearance (re-exported here)
 
 __all__ = ['Trace', 'body_clearances', 'scenario_metrics', 'screen', 'RECOVERED_M', 'RECOVERY_WINDOW_S',
            'TRACKED_M', 'intervals']
@@ -77,24 +77,6 @@ def intervals(mask: np.ndarray) -> list[tuple[int, int]]:
         return []
     d = np.diff(np.concatenate([[0], m.astype(np.int8), [0]]))
     return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist()))
-
-
-def body_clearances(model: fm.FfsmModel, q: np.ndarray, obstacles: np.ndarray) -> np.ndarray:
-    """(K, m, 1+n) surface distance [m] of body b (0 = base rectangle, i = link i segment) to
-    obstacle j's disc at every tick (negative: penetration)."""
-    K = q.shape[0]
-    m = obstacles.shape[1] if obstacles.ndim == 3 else 0
-    out = np.full((K, m, 1 + model.n), np.inf)
-    if K == 0 or m == 0:
-        return out
-    corners = fm.base_corners(model, q)                 # (K, 4, 2)
-    joints = fm.joint_positions(model, q)               # (K, n+1, 2)
-    for j in range(m):
-        c, r = obstacles[:, j, 0:2], obstacles[:, j, 4]
-        out[:, j, 0] = polygon_circle_distance(corners, c, r)[1]
-        for i in range(model.n):
-            out[:, j, 1 + i] = segment_circle_distance(joints[:, i, :], joints[:, i + 1, :], c, r)[1]
-    return out
 
 
 def _recovery(t: np.ndarray, err: np.ndarray, start: int, stop: int, thr: float) -> float:

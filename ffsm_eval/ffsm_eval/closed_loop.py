@@ -18,7 +18,9 @@ from typing import Callable
 import numpy as np
 
 from ffsm_model import model as fm
-from ffsm_model.geometry import polygon_circle_distance, segment_circle_distance
+from ffsm_model.clearance import true_clearance
+from ffsm_model.geometry import paper_circle
+from ffsm_model.ik import initial_configuration
 from ffsm_nmpc_node.config import NmpcConfig
 from ffsm_nmpc_node.mpc import NmpcController
 from ffsm_nmpc_node.obstacles import ObstacleTracker
@@ -30,39 +32,8 @@ __all__ = ['initial_configuration', 'circle', 'true_clearance', 'ClosedLoopLog',
 PointFn = Callable[[float], np.ndarray]
 
 
-def circle(t: float | np.ndarray) -> np.ndarray:
-    """The paper's reference ``x = cos t, y = sin t`` [m]; t (...) -> (..., 2)."""
-    t = np.asarray(t, float)
-    return np.stack([np.cos(t), np.sin(t)], axis=-1)
-
-
-def initial_configuration(model: fm.FfsmModel, xy, psi0: float = 0.0, elbow: int = 1,
-                          tol: float = 1e-13) -> np.ndarray:
-    """Rest configuration (CoM at the origin) with the end effector at ``xy`` [m].
-
-    Inverse kinematics by Newton's method on ``theta`` (psi0 fixed; the base position follows from
-    the CoM). ``elbow = +1`` starts from ``theta_2 > 0`` (elbow on the left of the base-to-EE line,
-    seen from the base), ``-1`` the mirror solution. Only ``n = 2`` is guaranteed to pick the branch.
-    Raises ValueError if the target is unreachable.
-    """
-    n = model.n
-    theta = np.zeros(n)
-    if n >= 2:
-        theta[0] = -elbow * 1.0
-        theta[1] = elbow * 2.5
-    target = np.asarray(xy, float)
-    for _ in range(100):
-        q = fm.configuration_at_rest(model, theta, psi0)
-        err = target - fm.end_effector_position(model, q)
-        if np.linalg.norm(err) < tol:
-            return q
-        J = fm.generalized_jacobian(model, q, n, model.links[-1].length)
-        # at rest the CoM-relative Jacobian at fixed psi0 equals J_g minus the base rotation part
-        B = fm.base_attitude_rate_map(model, theta)
-        Jpsi = J - np.stack([-(fm.end_effector_position(model, q))[1],
-                             fm.end_effector_position(model, q)[0]])[:, None] * B[None, :]
-        theta = theta + np.linalg.lstsq(Jpsi, err, rcond=None)[0]
-    raise ValueError(f'initial_configuration: target {target} not reached')
+# the paper circle, the IK at rest and the true clearance: one definition each, in ffsm_model (issue 18)
+circle = paper_circle
 
 
 @dataclass(frozen=True)
@@ -76,20 +47,6 @@ class LinearObstacle:
     def state(self, t: float) -> np.ndarray:
         p = np.asarray(self.p0) + np.asarray(self.v) * (t - self.t0)
         return np.array([[p[0], p[1], self.v[0], self.v[1], self.radius]])
-
-
-def true_clearance(model: fm.FfsmModel, q: np.ndarray, obstacles: np.ndarray) -> float:
-    """Smallest clearance between the links / base and the obstacle discs [m] (inf if none)."""
-    if obstacles.shape[0] == 0:
-        return math.inf
-    pts = fm.joint_positions(model, q)                             # (n+1, 2)
-    corners = fm.base_corners(model, q)
-    best = math.inf
-    for o in obstacles:
-        _, d = segment_circle_distance(pts[:-1], pts[1:], o[0:2], o[4])
-        _, db = polygon_circle_distance(corners, o[0:2], o[4])
-        best = min(best, float(d.min()), float(db))
-    return best
 
 
 @dataclass

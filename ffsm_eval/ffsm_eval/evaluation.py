@@ -422,23 +422,18 @@ def _counts(values: np.ndarray, names: dict[int, str]) -> dict[str, int]:
 def _clearances(run: RunData) -> tuple[dict[int, np.ndarray], dict[int, np.ndarray]]:
     """Clearance (S,) per obstacle at the state times and the index of the nearest body
     (0 = base, i = link i)."""
-    from ffsm_model.geometry import polygon_circle_distance, segment_circle_distance
-    from ffsm_model.model import base_corners, joint_positions
+    from ffsm_model.clearance import body_clearances
     out: dict[int, np.ndarray] = {}
     which: dict[int, np.ndarray] = {}
     if not run.state_t.size:
         return out, which
-    corners = base_corners(run.model, run.q)            # (S, 4, 2)
-    joints = joint_positions(run.model, run.q)          # (S, n+1, 2)
     t = run.state_t
     for oid, ob in run.obstacles.items():
         inside = (t >= ob['t'][0] - 1e-9) & (t <= ob['t'][-1] + 1e-9)
         c = np.stack([np.interp(t, ob['t'], ob['x']), np.interp(t, ob['t'], ob['y'])], axis=-1)
         r = np.interp(t, ob['t'], ob['radius'])
-        d = [polygon_circle_distance(corners, c, r)[1]]
-        for i in range(run.model.n):
-            d.append(segment_circle_distance(joints[:, i, :], joints[:, i + 1, :], c, r)[1])
-        d = np.stack(d, axis=-1)                        # (S, 1+n)
+        rows = np.concatenate([c, np.zeros_like(c), r[:, None]], axis=-1)[:, None, :]   # (S, 1, 5)
+        d = body_clearances(run.model, run.q, rows)[:, 0, :]                              # (S, 1+n)
         best = np.argmin(d, axis=-1)
         cl = np.min(d, axis=-1)
         cl[~inside] = np.nan

@@ -125,7 +125,8 @@ def evaluate_index(spec_data: dict[str, Any], spec_source: str, index: int, mode
     substep_clearance : pure mode, also measure the clearance at every plant substep (the column
         ``min_clearance_substep_m``; about doubles the cost of a run with one obstacle). The figures
         of the table are computed at the control ticks, as in graph mode."""
-    from ffsm_eval.campaign_metrics import body_clearances, scenario_metrics, screen
+    from ffsm_eval.campaign_metrics import scenario_metrics, screen
+    from ffsm_model.clearance import body_clearances
     from ffsm_graph.scenario import scenario_from_dict
     from ffsm_graph.scenario_loop import run_scenario_pure
     from ffsm_model import model as fm

@@ -161,7 +161,7 @@ def _aim_point(rng, aim: str, ref_xy: np.ndarray, model, elbow: int) -> np.ndarr
     if aim == 'ee':
         return ref_xy
     from ffsm_model import model as fm
-    from ffsm_eval.closed_loop import initial_configuration
+    from ffsm_model.ik import initial_configuration
     try:
         q = initial_configuration(model, ref_xy, elbow=elbow)
     except ValueError:
@@ -223,7 +223,7 @@ START_TRIES = 24
 
 
 def _start_clearance(model, q0: np.ndarray, p: np.ndarray, radius: float) -> float:
-    from ffsm_eval.campaign_metrics import body_clearances
+    from ffsm_model.clearance import body_clearances
     row = np.array([[[p[0], p[1], 0.0, 0.0, radius]]])
     return float(body_clearances(model, q0[None, :], row).min())
 
@@ -245,7 +245,7 @@ def _base_clearance(model, q0: np.ndarray, motion: dict[str, Any], radius: float
 
 
 def _initial_q(model, traj, elbow: int, psi0: float) -> np.ndarray | None:
-    from ffsm_eval.closed_loop import initial_configuration
+    from ffsm_model.ik import initial_configuration
     try:
         return initial_configuration(model, np.asarray(traj.position(0.0), float), psi0=psi0, elbow=elbow)
     except ValueError:

@@ -57,7 +57,7 @@ def initial_theta(scn) -> list[float]:
     if scn.initial_state['theta']:
         return [float(v) for v in scn.initial_state['theta']]
     from ffsm_model.model import model_from_dict
-    from ffsm_eval.closed_loop import initial_configuration
+    from ffsm_model.ik import initial_configuration
     from virtual_leader.trajectories import trajectory_from_dict
     model = model_from_dict(scn.plant_model)      # the simulator places the real arm
     traj = trajectory_from_dict(scn.leader.get('trajectory'), 'leader.trajectory', base_dir=scn.base_dir or None)
@@ -101,7 +101,7 @@ def check_start_clear(scn, theta0: list[float]) -> None:
     if not scn.obstacles:
         return
     from ffsm_model import model as fm
-    from ffsm_eval.closed_loop import true_clearance
+    from ffsm_model.clearance import true_clearance
     from obstacle_node.motions import obstacle_states, obstacles_from_list
     model = fm.model_from_dict(scn.plant_model)
     q0 = fm.configuration_at_rest(model, np.asarray(theta0, float), float(scn.initial_state['psi0']))

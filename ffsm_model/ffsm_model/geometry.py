@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 __all__ = ['nearest_point_on_segment', 'segment_point_distance', 'nearest_point_on_convex_polygon',
-           'point_in_convex_polygon', 'segment_circle_distance', 'polygon_circle_distance']
+           'point_in_convex_polygon', 'segment_circle_distance', 'polygon_circle_distance', 'paper_circle']
 
 
 def nearest_point_on_segment(a: Any, b: Any, p: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -90,3 +90,11 @@ def polygon_circle_distance(vertices: Any, centre: Any, radius: Any) -> tuple[np
     signed distance - radius (...))`` [m]."""
     pt, sd = nearest_point_on_convex_polygon(vertices, centre)
     return pt, sd - np.asarray(radius, dtype=float)
+
+
+def paper_circle(t: Any) -> np.ndarray:
+    """The paper's reference ``x = cos t, y = sin t`` [m]; t (...) -> (..., 2). The one definition
+    (the closed loop, the bench and the IPOPT peer track it; the leader's ``circle`` trajectory with
+    its defaults is the same curve)."""
+    t = np.asarray(t, float)
+    return np.stack([np.cos(t), np.sin(t)], axis=-1)
