@@ -110,3 +110,31 @@ def test_console_scripts_live_in_their_package():
         for target in re.findall(r"'[A-Za-z0-9_]+\s*=\s*([A-Za-z0-9_]+)\.[A-Za-z0-9_.]+:[A-Za-z0-9_]+'",
                                  setup.read_text()):
             assert LEVELS[target] <= LEVELS[pkg], (setup, target)
+
+
+def test_readme_repository_map_matches_the_tree():
+    """The README's repository map lists exactly the folders with a package.xml as packages, and
+    every folder it names exists."""
+    import re
+    text = (ROOT / 'README.md').read_text()
+    section = text[text.index('## Repository map'):]
+    section = section[:section.index('\n## ', 4)]
+    rows = re.findall(r'^\| `([^`/]+)/` \| (.*) \|$', section, re.M)
+    assert rows
+    for folder, _ in rows:
+        assert (ROOT / folder).is_dir(), f'README names {folder}/, which is not in the tree'
+    listed = {f for f, what in rows if what.startswith('package')}
+    assert listed == set(LEVELS), (sorted(listed ^ set(LEVELS)))
+    for f, what in rows:
+        if f in LEVELS:
+            assert f'(level {LEVELS[f]}' in what, (f, what)
+
+
+def test_every_package_has_a_page_and_the_doc_links_resolve():
+    import re
+    pages = (ROOT / 'docs' / 'packages.md').read_text()
+    for pkg in LEVELS:
+        assert f'`{pkg}`' in pages, f'docs/packages.md does not list {pkg}'
+    for doc in [ROOT / 'README.md', *sorted((ROOT / 'docs').glob('*.md'))]:
+        for target in re.findall(r'\]\(([^)#:]+\.md)(?:#[^)]*)?\)', doc.read_text()):
+            assert (doc.parent / target).is_file(), f'{doc.relative_to(ROOT)} links {target}, which is missing'
