@@ -134,9 +134,9 @@ def test_short_scenario_runs_from_the_install_space(colcon_install, ros_domain, 
     work.mkdir()
     probe = subprocess.run(
         [sys.executable, '-c', 'import json, ffsm_graph, ffsm_sim, ffsm_nmpc_node, virtual_leader, obstacle_node, '
-         'ffsm_model; from ffsm_graph import share, scenario, launcher; '
+         'ffsm_model, ffsm_interfaces, ffsm_recorder, ffsm_eval, ffsm_bench; from ffsm_graph import share, scenario, launcher; '
          'print(json.dumps({"mods": [m.__file__ for m in (ffsm_graph, ffsm_sim, ffsm_nmpc_node, virtual_leader, '
-         'obstacle_node, ffsm_model)], "source": share.in_source_tree(), "scenarios": str(scenario.SCENARIO_DIR), '
+         'obstacle_node, ffsm_model, ffsm_interfaces, ffsm_recorder, ffsm_eval, ffsm_bench)], "source": share.in_source_tree(), "scenarios": str(scenario.SCENARIO_DIR), '
          '"paper": str(scenario.resolve_scenario("paper")), '
          '"exe": [launcher._ament_executable(e) for e in ("ffsm_sim_node", "ffsm_nmpc_node", "ffsm_recorder")]}))'],
         cwd=work, env=env, capture_output=True, text=True, timeout=60)
@@ -149,7 +149,7 @@ def test_short_scenario_runs_from_the_install_space(colcon_install, ros_domain, 
     # an installed ffsm_graph starts the installed nodes (lib/<pkg>/<exe>, where ros2 run looks)
     assert info['exe'] == [str(install / 'ffsm_sim' / 'lib' / 'ffsm_sim' / 'ffsm_sim_node'),
                            str(install / 'ffsm_nmpc_node' / 'lib' / 'ffsm_nmpc_node' / 'ffsm_nmpc_node'),
-                           str(install / 'ffsm_graph' / 'lib' / 'ffsm_graph' / 'ffsm_recorder')], info['exe']
+                           str(install / 'ffsm_recorder' / 'lib' / 'ffsm_recorder' / 'ffsm_recorder')], info['exe']
     share = install / 'ffsm_graph' / 'share' / 'ffsm_graph'
     assert info['scenarios'] == str(share / 'scenarios') and info['paper'] == str(share / 'scenarios' / 'paper.yaml')
     ffsm = install / 'ffsm_graph' / 'lib' / 'ffsm_graph' / 'ffsm'
