@@ -283,7 +283,7 @@ def test_preview_cdr_decoder_matches_rclpy_deserialization():
     from rclpy.serialization import deserialize_message, serialize_message
 
     from ffsm_interfaces.convert import pose_stamped_msg
-    from ffsm_nmpc_node.node import decode_path_cdr
+    from ffsm_interfaces.cdr import decode_path_cdr
     rng = np.random.default_rng(7)
     for m in (0, 1, 3, 20, 41):
         path = PathMsg()

@@ -53,6 +53,7 @@ SYMBOLS: dict[tuple[str, str], str] = {
     ('ffsm_eval.closed_loop', 'initial_configuration'): 'ffsm_model.ik',
     ('ffsm_eval.closed_loop', 'true_clearance'): 'ffsm_model.clearance',
     ('ffsm_eval.campaign_metrics', 'body_clearances'): 'ffsm_model.clearance',
+    ('ffsm_nmpc_node.node', 'decode_path_cdr'): 'ffsm_interfaces.cdr',
 }
 
 TEXT_SUFFIXES = {'.py', '.md', '.urdf', '.yaml', '.yml', '.toml', '.cfg', '.json', '.txt', '.xml', '.sh', ''}

@@ -26,7 +26,7 @@ from typing import Sequence
 import numpy as np
 
 __all__ = ['CdrWriter', 'clock_cdr', 'pose_stamped_cdr', 'path_cdr', 'joint_state_cdr', 'odometry_cdr',
-           'labelled_row_cdr', 'point_cloud_cdr', 'header_stamp_ns', 'decode_labelled_row']
+           'labelled_row_cdr', 'point_cloud_cdr', 'header_stamp_ns', 'decode_labelled_row', 'decode_path_cdr']
 
 _HEAD = b'\x00\x01\x00\x00'            # CDR little endian, no options
 _U32 = struct.Struct('<I')
@@ -258,3 +258,50 @@ def decode_labelled_row(raw: bytes) -> tuple[list[str], list[float], int]:
         raise ValueError('data beyond the buffer')
     data = list(struct.unpack_from(f'{e}{m}d', raw, 4 + p))
     return labels, data, offset
+
+
+def decode_path_cdr(raw: bytes, max_poses: int):
+    """Decode a serialized ``nav_msgs/Path`` (CDR, either byte order) without building its Python
+    message: 20 PoseStamped objects cost ~1.2 ms of CPU per preview to deserialize, this ~0.05 ms.
+
+    Returns ``(stamp_ns, frame_id, m, frames, times, xys)``: header stamp [ns] and frame, the pose
+    count ``m``, the set of the poses' frame ids, their stamps (m,) [s] and positions (m, 2) [m]
+    (``frames``/``times``/``xys`` are None when ``m > max_poses``: not decoded). Raises
+    ``ValueError``/``struct.error`` on a buffer it cannot read (the caller falls back to rclpy).
+    """
+    if len(raw) < 4 or raw[0] != 0 or raw[1] not in (0, 1):
+        raise ValueError('not a plain CDR encapsulation')
+    e = '<' if raw[1] == 1 else '>'
+    u32, time_fmt, f2 = struct.Struct(e + 'I'), struct.Struct(e + 'iI'), struct.Struct(e + 'dd')
+    base = 4                                            # alignment is relative to the payload start
+
+    def header(p: int) -> tuple[int, int, str, int]:
+        p = (p + 3) & ~3
+        sec, nsec = time_fmt.unpack_from(raw, base + p)
+        (n,) = u32.unpack_from(raw, base + p + 8)
+        start = base + p + 12
+        if start + n > len(raw):
+            raise ValueError('string beyond the buffer')
+        frame = raw[start:start + max(0, n - 1)].decode()   # length counts the NUL
+        return sec, nsec, frame, p + 12 + n
+
+    sec, nsec, frame_id, p = header(0)
+    stamp_ns = sec * 1_000_000_000 + nsec
+    p = (p + 3) & ~3
+    (m,) = u32.unpack_from(raw, base + p)
+    p += 4
+    if m > max_poses:
+        return stamp_ns, frame_id, m, None, None, None
+    times = np.empty(m)
+    xys = np.empty((m, 2))
+    frames = set()
+    for i in range(m):
+        sec, nsec, frame, p = header(p)
+        frames.add(frame)
+        times[i] = sec + nsec * 1e-9                    # as from the message (bit for bit)
+        p = (p + 7) & ~7                                # Point: float64 x, y, z; Quaternion: 4 float64
+        xys[i] = f2.unpack_from(raw, base + p)
+        p += 56
+    if base + p > len(raw):
+        raise ValueError('poses beyond the buffer')
+    return stamp_ns, frame_id, m, frames, times, xys

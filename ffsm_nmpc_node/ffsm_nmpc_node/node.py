@@ -51,7 +51,7 @@ from typing import Any
 import numpy as np
 
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.clock import Clock, ClockType
@@ -63,8 +63,9 @@ from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import Float64MultiArray
 
 from ffsm_interfaces import topics as tp
-from ffsm_interfaces.cdr import joint_state_cdr, labelled_row_cdr, path_cdr
-from ffsm_interfaces.convert import InvalidMessage, cloud_to_obstacles, joint_state_arrays, odometry_to_base, stamp_to_ns
+from ffsm_interfaces.cdr import decode_path_cdr, joint_state_cdr, labelled_row_cdr, path_cdr  # noqa: F401 (decode_path_cdr: re-exported)
+from ffsm_interfaces.convert import (InvalidMessage, cloud_to_obstacles, diagnostic_array, joint_state_arrays,
+                                     odometry_to_base, stamp_to_ns)
 from ffsm_interfaces.rosparams import declare_and_get, reject_unknown_overrides
 from ffsm_interfaces.admission import PUBLISHER_REASONS, PUBLISHER_SPECS, judge_stamp
 from ffsm_interfaces.spin import TakeLoop, input_key, install_gate
@@ -83,53 +84,6 @@ NODE_NAME = 'ffsm_nmpc'
 PREVIEW_QOS = tp.QosSpec(tp.QOS_LATEST.reliability, tp.QOS_LATEST.durability, 100)
 _ERROR_COUNTERS = ('step_exceptions', 'torque_non_finite')
 _TICK_INPUTS = ('leader_pose', 'leader_preview', 'obstacles')
-
-
-def decode_path_cdr(raw: bytes, max_poses: int):
-    """Decode a serialized ``nav_msgs/Path`` (CDR, either byte order) without building its Python
-    message: 20 PoseStamped objects cost ~1.2 ms of CPU per preview to deserialize, this ~0.05 ms.
-
-    Returns ``(stamp_ns, frame_id, m, frames, times, xys)``: header stamp [ns] and frame, the pose
-    count ``m``, the set of the poses' frame ids, their stamps (m,) [s] and positions (m, 2) [m]
-    (``frames``/``times``/``xys`` are None when ``m > max_poses``: not decoded). Raises
-    ``ValueError``/``struct.error`` on a buffer it cannot read (the caller falls back to rclpy).
-    """
-    if len(raw) < 4 or raw[0] != 0 or raw[1] not in (0, 1):
-        raise ValueError('not a plain CDR encapsulation')
-    e = '<' if raw[1] == 1 else '>'
-    u32, time_fmt, f2 = struct.Struct(e + 'I'), struct.Struct(e + 'iI'), struct.Struct(e + 'dd')
-    base = 4                                            # alignment is relative to the payload start
-
-    def header(p: int) -> tuple[int, int, str, int]:
-        p = (p + 3) & ~3
-        sec, nsec = time_fmt.unpack_from(raw, base + p)
-        (n,) = u32.unpack_from(raw, base + p + 8)
-        start = base + p + 12
-        if start + n > len(raw):
-            raise ValueError('string beyond the buffer')
-        frame = raw[start:start + max(0, n - 1)].decode()   # length counts the NUL
-        return sec, nsec, frame, p + 12 + n
-
-    sec, nsec, frame_id, p = header(0)
-    stamp_ns = sec * 1_000_000_000 + nsec
-    p = (p + 3) & ~3
-    (m,) = u32.unpack_from(raw, base + p)
-    p += 4
-    if m > max_poses:
-        return stamp_ns, frame_id, m, None, None, None
-    times = np.empty(m)
-    xys = np.empty((m, 2))
-    frames = set()
-    for i in range(m):
-        sec, nsec, frame, p = header(p)
-        frames.add(frame)
-        times[i] = sec + nsec * 1e-9                    # as from the message (bit for bit)
-        p = (p + 7) & ~7                                # Point: float64 x, y, z; Quaternion: 4 float64
-        xys[i] = f2.unpack_from(raw, base + p)
-        p += 56
-    if base + p > len(raw):
-        raise ValueError('poses beyond the buffer')
-    return stamp_ns, frame_id, m, frames, times, xys
 
 
 class NmpcNode(Node):
@@ -655,12 +609,8 @@ class NmpcNode(Node):
         level = DiagnosticStatus.ERROR if err else (DiagnosticStatus.WARN if bad else DiagnosticStatus.OK)
         self._reported = dict(self.counters)
         self._level = level
-        st = DiagnosticStatus()
-        st.level = level
-        st.name = self.get_name()
-        st.hardware_id = 'ffsm_nmpc'
-        st.message = ('control step failed since the last report' if err else
-                      'inputs rejected since the last report' if bad else 'ok')
+        message = ('control step failed since the last report' if err else
+                   'inputs rejected since the last report' if bad else 'ok')
         vals: dict[str, str] = {'mode': 'lockstep' if self.use_sim_time else 'realtime',
                                 'last_state_s': ('' if self._last_stamp_ns is None
                                                  else f'{self._last_stamp_ns * 1e-9:.9f}'),
@@ -675,11 +625,8 @@ class NmpcNode(Node):
                 a = np.fromiter(dq, float)
                 vals[f'{key}_mean'] = f'{a.mean():.3f}'
                 vals[f'{key}_max'] = f'{a.max():.3f}'
-        st.values = [KeyValue(key=k, value=v) for k, v in vals.items()]
-        arr = DiagnosticArray()
-        arr.header.stamp = self.get_clock().now().to_msg()
-        arr.status = [st]
-        self.pub_diag.publish(arr)
+        self.pub_diag.publish(diagnostic_array(self.get_clock().now().to_msg(), self.get_name(), 'ffsm_nmpc',
+                                               message, vals, level))
 
 
 def main(args: list[str] | None = None) -> int:
