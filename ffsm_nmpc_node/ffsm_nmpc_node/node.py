@@ -67,10 +67,11 @@ from ffsm_interfaces.cdr import decode_path_cdr, joint_state_cdr, labelled_row_c
 from ffsm_interfaces.convert import (InvalidMessage, cloud_to_obstacles, diagnostic_array, joint_state_arrays,
                                      odometry_to_base, stamp_to_ns)
 from ffsm_interfaces.rosparams import declare_and_get, reject_unknown_overrides
-from ffsm_interfaces.admission import PUBLISHER_REASONS, PUBLISHER_SPECS, judge_stamp
+from ffsm_interfaces.admission import PUBLISHER_REASONS, PUBLISHER_SPECS
 from ffsm_interfaces.spin import TakeLoop, input_key, install_gate
 from ffsm_model import model as fm
 from ffsm_model.errors import ConfigError
+from ffsm_nmpc_node.inputs import clock_went_back, is_due, is_future, is_stale
 from ffsm_nmpc_node.mpc import NmpcController, step_info_row
 from ffsm_interfaces.step_info import step_info_labels
 from ffsm_interfaces.step_info import PREDICTOR_CODES
@@ -227,23 +228,22 @@ class NmpcNode(Node):
     def _future(self, stamp_ns: int) -> bool:
         """Later than this node's clock by more than the tolerance (sim time: 0 before the first
         /clock, so a stamp far ahead is refused then too)."""
-        return judge_stamp(stamp_ns, self._now_ns(), round(self.cfg.future_tolerance_s * 1e9)) is not None
+        return is_future(stamp_ns, self._now_ns(), self.cfg.future_tolerance_s)
 
     def _stale(self, stamp_ns: int) -> bool:
         """Earlier than this node's clock by more than the tolerance (no ordering watermark needed)."""
-        return stamp_ns < self._now_ns() - self.cfg.future_tolerance_s * 1e9
+        return is_stale(stamp_ns, self._now_ns(), self.cfg.future_tolerance_s)
 
     def _due(self, stamp_ns: int) -> bool:
         """Sim time: the node's clock has reached ``stamp_ns`` (realtime: always)."""
-        return not self.use_sim_time or stamp_ns <= self._now_ns()
+        return is_due(stamp_ns, self._now_ns(), self.use_sim_time)
 
     def _seen(self, stamp_ns: int) -> None:
         """Track the newest stamp; a ROS clock that went back by more than the tolerance, or to 0 (a
         restarted simulator), is a new run."""
         now = self._now_ns()
-        if (self.use_sim_time and self._last_stamp_ns is not None and self._clock_started()
-                and (now + self.cfg.future_tolerance_s * 1e9 < self._last_stamp_ns
-                     or (now == 0 and self._last_stamp_ns > 0))):
+        if clock_went_back(now, self._last_stamp_ns, self.cfg.future_tolerance_s, self.use_sim_time,
+                           self.use_sim_time and self._last_stamp_ns is not None and self._clock_started()):
             self.counters['time_resets'] += 1
             self.get_logger().warn(f'ROS clock went back ({now * 1e-9:.3f} s < last state '
                                    f'{self._last_stamp_ns * 1e-9:.3f} s): new run, plan and references reset')
