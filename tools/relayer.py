@@ -32,7 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 _M = {
     'ffsm_model': ['paramspec', 'model_params'],
     'ffsm_interfaces': ['topics', 'cdr', 'convert', 'rosparams', 'spin', 'admission', 'gidtake', 'stopsignal',
-                        'entry'],
+                        'entry', 'startgate'],
     'ffsm_recorder': ['recorder', 'bagtools', 'tf_tree', 'foxglove_bridge'],
     'ffsm_eval': ['evaluation', 'plots', 'report', 'campaign_metrics', 'avoidability'],
     'ffsm_bench': ['bench', 'machine', 'peer_ipopt', 'cmd_bench'],

@@ -20,6 +20,7 @@ import argparse
 import math
 import os
 import shutil
+import struct
 import sys
 import threading
 import time
@@ -27,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from ffsm_interfaces import topics as T
+from ffsm_graph.cpu_budget import CpuBudget
 from ffsm_graph.scenario import Scenario, load_scenario, resolve_scenario
 from ffsm_model.errors import ConfigError
 
@@ -58,13 +60,28 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--no-eval', action='store_true', help='record only, skip the evaluation')
     p.add_argument('--force', action='store_true', help='allow a non-empty output directory (its bag/ is replaced)')
     p.add_argument('--quiet', action='store_true', help="do not echo the nodes' log lines")
+    p.add_argument('--rt', action='store_true',
+                   help='real-time scheduling for the simulator and the controller: SCHED_FIFO (priority '
+                        '10) and one CPU each (pinned), when this process may set them (CAP_SYS_NICE or ulimit -r); '
+                        'says so clearly when not permitted (ffsm_graph.rt_sched)')
     p.add_argument('--foxglove', nargs='?', type=int, const=8765, default=None, metavar='PORT',
                    help='live view: serve the run over the Foxglove WebSocket protocol on ws://127.0.0.1:PORT '
                         '(default 8765; ffsm_recorder.foxglove_bridge)')
 
 
 class RunResult(dict):
-    """``{'code', 'out_dir', 'bag_dir', 'sim_time_s', 'wall_s', 'metrics' (or None)}``."""
+    """``{'code', 'out_dir', 'bag_dir', 'sim_time_s', 'wall_s', 'metrics' (or None), 'sim_tick',
+    'cpu_ms_per_tick' (per node process and total, from the run's start to its end; ffsm_graph.cpu_budget),
+    'rt' (the --rt report lines, or None)}``."""
+
+
+def run_pids(launcher) -> dict[str, int | None]:
+    """pid of every node process of the run, and of this process (the launcher and the run monitor)."""
+    pids: dict[str, int | None] = {name: launcher.pid(name) for name in
+                                   (NODE_SIM, NODE_LEADER, NODE_OBSTACLES, NODE_NMPC, NODE_RECORDER)
+                                   if name in launcher._procs}
+    pids['run monitor'] = os.getpid()
+    return pids
 
 
 def check_output_dir(out: Path, force: bool = False) -> None:
@@ -99,6 +116,11 @@ def build_graph(scn: Scenario, bag_dir: Path):
         # ticks every time
         params[NODE_SIM]['lockstep_start_topic'] = T.TOPIC_START
         params[NODE_SIM]['lockstep_stop_at_s'] = float(scn.run['duration_s'])
+    else:
+        # the common start (ffsm_interfaces.startgate): simulator, leader and obstacle node hold their
+        # first tick until the run is opened, then all start at the same wall instant
+        for name in (NODE_SIM, NODE_LEADER, NODE_OBSTACLES):
+            params[name]['realtime_start_topic'] = T.TOPIC_START_AT
     nodes = [
         NodeSpec(NODE_SIM, executable='ffsm_sim_node', parameters=params[NODE_SIM]),
         NodeSpec(NODE_LEADER, executable='virtual_leader_node', parameters=params[NODE_LEADER]),
@@ -112,7 +134,7 @@ def build_graph(scn: Scenario, bag_dir: Path):
 class _Progress:
     """Watches the graph from this process: sim time, live tracking error."""
 
-    def __init__(self, domain_env: dict[str, str]) -> None:
+    def __init__(self, domain_env: dict[str, str], period_s: float = 0.01) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
 
         import rclpy
@@ -130,20 +152,32 @@ class _Progress:
         self.sim_report: dict[str, str] = {}     # the simulator's newest /diagnostics values
         self.refused = 0                         # messages of other publishers, dropped
         self.t_sim = -1.0                 # elapsed simulated time since the first state [s]
+        self.states = 0                   # joint states received (one per simulator tick)
         self._t_first: float | None = None  # stamp of the first state (0 in lockstep, epoch in realtime)
         self.ee: dict[int, tuple[float, float]] = {}
+        # the EE and the ground truth are paired by period index k = round((stamp - t0) / T): t0 = 0
+        # in lockstep (stamps are k T exactly), the common start instant in realtime (the simulator's
+        # and the leader's wall stamps differ by their timer jitter, never by a period)
+        self._period_ns = max(1, int(round(period_s * 1e9)))
+        self._t0_ns = 0
         self.err = math.nan
         self.max_err = 0.0
         self._lock = threading.Lock()
-        self.node.create_subscription(JointState, T.TOPIC_JOINT_STATES, self._on_js, T.qos(T.QOS_STATE))
-        self.node.create_subscription(PoseStamped, T.TOPIC_EE_POSE, self._on_ee, T.qos(T.QOS_STATE))
-        self.node.create_subscription(Float64MultiArray, T.TOPIC_LEADER_TRUTH, self._on_truth, T.qos(T.QOS_LOG))
+        # raw (ffsm_interfaces.cdr reads the stamps and positions): the monitor runs beside the graph, at
+        # 100 Hz the Python messages cost it ~1 ms of CPU per tick
+        self.node.create_subscription(JointState, T.TOPIC_JOINT_STATES, self._on_js, T.qos(T.QOS_STATE), raw=True)
+        self.node.create_subscription(PoseStamped, T.TOPIC_EE_POSE, self._on_ee, T.qos(T.QOS_STATE), raw=True)
+        self.node.create_subscription(Float64MultiArray, T.TOPIC_LEADER_TRUTH, self._on_truth, T.qos(T.QOS_LOG),
+                                      raw=True)
         self.node.create_subscription(DiagnosticArray, T.TOPIC_DIAGNOSTICS, self._on_diag, T.qos(T.QOS_STATE))
         from ffsm_interfaces.spin import TakeLoop, install_gate
         install_gate(self.node, {'input_publishers': [f'{T.TOPIC_DIAGNOSTICS}={NODE_SIM}']}, self._on_refused)
         from std_msgs.msg import Empty
         self._empty = Empty
         self.pub_start = self.node.create_publisher(Empty, T.TOPIC_START, T.qos(T.QOS_START))
+        from std_msgs.msg import Header
+        self._header = Header
+        self.pub_start_at = self.node.create_publisher(Header, T.TOPIC_START_AT, T.qos(T.QOS_START))
         self.executor = SingleThreadedExecutor(context=self.ctx)
         self.executor.add_node(self.node)
         self._loop = TakeLoop(self.node, self.executor)
@@ -183,37 +217,55 @@ class _Progress:
             return None, None
 
     def _on_js(self, msg) -> None:
-        t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        from ffsm_interfaces.cdr import header_stamp_ns
+        try:
+            t = header_stamp_ns(bytes(msg)) * 1e-9
+        except (ValueError, struct.error):
+            return
         with self._lock:
+            self.states += 1
             if self._t_first is None:
                 # lockstep stamps start at 0; realtime stamps are wall (epoch) time
                 self._t_first = 0.0 if t < 1e6 else t
             self.t_sim = max(self.t_sim, t - self._t_first)
 
+    def _index(self, stamp_ns: int) -> int:
+        return int(round((stamp_ns - self._t0_ns) / self._period_ns))
+
     def _on_ee(self, msg) -> None:
-        k = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        from ffsm_interfaces.cdr import pose_stamped_xy
+        try:
+            stamp, x, y = pose_stamped_xy(bytes(msg))
+        except (ValueError, struct.error):
+            return
+        k = self._index(stamp)
         with self._lock:
-            self.ee[k] = (msg.pose.position.x, msg.pose.position.y)
+            self.ee[k] = (x, y)
             if len(self.ee) > 2000:
                 for key in sorted(self.ee)[:1000]:
                     del self.ee[key]
 
     def _on_truth(self, msg) -> None:
-        labels = msg.layout.dim[0].label.split(',') if msg.layout.dim else list(T.GROUND_TRUTH_FIELDS)
+        from ffsm_interfaces.cdr import decode_labelled_row
         try:
-            row = dict(zip(labels, msg.data))
-            k = int(round(row['t_s'] * 1e9))
+            labels, data, _off = decode_labelled_row(bytes(msg))
+        except (ValueError, struct.error, UnicodeDecodeError):
+            return
+        labels = labels or list(T.GROUND_TRUTH_FIELDS)
+        try:
+            row = dict(zip(labels, data))
+            t_ns = int(round(row['t_s'] * 1e9))
             x, y = float(row['x_m']), float(row['y_m'])
         except (KeyError, ValueError, TypeError, OverflowError):
             return
         with self._lock:
-            ee = self.ee.get(k)
+            ee = self.ee.get(self._index(t_ns))
             if ee is not None:
                 self.err = math.hypot(ee[0] - x, ee[1] - y)
-                if row['t_s'] >= 1.0:
+                if (t_ns - self._t0_ns) * 1e-9 >= 1.0:
                     self.max_err = max(self.max_err, self.err)
 
-    def recorder_missing(self, recorder: str, recorded: tuple[str, ...] = ()) -> list[str]:
+    def recorder_missing(self, recorder: str, recorded: tuple[str, ...] = (), realtime: bool = False) -> list[str]:
         """Graph topics (of ffsm_interfaces.topics; only ``recorded`` if given) whose publishing node
         (``TopicInfo.publisher``) is not seen yet as a publisher, or that the ``recorder`` does not
         subscribe yet. Waiting for the publisher too matters: a node that starts late (a loaded
@@ -221,8 +273,10 @@ class _Progress:
         graph_nodes = (NODE_SIM, NODE_NMPC, NODE_LEADER, NODE_OBSTACLES)
         missing = []
         for info in T.TOPICS:
-            if info.name == T.TOPIC_START or (recorded and info.name not in recorded):
+            if info.name in (T.TOPIC_START, T.TOPIC_START_AT) or (recorded and info.name not in recorded):
                 continue
+            if realtime and info.name == T.TOPIC_CLOCK:
+                continue                          # realtime: no /clock
             pubs = self.node.get_publishers_info_by_topic(info.name)
             if info.publisher in graph_nodes:
                 if not any(p.node_name == info.publisher for p in pubs):
@@ -236,7 +290,19 @@ class _Progress:
         return missing
 
     def open_run(self) -> None:
+        """Lockstep: the start signal (the simulator holds tick 0 until it arrives)."""
         self.pub_start.publish(self._empty())
+
+    def open_realtime_run(self, start_ns: int) -> None:
+        """Realtime: the common start instant (``ffsm_interfaces.startgate``); elapsed time counts from it."""
+        from ffsm_interfaces.convert import ns_to_stamp
+        with self._lock:
+            self._t0_ns = int(start_ns)
+            self._t_first = start_ns * 1e-9
+            self.ee.clear()
+        msg = self._header()
+        msg.stamp = ns_to_stamp(int(start_ns))
+        self.pub_start_at.publish(msg)
 
     def close(self) -> None:
         self._stop.set()
@@ -250,9 +316,35 @@ class _Progress:
             pass
 
 
+def open_run(progress: _Progress, scn: Scenario, say) -> int | None:
+    """Wait until the recorder is subscribed to every recorded topic (at most 20 s), then open the
+    run: lockstep, the start signal; realtime, the common start instant S (returned, wall ns)."""
+    from ffsm_interfaces import startgate
+    t_gate = time.monotonic()
+    recorded = tuple(scn.recording['topics'])
+    realtime = scn.run['mode'] != 'lockstep'
+    missing = progress.recorder_missing(NODE_RECORDER, recorded, realtime)
+    while missing and time.monotonic() - t_gate < 20.0:
+        time.sleep(0.1)
+        missing = progress.recorder_missing(NODE_RECORDER, recorded, realtime)
+    time.sleep(0.2)      # every endpoint is seen here: the recorder's own matching follows
+    if missing:
+        say(f'warning: the recorder has not subscribed to {", ".join(missing)} after 20 s; starting anyway')
+    waited = time.monotonic() - t_gate
+    if scn.run['mode'] == 'lockstep':
+        progress.open_run()
+        say(f'recorder subscribed to every topic after {waited:.1f} s: run started')
+        return None
+    start_ns = startgate.start_instant_ns(time.time_ns())
+    progress.open_realtime_run(start_ns)
+    say(f'recorder subscribed to every topic after {waited:.1f} s: every node starts at the common instant '
+        f'{start_ns} ns (in {startgate.START_MARGIN_S:g} s)')
+    return start_ns
+
+
 def run_scenario(scn: Scenario, out: Path, *, domain: int | None = None, discovery_range: str = 'LOCALHOST',
                  evaluate: bool = True, echo: bool = True, force: bool = False,
-                 progress_stream=sys.stderr, foxglove_port: int | None = None) -> RunResult:
+                 progress_stream=sys.stderr, foxglove_port: int | None = None, rt: bool = False) -> RunResult:
     """Run ``scn`` into ``out`` (see the module docstring). Raises ConfigError on bad input."""
     from ffsm_graph.launcher import LaunchError, Launcher
     out = Path(out)
@@ -281,22 +373,25 @@ def run_scenario(scn: Scenario, out: Path, *, domain: int | None = None, discove
     # first, the graph waits for the lockstep handshake anyway.
     launcher.spec = launcher.spec.__class__((recorder,) + launcher.spec.nodes, launcher.spec.name)
     progress = None
+    budget = None
+    rt_report = None
+    cpu: dict[str, float] = {}
     try:
         launcher.start()
         say(f'graph up on ROS_DOMAIN_ID={launcher.domain_id} after {time.monotonic() - t_wall0:.1f} s')
-        progress = _Progress(launcher.env)
-        if mode == 'lockstep':
-            t_gate = time.monotonic()
-            recorded = tuple(scn.recording['topics'])
-            missing = progress.recorder_missing(NODE_RECORDER, recorded)
-            while missing and time.monotonic() - t_gate < 20.0:
-                time.sleep(0.1)
-                missing = progress.recorder_missing(NODE_RECORDER, recorded)
-            time.sleep(0.2)      # every endpoint is seen here: the recorder's own matching follows
-            if missing:
-                say(f'warning: the recorder has not subscribed to {", ".join(missing)} after 20 s; starting anyway')
-            progress.open_run()
-            say(f'recorder subscribed to every topic after {time.monotonic() - t_gate:.1f} s: run started')
+        if rt:
+            from ffsm_graph import rt_sched
+            ok, rt_report = rt_sched.apply({NODE_SIM: launcher.pid(NODE_SIM), NODE_NMPC: launcher.pid(NODE_NMPC)})
+            for line in rt_report:
+                say('--rt: ' + line)
+            if not ok:
+                say('--rt: WARNING: real-time scheduling was not (fully) permitted; the run continues without it')
+        progress = _Progress(launcher.env, scn.period_s)
+        start_ns = open_run(progress, scn, say)
+        if start_ns is not None:
+            time.sleep(max(0.0, (start_ns - time.time_ns()) * 1e-9))
+        budget = CpuBudget(run_pids(launcher))
+        states0 = progress.states
         last_print = 0.0
         t_start = time.monotonic()
         stall_since = time.monotonic()
@@ -319,6 +414,8 @@ def run_scenario(scn: Scenario, out: Path, *, domain: int | None = None, discove
                 last_t, stall_since = sim_t, now
             done = sim_t >= duration - 1e-9
             if done:
+                budget.stop()
+                cpu = budget.per_tick_ms(progress.states - states0)
                 code = 0
                 if mode == 'lockstep':
                     time.sleep(1.0)      # the simulator holds the last tick: let the last messages land
@@ -364,8 +461,10 @@ def run_scenario(scn: Scenario, out: Path, *, domain: int | None = None, discove
         say(f'monitor: {refused} message(s) from publishers other than the graph\'s nodes ignored')
     say(f'graph stopped; simulated {max(sim_t, 0.0):.2f} s in {wall:.1f} s wall'
         + ('' if code == 0 else ' (run not completed)' if code == 1 else ''))
+    if cpu:
+        say('CPU budget per tick [ms]: ' + ', '.join(f'{k} {v:.2f}' for k, v in cpu.items()))
     result = RunResult(code=code, out_dir=str(out), bag_dir=str(bag_dir), sim_time_s=max(sim_t, 0.0),
-                       wall_s=wall, metrics=None, sim_tick=sim_tick)
+                       wall_s=wall, metrics=None, sim_tick=sim_tick, cpu_ms_per_tick=cpu, rt=rt_report)
     if evaluate and (bag_dir / 'metadata.yaml').exists():
         from ffsm_graph.cmd_eval import evaluate_run
         result['metrics'] = evaluate_run(out, scn)
@@ -382,7 +481,7 @@ def main(args: argparse.Namespace) -> int:
         scn = scn.with_overrides(mode=args.mode, duration_s=args.duration)
         res = run_scenario(scn, Path(args.out), domain=args.domain, discovery_range=args.discovery_range,
                            evaluate=not args.no_eval, echo=not args.quiet, force=args.force,
-                           foxglove_port=getattr(args, 'foxglove', None))
+                           foxglove_port=getattr(args, 'foxglove', None), rt=getattr(args, 'rt', False))
     except ConfigError as exc:
         print(f'ffsm run: error: {exc}', file=sys.stderr)
         return 2

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Sequence
 
 from ffsm_interfaces.admission import PUBLISHER_SPECS
-from ffsm_model.paramspec import ParamSpec, _range_text
+from ffsm_model.paramspec import ParamSpec, range_text
 from ffsm_nmpc_node.params import NODE_PARAMS
 from ffsm_recorder.foxglove_bridge import BRIDGE_SPECS
 from ffsm_recorder.recorder import RECORDER_SPECS
@@ -54,7 +54,7 @@ def _default(s: ParamSpec) -> str:
 def table(specs: Sequence[ParamSpec]) -> str:
     rows = ['| parameter | type | default | range | live | description |', '|---|---|---|---|---|---|']
     for s in specs:
-        rows.append(f'| `{s.name}` | {s.type} | `{_cell(_default(s))}` | {_cell(_range_text(s))} | '
+        rows.append(f'| `{s.name}` | {s.type} | `{_cell(_default(s))}` | {_cell(range_text(s))} | '
                     f'{"yes" if s.live else ""} | {_cell(s.description)} |')
     return '\n'.join(rows)
 

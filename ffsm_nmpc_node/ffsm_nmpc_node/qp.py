@@ -23,8 +23,9 @@ no rclpy).
 4. ``s >= 0``, one row per slack.
 
 Cost ``1/2 z' P z + q' z``; a slack's cost is ``slack_quadratic s^2 / 2 + w s`` with ``w`` the
-exact-penalty weight (``slack_weight_hard`` when the pair's nominal clearance is below ``d_sr``, else
-``slack_weight_soft``): whenever the damper rows can hold, the optimum has ``s = 0`` and is the
+exact-penalty weight (``slack_weight_hard`` when the pair's nominal clearance is below ``d_sr`` or,
+with ``braking_rows_hard``, the row's gain is the braking curve's; else ``slack_weight_soft``;
+``mpc.row_weights``): whenever the damper rows can hold, the optimum has ``s = 0`` and is the
 hard-constrained optimum; when they cannot, only the rows that cannot hold give way (an L1 penalty
 per row: one slack shared by a pair's rows over the horizon let an infeasible row at the end of
 the horizon relax the first steps' rows by the same amount, measured 0.8 m/s on a torque-saturated
@@ -388,8 +389,11 @@ def reference_solution(qp: Qp, tol: float = 1e-7) -> np.ndarray:
     K[:nz, nz:] = Aa.T
     K[nz:, :nz] = Aa
     x = np.linalg.solve(K, np.concatenate([-qp.q, b]))[:nz]
-    # keep the polished point only if it is at least as good (feasible and not worse)
-    if violation(qp, x) <= max(violation(qp, z), 1e-9) and objective(qp, x) <= objective(qp, z) + 1e-9 * (
+    # keep the polished point only if it is at least as good: no more infeasible than PIQP's (to
+    # rounding) and not worse. The tolerance must stay at rounding level: a slack pushed 1e-11 below
+    # its bound "gains" 1e9 * 1e-11 = 0.01 of objective through the exact-penalty weight (measured on
+    # the braking_rows_hard QPs with a 1e-9 tolerance: a reference 1e-6 better than PIQP and DAQP)
+    if violation(qp, x) <= violation(qp, z) + 1e-13 and objective(qp, x) <= objective(qp, z) + 1e-9 * (
             1 + abs(objective(qp, z))):
         return x
     return z
