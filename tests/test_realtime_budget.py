@@ -10,7 +10,7 @@ import sys
 import numpy as np
 import pytest
 
-from ffsm_graph import startgate
+from ffsm_interfaces import startgate
 from ffsm_graph.cpu_budget import CpuBudget, proc_cpu_s
 from ffsm_graph import rt_sched
 
@@ -149,8 +149,8 @@ def test_obstacle_markers_delete_the_obstacles_that_vanished():
 def test_pose_stamped_reader_matches_rclpy_serialization():
     from rclpy.serialization import serialize_message
 
-    from ffsm_graph.cdr import pose_stamped_cdr, pose_stamped_xy
-    from ffsm_graph.convert import pose_stamped_msg
+    from ffsm_interfaces.cdr import pose_stamped_cdr, pose_stamped_xy
+    from ffsm_interfaces.convert import pose_stamped_msg
     for frame in ('world', '', 'a_much_longer_frame_name'):
         raw = serialize_message(pose_stamped_msg(1_234_567_891, [0.125, -3.5], frame_id=frame))
         assert pose_stamped_xy(raw) == (1_234_567_891, 0.125, -3.5)

@@ -26,10 +26,10 @@ def test_realtime_nodes_start_at_the_common_instant(ros_domain):
     from sensor_msgs.msg import JointState, PointCloud2
     from std_msgs.msg import Float64MultiArray, Header
 
-    from ffsm_graph import startgate
-    from ffsm_graph import topics as T
-    from ffsm_graph.admission import RUN_MONITOR
-    from ffsm_graph.convert import cloud_to_obstacles, labelled_row, ns_to_stamp, stamp_to_ns
+    from ffsm_interfaces import startgate
+    from ffsm_interfaces import topics as T
+    from ffsm_interfaces.admission import RUN_MONITOR
+    from ffsm_interfaces.convert import cloud_to_obstacles, labelled_row, ns_to_stamp, stamp_to_ns
     from ffsm_graph.launcher import GraphSpec, Launcher, NodeSpec
 
     common = {'realtime_start_topic': TOPIC, 'diagnostics_period_s': 0.2}

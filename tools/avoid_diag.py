@@ -19,7 +19,7 @@ import sys
 
 import numpy as np
 
-from ffsm_graph.campaign_metrics import body_clearances
+from ffsm_model.clearance import body_clearances
 from ffsm_graph.scenario import load_scenario, scenario_from_dict
 from ffsm_graph.scenario_loop import run_scenario_pure
 from ffsm_model import model as fm

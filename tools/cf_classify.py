@@ -55,7 +55,7 @@ def run_recorded(scn):
     from ffsm_graph.scenario_loop import _RecordingLeader, scenario_functions
     from ffsm_graph.scenario_params import node_parameters
     from ffsm_model import model as fm
-    from ffsm_nmpc_node.closed_loop import run_closed_loop
+    from ffsm_eval.closed_loop import run_closed_loop
     from ffsm_nmpc_node.config import config_from_dict
     from ffsm_nmpc_node.mpc import NmpcController
     params = node_parameters(scn)
@@ -126,7 +126,7 @@ def required_torque(plant_model, q0, traj, t_end, dt=0.002):
 
 
 def classify(spec, indices, quiet=False):
-    from ffsm_graph.campaign_metrics import Trace, scenario_metrics
+    from ffsm_eval.campaign_metrics import Trace, scenario_metrics
     from ffsm_graph.scenario import scenario_from_dict
     rows = []
     for i, d, scn in _scenarios(spec, indices):

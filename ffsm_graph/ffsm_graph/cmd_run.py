@@ -10,7 +10,7 @@ scenario or output directory.
 
 What the run reports is what the simulator did: progress from the simulator's own joint states, and
 at the end its tick count and time from its ``/diagnostics``; the monitor accepts both only from the
-``ffsm_sim`` node (publisher check, ``ffsm_graph.admission``), so a stray or hostile publisher on the
+``ffsm_sim`` node (publisher check, ``ffsm_interfaces.admission``), so a stray or hostile publisher on the
 domain cannot make a run look complete. A lockstep run completed when the simulator reports a time
 >= the duration.
 """
@@ -27,7 +27,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ffsm_graph import topics as T
+from ffsm_interfaces import topics as T
 from ffsm_graph.cpu_budget import CpuBudget
 from ffsm_graph.scenario import Scenario, load_scenario, resolve_scenario
 from ffsm_model.errors import ConfigError
@@ -36,6 +36,17 @@ __all__ = ['add_arguments', 'main', 'run_scenario', 'RunResult', 'check_output_d
 
 NODE_SIM, NODE_LEADER, NODE_OBSTACLES, NODE_NMPC, NODE_RECORDER = (
     'ffsm_sim', 'virtual_leader', 'obstacle_node', 'ffsm_nmpc', 'ffsm_recorder')
+
+
+
+def bridge_node_spec(model_params: dict[str, Any], port: int, host: str = '127.0.0.1'):
+    """The launcher's NodeSpec of the Foxglove bridge (``ffsm_recorder.foxglove_bridge``; imported
+    only with ``--foxglove``) for a graph whose plant has ``model_params``."""
+    from ffsm_graph.launcher import NodeSpec
+    from ffsm_recorder.foxglove_bridge import MODEL_SPECS, NODE_NAME
+    params = {k: v for k, v in model_params.items() if k in {s.name for s in MODEL_SPECS}}
+    params.update({'host': host, 'port': int(port), 'use_sim_time': False})
+    return NodeSpec(NODE_NAME, executable='ffsm_foxglove_bridge', parameters=params, required=False)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -55,7 +66,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         'says so clearly when not permitted (ffsm_graph.rt_sched)')
     p.add_argument('--foxglove', nargs='?', type=int, const=8765, default=None, metavar='PORT',
                    help='live view: serve the run over the Foxglove WebSocket protocol on ws://127.0.0.1:PORT '
-                        '(default 8765; ffsm_graph.foxglove_bridge)')
+                        '(default 8765; ffsm_recorder.foxglove_bridge)')
 
 
 class RunResult(dict):
@@ -106,7 +117,7 @@ def build_graph(scn: Scenario, bag_dir: Path):
         params[NODE_SIM]['lockstep_start_topic'] = T.TOPIC_START
         params[NODE_SIM]['lockstep_stop_at_s'] = float(scn.run['duration_s'])
     else:
-        # the common start (ffsm_graph.startgate): simulator, leader and obstacle node hold their
+        # the common start (ffsm_interfaces.startgate): simulator, leader and obstacle node hold their
         # first tick until the run is opened, then all start at the same wall instant
         for name in (NODE_SIM, NODE_LEADER, NODE_OBSTACLES):
             params[name]['realtime_start_topic'] = T.TOPIC_START_AT
@@ -135,7 +146,7 @@ class _Progress:
         self._rclpy = rclpy
         self.ctx = Context()
         rclpy.init(context=self.ctx, domain_id=int(domain_env['ROS_DOMAIN_ID']))
-        from ffsm_graph.admission import RUN_MONITOR
+        from ffsm_interfaces.admission import RUN_MONITOR
         self.node = rclpy.create_node(RUN_MONITOR, context=self.ctx,
                                       start_parameter_services=False, enable_rosout=False)
         self.sim_report: dict[str, str] = {}     # the simulator's newest /diagnostics values
@@ -152,14 +163,14 @@ class _Progress:
         self.err = math.nan
         self.max_err = 0.0
         self._lock = threading.Lock()
-        # raw (ffsm_graph.cdr reads the stamps and positions): the monitor runs beside the graph, at
+        # raw (ffsm_interfaces.cdr reads the stamps and positions): the monitor runs beside the graph, at
         # 100 Hz the Python messages cost it ~1 ms of CPU per tick
         self.node.create_subscription(JointState, T.TOPIC_JOINT_STATES, self._on_js, T.qos(T.QOS_STATE), raw=True)
         self.node.create_subscription(PoseStamped, T.TOPIC_EE_POSE, self._on_ee, T.qos(T.QOS_STATE), raw=True)
         self.node.create_subscription(Float64MultiArray, T.TOPIC_LEADER_TRUTH, self._on_truth, T.qos(T.QOS_LOG),
                                       raw=True)
         self.node.create_subscription(DiagnosticArray, T.TOPIC_DIAGNOSTICS, self._on_diag, T.qos(T.QOS_STATE))
-        from ffsm_graph.spin import TakeLoop, install_gate
+        from ffsm_interfaces.spin import TakeLoop, install_gate
         install_gate(self.node, {'input_publishers': [f'{T.TOPIC_DIAGNOSTICS}={NODE_SIM}']}, self._on_refused)
         from std_msgs.msg import Empty
         self._empty = Empty
@@ -206,7 +217,7 @@ class _Progress:
             return None, None
 
     def _on_js(self, msg) -> None:
-        from ffsm_graph.cdr import header_stamp_ns
+        from ffsm_interfaces.cdr import header_stamp_ns
         try:
             t = header_stamp_ns(bytes(msg)) * 1e-9
         except (ValueError, struct.error):
@@ -222,7 +233,7 @@ class _Progress:
         return int(round((stamp_ns - self._t0_ns) / self._period_ns))
 
     def _on_ee(self, msg) -> None:
-        from ffsm_graph.cdr import pose_stamped_xy
+        from ffsm_interfaces.cdr import pose_stamped_xy
         try:
             stamp, x, y = pose_stamped_xy(bytes(msg))
         except (ValueError, struct.error):
@@ -235,7 +246,7 @@ class _Progress:
                     del self.ee[key]
 
     def _on_truth(self, msg) -> None:
-        from ffsm_graph.cdr import decode_labelled_row
+        from ffsm_interfaces.cdr import decode_labelled_row
         try:
             labels, data, _off = decode_labelled_row(bytes(msg))
         except (ValueError, struct.error, UnicodeDecodeError):
@@ -255,7 +266,7 @@ class _Progress:
                     self.max_err = max(self.max_err, self.err)
 
     def recorder_missing(self, recorder: str, recorded: tuple[str, ...] = (), realtime: bool = False) -> list[str]:
-        """Graph topics (of ffsm_graph.topics; only ``recorded`` if given) whose publishing node
+        """Graph topics (of ffsm_interfaces.topics; only ``recorded`` if given) whose publishing node
         (``TopicInfo.publisher``) is not seen yet as a publisher, or that the ``recorder`` does not
         subscribe yet. Waiting for the publisher too matters: a node that starts late (a loaded
         machine) would otherwise have its first messages published before the recorder matched it."""
@@ -283,8 +294,8 @@ class _Progress:
         self.pub_start.publish(self._empty())
 
     def open_realtime_run(self, start_ns: int) -> None:
-        """Realtime: the common start instant (``ffsm_graph.startgate``); elapsed time counts from it."""
-        from ffsm_graph.convert import ns_to_stamp
+        """Realtime: the common start instant (``ffsm_interfaces.startgate``); elapsed time counts from it."""
+        from ffsm_interfaces.convert import ns_to_stamp
         with self._lock:
             self._t0_ns = int(start_ns)
             self._t_first = start_ns * 1e-9
@@ -308,7 +319,7 @@ class _Progress:
 def open_run(progress: _Progress, scn: Scenario, say) -> int | None:
     """Wait until the recorder is subscribed to every recorded topic (at most 20 s), then open the
     run: lockstep, the start signal; realtime, the common start instant S (returned, wall ns)."""
-    from ffsm_graph import startgate
+    from ffsm_interfaces import startgate
     t_gate = time.monotonic()
     recorded = tuple(scn.recording['topics'])
     realtime = scn.run['mode'] != 'lockstep'
@@ -346,7 +357,6 @@ def run_scenario(scn: Scenario, out: Path, *, domain: int | None = None, discove
     mode = scn.run['mode']
     graph, recorder = build_graph(scn, bag_dir)
     if foxglove_port is not None:
-        from ffsm_graph.foxglove_bridge import bridge_node_spec
         graph = graph.with_node(bridge_node_spec(recorder.parameters, foxglove_port))
     say = (lambda s: print(f'ffsm run: {s}', file=progress_stream, flush=True))
     from ffsm_graph.scenario_params import reach_warnings

@@ -1,7 +1,7 @@
 """The controller node ``ffsm_nmpc`` (console script ``ffsm_nmpc_node``): a thin adapter around
 ``ffsm_nmpc_node.mpc.NmpcController`` (+ ``ReferenceTracker``, ``ObstacleTracker``).
 
-Topics (names and QoS from ``ffsm_graph.topics``, encodings in docs/ARCHITECTURE.md):
+Topics (names and QoS from ``ffsm_interfaces.topics``, encodings in docs/ARCHITECTURE.md):
 
 - subscribes ``/ffsm/joint_states`` (theta, theta_dot), ``/ffsm/base_odom`` (x0, y0, psi0 and the
   base twist), ``/leader/pose``, ``/leader/preview``, ``/obstacles/states``. Never
@@ -25,7 +25,7 @@ order / stale, frame ids, empty or overlong paths) and rejected with a counter
 The torque command is checked once more here: finite (else zero, ``torque_non_finite``) and within
 ``tau_max`` (else clamped, ``torque_clamped_node``).
 
-Admission (issue 15, ``ffsm_graph.admission``): every input, rclpy's own ``/clock`` subscription
+Admission (issue 15, ``ffsm_interfaces.admission``): every input, rclpy's own ``/clock`` subscription
 included, is accepted only from its entitled node (``input_publishers``; others are dropped before
 any check, ``rejected_<topic>_foreign_publisher`` / ``_unknown_publisher``; parameter
 ``allow_foreign_publishers``). Stamps are judged against this node's own clock, also before the first
@@ -56,7 +56,7 @@ from typing import Any
 import numpy as np
 
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.clock import Clock, ClockType
@@ -67,15 +67,19 @@ from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import Float64MultiArray
 
-from ffsm_graph import topics as tp
-from ffsm_graph.cdr import joint_state_cdr, labelled_row_cdr, path_cdr
-from ffsm_graph.convert import InvalidMessage, cloud_to_obstacles, joint_state_arrays, odometry_to_base, stamp_to_ns
-from ffsm_graph.rosparams import declare_and_get, reject_unknown_overrides
-from ffsm_graph.admission import PUBLISHER_REASONS, PUBLISHER_SPECS, judge_stamp
-from ffsm_graph.spin import TakeLoop, input_key, install_gate
+from ffsm_interfaces import topics as tp
+from ffsm_interfaces.cdr import decode_path_cdr, joint_state_cdr, labelled_row_cdr, path_cdr  # noqa: F401 (decode_path_cdr: re-exported)
+from ffsm_interfaces.convert import (InvalidMessage, cloud_to_obstacles, diagnostic_array, joint_state_arrays,
+                                     odometry_to_base, stamp_to_ns)
+from ffsm_interfaces.rosparams import declare_and_get, reject_unknown_overrides
+from ffsm_interfaces.admission import PUBLISHER_REASONS, PUBLISHER_SPECS
+from ffsm_interfaces.spin import TakeLoop, input_key, install_gate
 from ffsm_model import model as fm
 from ffsm_model.errors import ConfigError
-from ffsm_nmpc_node.mpc import PREDICTOR_CODES, NmpcController, step_info_labels, step_info_row
+from ffsm_nmpc_node.inputs import clock_went_back, is_due, is_future, is_stale
+from ffsm_nmpc_node.mpc import NmpcController, step_info_row
+from ffsm_interfaces.step_info import step_info_labels
+from ffsm_interfaces.step_info import PREDICTOR_CODES
 from ffsm_nmpc_node.obstacles import ObstacleTracker
 from ffsm_nmpc_node.params import NODE_PARAMS, REJECT_REASONS, NodeConfig, check_values, node_config
 from ffsm_nmpc_node.reference import ReferenceInfo, ReferenceTracker, end_effector_state
@@ -87,53 +91,6 @@ PREVIEW_QOS = tp.QosSpec(tp.QOS_LATEST.reliability, tp.QOS_LATEST.durability, 10
 _ERROR_COUNTERS = ('step_exceptions', 'torque_non_finite')
 _TICK_INPUTS = ('leader_pose', 'leader_preview', 'obstacles')
 _DEFERRED_MAX = 64
-
-
-def decode_path_cdr(raw: bytes, max_poses: int):
-    """Decode a serialized ``nav_msgs/Path`` (CDR, either byte order) without building its Python
-    message: 20 PoseStamped objects cost ~1.2 ms of CPU per preview to deserialize, this ~0.05 ms.
-
-    Returns ``(stamp_ns, frame_id, m, frames, times, xys)``: header stamp [ns] and frame, the pose
-    count ``m``, the set of the poses' frame ids, their stamps (m,) [s] and positions (m, 2) [m]
-    (``frames``/``times``/``xys`` are None when ``m > max_poses``: not decoded). Raises
-    ``ValueError``/``struct.error`` on a buffer it cannot read (the caller falls back to rclpy).
-    """
-    if len(raw) < 4 or raw[0] != 0 or raw[1] not in (0, 1):
-        raise ValueError('not a plain CDR encapsulation')
-    e = '<' if raw[1] == 1 else '>'
-    u32, time_fmt, f2 = struct.Struct(e + 'I'), struct.Struct(e + 'iI'), struct.Struct(e + 'dd')
-    base = 4                                            # alignment is relative to the payload start
-
-    def header(p: int) -> tuple[int, int, str, int]:
-        p = (p + 3) & ~3
-        sec, nsec = time_fmt.unpack_from(raw, base + p)
-        (n,) = u32.unpack_from(raw, base + p + 8)
-        start = base + p + 12
-        if start + n > len(raw):
-            raise ValueError('string beyond the buffer')
-        frame = raw[start:start + max(0, n - 1)].decode()   # length counts the NUL
-        return sec, nsec, frame, p + 12 + n
-
-    sec, nsec, frame_id, p = header(0)
-    stamp_ns = sec * 1_000_000_000 + nsec
-    p = (p + 3) & ~3
-    (m,) = u32.unpack_from(raw, base + p)
-    p += 4
-    if m > max_poses:
-        return stamp_ns, frame_id, m, None, None, None
-    times = np.empty(m)
-    xys = np.empty((m, 2))
-    frames = set()
-    for i in range(m):
-        sec, nsec, frame, p = header(p)
-        frames.add(frame)
-        times[i] = sec + nsec * 1e-9                    # as from the message (bit for bit)
-        p = (p + 7) & ~7                                # Point: float64 x, y, z; Quaternion: 4 float64
-        xys[i] = f2.unpack_from(raw, base + p)
-        p += 56
-    if base + p > len(raw):
-        raise ValueError('poses beyond the buffer')
-    return stamp_ns, frame_id, m, frames, times, xys
 
 
 class NmpcNode(Node):
@@ -173,7 +130,7 @@ class NmpcNode(Node):
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._last_exc_log = -math.inf
         self._path_count = 0
-        # the step_info row and the command are published serialized (ffsm_graph.cdr: the bytes of
+        # the step_info row and the command are published serialized (ffsm_interfaces.cdr: the bytes of
         # make_labelled_row / joint_state_msg, without the Python messages)
         self._info_label = ','.join(self.labels)
         self._next_diag = time.monotonic() + cfg.diagnostics_period_s
@@ -280,23 +237,22 @@ class NmpcNode(Node):
     def _future(self, stamp_ns: int) -> bool:
         """Later than this node's clock by more than the tolerance (sim time: 0 before the first
         /clock, so a stamp far ahead is refused then too)."""
-        return judge_stamp(stamp_ns, self._now_ns(), round(self.cfg.future_tolerance_s * 1e9)) is not None
+        return is_future(stamp_ns, self._now_ns(), self.cfg.future_tolerance_s)
 
     def _stale(self, stamp_ns: int) -> bool:
         """Earlier than this node's clock by more than the tolerance (no ordering watermark needed)."""
-        return stamp_ns < self._now_ns() - self.cfg.future_tolerance_s * 1e9
+        return is_stale(stamp_ns, self._now_ns(), self.cfg.future_tolerance_s)
 
     def _due(self, stamp_ns: int) -> bool:
         """Sim time: the node's clock has reached ``stamp_ns`` (realtime: always)."""
-        return not self.use_sim_time or stamp_ns <= self._now_ns()
+        return is_due(stamp_ns, self._now_ns(), self.use_sim_time)
 
     def _seen(self, stamp_ns: int) -> None:
         """Track the newest stamp; a ROS clock that went back by more than the tolerance, or to 0 (a
         restarted simulator), is a new run."""
         now = self._now_ns()
-        if (self.use_sim_time and self._last_stamp_ns is not None and self._clock_started()
-                and (now + self.cfg.future_tolerance_s * 1e9 < self._last_stamp_ns
-                     or (now == 0 and self._last_stamp_ns > 0))):
+        if clock_went_back(now, self._last_stamp_ns, self.cfg.future_tolerance_s, self.use_sim_time,
+                           self.use_sim_time and self._last_stamp_ns is not None and self._clock_started()):
             self.counters['time_resets'] += 1
             self.get_logger().warn(f'ROS clock went back ({now * 1e-9:.3f} s < last state '
                                    f'{self._last_stamp_ns * 1e-9:.3f} s): new run, plan and references reset')
@@ -513,7 +469,7 @@ class NmpcNode(Node):
     def drain(self, loop) -> None:
         """Serve the messages already received, at most ``drain_max``.
 
-        ``loop``: an ``ffsm_graph.spin.TakeLoop`` (messages taken from the subscriptions directly,
+        ``loop``: an ``ffsm_interfaces.spin.TakeLoop`` (messages taken from the subscriptions directly,
         rounds in creation order until one takes nothing: a few C calls when nothing is pending), or
         an rclpy executor (``spin_once(timeout_sec=0)`` until two calls in a row ran none of this
         node's callbacks; each such call builds a new wait set, ~0.3-1 ms of CPU)."""
@@ -708,12 +664,8 @@ class NmpcNode(Node):
         level = DiagnosticStatus.ERROR if err else (DiagnosticStatus.WARN if bad else DiagnosticStatus.OK)
         self._reported = dict(self.counters)
         self._level = level
-        st = DiagnosticStatus()
-        st.level = level
-        st.name = self.get_name()
-        st.hardware_id = 'ffsm_nmpc'
-        st.message = ('control step failed since the last report' if err else
-                      'inputs rejected since the last report' if bad else 'ok')
+        message = ('control step failed since the last report' if err else
+                   'inputs rejected since the last report' if bad else 'ok')
         vals: dict[str, str] = {'mode': 'lockstep' if self.use_sim_time else 'realtime',
                                 'last_state_s': ('' if self._last_stamp_ns is None
                                                  else f'{self._last_stamp_ns * 1e-9:.9f}'),
@@ -728,22 +680,19 @@ class NmpcNode(Node):
                 a = np.fromiter(dq, float)
                 vals[f'{key}_mean'] = f'{a.mean():.3f}'
                 vals[f'{key}_max'] = f'{a.max():.3f}'
-        st.values = [KeyValue(key=k, value=v) for k, v in vals.items()]
-        arr = DiagnosticArray()
-        arr.header.stamp = self.get_clock().now().to_msg()
-        arr.status = [st]
-        self.pub_diag.publish(arr)
+        self.pub_diag.publish(diagnostic_array(self.get_clock().now().to_msg(), self.get_name(), 'ffsm_nmpc',
+                                               message, vals, level))
 
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ffsm_nmpc_node``: 0 on a clean stop, 2 on an invalid parameter.
 
-    The spin loop is a ``ffsm_graph.spin.TakeLoop``; ``FFSM_NMPC_LOOP=executor`` in the environment
+    The spin loop is a ``ffsm_interfaces.spin.TakeLoop``; ``FFSM_NMPC_LOOP=executor`` in the environment
     selects the previous loop (``SingleThreadedExecutor.spin_once`` + a ``spin_once(0)`` drain), kept
     for A/B measurements (docs/performance.md)."""
     from rclpy.signals import SignalHandlerOptions
 
-    from ffsm_graph import stopsignal
+    from ffsm_interfaces import stopsignal
     legacy = os.environ.get('FFSM_NMPC_LOOP', '').strip().lower() == 'executor'
     stopsignal.install()        # SIGINT / SIGTERM: a flag the loop checks (clean stop at any moment)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)

@@ -1,6 +1,6 @@
 """Parameters of the simulator node and its torque-command checks (pure: no rclpy).
 
-The model parameters (``model_*``, ``link_*``) are ``ffsm_graph.model_params.MODEL_SPECS``, shared
+The model parameters (``model_*``, ``link_*``) are ``ffsm_model.model_params.MODEL_SPECS``, shared
 with the controller node (same names in both).
 
 ROS parameters (``SIM_SPECS``; every one has a description and a range, an invalid value stops the
@@ -41,8 +41,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from ffsm_graph.model_params import MODEL_SPECS, model_from_params
-from ffsm_graph.paramspec import ParamSpec, validate_params
+from ffsm_model.model_params import MODEL_SPECS, model_from_params
+from ffsm_model.paramspec import ParamSpec, validate_params
 from ffsm_model.errors import ConfigError
 from ffsm_model.model import FfsmModel
 
@@ -74,7 +74,7 @@ SIM_SPECS: tuple[ParamSpec, ...] = MODEL_SPECS + (   # model part shared with th
               choices=WAIT_FOR_CHOICES, max_len=2),
     ParamSpec('lockstep_start_topic', 'str', '', "lockstep: hold tick 0 until a std_msgs/Empty arrives on this "
               "topic (transient local; '' = start at once). ./ffsm run opens it once the recorder is subscribed"),
-    ParamSpec('realtime_start_topic', 'str', '', "realtime: hold the first tick until the common start instant arrives on this topic (std_msgs/Header, stamp = the instant, latched; ffsm_graph.startgate) and start at it; '' = start at once"),
+    ParamSpec('realtime_start_topic', 'str', '', "realtime: hold the first tick until the common start instant arrives on this topic (std_msgs/Header, stamp = the instant, latched; ffsm_interfaces.startgate) and start at it; '' = start at once"),
     ParamSpec('lockstep_stop_at_s', 'float', 0.0, 'lockstep: do not advance beyond the first tick at or after this '
               'time (the run is over; 0 = never) [s]', min=0.0),
     ParamSpec('lockstep_resend_s', 'float', 0.2, 'lockstep: wall time without progress before tick k '

@@ -6,7 +6,7 @@ that missed them can proceed). **Ahead of the clock** (issue 16): on ``/clock`` 
 publishes the states of t_{k+1} = t_k + T (T = the smallest step between two clock values; t_k
 itself only if it was not already published), so the simulator and the controller, which pair by
 stamp, have them before they need them. Realtime: a wall timer at ``rate_hz``, motion time starting
-at the first tick, or at the common start instant when ``realtime_start_topic`` is set. ``/diagnostics`` on a wall (steady) timer. Encoding: ``ffsm_graph.convert``.
+at the first tick, or at the common start instant when ``realtime_start_topic`` is set. ``/diagnostics`` on a wall (steady) timer. Encoding: ``ffsm_interfaces.convert``.
 """
 from __future__ import annotations
 
@@ -19,13 +19,13 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import Marker, MarkerArray
 
-from ffsm_graph import topics as T
-from ffsm_graph.cdr import point_cloud_cdr
-from ffsm_graph.convert import (OBSTACLE_POINT_STEP, diagnostic_array, ns_to_stamp, obstacles_to_cloud_fields,
+from ffsm_interfaces import topics as T
+from ffsm_interfaces.cdr import point_cloud_cdr
+from ffsm_interfaces.convert import (OBSTACLE_POINT_STEP, diagnostic_array, ns_to_stamp, obstacles_to_cloud_fields,
                                 stamp_to_ns)
-from ffsm_graph.rosparams import declare_and_get, reject_unknown_overrides, resolve_clock_mode
-from ffsm_graph.admission import PUBLISHER_REASONS, PUBLISHER_SPECS
-from ffsm_graph.spin import input_key, install_gate
+from ffsm_interfaces.rosparams import declare_and_get, reject_unknown_overrides, resolve_clock_mode
+from ffsm_interfaces.admission import PUBLISHER_REASONS, PUBLISHER_SPECS
+from ffsm_interfaces.spin import input_key, install_gate
 from obstacle_node.params import OBSTACLE_NODE_SPECS, ObstacleCore, obstacle_config
 
 __all__ = ['ObstacleNode', 'main', 'markers']
@@ -92,7 +92,7 @@ class ObstacleNode(Node):
         else:
             timer = self.create_timer(1.0 / self.cfg.rate_hz, self._on_timer)
             if self.start_topic:
-                from ffsm_graph import startgate
+                from ffsm_interfaces import startgate
                 startgate.install(self, self.start_topic, [timer], self._on_start,
                                   lambda why: self.get_logger().warn(why))
         # publisher identity of /clock (its own subscription and rclpy's TimeSource one)
@@ -154,7 +154,7 @@ class ObstacleNode(Node):
 
     def _publish(self, t_ns: int, epoch_ns: int) -> None:
         states, ids, markers_due = self.core.tick(t_ns, epoch_ns)
-        # serialized directly (ffsm_graph.cdr: the bytes of obstacles_to_cloud's message)
+        # serialized directly (ffsm_interfaces.cdr: the bytes of obstacles_to_cloud's message)
         fields, data = obstacles_to_cloud_fields(states, ids)
         msg = point_cloud_cdr(t_ns, self.cfg.frame_id, fields, 1, len(data) // OBSTACLE_POINT_STEP,
                               OBSTACLE_POINT_STEP, data)
@@ -181,7 +181,7 @@ class ObstacleNode(Node):
 
 def main(args=None) -> int:
     """Console script ``obstacle_node``: 0 on a clean shutdown, 2 on an invalid parameter."""
-    from ffsm_graph.spin import run_node
+    from ffsm_interfaces.spin import run_node
     return run_node(ObstacleNode, NODE_NAME, args)
 
 

@@ -10,7 +10,7 @@ holding the scenario's ``obstacles`` list verbatim (JSON text, which is YAML too
     obstacles_yaml  str    the obstacles list, e.g. '[{"radius": 0.1, "motion": {"type": "paper"}}]'
                            ('' = the paper's single obstacle, '[]' = none)
     diagnostics_period_s float  wall-clock period of /diagnostics [s]
-    realtime_start_topic str    realtime: start at the common instant received here (ffsm_graph.startgate; '' = at once)
+    realtime_start_topic str    realtime: start at the common instant received here (ffsm_interfaces.startgate; '' = at once)
 
 Scenario section (``obstacles:`` is the list; the node settings sit beside it under ``obstacle_node:``)::
 
@@ -31,8 +31,8 @@ from typing import Any, Mapping
 import numpy as np
 import yaml
 
-from ffsm_graph.paramspec import ParamSpec, validate_params
-from ffsm_graph.topics import WORLD_FRAME
+from ffsm_model.paramspec import ParamSpec, validate_params
+from ffsm_interfaces.topics import WORLD_FRAME
 from ffsm_model.errors import ConfigError
 from obstacle_node.motions import Obstacle, obstacle_states, obstacles_from_list, obstacles_to_list
 
@@ -48,7 +48,7 @@ OBSTACLE_NODE_SPECS = (
     ParamSpec('obstacles_yaml', 'str', '', "obstacle list as YAML/JSON text ('' = the paper obstacle)"),
     ParamSpec('diagnostics_period_s', 'float', 1.0, 'wall-clock period of /diagnostics [s]', min=0.0,
               exclusive_min=True),
-    ParamSpec('realtime_start_topic', 'str', '', "realtime: hold the first tick until the common start instant arrives on this topic (std_msgs/Header, stamp = the instant, latched; ffsm_graph.startgate) and start at it; '' = start at once"),
+    ParamSpec('realtime_start_topic', 'str', '', "realtime: hold the first tick until the common start instant arrives on this topic (std_msgs/Header, stamp = the instant, latched; ffsm_interfaces.startgate) and start at it; '' = start at once"),
 )
 _NODE_KEYS = ('mode', 'rate_hz', 'markers_rate_hz', 'frame_id', 'diagnostics_period_s')
 

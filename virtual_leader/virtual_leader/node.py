@@ -8,7 +8,7 @@ t_{k+1} = t_k + T as well (T = the smallest step between two clock values; tick 
 published only if it was not already, i.e. at the first clocks or after an irregular step). The
 simulator and the controller pair these messages by stamp, so the leader's hop is off the tick's
 critical path. Realtime: a wall timer at ``rate_hz``; trajectory time starts at the first tick, or
-at the common start instant when ``realtime_start_topic`` is set (``ffsm_graph.startgate``).
+at the common start instant when ``realtime_start_topic`` is set (``ffsm_interfaces.startgate``).
 ``/diagnostics`` on a wall (steady) timer.
 
     virtual_leader_node --ros-args -p use_sim_time:=true -p "dropouts_yaml:='{windows: [[5, 7]]}'"
@@ -25,12 +25,12 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64MultiArray
 
-from ffsm_graph import topics as T
-from ffsm_graph.cdr import labelled_row_cdr, path_cdr, pose_stamped_cdr
-from ffsm_graph.convert import diagnostic_array, stamp_to_ns
-from ffsm_graph.rosparams import declare_and_get, reject_unknown_overrides, resolve_clock_mode
-from ffsm_graph.admission import PUBLISHER_REASONS, PUBLISHER_SPECS
-from ffsm_graph.spin import input_key, install_gate
+from ffsm_interfaces import topics as T
+from ffsm_interfaces.cdr import labelled_row_cdr, path_cdr, pose_stamped_cdr
+from ffsm_interfaces.convert import diagnostic_array, stamp_to_ns
+from ffsm_interfaces.rosparams import declare_and_get, reject_unknown_overrides, resolve_clock_mode
+from ffsm_interfaces.admission import PUBLISHER_REASONS, PUBLISHER_SPECS
+from ffsm_interfaces.spin import input_key, install_gate
 from virtual_leader.params import LEADER_SPECS, LeaderCore, LeaderTick, leader_config
 
 __all__ = ['VirtualLeaderNode', 'main']
@@ -68,7 +68,7 @@ class VirtualLeaderNode(Node):
         else:
             timer = self.create_timer(1.0 / self.cfg.rate_hz, self._on_timer)
             if self.start_topic:
-                from ffsm_graph import startgate
+                from ffsm_interfaces import startgate
                 startgate.install(self, self.start_topic, [timer], self._on_start,
                                   lambda why: self.get_logger().warn(why))
         # publisher identity of /clock (its own subscription and rclpy's TimeSource one)
@@ -133,7 +133,7 @@ class VirtualLeaderNode(Node):
         self._counter += 1
 
     def _publish(self, tick: LeaderTick) -> None:
-        # serialized directly (ffsm_graph.cdr, the bytes rclpy would send): building the preview as
+        # serialized directly (ffsm_interfaces.cdr, the bytes rclpy would send): building the preview as
         # a Path of preview_n PoseStamped objects cost ~1 ms of CPU per tick (docs/performance.md)
         frame = self.cfg.frame_id
         if tick.publish:
@@ -161,7 +161,7 @@ class VirtualLeaderNode(Node):
 
 def main(args=None) -> int:
     """Console script ``virtual_leader_node``: 0 on a clean shutdown, 2 on an invalid parameter."""
-    from ffsm_graph.spin import run_node
+    from ffsm_interfaces.spin import run_node
     return run_node(VirtualLeaderNode, NODE_NAME, args)
 
 
