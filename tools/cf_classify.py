@@ -52,7 +52,7 @@ def _scenarios(spec, indices):
 
 def run_recorded(scn):
     """The pure loop of ``run_scenario_pure`` with the controller's reference and mode recorded."""
-    from ffsm_graph.scenario_loop import _RecordingLeader, scenario_functions
+    from ffsm_graph.scenario_loop import _RecordingLeader, initial_state, scenario_functions
     from ffsm_graph.scenario_params import node_parameters
     from ffsm_model import model as fm
     from ffsm_eval.closed_loop import run_closed_loop
@@ -64,12 +64,7 @@ def run_recorded(scn):
     plant_model = fm.model_from_dict(scn.plant_model)
     cfg = config_from_dict(scn.controller)
     ref, _ = scenario_functions(scn)
-    theta0 = np.asarray(sim['initial_theta'], float)
-    thd0 = np.asarray(sim.get('initial_theta_dot', [0.0] * plant_model.n), float)
-    if thd0.size == 1 and plant_model.n > 1:
-        thd0 = np.full(plant_model.n, float(thd0[0]))
-    q0 = fm.configuration_at_rest(plant_model, theta0, float(sim['initial_psi0']))
-    qd0 = np.concatenate([fm.base_velocity(plant_model, q0, thd0), thd0])
+    q0, qd0 = initial_state(sim, plant_model)
     ctrl = NmpcController(model, cfg)
     rec = {'R0': [], 'brake': []}
     step = ctrl.step

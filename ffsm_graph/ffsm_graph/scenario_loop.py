@@ -18,7 +18,7 @@ import numpy as np
 from ffsm_eval.campaign_metrics import Trace, status_names
 from ffsm_graph.scenario import Scenario
 
-__all__ = ['run_scenario_pure', 'scenario_functions']
+__all__ = ['run_scenario_pure', 'scenario_functions', 'initial_state']
 
 
 def scenario_functions(scn: Scenario):
@@ -48,6 +48,18 @@ class _RecordingLeader:
         lt = self.core.tick(t_ns)
         self.published.append(bool(lt.publish))
         return lt
+
+
+def initial_state(sim: dict[str, Any], plant_model: Any) -> tuple[np.ndarray, np.ndarray]:
+    """``(q0, qd0)`` of the plant from the simulator's parameters (``initial_theta``,
+    ``initial_theta_dot`` (one value broadcasts), ``initial_psi0``): zero momentum, base at rest."""
+    from ffsm_model import model as fm
+    theta0 = np.asarray(sim['initial_theta'], float)
+    thd0 = np.asarray(sim.get('initial_theta_dot', [0.0] * plant_model.n), float)
+    if thd0.size == 1 and plant_model.n > 1:
+        thd0 = np.full(plant_model.n, float(thd0[0]))
+    q0 = fm.configuration_at_rest(plant_model, theta0, float(sim['initial_psi0']))
+    return q0, np.concatenate([fm.base_velocity(plant_model, q0, thd0), thd0])
 
 
 def run_scenario_pure(scn: Scenario, *, obstacles: bool = True, substep_clearance: bool = True,
@@ -80,12 +92,7 @@ def run_scenario_pure(scn: Scenario, *, obstacles: bool = True, substep_clearanc
     cfg = config_from_dict(scn.controller)
     ref, obst = scenario_functions(scn)
     have_obs = bool(scn.obstacles)
-    theta0 = np.asarray(sim['initial_theta'], float)
-    thd0 = np.asarray(sim.get('initial_theta_dot', [0.0] * plant_model.n), float)
-    if thd0.size == 1 and plant_model.n > 1:
-        thd0 = np.full(plant_model.n, float(thd0[0]))
-    q0 = fm.configuration_at_rest(plant_model, theta0, float(sim['initial_psi0']))
-    qd0 = np.concatenate([fm.base_velocity(plant_model, q0, thd0), thd0])
+    q0, qd0 = initial_state(sim, plant_model)
     ctrl = NmpcController(model, cfg)
     leader = _RecordingLeader(params['virtual_leader'])
     log = run_closed_loop(model, cfg, float(scn.run['duration_s']), reference=lambda t: ref(t),
