@@ -118,7 +118,7 @@ def test_sim_markers_are_world_fixed_and_deleted_when_not_drawable():
     from visualization_msgs.msg import Marker
 
     from ffsm_model import model as fm
-    from ffsm_sim.node import MARKER_IDS, MARKER_NS, markers_delete_all, markers_msg
+    from ffsm_sim.markers import MARKER_IDS, MARKER_NS, markers_delete_all, markers_msg
     model = fm.default_model()
     q = np.concatenate([[0.1, -0.2, 0.3], np.full(model.n, 0.4)])
     arr = markers_msg(model, q, 1_500_000_000)

@@ -175,69 +175,75 @@ NMPC_PARAMS: tuple[ParamSpec, ...] = tuple(replace(s, live=s.name in LIVE_PARAMS
 assert LIVE_PARAMS <= {s.name for s in NMPC_PARAMS}, LIVE_PARAMS - {s.name for s in NMPC_PARAMS}
 
 
+#: the default of every parameter, from its spec (lists as tuples: the config is frozen)
+_D = {s.name: tuple(s.default) if isinstance(s.default, list) else s.default for s in NMPC_PARAMS}
+
+
 @dataclass(frozen=True)
 class NmpcConfig:
-    """Validated controller parameters (see ``NMPC_PARAMS`` for descriptions and units)."""
-    h: float = 0.01
-    Np: int = 20
-    Nc: int = 5
-    Q: float = 1.0e6
-    Q_terminal: float = 1.0
-    T: float = 1.0e-2
-    relinearize: bool = True
-    tau_max: tuple[float, ...] = (10.0,)
-    theta_min: tuple[float, ...] = (-_INF,)
-    theta_max: tuple[float, ...] = (_INF,)
-    theta_dot_max: tuple[float, ...] = (_INF,)
-    xi: float = 0.5
-    d_if: float = 0.3
-    d_sr: float = 0.1
-    d_uf: float = 0.05
-    damper_margin: float = 0.01
-    brake_accel: float = 2.0
-    closing_gain: float = 1.5
-    stopping_activation: bool = True
-    damper_braking: bool = True
-    braking_share: float = 0.5
-    braking_rows_hard: bool = True
-    stopping_decel_share: float = 1.0
-    max_obstacles: int = 1
-    damper_stride: int = 1
-    torque_stride: int = 5
-    held_torque_weight: float = 1.0e2
-    slack_weight_soft: float = 1.0e5
-    slack_weight_hard: float = 1.0e9
-    slack_quadratic: float = 1.0e4
-    ref_shaping: bool = True
-    ref_clearance: float = 0.07
-    ref_slope: float = 0.5
-    slack_scale: float = 1.0e-3
-    qp_solver: str = 'daqp'
-    osqp_max_iter: int = 1000
-    osqp_adaptive_rho_interval: int = 25
-    osqp_time_limit: float = 0.0
-    osqp_eps_abs: float = 1.0e-6
-    osqp_eps_rel: float = 1.0e-6
-    osqp_rho: float = 0.01
-    osqp_polish: bool = False
-    osqp_check_termination: int = 10
-    brake_weight: float = 1.0e3
-    cf_timeout: float = 0.05
-    cf_clear_count: int = 3
-    predictor: str = 'auto'
-    predictor_K: int = 5
-    predictor_N: int = 40
-    max_prediction_horizon: float = 3.0
-    predictor_history: float = 8.0
-    predictor_holdout: float = 1.0
-    prediction_trust_max: float = 0.1
-    trusted_prediction_horizon: float = 10.0
-    rejoin: bool = False
-    rejoin_accel: float = 1.0
-    rejoin_speed: float = 1.5
-    rejoin_threshold: float = 0.005
-    obstacle_timeout: float = 0.05
-    obstacle_margin_rate: float = 0.2
+    """Validated controller parameters (see ``NMPC_PARAMS`` for descriptions and units).
+
+    The field defaults are the specs' defaults (``_D``): one source of truth per parameter."""
+    h: float = _D['h']
+    Np: int = _D['Np']
+    Nc: int = _D['Nc']
+    Q: float = _D['Q']
+    Q_terminal: float = _D['Q_terminal']
+    T: float = _D['T']
+    relinearize: bool = _D['relinearize']
+    tau_max: tuple[float, ...] = _D['tau_max']
+    theta_min: tuple[float, ...] = _D['theta_min']
+    theta_max: tuple[float, ...] = _D['theta_max']
+    theta_dot_max: tuple[float, ...] = _D['theta_dot_max']
+    xi: float = _D['xi']
+    d_if: float = _D['d_if']
+    d_sr: float = _D['d_sr']
+    d_uf: float = _D['d_uf']
+    damper_margin: float = _D['damper_margin']
+    brake_accel: float = _D['brake_accel']
+    closing_gain: float = _D['closing_gain']
+    stopping_activation: bool = _D['stopping_activation']
+    damper_braking: bool = _D['damper_braking']
+    braking_share: float = _D['braking_share']
+    braking_rows_hard: bool = _D['braking_rows_hard']
+    stopping_decel_share: float = _D['stopping_decel_share']
+    max_obstacles: int = _D['max_obstacles']
+    damper_stride: int = _D['damper_stride']
+    torque_stride: int = _D['torque_stride']
+    held_torque_weight: float = _D['held_torque_weight']
+    slack_weight_soft: float = _D['slack_weight_soft']
+    slack_weight_hard: float = _D['slack_weight_hard']
+    slack_quadratic: float = _D['slack_quadratic']
+    ref_shaping: bool = _D['ref_shaping']
+    ref_clearance: float = _D['ref_clearance']
+    ref_slope: float = _D['ref_slope']
+    slack_scale: float = _D['slack_scale']
+    qp_solver: str = _D['qp_solver']
+    osqp_max_iter: int = _D['osqp_max_iter']
+    osqp_adaptive_rho_interval: int = _D['osqp_adaptive_rho_interval']
+    osqp_time_limit: float = _D['osqp_time_limit']
+    osqp_eps_abs: float = _D['osqp_eps_abs']
+    osqp_eps_rel: float = _D['osqp_eps_rel']
+    osqp_rho: float = _D['osqp_rho']
+    osqp_polish: bool = _D['osqp_polish']
+    osqp_check_termination: int = _D['osqp_check_termination']
+    brake_weight: float = _D['brake_weight']
+    cf_timeout: float = _D['cf_timeout']
+    cf_clear_count: int = _D['cf_clear_count']
+    predictor: str = _D['predictor']
+    predictor_K: int = _D['predictor_K']
+    predictor_N: int = _D['predictor_N']
+    max_prediction_horizon: float = _D['max_prediction_horizon']
+    predictor_history: float = _D['predictor_history']
+    predictor_holdout: float = _D['predictor_holdout']
+    prediction_trust_max: float = _D['prediction_trust_max']
+    trusted_prediction_horizon: float = _D['trusted_prediction_horizon']
+    rejoin: bool = _D['rejoin']
+    rejoin_accel: float = _D['rejoin_accel']
+    rejoin_speed: float = _D['rejoin_speed']
+    rejoin_threshold: float = _D['rejoin_threshold']
+    obstacle_timeout: float = _D['obstacle_timeout']
+    obstacle_margin_rate: float = _D['obstacle_margin_rate']
 
     def __post_init__(self) -> None:
         raw = {f.name: getattr(self, f.name) for f in fields(self)}
@@ -287,3 +293,8 @@ def config_from_dict(d: Mapping[str, Any] | None = None, prefix: str = '') -> Nm
         if prefix and not exc.name.startswith(prefix):
             raise ConfigError(prefix + exc.name, str(exc).split(': ', 1)[1]) from None
         raise
+
+
+if {f.name for f in fields(NmpcConfig)} != set(_D):      # a spec without a field, or the reverse
+    raise ImportError('NmpcConfig fields and NMPC_PARAMS differ: '
+                      f'{sorted({f.name for f in fields(NmpcConfig)} ^ set(_D))}')
