@@ -160,3 +160,16 @@ def test_pose_stamped_reader_matches_rclpy_serialization():
         pose_stamped_xy(b'\x00\x01\x00\x00' + b'\x00' * 8)
     with pytest.raises(ValueError):
         pose_stamped_xy(b'\x00\x01\x00\x00' + b'\x00' * 8 + b'\x06\x00\x00\x00world\x00')
+
+
+def test_timing_window_keeps_the_newest_samples_and_reports_percentiles():
+    from ffsm_sim.stats import Window
+    w = Window(100)
+    assert w.values('cmd_latency') == {'cmd_latency_n': '0', 'cmd_latency_p50_ms': '',
+                                       'cmd_latency_p99_ms': '', 'cmd_latency_max_ms': ''}
+    for x in range(1, 201):              # 1..200 ms: only 101..200 are kept
+        w.add(x)
+    v = w.values('tick')
+    assert len(w) == 100 and v['tick_n'] == '100'
+    assert v['tick_max_ms'] == '200.000' and v['tick_p50_ms'] == '150.500'
+    assert float(v['tick_p99_ms']) == pytest.approx(199.01)

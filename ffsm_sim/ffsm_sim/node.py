@@ -48,7 +48,6 @@ import math
 import struct
 import sys
 import time
-from collections import deque
 from typing import Any
 
 import numpy as np
@@ -80,6 +79,7 @@ from ffsm_model.errors import ConfigError
 from ffsm_sim.markers import MARKER_IDS, MARKER_NS, markers_delete_all, markers_msg  # noqa: F401 (re-exported)
 from ffsm_sim.params import REJECT_REASONS, SIM_SPECS, SimConfig, check_torque_command, sim_config
 from ffsm_sim.plant import Plant
+from ffsm_sim.stats import Window
 
 __all__ = ['SimNode', 'main', 'markers_msg', 'markers_delete_all', 'MARKER_NS', 'MARKER_IDS']
 
@@ -178,8 +178,8 @@ class SimNode(Node):
             # callback, wall clock) - the stamp of the state it answers [ms]; a missed period is a
             # tick at which the command for the previous state had not arrived; a late tick is a
             # timer tick more than 1.5 periods after the previous one (the simulator itself late)
-            self._latency_ms: deque[float] = deque(maxlen=REALTIME_WINDOW)
-            self._tick_ms: deque[float] = deque(maxlen=REALTIME_WINDOW)
+            self._latency_ms = Window(REALTIME_WINDOW)
+            self._tick_ms = Window(REALTIME_WINDOW)
             self._last_tick_mono = None
             self._lat_stamp_ns = -1
             self._integrated_for = -1            # stamp of the state whose period is integrated already
@@ -387,7 +387,7 @@ class SimNode(Node):
         if self._lat_stamp_ns < stamp <= self._last_state_ns:      # first answer to a state we sent
             self._lat_stamp_ns = stamp
             lat_ms = (self.get_clock().now().nanoseconds - stamp) * 1e-6
-            self._latency_ms.append(lat_ms)
+            self._latency_ms.add(lat_ms)
             if lat_ms > self.cfg.control_period_s * 1e3:
                 self.counters['commands_late'] += 1
         if stamp <= self._last_cmd_ns:
@@ -420,7 +420,7 @@ class SimNode(Node):
         mono = time.monotonic()
         if self._last_tick_mono is not None:
             dt_ms = (mono - self._last_tick_mono) * 1e3
-            self._tick_ms.append(dt_ms)
+            self._tick_ms.add(dt_ms)
             if dt_ms > 1.5e3 * self.cfg.control_period_s:
                 self.counters['late_ticks'] += 1
         self._last_tick_mono = mono
@@ -472,12 +472,8 @@ class SimNode(Node):
             vals['start_instant_ns'] = str(self.start_instant_ns)
             vals['start_lag_ms'] = f'{self.start_lag_ms:.3f}'
         if self.cfg.mode == 'realtime':
-            for name, dq in (('cmd_latency', self._latency_ms), ('tick', self._tick_ms)):
-                a = np.fromiter(dq, float) if dq else np.zeros(0)
-                vals[f'{name}_n'] = str(a.size)
-                for key, q in (('p50', 50), ('p99', 99)):
-                    vals[f'{name}_{key}_ms'] = f'{np.percentile(a, q):.3f}' if a.size else ''
-                vals[f'{name}_max_ms'] = f'{a.max():.3f}' if a.size else ''
+            vals.update(self._latency_ms.values('cmd_latency'))
+            vals.update(self._tick_ms.values('tick'))
         st.values = [KeyValue(key=k, value=v) for k, v in vals.items()]
         arr = DiagnosticArray()
         # lockstep: stamped with the simulated time, as every other node's /diagnostics of the run
