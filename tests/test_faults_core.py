@@ -105,3 +105,21 @@ def test_obstacle_overlapping_the_arm_is_survived_and_left():
     assert np.all(np.isfinite(log.tau)) and np.all(np.abs(log.tau) <= 10.0)
     assert np.all(np.isin(log.status, list(STATUS_CODES.values())))
     assert log.clearance[-1] > d0 + 0.05                 # it pushes out of the disc
+
+
+def test_no_reference_yet_holds_the_arm_without_entering_cf():
+    """Before the first leader message (start, restart) the tracker asks for the brake (degraded)
+    but is not in CF: the first messages are tracked at once, without the cf_clear_count hysteresis."""
+    import numpy as np
+
+    from ffsm_nmpc_node.config import NmpcConfig
+    from ffsm_nmpc_node.reference import ReferenceTracker
+    tr = ReferenceTracker(NmpcConfig())
+    times = 1.0 + 0.01 * np.arange(1, 21)
+    R, lam, info = tr.horizon(1.0, times)
+    assert info.degraded and not info.cf and not tr.cf and tr.cf_events == 0
+    assert lam == 1.0 and np.all(R == 0.0)
+    tr.on_pose(1.0, [0.5, 0.2])
+    R, lam, info = tr.horizon(1.01, times + 0.01)
+    assert not info.degraded and not info.cf and lam == 0.0
+    np.testing.assert_allclose(R[0], [0.5, 0.2])

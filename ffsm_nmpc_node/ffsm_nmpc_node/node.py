@@ -79,10 +79,9 @@ from ffsm_model.errors import ConfigError
 from ffsm_nmpc_node.inputs import clock_went_back, is_due, is_future, is_stale
 from ffsm_nmpc_node.mpc import NmpcController, step_info_row
 from ffsm_interfaces.step_info import step_info_labels
-from ffsm_interfaces.step_info import PREDICTOR_CODES
 from ffsm_nmpc_node.obstacles import ObstacleTracker
 from ffsm_nmpc_node.params import NODE_PARAMS, REJECT_REASONS, NodeConfig, check_values, node_config
-from ffsm_nmpc_node.reference import ReferenceInfo, ReferenceTracker, end_effector_state
+from ffsm_nmpc_node.reference import ReferenceTracker, end_effector_state
 
 __all__ = ['NmpcNode', 'main', 'NODE_NAME', 'decode_path_cdr']
 
@@ -596,15 +595,7 @@ class NmpcNode(Node):
         else:
             qd = np.concatenate([fm.base_velocity(cfg.model, q, theta_dot), theta_dot])
         times = t + self._horizon_offsets
-        if self.ref.newest_stamp == -math.inf:
-            # nothing received from the leader yet (start, restart): hold the arm (brake mode)
-            # without entering the tracker's CF state, whose hysteresis would then delay tracking
-            # by cf_clear_count messages once the leader is heard
-            R, lam = np.zeros((len(times), 2)), 1.0
-            info = ReferenceInfo(False, 1.0, PREDICTOR_CODES['none'], math.nan, math.inf, True,
-                                 self.ref.cf_events)
-        else:
-            R, lam, info = self.ref.horizon(t, times, ee=end_effector_state(cfg.model, q, qd))
+        R, lam, info = self.ref.horizon(t, times, ee=end_effector_state(cfg.model, q, qd))
         mode = 'brake' if info.degraded else 'track'
         if info.degraded:
             self.counters['brake_steps'] += 1

@@ -299,11 +299,14 @@ class ReferenceTracker:
         rejoin after a CF (module docstring); without it the reference is never rejoin-shaped.
         """
         times = np.asarray(times, float).reshape(-1)
+        if not self._t:
+            # nothing received yet (start, restart): hold the arm (degraded: brake) without entering
+            # the CF state, whose hysteresis would delay tracking by cf_clear_count messages once
+            # the leader is heard
+            return (np.zeros((len(times), 2)), 1.0,
+                    ReferenceInfo(False, 1.0, PREDICTOR_CODES['none'], math.nan, math.inf, True, self.cf_events))
         age = self._update_state(t_now)
         c = self.config
-        if not self._t:
-            return (np.zeros((len(times), 2)), 1.0,
-                    ReferenceInfo(True, 1.0, PREDICTOR_CODES['none'], math.nan, math.inf, True, self.cf_events))
         if self.cf:
             if self._gap is None and self._cf_t_last == self.newest_stamp:
                 self._gap = (self._preview(), self._fitted())     # what the outage is bridged with
