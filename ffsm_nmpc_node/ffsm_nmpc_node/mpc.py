@@ -33,9 +33,9 @@ from typing import Any
 
 import numpy as np
 
-from ffsm_model.errors import ConfigError
 from ffsm_interfaces.step_info import (FALLBACK_CODES, MODE_CODES, PREDICTOR_CODES, STATUS_CODES,  # noqa: F401
-                                     step_info_labels)
+                                       step_info_labels)
+from ffsm_model.errors import ConfigError
 from ffsm_model.model import FfsmModel
 from ffsm_nmpc_node.barycentric import BarycentricModel, perp
 from ffsm_nmpc_node.condensed import condense

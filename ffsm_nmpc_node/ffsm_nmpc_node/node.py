@@ -74,11 +74,11 @@ from ffsm_interfaces.convert import (InvalidMessage, cloud_to_obstacles, diagnos
 from ffsm_interfaces.rosparams import declare_and_get, reject_unknown_overrides
 from ffsm_interfaces.admission import PUBLISHER_REASONS, PUBLISHER_SPECS
 from ffsm_interfaces.spin import TakeLoop, input_key, install_gate
+from ffsm_interfaces.step_info import step_info_labels
 from ffsm_model import model as fm
 from ffsm_model.errors import ConfigError
 from ffsm_nmpc_node.inputs import clock_went_back, is_due, is_future, is_stale
 from ffsm_nmpc_node.mpc import NmpcController, step_info_row
-from ffsm_interfaces.step_info import step_info_labels
 from ffsm_nmpc_node.obstacles import ObstacleTracker
 from ffsm_nmpc_node.params import NODE_PARAMS, REJECT_REASONS, NodeConfig, check_values, node_config
 from ffsm_nmpc_node.reference import ReferenceTracker, end_effector_state
