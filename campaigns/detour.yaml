@@ -13,8 +13,7 @@ base:
   initial_state:
     psi0: 0.0
   leader:
-    preview:
-      n: 40
+    preview_n: 40
   controller:
     Np: 20
     Nc: 5

@@ -7,7 +7,7 @@ count: 4
 duration_s: 4.0
 base:
   initial_state: {psi0: 0.0}
-  leader: {preview: {n: 40}}
+  leader: {preview_n: 40}
   controller: {Np: 20, Nc: 5}
   evaluation: {settle_s: 0.5}
 reference:

@@ -11,7 +11,7 @@ count: 200
 duration_s: 12.0
 base:                                   # scenario keys common to every draw
   initial_state: {psi0: 0.0}
-  leader: {preview: {n: 40}}
+  leader: {preview_n: 40}
   controller: {Np: 20, Nc: 5}
   evaluation: {settle_s: 1.0}
 reference:

@@ -307,7 +307,7 @@ def test_leader_killed_cf_predictor_brake_then_tracking_resumes(ros_domain):
     predicted = [r for r in during if r['t_s'] - t_last <= MAX_PREDICTION_S - 1e-6]
     # the last received preview first (it covers the first preview_n periods of the outage), while
     # the whole horizon lies inside it; the configured predictor beyond (ReferenceTracker._reference)
-    preview_end = t_last + int(scn.leader['preview']['n']) * H
+    preview_end = t_last + int(scn.leader['preview_n']) * H
     horizon_s = int(scn.controller['Np']) * H
     assert predicted
     for r in predicted:

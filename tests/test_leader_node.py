@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 
 from ffsm_model.errors import ConfigError
-from virtual_leader.params import from_params, leader_config, to_params
+from virtual_leader.params import (LEADER_SPECS, LEGACY_KEYS, SECTION_KEYS, canonical_section, from_params,
+                                   leader_config, to_params)
 
 DT_NS = 10_000_000
 WINDOW = (0.05, 0.10)            # ticks 5..9 withheld
@@ -35,9 +36,43 @@ def test_to_params_from_params_round_trip():
     assert all(isinstance(v, (bool, int, float, str)) for v in p.values())      # flat ROS parameter values
     back = from_params(p)
     assert back['trajectory']['omega'] == [1.0, 2.0] and back['dropouts']['windows'] == [[5.0, 7.0]]
-    assert back['preview'] == {'n': 12, 'dt': 0.02} and back['noise'] == {'std': 0.001, 'seed': 9}
+    assert (back['preview_n'], back['preview_dt'], back['noise_std'], back['noise_seed']) == (12, 0.02, 0.001, 9)
+    assert set(back) == set(SECTION_KEYS)              # the canonical section: the node's parameter names
     assert to_params(back) == p
     assert from_params(to_params(None))['trajectory']['type'] == 'circle'
+
+
+def test_section_keys_are_node_parameter_names():
+    names = {s.name for s in LEADER_SPECS}
+    for key in SECTION_KEYS:                            # structured ones carried by <key>_yaml
+        assert key in names or key + '_yaml' in names, key
+    assert set(LEGACY_KEYS.values()) <= names
+
+
+def test_legacy_keys_give_the_same_parameters():
+    old = {'preview': {'n': 12, 'dt': 0.02}, 'noise': {'std': 0.001, 'seed': 9}, 'rate_hz': 50}
+    new = {'preview_n': 12, 'preview_dt': 0.02, 'noise_std': 0.001, 'noise_seed': 9, 'rate_hz': 50}
+    assert to_params(old) == to_params(new)
+    assert canonical_section(old) == new
+    assert canonical_section({'preview': None}) == {}
+
+
+@pytest.mark.parametrize('section, name, hint', [
+    ({'preview_m': 3}, 'leader.preview_m', 'preview_n'),
+    ({'noise_sd': 0.1}, 'leader.noise_sd', 'noise_std'),
+    ({'trajectroy': {}}, 'leader.trajectroy', 'trajectory'),
+    ({'preview': {'nn': 3}}, 'leader.preview.nn', 'n'),
+])
+def test_unknown_key_names_it_and_suggests_the_closest(section, name, hint):
+    with pytest.raises(ConfigError) as exc:
+        to_params(section)
+    assert exc.value.name == name
+    assert f'did you mean {hint}?' in str(exc.value)
+
+
+def test_legacy_and_new_key_together_is_an_error():
+    with pytest.raises(ConfigError, match=r'^leader\.preview_n: given twice \(also as leader\.preview\.n\)'):
+        to_params({'preview': {'n': 12}, 'preview_n': 12})
 
 
 def test_csv_path_resolved_against_scenario_dir(tmp_path):
@@ -54,6 +89,8 @@ def test_csv_path_resolved_against_scenario_dir(tmp_path):
     ({'preview': {'m': 1}}, 'leader.preview.m'),
     ({'mode': 'fast'}, 'leader.mode'),
     ({'noise': {'std': -1}}, 'leader.noise.std'),
+    ({'preview_n': 0}, 'leader.preview_n'),
+    ({'noise_seed': -1}, 'leader.noise_seed'),
     ({'trajectory': {'type': 'circle', 'radius': -1}}, 'leader.trajectory.radius'),
     ({'dropouts': {'windows': [[2, 1]]}}, 'leader.dropouts.windows[0]'),
     ({'colour': 'red'}, 'leader.colour'),

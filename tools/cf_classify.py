@@ -143,7 +143,7 @@ def classify(spec, indices, quiet=False):
         r_next = np.asarray(ref(log.t + h), float)
         perr = np.linalg.norm(R0 - r_next, axis=1)
         traj = d['leader']['trajectory']
-        noise = float((d['leader'].get('noise') or {}).get('std', 0.0))
+        noise = float(scn.leader.get('noise_std', 0.0))
         outs = m['outages']
         for n_o, o in enumerate(outs):
             a = int(round(o['start_s'] / h))

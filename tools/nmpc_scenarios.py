@@ -80,8 +80,7 @@ def run(path, name_filter: list[str]) -> None:
     cfg = config_from_dict(sc.controller)
     traj = trajectory_from_dict(sc.leader['trajectory'], base_dir=sc.base_dir or None)
     drop = dropouts_from_dict(sc.leader.get('dropouts'))
-    nz = sc.leader.get('noise') or {}
-    std, seed = float(nz.get('std', 0.0)), int(nz.get('seed', 0))
+    std, seed = float(sc.leader.get('noise_std', 0.0)), int(sc.leader.get('noise_seed', 0))
     obs = obstacles_from_list(sc.obstacles)
     h = cfg.h
     ref = lambda t: np.asarray(traj.position(t), float)  # noqa: E731

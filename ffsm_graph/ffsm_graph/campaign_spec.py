@@ -285,6 +285,7 @@ def draw_scenario(spec: CampaignSpec, index: int) -> dict[str, Any]:
     """Scenario ``index`` of the spec as a plain scenario dict (``campaign`` info in ``description``
     and the ``_draw`` block, which :func:`scenario_dict` strips for the YAML)."""
     from ffsm_model import model as fm
+    from virtual_leader.params import canonical_section
     from virtual_leader.trajectories import trajectory_from_dict
     rng = np.random.default_rng([spec.seed, index])
     duration = float(spec.data.get('duration_s', 12.0))
@@ -296,12 +297,12 @@ def draw_scenario(spec: CampaignSpec, index: int) -> dict[str, Any]:
     traj_d = _reference(rng, spec.section('reference'))
     traj = trajectory_from_dict(traj_d, 'reference')
     model = fm.model_from_dict(d.get('model'))
-    leader = d.setdefault('leader', {})
+    leader = d['leader'] = canonical_section(d.get('leader'), 'base.leader')     # the node's key names
     leader['trajectory'] = traj_d
     drop, noise, cf_info = _cf(rng, spec.section('cf'), duration)
     leader['dropouts'] = drop
     if noise['std'] > 0:
-        leader['noise'] = noise
+        leader['noise_std'], leader['noise_seed'] = noise['std'], noise['seed']
     osec = spec.section('obstacles')
     n_obs = int(sample(rng, osec.get('count', 1), 'obstacles.count'))
     sign = 1 if elbow == 'up' else -1

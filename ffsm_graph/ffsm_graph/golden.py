@@ -162,8 +162,7 @@ def pure_loop_trajectory(scenario: str = 'paper', perturb: float = 0.0,
     cfg = config_from_dict({**sc.controller, **(controller or {})})
     traj = trajectory_from_dict(sc.leader['trajectory'], base_dir=sc.base_dir or None)
     drop = dropouts_from_dict(sc.leader.get('dropouts'))
-    nz = sc.leader.get('noise') or {}
-    std, seed = float(nz.get('std', 0.0)), int(nz.get('seed', 0))
+    std, seed = float(sc.leader.get('noise_std', 0.0)), int(sc.leader.get('noise_seed', 0))
     obs = obstacles_from_list(sc.obstacles)
     h = cfg.h
     theta0 = np.asarray(initial_theta(sc), float) + perturb

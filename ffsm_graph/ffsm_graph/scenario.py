@@ -12,11 +12,13 @@ dotted key, e.g. ``controller.Np`` or ``leader.dropouts.windows[1]``)::
       elbow: up | down              # IK branch when theta is omitted
       motion: rest | on_reference   # on_reference: start with the EE moving at the reference velocity
       theta_dot: [..]               # [rad/s] explicit initial joint rates (overrides motion)
-    leader:
-      trajectory: {...}             # virtual_leader.trajectories (type circle|paper|ellipse|lissajous|figure_eight|waypoints|csv)
-      dropouts: {...}               # virtual_leader.dropouts (windows, random, seed)
-      noise: {std, seed}            # measurement noise on the published poses [m]
-      <leader node parameters>      # rate_hz, preview_n, preview_dt, ... (virtual_leader.params)
+    leader:                         # the leader node's parameter names (virtual_leader.params.SECTION_KEYS)
+      trajectory: {...}             # -> trajectory_yaml: virtual_leader.trajectories (type circle|paper|ellipse|lissajous|figure_eight|waypoints|csv)
+      dropouts: {...}               # -> dropouts_yaml: virtual_leader.dropouts (windows, random, seed)
+      preview_n: 40                 # preview_dt (default run.period_s), rate_hz (default 1 / run.period_s),
+      noise_std: 0.0                #   noise_seed, frame_id, mode, diagnostics_period_s
+                                    # (the nested keys of earlier releases, preview: {n, dt} and
+                                    # noise: {std, seed}, are read through virtual_leader.params.LEGACY_KEYS)
     obstacles: [...]                # obstacle_node.motions: [{id, radius, motion: {type, ...}}]; [] for none
     controller: {...}               # ffsm_nmpc_node.config.NMPC_PARAMS names (h, Np, Nc, Q, T, tau_max, ...)
     sim: {...}                      # ffsm_sim.params names (substeps, command_timeout_s, ...)
@@ -161,10 +163,10 @@ class Scenario:
 
 
 def _validate_leader(d: Any, base_dir: str | Path) -> dict[str, Any]:
-    from virtual_leader.params import to_params
+    from virtual_leader.params import canonical_section, to_params
     d = _mapping(d, 'leader')
     to_params(d, where='leader', base_dir=base_dir or None)      # validates every key (errors name leader.<key>)
-    return d
+    return canonical_section(d)       # the node's parameter names (legacy keys rewritten, values as given)
 
 
 def _validate_obstacles(d: Any) -> list[dict[str, Any]]:

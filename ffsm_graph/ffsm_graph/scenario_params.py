@@ -165,9 +165,7 @@ def node_parameters(scn) -> dict[str, dict[str, Any]]:
         sim['lockstep_wait_for'] = [w for w in sim['lockstep_wait_for'] if w != 'obstacles'] or ['none']
 
     leader_sec = dict(scn.leader)
-    leader_sec.setdefault('preview', {})
-    leader_sec['preview'] = dict(leader_sec['preview'])
-    leader_sec['preview'].setdefault('dt', period)
+    leader_sec.setdefault('preview_dt', period)
     leader_sec.setdefault('rate_hz', 1.0 / period)
     leader = leader_params(leader_sec, base_dir=scn.base_dir or None)
     leader['mode'] = scn.run['mode']

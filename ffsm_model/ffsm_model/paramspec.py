@@ -6,13 +6,18 @@ against the same specs, so a bad value gets the same error naming the parameter 
 """
 from __future__ import annotations
 
+import difflib
+import json
 import math
 from dataclasses import dataclass, field
 from typing import Any, Sequence
 
+import yaml
+
 from ffsm_model.errors import ConfigError
 
-__all__ = ['ParamSpec', 'validate_value', 'validate_params', 'defaults', 'parameter_table', 'range_text']
+__all__ = ['ParamSpec', 'validate_value', 'validate_params', 'defaults', 'parameter_table', 'range_text',
+           'parse_yaml_param', 'dump_yaml_param', 'closest_key']
 
 _TYPES = ('bool', 'int', 'float', 'str', 'float_list', 'str_list', 'int_list')
 
@@ -115,11 +120,41 @@ def validate_params(specs: Sequence[ParamSpec], values: dict[str, Any], prefix: 
     if not allow_unknown:
         for key in values:
             if key not in by_name:
-                raise ConfigError(prefix + str(key), 'unknown parameter; known: ' + ', '.join(sorted(by_name)))
+                raise ConfigError(prefix + str(key), f'unknown parameter{closest_key(key, by_name)}; known: '
+                                  + ', '.join(sorted(by_name)))
     out = {}
     for s in specs:
         out[s.name] = validate_value(s, values.get(s.name, s.default), prefix)
     return out
+
+
+def closest_key(key: str, known: Sequence[str]) -> str:
+    """' (did you mean X?)' for the known key closest to ``key`` (difflib), or '' if none is close."""
+    near = difflib.get_close_matches(str(key), [str(k) for k in known], n=1, cutoff=0.5)
+    return f' (did you mean {near[0]}?)' if near else ''
+
+
+# ---- structured values carried by a string parameter (ROS parameters hold no nested mappings)
+# The leader's ``trajectory_yaml`` / ``dropouts_yaml`` and the obstacle node's ``obstacles_yaml``:
+# written as compact JSON (which is YAML too) by the scenario tools, read back as YAML here, so a
+# hand-typed ``-p "dropouts_yaml:='{windows: [[5, 7]]}'"`` works as well.
+
+def parse_yaml_param(name: str, text: str) -> Any:
+    """The value held by the YAML-string parameter ``name``; None for blank text.
+
+    Raises ConfigError naming ``name`` if ``text`` is not valid YAML.
+    """
+    if not text.strip():
+        return None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(name, f'not valid YAML: {exc}', text) from None
+
+
+def dump_yaml_param(value: Any) -> str:
+    """Inverse of :func:`parse_yaml_param`: the text of a YAML-string parameter (one-line JSON)."""
+    return json.dumps(value, separators=(', ', ': '))
 
 
 def defaults(specs: Sequence[ParamSpec]) -> dict[str, Any]:

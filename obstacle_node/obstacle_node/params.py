@@ -24,14 +24,12 @@ Scenario section (``obstacles:`` is the list; the node settings sit beside it un
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from typing import Any, Mapping
 
 import numpy as np
-import yaml
 
-from ffsm_model.paramspec import ParamSpec, validate_params
+from ffsm_model.paramspec import ParamSpec, dump_yaml_param, parse_yaml_param, validate_params
 from ffsm_interfaces.topics import WORLD_FRAME
 from ffsm_model.errors import ConfigError
 from obstacle_node.motions import Obstacle, obstacle_states, obstacles_from_list, obstacles_to_list
@@ -64,15 +62,6 @@ class ObstacleNodeConfig:
     obstacles_list: list
 
 
-def _parse(text: str) -> Any:
-    if not text.strip():
-        return None
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ConfigError('obstacles_yaml', f'not valid YAML: {exc}', text) from None
-
-
 def to_params(obstacles: Any = None, node_section: Mapping[str, Any] | None = None,
               where: str = 'obstacles', node_where: str = 'obstacle_node') -> dict[str, Any]:
     """Scenario obstacles list (+ node settings) -> ROS parameter dict (validated)."""
@@ -81,14 +70,14 @@ def to_params(obstacles: Any = None, node_section: Mapping[str, Any] | None = No
     for key in sec:
         if key not in _NODE_KEYS:
             raise ConfigError(f'{node_where}.{key}', 'unknown key; known: ' + ', '.join(_NODE_KEYS))
-    sec['obstacles_yaml'] = json.dumps(lst, separators=(', ', ': '))
+    sec['obstacles_yaml'] = dump_yaml_param(lst)
     return validate_params(OBSTACLE_NODE_SPECS, sec, prefix=node_where + '.')
 
 
 def obstacle_config(params: Mapping[str, Any]) -> ObstacleNodeConfig:
     """Parameter dict -> config; errors name the parameter (``obstacles_yaml[0].radius``)."""
     p = validate_params(OBSTACLE_NODE_SPECS, dict(params))
-    raw = _parse(p['obstacles_yaml'])
+    raw = parse_yaml_param('obstacles_yaml', p['obstacles_yaml'])
     lst = obstacles_to_list(raw, 'obstacles_yaml')
     obs = tuple(obstacles_from_list(lst, 'obstacles_yaml'))
     return ObstacleNodeConfig(p['mode'], p['rate_hz'], p['markers_rate_hz'], p['frame_id'],

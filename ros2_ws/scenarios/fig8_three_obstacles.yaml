@@ -10,7 +10,8 @@ initial_state: {psi0: 0.0, elbow: up, motion: on_reference}
 leader:
   trajectory: {type: figure_eight, center: [1.1, 0.0], amplitude: [0.5, 0.4], omega: 0.5}
   dropouts: {random: {model: bernoulli, p: 0.1}, seed: 11}
-  noise: {std: 0.002, seed: 5}
+  noise_std: 0.002
+  noise_seed: 5
 obstacles:
   - {id: 0, radius: 0.08, motion: {type: circular, center: [1.6, 0.3], radius: 0.25, omega: 0.8, phase: 1.0}}
   - {id: 1, radius: 0.1, motion: {type: waypoints, times: [0.0, 4.0, 8.0, 12.0], points: [[0.4, -1.0], [0.8, -0.5], [0.6, 0.6], [0.3, 1.0]]}}

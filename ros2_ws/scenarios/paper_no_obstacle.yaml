@@ -12,7 +12,7 @@ initial_state:
   motion: on_reference          # the EE starts on r(0) moving with the reference (no catch-up transient)
 leader:
   trajectory: {type: circle, center: [0.0, 0.0], radius: 1.0, omega: 1.0, phase: 0.0}
-  preview: {n: 40}
+  preview_n: 40
   dropouts:
     windows: [[5.0, 7.0], [10.8, 12.8]]
 obstacles: []

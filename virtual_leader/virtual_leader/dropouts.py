@@ -29,7 +29,7 @@ import numpy as np
 from ffsm_model.paramspec import ParamSpec, validate_params
 from ffsm_model.errors import ConfigError
 
-__all__ = ['DropoutSchedule', 'Decision', 'RANDOM_MODELS', 'DROPOUT_SPECS', 'RANDOM_SPECS', 'NOISE_SPECS',
+__all__ = ['DropoutSchedule', 'Decision', 'RANDOM_MODELS', 'DROPOUT_SPECS', 'RANDOM_SPECS',
            'dropouts_from_dict', 'dropouts_to_dict', 'noise_offsets', 'uniforms', 'to_ns']
 
 BLOCK = 4096
@@ -201,8 +201,6 @@ RANDOM_SPECS: dict[str, tuple[ParamSpec, ...]] = {
         ParamSpec('loss_bad', 'float', 1.0, 'loss probability in the bad state', **_PROB)),
 }
 DROPOUT_SPECS = (ParamSpec('seed', 'int', 0, 'seed of the random model', min=0),)
-NOISE_SPECS = (ParamSpec('std', 'float', 0.0, 'std dev of the noise on each published coordinate [m]', min=0.0),
-               ParamSpec('seed', 'int', 0, 'seed of the noise', min=0))
 
 
 def _windows(value: Any, where: str) -> list[list[float]]:

@@ -15,38 +15,44 @@ parameters that hold the scenario's nested sections verbatim (JSON text, which i
     diagnostics_period_s float  wall-clock period of /diagnostics [s]
     realtime_start_topic str    realtime: start at the common instant received here (ffsm_interfaces.startgate; '' = at once)
 
-The scenario section (``leader:``) this maps from and back to::
+The scenario section (``leader:``) uses the node's parameter names; a structured ``*_yaml``
+parameter is written as the structure itself under the name without ``_yaml``::
 
     rate_hz: 100.0
-    preview: {n: 40, dt: 0.01}
+    preview_n: 40
+    preview_dt: 0.01
     frame_id: world
     mode: auto
-    trajectory: {type: circle, center: [0, 0], radius: 1.0, omega: 1.0, phase: 0.0}
-    dropouts: {windows: [[5.0, 7.0]], random: {model: bernoulli, p: 0.05}, seed: 0}
-    noise: {std: 0.0, seed: 0}
+    trajectory: {type: circle, center: [0, 0], radius: 1.0, omega: 1.0, phase: 0.0}   # -> trajectory_yaml
+    dropouts: {windows: [[5.0, 7.0]], random: {model: bernoulli, p: 0.05}, seed: 0}   # -> dropouts_yaml
+    noise_std: 0.0
+    noise_seed: 0
+
+The nested keys of earlier releases (``preview: {n, dt}``, ``noise: {std, seed}``) stay accepted:
+:data:`LEGACY_KEYS` is the one table that maps them to the node's names, and an error names the key
+as it was written (``leader.preview.n``).
 
 ``to_params(section)`` validates it (ConfigError naming ``leader.<key>``) and returns the parameter
-dict; ``from_params(params)`` is its inverse (returns the canonical section, defaults filled in).
+dict; ``from_params(params)`` is its inverse (returns the canonical section, defaults filled in);
+``canonical_section(section)`` rewrites the legacy keys only.
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
-import yaml
 
-from ffsm_model.paramspec import ParamSpec, validate_params
+from ffsm_model.paramspec import ParamSpec, closest_key, dump_yaml_param, parse_yaml_param, validate_params
 from ffsm_interfaces.topics import WORLD_FRAME
 from ffsm_model.errors import ConfigError
-from virtual_leader.dropouts import (NOISE_SPECS, DropoutSchedule, dropouts_from_dict, dropouts_to_dict,
+from virtual_leader.dropouts import (DropoutSchedule, dropouts_from_dict, dropouts_to_dict,
                                      noise_offsets)
 from virtual_leader.trajectories import Trajectory, trajectory_from_dict, trajectory_to_dict
 
-__all__ = ['LEADER_SPECS', 'LeaderConfig', 'leader_config', 'to_params', 'from_params', 'parse_yaml_param',
-           'MODES', 'LeaderCore', 'LeaderTick']
+__all__ = ['LEADER_SPECS', 'LeaderConfig', 'leader_config', 'to_params', 'from_params', 'canonical_section',
+           'SECTION_KEYS', 'LEGACY_KEYS', 'MODES', 'LeaderCore', 'LeaderTick']
 
 MODES = ('auto', 'lockstep', 'realtime')
 
@@ -67,8 +73,19 @@ LEADER_SPECS = (
     ParamSpec('realtime_start_topic', 'str', '', "realtime: hold the first tick until the common start instant arrives on this topic (std_msgs/Header, stamp = the instant, latched; ffsm_interfaces.startgate) and start at it; '' = start at once"),
 )
 
-_SECTION_KEYS = ('rate_hz', 'preview', 'frame_id', 'mode', 'trajectory', 'dropouts', 'noise',
-                 'diagnostics_period_s')
+#: structured parameters: scenario key -> the string parameter that carries it
+_STRUCTURED = {'trajectory': 'trajectory_yaml', 'dropouts': 'dropouts_yaml'}
+#: the keys a scenario's ``leader:`` section takes: node parameter names (``realtime_start_topic`` is
+#: the launcher's), the structured ones without ``_yaml``
+SECTION_KEYS: tuple[str, ...] = tuple(
+    {v: k for k, v in _STRUCTURED.items()}.get(s.name, s.name) for s in LEADER_SPECS
+    if s.name != 'realtime_start_topic')
+#: the one table of the scenario keys of earlier releases: (old section, old key) -> node parameter
+LEGACY_KEYS: dict[tuple[str, str], str] = {
+    ('preview', 'n'): 'preview_n', ('preview', 'dt'): 'preview_dt',
+    ('noise', 'std'): 'noise_std', ('noise', 'seed'): 'noise_seed',
+}
+_LEGACY_SECTIONS = {old: tuple(k for (sec, k) in LEGACY_KEYS if sec == old) for (old, _) in LEGACY_KEYS}
 
 
 @dataclass(frozen=True, eq=False)
@@ -88,17 +105,42 @@ class LeaderConfig:
     dropouts_dict: dict
 
 
-def parse_yaml_param(name: str, text: str) -> Any:
-    """Parse a YAML-string parameter; ConfigError naming ``name`` if it is not valid YAML."""
-    try:
-        value = yaml.safe_load(text) if text.strip() else None
-    except yaml.YAMLError as exc:
-        raise ConfigError(name, f'not valid YAML: {exc}', text) from None
-    return value
+def _canonical(section: Mapping[str, Any] | None, where: str) -> tuple[dict[str, Any], dict[str, str]]:
+    """(section in node keys, {node key: the key as written, for errors})."""
+    if section is not None and not isinstance(section, Mapping):
+        raise ConfigError(where, 'expected a mapping', section)
+    out: dict[str, Any] = {}
+    written: dict[str, str] = {}
+    for key, value in (section or {}).items():
+        if key in _LEGACY_SECTIONS:
+            value = {} if value is None else value
+            if not isinstance(value, Mapping):
+                raise ConfigError(f'{where}.{key}', 'expected a mapping with ' + ' and '.join(_LEGACY_SECTIONS[key])
+                                  + f' (or give {", ".join(LEGACY_KEYS[(key, k)] for k in _LEGACY_SECTIONS[key])})',
+                                  value)
+            for sub, v in value.items():
+                if (key, sub) not in LEGACY_KEYS:
+                    raise ConfigError(f'{where}.{key}.{sub}', f'unknown key{closest_key(sub, _LEGACY_SECTIONS[key])}; '
+                                      'known: ' + ', '.join(sorted(_LEGACY_SECTIONS[key])))
+                new = LEGACY_KEYS[(key, sub)]
+                if new in out:
+                    raise ConfigError(f'{where}.{key}.{sub}', f'given twice (also as {where}.{written[new]})')
+                out[new], written[new] = v, f'{key}.{sub}'
+            continue
+        if key not in SECTION_KEYS:
+            hint = closest_key(key, SECTION_KEYS + tuple(f'{a}.{b}' for a, b in LEGACY_KEYS))
+            raise ConfigError(f'{where}.{key}', f'unknown key{hint}; known: ' + ', '.join(SECTION_KEYS))
+        if key in out:
+            raise ConfigError(f'{where}.{key}', f'given twice (also as {where}.{written[key]})')
+        out[key], written[key] = value, key
+    return out, written
 
 
-def _dump(value: Any) -> str:
-    return json.dumps(value, separators=(', ', ': '))
+def canonical_section(section: Mapping[str, Any] | None, where: str = 'leader') -> dict[str, Any]:
+    """A scenario ``leader`` section with the legacy keys (:data:`LEGACY_KEYS`) rewritten to the node's
+    parameter names; values untouched. Unknown keys raise ConfigError naming ``<where>.<key>`` and
+    suggesting the closest valid key."""
+    return _canonical(section, where)[0]
 
 
 def to_params(section: Mapping[str, Any] | None, where: str = 'leader',
@@ -107,38 +149,20 @@ def to_params(section: Mapping[str, Any] | None, where: str = 'leader',
 
     A relative CSV trajectory file is made absolute against ``base_dir`` (the scenario's folder).
     """
-    s = dict(section or {})
-    for key in s:
-        if key not in _SECTION_KEYS:
-            raise ConfigError(f'{where}.{key}', 'unknown key; known: ' + ', '.join(_SECTION_KEYS))
+    s, written = _canonical(section, where)
     traj = s.get('trajectory')
     if isinstance(traj, Mapping):
         traj = dict(traj)
         if (traj.get('type') == 'csv' and isinstance(traj.get('file'), str) and base_dir is not None
                 and not Path(traj['file']).is_absolute()):
             traj['file'] = str((Path(base_dir) / traj['file']).resolve())
-    traj_c = trajectory_to_dict(traj, f'{where}.trajectory')
-    drop_c = dropouts_to_dict(s.get('dropouts'), f'{where}.dropouts')
-    preview = s.get('preview') or {}
-    if not isinstance(preview, Mapping):
-        raise ConfigError(f'{where}.preview', 'expected a mapping with n and dt', preview)
-    for key in preview:
-        if key not in ('n', 'dt'):
-            raise ConfigError(f'{where}.preview.{key}', 'unknown key; known: dt, n')
-    noise = s.get('noise') or {}
-    if not isinstance(noise, Mapping):
-        raise ConfigError(f'{where}.noise', 'expected a mapping with std and seed', noise)
-    noise_c = validate_params(NOISE_SPECS, dict(noise), prefix=f'{where}.noise.')
-    flat = {'rate_hz': s.get('rate_hz', 100.0), 'preview_n': preview.get('n', 40),
-            'preview_dt': preview.get('dt', 0.01), 'frame_id': s.get('frame_id', WORLD_FRAME),
-            'mode': s.get('mode', 'auto'), 'noise_std': noise_c['std'], 'noise_seed': noise_c['seed'],
-            'trajectory_yaml': _dump(traj_c), 'dropouts_yaml': _dump(drop_c),
-            'diagnostics_period_s': s.get('diagnostics_period_s', 1.0)}
-    names = {'preview_n': 'preview.n', 'preview_dt': 'preview.dt'}
+    flat = {k: v for k, v in s.items() if k not in _STRUCTURED}
+    flat['trajectory_yaml'] = dump_yaml_param(trajectory_to_dict(traj, f'{where}.trajectory'))
+    flat['dropouts_yaml'] = dump_yaml_param(dropouts_to_dict(s.get('dropouts'), f'{where}.dropouts'))
     try:
         return validate_params(LEADER_SPECS, flat)
     except ConfigError as exc:
-        raise ConfigError(f'{where}.{names.get(exc.name, exc.name)}', str(exc).split(': ', 1)[1]) from None
+        raise ConfigError(f'{where}.{written.get(exc.name, exc.name)}', str(exc).split(': ', 1)[1]) from None
 
 
 def leader_config(params: Mapping[str, Any]) -> LeaderConfig:
@@ -160,9 +184,9 @@ def leader_config(params: Mapping[str, Any]) -> LeaderConfig:
 def from_params(params: Mapping[str, Any]) -> dict[str, Any]:
     """ROS parameter dict -> canonical scenario ``leader`` section (inverse of :func:`to_params`)."""
     c = leader_config(params)
-    return {'rate_hz': c.rate_hz, 'preview': {'n': c.preview_n, 'dt': c.preview_dt}, 'frame_id': c.frame_id,
+    return {'rate_hz': c.rate_hz, 'preview_n': c.preview_n, 'preview_dt': c.preview_dt, 'frame_id': c.frame_id,
             'mode': c.mode, 'trajectory': c.trajectory_dict, 'dropouts': c.dropouts_dict,
-            'noise': {'std': c.noise_std, 'seed': c.noise_seed},
+            'noise_std': c.noise_std, 'noise_seed': c.noise_seed,
             'diagnostics_period_s': c.diagnostics_period_s}
 
 
