@@ -26,13 +26,32 @@ def _models():
 @pytest.fixture(scope='module', params=[0, 1], ids=['paper', 'three_link'])
 def pair(request):
     model = _models()[request.param]
-    return model, pi.SymbolicModel(pi.params_from_model(model))
+    return model, pi.SymbolicModel(model)
 
 
 def _samples(n, k=12, seed=3):
     rng = np.random.default_rng(seed)
     return (rng.uniform(-math.pi, math.pi, (k, n)), rng.uniform(-2.0, 2.0, (k, n)),
             rng.uniform(-math.pi, math.pi, k))
+
+
+def test_the_peer_reads_the_one_model_description():
+    """No second encoding of the arm: the peer's symbolic model holds the FfsmModel it was built
+    from, a changed number in it changes the peer's dynamics (and only through it), and the model's
+    ROS-parameter specs default to the same FfsmModel."""
+    from ffsm_model.model_params import MODEL_SPECS, model_to_params
+    model = fm.default_model()
+    heavier = fm.FfsmModel(m0=80.0)
+    sm, sm_h = pi.SymbolicModel(model), pi.SymbolicModel(heavier)
+    assert sm.model is model and sm_h.model is heavier
+    th = np.array([0.3, 1.1])
+    np.testing.assert_allclose(np.asarray(sm_h.H(th)), fm.generalized_inertia(heavier, th), rtol=0, atol=1e-9)
+    assert not np.allclose(np.asarray(sm_h.H(th)), np.asarray(sm.H(th)))
+    with pytest.raises(TypeError, match='FfsmModel'):
+        pi.SymbolicModel({'m0': 40.0})
+    with pytest.raises(pi.ConfigError, match='peer.symbolic'):
+        pi.IpoptPeer(heavier, pi.PeerConfig(Np=2), symbolic=sm)
+    assert {s.name: s.default for s in MODEL_SPECS} == model_to_params(model)
 
 
 def test_generalized_inertia_and_coriolis_match(pair):
@@ -76,9 +95,8 @@ def test_reduced_dynamics_match_full_forward_dynamics(pair):
 
 def test_peer_step_is_finite_and_within_limits():
     model = fm.default_model()
-    params = pi.params_from_model(model)
     cfg = pi.PeerConfig(Np=8, max_iter=50)
-    peer = pi.IpoptPeer(params, cfg)
+    peer = pi.IpoptPeer(model, cfg)
     x0 = pi.initial_state_on_circle(peer.model)
     np.testing.assert_allclose(np.asarray(peer.model.ee(0.0, x0[:2])).ravel(), [1.0, 0.0], atol=1e-10)
     ref = pi.paper_circle(cfg.h * np.arange(1, cfg.Np + 1))

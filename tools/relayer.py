@@ -48,7 +48,7 @@ SYMBOLS: dict[tuple[str, str], str] = {
        for n in ('STATUS_CODES', 'FALLBACK_CODES', 'MODE_CODES', 'PREDICTOR_CODES', 'step_info_labels')},
     ('ffsm_nmpc_node.predictor', 'PREDICTOR_CODES'): 'ffsm_interfaces.step_info',
     **{('ffsm_bench.peer_ipopt', n): 'ffsm_eval.symbolic'
-       for n in ('ArmParams', 'paper_params', 'params_from_model', 'SymbolicModel', 'ensure_casadi')},
+       for n in ('SymbolicModel', 'ensure_casadi')},
     # one IK at rest, one true clearance (ffsm_model; the old places re-export them)
     ('ffsm_eval.closed_loop', 'initial_configuration'): 'ffsm_model.ik',
     ('ffsm_eval.closed_loop', 'true_clearance'): 'ffsm_model.clearance',

@@ -416,10 +416,9 @@ def bench_peer(model: Any, opts: BenchOptions, log: Log) -> dict[str, Any]:
     from ffsm_bench import peer_ipopt as pi
     pi.ensure_casadi(install=True, log=log)
     from ffsm_model import model as fm
-    params = pi.params_from_model(model)
     cfg = pi.PeerConfig(h=opts.h, Np=20, tau_max=10.0, max_obstacles=1)
     t0 = time.perf_counter()
-    peer = pi.IpoptPeer(params, cfg)
+    peer = pi.IpoptPeer(model, cfg)
     build_s = time.perf_counter() - t0
     th0 = initial_theta_on_circle(model)
     x0 = np.concatenate([th0, np.zeros(model.n), [0.0]])

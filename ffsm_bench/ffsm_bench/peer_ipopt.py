@@ -2,8 +2,10 @@
 
 This is the yardstick our QP-based NMPC (``ffsm_nmpc_node.mpc``) is measured against in
 ``./ffsm bench``: a full nonlinear solve of the tracking problem at every step, with no
-linearisation, warm-started from the shifted previous solution. It shares nothing with our
-controller: the model is derived here, symbolically, from the kinetic energy.
+linearisation, warm-started from the shifted previous solution. It shares no code with our
+controller: the dynamics are derived symbolically from the kinetic energy
+(``ffsm_eval.symbolic.SymbolicModel``); the numbers are those of the one model description, the
+``ffsm_model.model.FfsmModel`` the peer is built from (``IpoptPeer(model, config)``).
 
 Model (derived in :class:`SymbolicModel`, checked against ``ffsm_model.model`` in
 ``tests/test_peer_model.py``):
@@ -42,12 +44,13 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from ffsm_eval.symbolic import ArmParams, SymbolicModel, ensure_casadi, paper_params, params_from_model
+from ffsm_eval.symbolic import SymbolicModel, ensure_casadi
 from ffsm_model.errors import ConfigError
+from ffsm_model.model import FfsmModel
 from ffsm_model.geometry import paper_circle, segment_circle_distance
 from ffsm_model.ik import newton_rest_ik
 
-__all__ = ['ArmParams', 'paper_params', 'params_from_model', 'SymbolicModel', 'PeerConfig',
+__all__ = ['SymbolicModel', 'PeerConfig',
            'PeerStep', 'IpoptPeer', 'paper_circle', 'initial_state_on_circle', 'PeerRun',
            'run_peer_closed_loop', 'ensure_casadi']
 
@@ -135,19 +138,22 @@ class IpoptPeer:
     previous solution and returns the first torque.
     """
 
-    def __init__(self, params: ArmParams, config: PeerConfig = PeerConfig(),
-                 model: SymbolicModel | None = None) -> None:
+    def __init__(self, model: FfsmModel, config: PeerConfig = PeerConfig(),
+                 symbolic: SymbolicModel | None = None) -> None:
+        """``model``: the arm (the one ``FfsmModel``; its numbers go into the NLP through
+        :class:`SymbolicModel`); ``symbolic``: an already derived ``SymbolicModel(model)`` to reuse."""
         ca = ensure_casadi()
         self.config = cfg = config
-        self.model = sm = model if model is not None else SymbolicModel(params)
+        if symbolic is not None and symbolic.model is not model:
+            raise ConfigError('peer.symbolic', 'was derived from another model')
+        self.model = sm = symbolic if symbolic is not None else SymbolicModel(model)
         n = sm.n
         nx = 2 * n + 1
         Np = int(cfg.Np)
         M = int(cfg.max_obstacles)
         self.n, self.nx, self.Np, self.M = n, nx, Np, M
         pts_fun, half = sm.collision_points(cfg.points_per_link)
-        ph, pw = params.base_half_size
-        base_r = math.hypot(ph, pw)
+        base_r = 0.5 * math.hypot(*model.base_size)       # the base as its circumscribed disc
 
         # parameters: x0 (nx), tau_prev (n), reference (2 Np), obstacles (5 M) [x y vx vy r]
         P_x0 = ca.SX.sym('x0', nx)

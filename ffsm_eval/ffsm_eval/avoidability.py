@@ -221,12 +221,12 @@ class _Dyn:
     """CasADi functions of the CoM-frame model (see the module docstring)."""
 
     def __init__(self, model: fm.FfsmModel) -> None:
-        from ffsm_eval.symbolic import SymbolicModel, ensure_casadi, params_from_model
+        from ffsm_eval.symbolic import SymbolicModel, ensure_casadi
         ca = self.ca = ensure_casadi()
         self.model = model
         n = self.n = model.n
         self.nx = 2 * n + 1
-        sm = self.sm = SymbolicModel(params_from_model(model))
+        sm = self.sm = SymbolicModel(model)
         th = ca.SX.sym('theta', n)
         thd = ca.SX.sym('theta_dot', n)
         psi = ca.SX.sym('psi0')

@@ -5,14 +5,13 @@ evaluation does not import the benchmarks. The derivation is described in the pe
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Any, Callable, Sequence
+from typing import Any, Callable
 
 import numpy as np
 
-from ffsm_model.errors import ConfigError
+from ffsm_model.model import FfsmModel
 
-__all__ = ['ArmParams', 'paper_params', 'params_from_model', 'SymbolicModel', 'ensure_casadi']
+__all__ = ['SymbolicModel', 'ensure_casadi']
 
 
 def ensure_casadi(install: bool = True, log: Callable[[str], None] = print) -> Any:
@@ -41,51 +40,6 @@ def ensure_casadi(install: bool = True, log: Callable[[str], None] = print) -> A
 
 
 # --------------------------------------------------------------------------------------------
-# parameters of the planar arm
-
-@dataclass(frozen=True)
-class ArmParams:
-    """Inertial and geometric parameters of a planar base + n-link arm.
-
-    Attributes:
-        m0, I0: base mass [kg] and inertia about its CoM [kg m^2].
-        mount: (2,) position of joint 1 in the base frame (origin at the base CoM) [m].
-        a: (n,) joint i to CoM of link i [m].  b: (n,) CoM of link i to joint i+1 (or EE) [m].
-        m: (n,) link masses [kg].  I: (n,) link inertias about their CoM [kg m^2].
-        base_half_size: (2,) half extents of the base rectangle [m] (collision only).
-    """
-    m0: float
-    I0: float
-    mount: tuple[float, float]
-    a: tuple[float, ...]
-    b: tuple[float, ...]
-    m: tuple[float, ...]
-    I: tuple[float, ...]
-    base_half_size: tuple[float, float] = (0.5, 0.5)
-
-    @property
-    def n(self) -> int:
-        return len(self.a)
-
-
-def paper_params() -> ArmParams:
-    """Table 2 of the paper as read in NOTES.md (base 40 kg, links 4 kg and 3 kg, 1 m each)."""
-    return ArmParams(m0=40.0, I0=6.667, mount=(0.5, 0.0), a=(0.5, 0.5), b=(0.5, 0.5), m=(4.0, 3.0),
-                     I=(0.333, 0.25))
-
-
-def params_from_model(model: Any) -> ArmParams:
-    """The parameters of an ``ffsm_model.model.FfsmModel`` (numbers only; no code is shared)."""
-    return ArmParams(m0=float(model.m0), I0=float(model.I0),
-                     mount=(float(model.mount[0]), float(model.mount[1])),
-                     a=tuple(float(lk.a) for lk in model.links),
-                     b=tuple(float(lk.b) for lk in model.links),
-                     m=tuple(float(lk.m) for lk in model.links),
-                     I=tuple(float(lk.I) for lk in model.links),
-                     base_half_size=(0.5 * float(model.base_size[0]), 0.5 * float(model.base_size[1])))
-
-
-# --------------------------------------------------------------------------------------------
 # symbolic model
 
 class SymbolicModel:
@@ -106,11 +60,20 @@ class SymbolicModel:
     * ``rk4(x, tau, dt) -> x_next`` one classical RK4 step [s]
     """
 
-    def __init__(self, params: ArmParams) -> None:
+    def __init__(self, model: FfsmModel) -> None:
+        """``model``: the one description of the arm (``ffsm_model.model.FfsmModel``); its numbers
+        are read here, nothing else is copied."""
         ca = ensure_casadi()
-        self.params = p = params
-        n = p.n
+        if not isinstance(model, FfsmModel):
+            raise TypeError(f'SymbolicModel needs an ffsm_model.model.FfsmModel, got {type(model).__name__}')
+        self.model = model
+        n = model.n
         self.n = n
+        m0, I0, mount = model.m0, model.I0, model.mount
+        a = [lk.a for lk in model.links]
+        b = [lk.b for lk in model.links]
+        m = [lk.m for lk in model.links]
+        I = [lk.I for lk in model.links]  # noqa: E741  (the paper's symbol)
         psi = ca.SX.sym('psi0')
         th = ca.SX.sym('theta', n)
         psid = ca.SX.sym('psi0_dot')
@@ -125,16 +88,16 @@ class SymbolicModel:
         for i in range(n):
             phi = phi + th[i]
             phis.append(phi)
-        mx, my = p.mount
+        mx, my = mount
         joint = ca.vertcat(mx * ca.cos(psi) - my * ca.sin(psi), mx * ca.sin(psi) + my * ca.cos(psi))
         joints_rel = [joint]
         coms_rel = []
         for i in range(n):
-            coms_rel.append(joint + p.a[i] * e(phis[i]))
-            joint = joint + (p.a[i] + p.b[i]) * e(phis[i])
+            coms_rel.append(joint + a[i] * e(phis[i]))
+            joint = joint + (a[i] + b[i]) * e(phis[i])
             joints_rel.append(joint)
-        mtot = p.m0 + sum(p.m)
-        com_rel = sum((p.m[i] * coms_rel[i] for i in range(n)), ca.SX.zeros(2)) / mtot
+        mtot = m0 + sum(m)
+        com_rel = sum((m[i] * coms_rel[i] for i in range(n)), ca.SX.zeros(2)) / mtot
         # world positions: the system CoM is the origin
         base_w = -com_rel
         coms_w = [c - com_rel for c in coms_rel]
@@ -142,11 +105,11 @@ class SymbolicModel:
 
         gen = ca.vertcat(psi, th)
         gen_d = ca.vertcat(psid, thd)
-        bodies = [(p.m0, p.I0, base_w, psid)]
+        bodies = [(m0, I0, base_w, psid)]
         omega = psid
         for i in range(n):
             omega = omega + thd[i]
-            bodies.append((p.m[i], p.I[i], coms_w[i], omega))
+            bodies.append((m[i], I[i], coms_w[i], omega))
         ke = 0
         ang = 0
         for mass, inertia, pos, om in bodies:
@@ -161,8 +124,8 @@ class SymbolicModel:
         # The angular momentum is dT/dpsi0_dot = W00 psi0_dot + W0. theta_dot = 0, hence
         # a = -W0. / W00 and H = W.. - W0.^T W0. / W00 (the Schur complement, H of Eq. 3).
         s_bodies = [ca.substitute(pos, psi, 0.0) for _, _, pos, _ in bodies]
-        masses = [p.m0] + list(p.m)
-        inertias = [p.I0] + list(p.I)
+        masses = [m0] + list(m)
+        inertias = [I0] + list(I)
         W00 = sum(inertias)
         W0 = ca.SX.zeros(1, n)
         Wtt = ca.SX.zeros(n, n)
@@ -212,7 +175,7 @@ class SymbolicModel:
         """Function ``(psi0, theta) -> (2, n*points_per_link)`` of link sample points, and the
         largest half-spacing [m] (the inflation that makes the sampled constraint sound)."""
         ca = ensure_casadi()
-        n, p = self.n, self.params
+        n = self.n
         psi = ca.SX.sym('psi0')
         th = ca.SX.sym('theta', n)
         J = self.joints(psi, th)
@@ -224,5 +187,5 @@ class SymbolicModel:
             s0, s1 = starts[i], starts[i + 1]
             for j in range(k):
                 pts.append(s0 + (s1 - s0) * (j / (k - 1)))
-            half = max(half, 0.5 * (p.a[i] + p.b[i]) / (k - 1))
+            half = max(half, 0.5 * self.model.links[i].length / (k - 1))
         return ca.Function('pts', [psi, th], [ca.horzcat(*pts)]), half

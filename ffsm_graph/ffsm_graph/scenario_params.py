@@ -21,6 +21,8 @@ import numpy as np
 
 from ffsm_model.paramspec import ParamSpec
 from ffsm_model.errors import ConfigError
+from ffsm_model.model import model_from_dict
+from ffsm_model.model_params import model_to_params
 
 __all__ = ['node_parameters', 'sim_scenario_specs', 'initial_theta', 'initial_theta_dot', 'check_start_clear',
            'reach_warnings']
@@ -44,19 +46,14 @@ def sim_scenario_specs() -> tuple[ParamSpec, ...]:
 
 
 def _model_params(model_dict: dict[str, Any]) -> dict[str, Any]:
-    links = model_dict['links']
-    return {'model_m0': float(model_dict['m0']), 'model_I0': float(model_dict['I0']),
-            'model_base_size': [float(v) for v in model_dict['base_size']],
-            'model_mount': [float(v) for v in model_dict['mount']],
-            'link_a': [float(lk['a']) for lk in links], 'link_b': [float(lk['b']) for lk in links],
-            'link_m': [float(lk['m']) for lk in links], 'link_I': [float(lk['I']) for lk in links]}
+    """A scenario's ``model`` mapping -> the nodes' model parameters (``model_m0`` .. ``link_I``)."""
+    return model_to_params(model_from_dict(model_dict))
 
 
 def initial_theta(scn) -> list[float]:
     """The initial joint angles [rad]: as given, or IK putting the EE on the reference at t = 0."""
     if scn.initial_state['theta']:
         return [float(v) for v in scn.initial_state['theta']]
-    from ffsm_model.model import model_from_dict
     from ffsm_model.ik import initial_configuration
     from virtual_leader.trajectories import trajectory_from_dict
     model = model_from_dict(scn.plant_model)      # the simulator places the real arm

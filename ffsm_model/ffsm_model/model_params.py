@@ -10,7 +10,10 @@ plant and the controller's model alike, and the controller never imports the sim
                                             mass m_i [kg], inertia I_i about the CoM [kg m^2]
 
 The number of joints n is the length of ``link_a``; the other per-link lists must have the same
-length. The defaults are ``ffsm_model.model.default_model()`` (the paper's system).
+length. The defaults are read from ``ffsm_model.model.default_model()`` (the paper's system): the
+model has one description, ``FfsmModel``; these specs are its ROS-parameter form
+(:func:`model_from_params` / :func:`model_to_params`), and a scenario's ``model:`` mapping its
+file form (``model_from_dict`` / ``model_to_dict``, ``links`` as a list of ``{a, b, m, I}``).
 """
 from __future__ import annotations
 
@@ -18,25 +21,28 @@ from typing import Any, Mapping
 
 from ffsm_model.paramspec import ParamSpec, validate_params
 from ffsm_model.errors import ConfigError
-from ffsm_model.model import FfsmModel, LinkParams
+from ffsm_model.model import FfsmModel, LinkParams, default_model
 
 __all__ = ['MODEL_SPECS', 'MODEL_PARAM_NAMES', 'model_from_params', 'model_to_params']
 
+_DEF = default_model()
+_LINKS = _DEF.links
+
 MODEL_SPECS: tuple[ParamSpec, ...] = (
-    ParamSpec('model_m0', 'float', 40.0, 'base mass m0 [kg]', min=0.0, exclusive_min=True),
-    ParamSpec('model_I0', 'float', 6.667, 'base moment of inertia I0 about its CoM [kg m^2]',
+    ParamSpec('model_m0', 'float', _DEF.m0, 'base mass m0 [kg]', min=0.0, exclusive_min=True),
+    ParamSpec('model_I0', 'float', _DEF.I0, 'base moment of inertia I0 about its CoM [kg m^2]',
               min=0.0, exclusive_min=True),
-    ParamSpec('model_base_size', 'float_list', [1.0, 1.0], 'base rectangle (width along base x, height) [m]',
+    ParamSpec('model_base_size', 'float_list', list(_DEF.base_size), 'base rectangle (width along base x, height) [m]',
               min=0.0, exclusive_min=True, min_len=2, max_len=2),
-    ParamSpec('model_mount', 'float_list', [0.5, 0.0], 'position of joint 1 in the base frame [m]',
+    ParamSpec('model_mount', 'float_list', list(_DEF.mount), 'position of joint 1 in the base frame [m]',
               min_len=2, max_len=2),
-    ParamSpec('link_a', 'float_list', [0.5, 0.5], 'per link: joint to link CoM a_i [m] (length sets n)',
+    ParamSpec('link_a', 'float_list', [lk.a for lk in _LINKS], 'per link: joint to link CoM a_i [m] (length sets n)',
               min=0.0, min_len=1, max_len=16),
-    ParamSpec('link_b', 'float_list', [0.5, 0.5], 'per link: link CoM to next joint / EE b_i [m]',
+    ParamSpec('link_b', 'float_list', [lk.b for lk in _LINKS], 'per link: link CoM to next joint / EE b_i [m]',
               min=0.0, min_len=1, max_len=16),
-    ParamSpec('link_m', 'float_list', [4.0, 3.0], 'per link: mass m_i [kg]', min=0.0, exclusive_min=True,
+    ParamSpec('link_m', 'float_list', [lk.m for lk in _LINKS], 'per link: mass m_i [kg]', min=0.0, exclusive_min=True,
               min_len=1, max_len=16),
-    ParamSpec('link_I', 'float_list', [0.333, 0.25], 'per link: inertia I_i about its CoM [kg m^2]',
+    ParamSpec('link_I', 'float_list', [lk.I for lk in _LINKS], 'per link: inertia I_i about its CoM [kg m^2]',
               min=0.0, exclusive_min=True, min_len=1, max_len=16),
 )
 
