@@ -93,6 +93,26 @@ def test_obstacles_ring_and_initial_state():
     assert th[1] > 0
 
 
+def test_bench_loop_is_the_one_closed_loop():
+    """The bench's controller figures come from ffsm_eval.closed_loop (no private loop): the same
+    start, obstacles and configuration give the torques of run_closed_loop, bit for bit."""
+    from ffsm_eval.closed_loop import ClosedLoop, run_closed_loop
+    from ffsm_model import model as fm
+    from ffsm_nmpc_node.config import config_from_dict
+    model = fm.default_model()
+    cfg = {'h': 0.01, 'Np': 10, 'Nc': 5, 'max_obstacles': 1}
+    loop = bench._Loop(model, cfg, 0.01, 10)
+    assert isinstance(loop.loop, ClosedLoop)
+    obs = bench.obstacles_near_arm(1)
+    ticks: list = []
+    rec = loop.run(15, obs, ticks=ticks)
+    q0 = fm.configuration_at_rest(model, bench.initial_theta_on_circle(model))
+    log = run_closed_loop(model, config_from_dict(cfg), 0.15, reference=bench.reference, obstacles=lambda t: obs,
+                          q0=q0, substeps=10)
+    np.testing.assert_array_equal(np.array([tk.result.tau for tk in ticks]), log.tau)
+    np.testing.assert_array_equal(rec['err'], log.err)
+
+
 def test_run_benchmarks_tiny(tmp_path):
     """The whole pipeline with very small settings (function call, seconds)."""
     pytest.importorskip('casadi')

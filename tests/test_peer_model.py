@@ -115,3 +115,32 @@ def test_peer_step_is_finite_and_within_limits():
     # warm-started second step converges in fewer iterations than the cold one
     res2 = peer.step(x0, res.tau, ref, obstacles)
     assert res2.success and res2.iterations <= res.iterations
+
+
+def test_peer_closed_loop_runs_in_the_one_loop_and_the_plant_follows_its_prediction():
+    """run_peer_closed_loop drives the peer through ffsm_eval.closed_loop.ClosedLoop on the full
+    plant (ffsm_sim): the reduced state it hands the peer is the plant's, and the EE one period
+    later is where the peer's own (independent, symbolic) model predicted it."""
+    model = fm.default_model()
+    peer = pi.IpoptPeer(model, pi.PeerConfig(Np=8, max_iter=50))
+    th, thd, psi = np.array([0.2, 1.4]), np.array([0.3, -0.2]), 0.4
+    q = fm.configuration_at_rest(model, th, psi0=psi)
+    qd = np.concatenate([fm.base_velocity(model, q, thd), thd])
+    np.testing.assert_allclose(pi.reduced_state(q, qd), np.concatenate([th, thd, [psi]]), rtol=0, atol=1e-15)
+    steps = []
+    ctrl_step = pi.PeerController.step
+
+    def spy(self, *a, **k):
+        res = ctrl_step(self, *a, **k)
+        steps.append(res)
+        return res
+    pi.PeerController.step = spy
+    try:
+        run = pi.run_peer_closed_loop(peer, 0.05)
+    finally:
+        pi.PeerController.step = ctrl_step
+    assert len(steps) == 5 and run.plant.startswith('ffsm_sim.plant')
+    np.testing.assert_allclose(run.ee[0], [1.0, 0.0], atol=1e-10)
+    for k in range(4):
+        np.testing.assert_allclose(run.ee[k + 1], steps[k].predicted_ee[0], rtol=0, atol=1e-7)
+    np.testing.assert_array_equal(run.tau, np.array([s.tau for s in steps]))

@@ -8,7 +8,7 @@ from ffsm_eval.closed_loop import on_reference_velocity
 from ffsm_model.ik import initial_configuration
 from ffsm_eval import avoidability as av
 m = fm.default_model()
-ref = lambda t: np.array([math.cos(t), math.sin(t)])
+from ffsm_model.geometry import paper_circle as ref
 t0 = 0.0
 q0 = initial_configuration(m, ref(t0)); qd0 = on_reference_velocity(m, q0, [0.0, 1.0])
 cases = {

@@ -200,52 +200,58 @@ def _breakdown(res: Any, ctrl: Any) -> tuple[float | None, float | None, str]:
 
 
 class _Loop:
-    """Controller + plant closed loop on the paper circle (what every controller figure runs)."""
+    """Our controller on the plant, tracking the paper circle: the one closed loop
+    (``ffsm_eval.closed_loop.ClosedLoop``), started at rest with the EE on r(0); what every
+    controller figure runs. ``run`` continues where the previous call stopped (warm-up, then the
+    recorded steps)."""
 
     def __init__(self, model: Any, cfg_dict: dict[str, Any], h: float, substeps: int) -> None:
+        from ffsm_eval.closed_loop import ClosedLoop
         from ffsm_model import model as fm
-        from ffsm_sim.plant import Plant
         NmpcController, config_from_dict, _ = _controller_api()
         self.fm, self.model, self.h = fm, model, h
         self.config = config_from_dict(cfg_dict)
         self.ctrl = NmpcController(model, self.config)
         self.Np = int(self.config.Np)
-        th0 = initial_theta_on_circle(model)
-        q0 = fm.configuration_at_rest(model, th0)
-        self.plant = Plant(model, h / substeps, substeps, q0=q0, qd0=np.zeros_like(q0))
-        self.k = 0
+        q0 = fm.configuration_at_rest(model, initial_theta_on_circle(model))
+        self._obstacles = np.zeros((0, 5))
+        self.loop = ClosedLoop(model, self.config, reference=reference, obstacles=lambda t: self._obstacles,
+                               q0=q0, qd0=np.zeros_like(q0), substeps=substeps, controller=self.ctrl)
+        self.plant = self.loop.plant
 
-    def run(self, steps: int, obstacles: np.ndarray, record: bool = True) -> dict[str, np.ndarray]:
+    @property
+    def k(self) -> int:
+        return self.loop.k
+
+    def run(self, steps: int, obstacles: np.ndarray, record: bool = True,
+            ticks: list[Any] | None = None) -> dict[str, np.ndarray]:
+        """``steps`` ticks with the static ``obstacles`` (m, 5); per-tick figures if ``record``;
+        the ticks themselves appended to ``ticks`` if given."""
         K = int(steps)
+        self._obstacles = np.asarray(obstacles, float).reshape(-1, 5)
         rec = {name: np.zeros(K) for name in ('step_s', 'plant_s', 'solve_s', 'build_s', 'iters',
                                               'active', 'fallback', 'err', 't')}
         rec['status'] = np.zeros(K, dtype=object)
         source = ''
         for i in range(K):
-            t = self.k * self.h
-            q, qd = self.plant.state
-            r = reference(t + self.h * np.arange(1, self.Np + 1))
-            t0 = time.perf_counter()
-            res = self.ctrl.step(t, q, qd, r, obstacles)
-            t1 = time.perf_counter()
-            self.plant.step(res.tau)
-            t2 = time.perf_counter()
-            self.k += 1
+            tk = self.loop.tick()
+            if ticks is not None:
+                ticks.append(tk)
             if not record:
                 continue
+            res = tk.result
             build, solve, source = _breakdown(res, self.ctrl)
-            rec['t'][i] = t
-            rec['step_s'][i] = t1 - t0
-            rec['plant_s'][i] = t2 - t1
+            rec['t'][i] = tk.t
+            rec['step_s'][i] = tk.step_wall_s
+            rec['plant_s'][i] = tk.plant_wall_s
             rec['solve_s'][i] = np.nan if solve is None else solve
-            rec['build_s'][i] = (t1 - t0 - (solve or 0.0)) if build is None else build
+            rec['build_s'][i] = (tk.step_wall_s - (solve or 0.0)) if build is None else build
             rec['iters'][i] = getattr(res, 'iterations', np.nan)
             rec['active'][i] = getattr(res, 'active_dampers', np.nan)
             fb = getattr(res, 'fallback', 0)
             rec['fallback'][i] = 0.0 if fb in (None, False, 0, '', 'none') else 1.0
             rec['status'][i] = _status_name(getattr(res, 'status', ''))
-            ee = self.fm.end_effector_position(self.model, q)
-            rec['err'][i] = float(np.linalg.norm(ee - reference(t)))
+            rec['err'][i] = float(np.linalg.norm(tk.ee - tk.ref))
         rec['source'] = np.array(source)
         return rec
 
@@ -676,17 +682,9 @@ def profile_controller(model: Any, opts: BenchOptions, Np: int = 20, m: int = 1,
     obs = obstacles_near_arm(m)
     loop.run(opts.warmup, obs, record=False)
     prof = cProfile.Profile()
-    q, qd = loop.plant.state
-    t = loop.k * opts.h
-    r = reference(t + opts.h * np.arange(1, loop.Np + 1))
-    states = []
-    for _ in range(steps):
-        q, qd = loop.plant.state
-        t = loop.k * opts.h
-        states.append((t, q, qd, reference(t + opts.h * np.arange(1, loop.Np + 1))))
-        res = loop.ctrl.step(t, q, qd, states[-1][3], obs)
-        loop.plant.step(res.tau)
-        loop.k += 1
+    ticks: list[Any] = []
+    loop.run(steps, obs, record=False, ticks=ticks)
+    states = [(tk.t, tk.q, tk.qd, tk.reference) for tk in ticks]
     # replay the recorded states under the profiler (same warm-start path as the loop)
     try:
         return _pyinstrument_profile(loop, states, obs, Np, m, top)

@@ -44,15 +44,18 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from ffsm_eval.closed_loop import ClosedLoop
 from ffsm_eval.symbolic import SymbolicModel, ensure_casadi
+from ffsm_model import model as fm
 from ffsm_model.errors import ConfigError
 from ffsm_model.model import FfsmModel
-from ffsm_model.geometry import paper_circle, segment_circle_distance
-from ffsm_model.ik import newton_rest_ik
+from ffsm_model.geometry import paper_circle
+from ffsm_model.ik import initial_theta
+from ffsm_nmpc_node.config import NmpcConfig
 
 __all__ = ['SymbolicModel', 'PeerConfig',
-           'PeerStep', 'IpoptPeer', 'paper_circle', 'initial_state_on_circle', 'PeerRun',
-           'run_peer_closed_loop', 'ensure_casadi']
+           'PeerStep', 'IpoptPeer', 'PeerController', 'paper_circle', 'initial_state_on_circle', 'PeerRun',
+           'reduced_state', 'run_peer_closed_loop', 'ensure_casadi']
 
 
 # --------------------------------------------------------------------------------------------
@@ -318,34 +321,42 @@ class IpoptPeer:
 
 def initial_state_on_circle(sm: SymbolicModel, elbow: float = 1.0,
                             target: Sequence[float] = (1.0, 0.0), psi0: float = 0.0) -> np.ndarray:
-    """Joint angles at rest with the EE on ``target`` (world) for base attitude ``psi0``.
-
-    Solved by ``ffsm_model.ik.newton_rest_ik`` on the peer's ``ee(psi0, theta) = target`` from an
-    elbow-``elbow`` guess. Returns
-    ``x = [theta, 0, psi0]``.
-    """
+    """``x = [theta, 0, psi0]``: joint angles at rest with the EE on ``target`` (world) for base
+    attitude ``psi0``, by the one IK at rest (``ffsm_model.ik.initial_theta``) on the model the
+    peer's symbolic model was built from."""
     n = sm.n
-    th = np.full(n, 0.0)
-    th[0] = -0.5 * elbow
-    if n > 1:
-        th[1] = 1.2 * elbow
-
-    def ee(theta: np.ndarray) -> np.ndarray:
-        return np.asarray(sm.ee(psi0, theta)).ravel()
-
-    def jac(theta: np.ndarray) -> np.ndarray:       # central differences of the peer's own EE map
-        Jn = np.zeros((2, n))
-        for i in range(n):
-            d = np.zeros(n)
-            d[i] = 1e-7
-            Jn[:, i] = (ee(theta + d) - ee(theta - d)) / 2e-7
-        return Jn
-
-    th = newton_rest_ik(ee, jac, th, target)       # the one IK at rest (ffsm_model.ik), on the peer's model
     x = np.zeros(2 * n + 1)
-    x[:n] = th
+    x[:n] = initial_theta(sm.model, target, psi0, int(math.copysign(1, elbow)))
     x[2 * n] = psi0
     return x
+
+
+def reduced_state(q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+    """The peer's state ``[theta (n), theta_dot (n), psi0]`` of a full plant state ``(q, qd)`` (3+n,)."""
+    q, qd = np.asarray(q, float), np.asarray(qd, float)
+    return np.concatenate([q[3:], qd[3:], q[2:3]])
+
+
+class PeerController:
+    """The peer as a controller of the one closed loop (``ffsm_eval.closed_loop.ClosedLoop``):
+    ``step(t, q, qd, reference, obstacles, mode)`` -> :class:`PeerStep`. It keeps the torque it
+    applied last (the NLP's ``tau_prev``); ``mode`` is ignored (the peer has no brake mode: the
+    benchmark task has no CF)."""
+
+    def __init__(self, peer: IpoptPeer) -> None:
+        self.peer = peer
+        self.tau_prev = np.zeros(peer.n)
+        self.counters: dict[str, int] = {}
+
+    def reset(self) -> None:
+        self.peer.reset()
+        self.tau_prev = np.zeros(self.peer.n)
+
+    def step(self, t: float, q: np.ndarray, qd: np.ndarray, reference: np.ndarray, obstacles: np.ndarray,
+             mode: str = 'track') -> PeerStep:
+        res = self.peer.step(reduced_state(q, qd), self.tau_prev, reference, obstacles)
+        self.tau_prev = res.tau
+        return res
 
 
 @dataclass
@@ -359,7 +370,7 @@ class PeerRun:
     iterations: np.ndarray     # (K,)
     success: np.ndarray        # (K,) bool
     tau: np.ndarray            # (K, n) [N m]
-    min_clearance: np.ndarray  # (K,) [m] min link-segment distance to obstacle surfaces (inf if none)
+    min_clearance: np.ndarray  # (K,) [m] true clearance of arm and base to the obstacle surfaces (inf if none)
     plant: str = ''
     notes: list[str] = field(default_factory=list)
 
@@ -373,119 +384,45 @@ class PeerRun:
         return float(np.sqrt(np.mean(self.error()[sel] ** 2)))
 
 
-def _segment_clearance(joints_xy: np.ndarray, obstacles: np.ndarray) -> float:
-    """Min distance [m] from the polyline ``joints_xy`` (k, 2) to obstacle surfaces (m, 5): the link
-    segments of ``ffsm_model.clearance`` (the peer's reduced plant has no base geometry)."""
-    if not len(obstacles):
-        return math.inf
-    o = np.asarray(obstacles, float)
-    _, d = segment_circle_distance(joints_xy[None, :-1], joints_xy[None, 1:], o[:, None, 0:2], o[:, None, 4])
-    return float(d.min())
-
-
-class _ReducedPlant:
-    """Fallback plant: RK4 on the peer's own reduced dynamics at ``substep`` [s].
-
-    Only used when ``ffsm_sim.plant`` is not importable; the run says so in ``PeerRun.plant``.
-    """
-
-    def __init__(self, sm: SymbolicModel, x0: np.ndarray, substep: float = 1e-3) -> None:
-        self.sm, self.x, self.substep = sm, np.array(x0, dtype=float), substep
-
-    def step(self, tau: np.ndarray, period: float) -> None:
-        k = max(1, int(round(period / self.substep)))
-        for _ in range(k):
-            self.x = np.asarray(self.sm.rk4(self.x, tau, period / k)).ravel()
-
-    def reduced_state(self) -> np.ndarray:
-        return self.x.copy()
-
-    def polyline(self) -> np.ndarray:
-        n = self.sm.n
-        psi, th = self.x[2 * n], self.x[:n]
-        return np.asarray(self.sm.joints(psi, th)).T
-
-
-class _FullPlant:
-    """Adapter around ``ffsm_sim.plant.Plant`` (full dynamics, the same plant as our controller)."""
-
-    def __init__(self, model: Any, x0: np.ndarray, substep: float = 1e-3, period: float = 0.01) -> None:
-        from ffsm_model import model as fm
-        from ffsm_sim import plant as fp
-        self.fm, self.model = fm, model
-        n = (len(x0) - 1) // 2
-        q0 = np.asarray(fm.configuration_at_rest(model, x0[:n], psi0=float(x0[2 * n])), dtype=float)
-        substeps = max(1, int(round(period / substep)))
-        self.plant = fp.Plant(model, period / substeps, substeps, q0=q0, qd0=np.zeros_like(q0))
-        self.n = n
-
-    def step(self, tau: np.ndarray, period: float) -> None:
-        self.plant.step(np.asarray(tau, dtype=float), period)
-
-    def reduced_state(self) -> np.ndarray:
-        q, qd = self.plant.state
-        n = self.n
-        return np.concatenate([np.asarray(q)[3:3 + n], np.asarray(qd)[3:3 + n], [np.asarray(q)[2]]])
-
-    def polyline(self) -> np.ndarray:
-        return np.asarray(self.fm.joint_positions(self.model, self.plant.q))
-
-
 def run_peer_closed_loop(peer: IpoptPeer, t_end: float, x0: np.ndarray | None = None,
                          obstacles_fn: Callable[[float], np.ndarray] | None = None,
-                         model: Any = None, use_full_plant: bool = True,
+                         model: FfsmModel | None = None, substep: float = 1e-3,
                          progress: Callable[[int, int], None] | None = None) -> PeerRun:
     """Closed loop of the peer on the plant, tracking :func:`paper_circle` for ``t_end`` [s].
 
-    The plant is ``ffsm_sim.plant.Plant`` on ``model`` (an ``FfsmModel``) when available and
-    ``use_full_plant``; otherwise RK4 (1 ms) on the peer's own reduced model (recorded in
-    ``PeerRun.plant``). ``obstacles_fn(t) -> (m, 5)`` gives the obstacles at t.
+    The one closed loop (``ffsm_eval.closed_loop.ClosedLoop``) with :class:`PeerController`: the
+    plant is ``ffsm_sim.plant.Plant`` on ``model`` (default: the peer's own ``FfsmModel``) with RK4
+    substeps of at most ``substep`` [s], starting at rest from ``x0`` (default
+    :func:`initial_state_on_circle`); the reference and obstacles reach the peer through the same
+    trackers as our controller; ``obstacles_fn(t) -> (m, 5)`` gives the obstacles at t.
     """
     cfg = peer.config
     sm = peer.model
+    plant_model = sm.model if model is None else model
     n = sm.n
     if x0 is None:
         x0 = initial_state_on_circle(sm)
-    plant: Any = None
-    notes: list[str] = []
-    if use_full_plant and model is not None:
-        try:
-            plant = _FullPlant(model, x0, period=cfg.h)
-            plant_name = 'ffsm_sim.plant.Plant (full dynamics)'
-        except (ImportError, AttributeError, TypeError) as exc:
-            notes.append(f'ffsm_sim.plant unavailable ({type(exc).__name__}: {exc}); '
-                         'used RK4 on the peer model')
-            plant = None
-    if plant is None:
-        plant = _ReducedPlant(sm, x0)
-        plant_name = "RK4 1 ms on the peer's reduced model (ffsm_sim.plant not available)"
+    x0 = np.asarray(x0, float)
+    q0 = np.asarray(fm.configuration_at_rest(plant_model, x0[:n], psi0=float(x0[2 * n])), float)
+    substeps = max(1, int(round(cfg.h / substep)))
+    ctrl = PeerController(peer)
+    ctrl.reset()
+    loop = ClosedLoop(sm.model, NmpcConfig(h=cfg.h, Np=cfg.Np, Nc=min(NmpcConfig.Nc, cfg.Np)),
+                      reference=paper_circle, obstacles=obstacles_fn, q0=q0, qd0=np.zeros_like(q0),
+                      substeps=substeps, controller=ctrl, plant_model=plant_model)
     K = int(round(t_end / cfg.h))
-    ts = np.arange(K) * cfg.h
-    ee = np.zeros((K, 2))
-    ref = paper_circle(ts)
-    step_t = np.zeros(K)
-    solve_t = np.zeros(K)
-    iters = np.zeros(K, dtype=int)
-    succ = np.zeros(K, dtype=bool)
-    taus = np.zeros((K, n))
-    clear = np.full(K, np.inf)
-    tau_prev = np.zeros(n)
-    peer.reset()
+    ticks = []
     for k in range(K):
-        t = ts[k]
-        x = plant.reduced_state()
-        ee[k] = np.asarray(sm.ee(x[2 * n], x[:n])).ravel()
-        obs = obstacles_fn(t) if obstacles_fn is not None else np.zeros((0, 5))
-        if len(obs):
-            clear[k] = _segment_clearance(plant.polyline(), np.asarray(obs))
-        r = paper_circle(t + cfg.h * np.arange(1, cfg.Np + 1))
-        res = peer.step(x, tau_prev, r, obs)
-        step_t[k], solve_t[k], iters[k], succ[k] = (res.step_time_s, res.solve_time_s,
-                                                    res.iterations, res.success)
-        taus[k] = res.tau
-        plant.step(res.tau, cfg.h)
-        tau_prev = res.tau
+        ticks.append(loop.tick())
         if progress is not None:
             progress(k + 1, K)
-    return PeerRun(t=ts, ee=ee, ref=ref, step_time_s=step_t, solve_time_s=solve_t, iterations=iters,
-                   success=succ, tau=taus, min_clearance=clear, plant=plant_name, notes=notes)
+    res = [tk.result for tk in ticks]
+    return PeerRun(t=np.array([tk.t for tk in ticks]), ee=np.array([tk.ee for tk in ticks]).reshape(K, 2),
+                   ref=np.array([tk.ref for tk in ticks]).reshape(K, 2),
+                   step_time_s=np.array([r.step_time_s for r in res]),
+                   solve_time_s=np.array([r.solve_time_s for r in res]),
+                   iterations=np.array([r.iterations for r in res], dtype=int),
+                   success=np.array([r.success for r in res], dtype=bool),
+                   tau=np.array([r.tau for r in res]).reshape(K, n),
+                   min_clearance=np.array([tk.clearance for tk in ticks]),
+                   plant='ffsm_sim.plant.Plant (full dynamics)', notes=[])

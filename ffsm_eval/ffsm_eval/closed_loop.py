@@ -12,8 +12,9 @@ them in, the controller computes ``tau`` and the plant integrates one period wit
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
-from typing import Callable
+from typing import Any, Callable, Protocol
 
 import numpy as np
 
@@ -26,7 +27,8 @@ from ffsm_nmpc_node.mpc import NmpcController
 from ffsm_nmpc_node.obstacles import ObstacleTracker
 from ffsm_nmpc_node.reference import ReferenceTracker, end_effector_state
 
-__all__ = ['initial_configuration', 'circle', 'true_clearance', 'ClosedLoopLog', 'run_closed_loop',
+__all__ = ['initial_configuration', 'circle', 'true_clearance', 'ClosedLoopLog', 'run_closed_loop', 'ClosedLoop',
+           'LoopController', 'Tick',
            'second_lap_error', 'LinearObstacle', 'on_reference_velocity']
 
 PointFn = Callable[[float], np.ndarray]
@@ -72,6 +74,124 @@ class ClosedLoopLog:
     qd: np.ndarray | None = None   # (K, 3+n) velocity at t [m/s, rad/s]
 
 
+class LoopController(Protocol):
+    """What the loop drives: ``NmpcController`` or any peer with the same ``step`` (the IPOPT peer's
+    ``ffsm_bench.peer_ipopt.PeerController``). The result needs ``tau`` (n,) [N m]; the log reads
+    ``status``, ``fallback``, ``mode``, ``active_dampers``, ``step_time_s``, ``solve_time_s``,
+    ``iterations``, ``clamped`` where the result has them."""
+
+    def step(self, t: float, q: np.ndarray, qd: np.ndarray, reference: np.ndarray, obstacles: np.ndarray,
+             mode: str = 'track') -> Any: ...
+
+
+@dataclass(frozen=True)
+class Tick:
+    """One control tick of :class:`ClosedLoop`.
+
+    Attributes:
+        k: tick index; t: its time k h [s].
+        q, qd: (3+n,) plant state at t, from which the controller computed ``result`` [m, rad; m/s, rad/s].
+        ee: (2,) EE position at t on the plant's model [m]; ref: (2,) true reference r(t) [m].
+        reference: (Np, 2) the horizon the controller was given [m]; obstacles: (m, 5) the obstacle
+            states it was given (the tracker's, extrapolated to t) [m, m/s].
+        clearance: true minimum clearance at t (and at the substeps before it, ``check_substeps``) [m].
+        lambda_cf: the reference tracker's CF weight; predictor: its predictor code.
+        result: what ``controller.step`` returned (``tau`` applied over [t, t + h)).
+        step_wall_s, plant_wall_s: wall time of ``controller.step`` and of the plant period [s].
+    """
+    k: int
+    t: float
+    q: np.ndarray
+    qd: np.ndarray
+    ee: np.ndarray
+    ref: np.ndarray
+    reference: np.ndarray
+    obstacles: np.ndarray
+    clearance: float
+    lambda_cf: float
+    predictor: int
+    result: Any
+    step_wall_s: float
+    plant_wall_s: float
+
+
+class ClosedLoop:
+    """The one closed loop: leader -> reference and obstacle trackers -> controller -> plant (ZOH).
+
+    Used by :func:`run_closed_loop` (tests, evaluation, golden checks, scenarios), by the benchmarks
+    (``ffsm_bench.bench``) and by the IPOPT peer's closed loop (``ffsm_bench.peer_ipopt``): each
+    :meth:`tick` does what the node graph does at one control tick ``t_k = k h`` (module
+    docstring). The arguments are those of :func:`run_closed_loop`; ``controller`` may be any
+    :class:`LoopController` (default: ``NmpcController(model, config)``).
+    """
+
+    def __init__(self, model: fm.FfsmModel, config: NmpcConfig, reference: PointFn = circle,
+                 obstacles: Callable[[float], np.ndarray] | None = None,
+                 link_up: Callable[[float], bool] | None = None, q0: np.ndarray | None = None,
+                 substeps: int = 5, check_substeps: bool = False, controller: LoopController | None = None,
+                 qd0: np.ndarray | None = None, noise: Callable[[int], np.ndarray] | None = None,
+                 plant_model: fm.FfsmModel | None = None, leader=None) -> None:
+        from ffsm_sim.plant import Plant   # harness only
+        self.model, self.config = model, config
+        self.plant_model = pm = model if plant_model is None else plant_model
+        if q0 is None:
+            q0 = initial_configuration(pm, reference(0.0))
+        h = config.h
+        self.plant = Plant(pm, dt_substep=h / substeps, substeps=substeps, q0=q0, qd0=qd0)
+        self.controller = controller if controller is not None else NmpcController(model, config)
+        self.reference_fn, self.obstacles_fn, self.link_up, self.noise, self.leader = (
+            reference, obstacles, link_up, noise, leader)
+        self.substeps, self.check_substeps = substeps, check_substeps
+        self.reference_tracker = ReferenceTracker(config)
+        self.obstacle_tracker = ObstacleTracker(config)
+        self.k = 0
+        self._clear_prev = math.inf
+
+    def tick(self) -> Tick:
+        """One control period: take in what the leader and the obstacle node publish at ``t = k h``,
+        step the controller on the plant state, hold its torque over the period."""
+        c, h, k = self.config, self.config.h, self.k
+        t = k * h
+        reft, obst, pm = self.reference_tracker, self.obstacle_tracker, self.plant_model
+        q, qd = self.plant.state
+        times = t + h * np.arange(1, c.Np + 1)
+        if self.leader is not None:
+            lt = self.leader.tick(int(round(t * 1e9)))
+            if lt.publish:
+                reft.on_pose(t, lt.pose)
+                reft.on_preview(np.asarray(lt.preview_ns, float) * 1e-9, lt.preview)
+            r_true = np.asarray(lt.position, float)
+        else:
+            if self.link_up is None or self.link_up(t):
+                pts = np.array([self.reference_fn(s) for s in np.concatenate([[t], times])])
+                if self.noise is not None:
+                    pts = pts + self.noise(k)
+                reft.on_pose(t, pts[0])
+                reft.on_preview(times, pts[1:])
+            r_true = self.reference_fn(t)
+        obs_true = self.obstacles_fn(t) if self.obstacles_fn is not None else np.zeros((0, 5))
+        obst.update(t, obs_true)
+        R, lam, info = reft.horizon(t, times, ee=end_effector_state(self.model, q, qd))
+        obs = obst.current(t)
+        t0 = time.perf_counter()
+        res = self.controller.step(t, q, qd, R, obs, mode='brake' if info.degraded else 'track')
+        t1 = time.perf_counter()
+        ee = fm.end_effector_position(pm, q)
+        cl = min(true_clearance(pm, q, obs_true), self._clear_prev)
+        if self.check_substeps and self.obstacles_fn is not None:
+            self._clear_prev = math.inf
+            for i in range(self.substeps):
+                self.plant.step(res.tau, period=h / self.substeps)
+                self._clear_prev = min(self._clear_prev, true_clearance(
+                    pm, self.plant.q, self.obstacles_fn(t + (i + 1) * h / self.substeps)))
+        else:
+            self.plant.step(res.tau)
+            self._clear_prev = math.inf
+        t2 = time.perf_counter()
+        self.k += 1
+        return Tick(k, t, q, qd, ee, r_true, R, obs, cl, lam, info.predictor, res, t1 - t0, t2 - t1)
+
+
 def run_closed_loop(model: fm.FfsmModel, config: NmpcConfig, duration: float,
                     reference: PointFn = circle, obstacles: Callable[[float], np.ndarray] | None = None,
                     link_up: Callable[[float], bool] | None = None, q0: np.ndarray | None = None,
@@ -79,7 +199,7 @@ def run_closed_loop(model: fm.FfsmModel, config: NmpcConfig, duration: float,
                     controller: NmpcController | None = None, qd0: np.ndarray | None = None,
                     noise: Callable[[int], np.ndarray] | None = None, plant_model: fm.FfsmModel | None = None,
                     leader=None) -> ClosedLoopLog:
-    """Run the controller against the RK4 plant for ``duration`` [s].
+    """Run the controller against the RK4 plant for ``duration`` [s] (:class:`ClosedLoop`).
 
     Parameters
     ----------
@@ -99,67 +219,22 @@ def run_closed_loop(model: fm.FfsmModel, config: NmpcConfig, duration: float,
         the leader node publishes at each tick (its preview length, dropouts and noise), replacing
         ``reference`` / ``link_up`` / ``noise``; the logged reference is its true position.
     """
-    from ffsm_sim.plant import Plant   # harness only
-
-    c = config
-    h = c.h
-    pm = model if plant_model is None else plant_model
-    if q0 is None:
-        q0 = initial_configuration(pm, reference(0.0))
-    plant = Plant(pm, dt_substep=h / substeps, substeps=substeps, q0=q0, qd0=qd0)
-    ctrl = controller or NmpcController(model, c)
-    reft = ReferenceTracker(c)
-    obst = ObstacleTracker(c)
-    K = int(round(duration / h))
-    n = model.n
-    rec = {k: [] for k in ('t', 'ee', 'ref', 'tau', 'status', 'fallback', 'clearance', 'lambda_cf',
-                           'predictor', 'mode', 'active_dampers', 'step_time', 'solve_time',
-                           'iterations', 'clamped', 'q', 'qd')}
-    q, qd = plant.state
-    clear_prev = math.inf
-    for k in range(K):
-        t = k * h
-        if leader is not None:
-            lt = leader.tick(int(round(t * 1e9)))
-            if lt.publish:
-                reft.on_pose(t, lt.pose)
-                reft.on_preview(np.asarray(lt.preview_ns, float) * 1e-9, lt.preview)
-            r_true = np.asarray(lt.position, float)
-        elif link_up is None or link_up(t):
-            times = t + h * np.arange(1, c.Np + 1)
-            pts = np.array([reference(s) for s in np.concatenate([[t], times])])
-            if noise is not None:
-                pts = pts + noise(k)
-            reft.on_pose(t, pts[0])
-            reft.on_preview(times, pts[1:])
-        if leader is None:
-            r_true = reference(t)
-        obs_true = obstacles(t) if obstacles is not None else np.zeros((0, 5))
-        obst.update(t, obs_true)
-        R, lam, info = reft.horizon(t, t + h * np.arange(1, c.Np + 1), ee=end_effector_state(model, q, qd))
-        mode = 'brake' if info.degraded else 'track'
-        res = ctrl.step(t, q, qd, R, obst.current(t), mode=mode)
-        ee = fm.end_effector_position(pm, q)
-        cl = min(true_clearance(pm, q, obs_true), clear_prev)
-        rec['t'].append(t); rec['ee'].append(ee); rec['ref'].append(r_true)
-        rec['tau'].append(res.tau); rec['status'].append(res.status); rec['fallback'].append(res.fallback)
-        rec['clearance'].append(cl); rec['lambda_cf'].append(lam); rec['predictor'].append(info.predictor)
-        rec['mode'].append(res.mode); rec['active_dampers'].append(res.active_dampers)
-        rec['step_time'].append(res.step_time_s); rec['solve_time'].append(res.solve_time_s)
-        rec['iterations'].append(res.iterations); rec['clamped'].append(res.clamped); rec['q'].append(q)
-        rec['qd'].append(qd)
-        if check_substeps and obstacles is not None:
-            clear_prev = math.inf
-            for i in range(substeps):
-                plant.step(res.tau, period=h / substeps)
-                clear_prev = min(clear_prev, true_clearance(pm, plant.q, obstacles(t + (i + 1) * h / substeps)))
-            q, qd = plant.state
-        else:
-            q, qd = plant.step(res.tau)
-            clear_prev = math.inf
-    arr = {k: np.asarray(v) for k, v in rec.items()}
+    loop = ClosedLoop(model, config, reference=reference, obstacles=obstacles, link_up=link_up, q0=q0,
+                      substeps=substeps, check_substeps=check_substeps, controller=controller, qd0=qd0,
+                      noise=noise, plant_model=plant_model, leader=leader)
+    ticks = [loop.tick() for _ in range(int(round(duration / config.h)))]
+    res = [tk.result for tk in ticks]
+    arr = {'t': np.asarray([tk.t for tk in ticks]), 'ee': np.asarray([tk.ee for tk in ticks]),
+           'ref': np.asarray([tk.ref for tk in ticks]), 'clearance': np.asarray([tk.clearance for tk in ticks]),
+           'lambda_cf': np.asarray([tk.lambda_cf for tk in ticks]),
+           'predictor': np.asarray([tk.predictor for tk in ticks]),
+           'q': np.asarray([tk.q for tk in ticks]), 'qd': np.asarray([tk.qd for tk in ticks])}
+    for name, attr in (('tau', 'tau'), ('status', 'status'), ('fallback', 'fallback'), ('mode', 'mode'),
+                       ('active_dampers', 'active_dampers'), ('step_time', 'step_time_s'),
+                       ('solve_time', 'solve_time_s'), ('iterations', 'iterations'), ('clamped', 'clamped')):
+        arr[name] = np.asarray([getattr(r, attr) for r in res])
     err = np.linalg.norm(arr['ee'] - arr['ref'], axis=1)
-    return ClosedLoopLog(err=err, counters=dict(ctrl.counters), **arr)
+    return ClosedLoopLog(err=err, counters=dict(loop.controller.counters), **arr)
 
 
 def on_reference_velocity(model: fm.FfsmModel, q0: np.ndarray, v_ee) -> np.ndarray:
