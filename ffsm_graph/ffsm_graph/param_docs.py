@@ -19,9 +19,11 @@ from ffsm_model.paramspec import ParamSpec, range_text
 from ffsm_nmpc_node.params import NODE_PARAMS
 from ffsm_recorder.foxglove_bridge import BRIDGE_SPECS
 from ffsm_recorder.recorder import RECORDER_SPECS
+from ffsm_graph.scenario_params import SIM_SCENARIO_KEYS
+from ffsm_nmpc_node.config import NMPC_PARAMS
 from ffsm_sim.params import SIM_SPECS
 from obstacle_node.params import OBSTACLE_NODE_SPECS
-from virtual_leader.params import LEADER_SPECS
+from virtual_leader.params import LEADER_SPECS, LEGACY_KEYS, SECTION_KEYS
 
 __all__ = ['NODES', 'markdown', 'main']
 
@@ -38,6 +40,30 @@ NODES: tuple[tuple[str, str, tuple[ParamSpec, ...]], ...] = (
     ('ffsm_recorder', 'ffsm_recorder.recorder.RECORDER_SPECS', RECORDER_SPECS),
     ('ffsm_foxglove_bridge', 'ffsm_recorder.foxglove_bridge.BRIDGE_SPECS', BRIDGE_SPECS),
 )
+
+
+def _keys(names: Sequence[str]) -> str:
+    return ', '.join(f'`{n}`' for n in names)
+
+
+#: executable -> where a scenario sets its parameters (the scenario key is the parameter name)
+SCENARIO_SECTIONS: dict[str, str] = {
+    'ffsm_sim_node': ('Scenario: `sim:` sets ' + _keys(SIM_SCENARIO_KEYS) + ' by these names; the model '
+                      'parameters come from `model:` (or `sim.model:`, the plant\'s), `mode` from `run.mode`, '
+                      '`control_period_s` from `run.period_s`, `initial_*` from `initial_state:`.'),
+    'ffsm_nmpc_node': ('Scenario: `controller:` sets every parameter of `NMPC_PARAMS` by these names '
+                       f'({len(NMPC_PARAMS)}: `h` = `run.period_s`); the model parameters come from `model:`.'),
+    'virtual_leader_node': ('Scenario: `leader:` sets ' + _keys(SECTION_KEYS) + ' by these names, '
+                            '`trajectory` and `dropouts` as the mappings that `trajectory_yaml` and '
+                            '`dropouts_yaml` carry; the keys of earlier releases ('
+                            + _keys(f'{a}.{b}' for a, b in LEGACY_KEYS) + ') are still read, as '
+                            + _keys(LEGACY_KEYS.values()) + ' (`virtual_leader.params.LEGACY_KEYS`). `mode` is '
+                            'replaced by `run.mode`; `preview_dt` and `rate_hz` default to `run.period_s` and '
+                            'its inverse.'),
+    'obstacle_node': ('Scenario: the `obstacles:` list is `obstacles_yaml`; `mode` comes from `run.mode`, the '
+                      'other parameters keep their defaults.'),
+    'ffsm_recorder': 'Scenario: `recording:` sets `topics` and `compression`; the model parameters are the plant\'s.',
+}
 
 
 def _cell(x: str) -> str:
@@ -67,7 +93,10 @@ def markdown() -> str:
              '"live" parameters can be changed on the running node (`./ffsm param set NODE NAME VALUE`).',
              '']
     for exe, where, specs in NODES:
-        parts += [f'## {exe}', '', f'From `{where}`.', '', table(specs), '']
+        parts += [f'## {exe}', '', f'From `{where}`.', '']
+        if exe in SCENARIO_SECTIONS:
+            parts += [SCENARIO_SECTIONS[exe], '']
+        parts += [table(specs), '']
     return '\n'.join(parts)
 
 
