@@ -71,6 +71,9 @@ def test_legacy_key_table_maps_onto_leader_parameters():
     ('leader', {'noise': {'sdt': 0.1}}, 'leader.noise.sdt', 'std'),
     ('controller', {'Nq': 20}, 'controller.Nq', 'Np'),
     ('sim', {'substep': 10}, 'sim.substep', 'substeps'),
+    ('model', {'m00': 40.0}, 'model.m00', 'm0'),
+    ('run', {'duration': 3.0}, 'run.duration', 'duration_s'),
+    ('evaluation', {'settle': 1.0}, 'evaluation.settle', 'settle_s'),
 ])
 def test_unknown_key_is_named_with_the_closest_valid_one(section, body, name, hint):
     d = yaml.safe_load((LEGACY / 'paper.yaml').read_text())
@@ -79,6 +82,18 @@ def test_unknown_key_is_named_with_the_closest_valid_one(section, body, name, hi
         scenario_from_dict(d)
     assert exc.value.name == name
     assert f'did you mean {hint}?' in str(exc.value)
+
+
+def test_unknown_section_is_named_with_the_closest_valid_one():
+    d = yaml.safe_load((LEGACY / 'paper.yaml').read_text())
+    d['controler'] = d.pop('controller')
+    with pytest.raises(ConfigError, match=r'^controler: unknown scenario key \(did you mean controller\?\)'):
+        scenario_from_dict(d)
+    d = yaml.safe_load((LEGACY / 'paper.yaml').read_text())
+    d['obstacles'][0]['radus'] = 0.1
+    with pytest.raises(ConfigError) as exc:
+        scenario_from_dict(d)
+    assert 'did you mean radius?' in str(exc.value)
 
 
 def test_legacy_error_names_the_key_as_written():

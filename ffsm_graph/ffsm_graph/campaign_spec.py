@@ -27,7 +27,7 @@ from typing import Any, Mapping
 import numpy as np
 import yaml
 
-from ffsm_model.errors import ConfigError
+from ffsm_model.errors import ConfigError, closest_key
 
 __all__ = ['CampaignSpec', 'load_spec', 'spec_from_dict', 'draw_scenario', 'sample']
 
@@ -89,7 +89,7 @@ def spec_from_dict(d: Mapping[str, Any], source: str = '') -> CampaignSpec:
         raise ConfigError('campaign', 'expected a YAML mapping at the top level', d)
     for k in d:
         if k not in SPEC_KEYS:
-            raise ConfigError(str(k), 'unknown campaign key; known: ' + ', '.join(SPEC_KEYS))
+            raise ConfigError(str(k), f'unknown campaign key{closest_key(k, SPEC_KEYS)}; known: ' + ', '.join(SPEC_KEYS))
     seed, count = d.get('seed', 0), d.get('count', 10)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ConfigError('seed', 'expected a non-negative integer', seed)

@@ -55,7 +55,7 @@ import yaml
 
 from ffsm_graph import share as _share
 from ffsm_model.paramspec import ParamSpec, validate_params
-from ffsm_model.errors import ConfigError
+from ffsm_model.errors import ConfigError, closest_key
 
 __all__ = ['Scenario', 'load_scenario', 'scenario_from_dict', 'merge_model', 'SECTIONS', 'RUN_SPECS', 'SCENARIO_DIR',
            'list_scenarios', 'resolve_scenario']
@@ -253,7 +253,7 @@ def scenario_from_dict(d: Mapping[str, Any], source: str = '', base_dir: str | P
         raise ConfigError('scenario', 'expected a YAML mapping at the top level', d)
     for k in d:
         if k not in SECTIONS:
-            raise ConfigError(str(k), 'unknown scenario key; known: ' + ', '.join(SECTIONS))
+            raise ConfigError(str(k), f'unknown scenario key{closest_key(k, SECTIONS)}; known: ' + ', '.join(SECTIONS))
     name = d.get('name', Path(source).stem if source else 'scenario')
     if not isinstance(name, str) or not name or any(c in name for c in '/\\ '):
         raise ConfigError('name', 'expected a non-empty string without spaces or slashes', name)

@@ -143,6 +143,7 @@ def node_parameters(scn) -> dict[str, dict[str, Any]]:
     ffsm_recorder (the recorder's ``out`` is filled in by the caller if it differs from
     ``<out>/bag``)."""
     from obstacle_node.params import to_params as obstacle_params
+    from virtual_leader.params import canonical_section
     from virtual_leader.params import to_params as leader_params
 
     lockstep = scn.run['mode'] == 'lockstep'
@@ -161,7 +162,7 @@ def node_parameters(scn) -> dict[str, dict[str, Any]]:
     if not scn.obstacles and 'obstacles' in sim.get('lockstep_wait_for', []):
         sim['lockstep_wait_for'] = [w for w in sim['lockstep_wait_for'] if w != 'obstacles'] or ['none']
 
-    leader_sec = dict(scn.leader)
+    leader_sec = canonical_section(scn.leader)        # already canonical for a loaded Scenario
     leader_sec.setdefault('preview_dt', period)
     leader_sec.setdefault('rate_hz', 1.0 / period)
     leader = leader_params(leader_sec, base_dir=scn.base_dir or None)

@@ -1,7 +1,10 @@
 """Exception types of ffsm-nmpc, shared by every pure core (no ROS imports)."""
 from __future__ import annotations
 
-__all__ = ['FfsmError', 'ConfigError']
+import difflib
+from typing import Iterable
+
+__all__ = ['FfsmError', 'ConfigError', 'closest_key']
 
 
 class FfsmError(Exception):
@@ -20,3 +23,10 @@ class ConfigError(FfsmError, ValueError):
         self.name = name
         self.value = value
         super().__init__(f'{name}: {message}' + ('' if value is None else f' (got {value!r})'))
+
+
+def closest_key(key: object, known: Iterable[object]) -> str:
+    """``' (did you mean X?)'`` for the name in ``known`` closest to ``key`` (difflib ratio >= 0.5),
+    else ``''``: appended to an "unknown key" message."""
+    near = difflib.get_close_matches(str(key), [str(k) for k in known], n=1, cutoff=0.5)
+    return f' (did you mean {near[0]}?)' if near else ''

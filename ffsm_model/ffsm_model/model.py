@@ -37,7 +37,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ffsm_model.errors import ConfigError
+from ffsm_model.errors import ConfigError, closest_key
 
 __all__ = [
     'LinkParams', 'FfsmModel', 'default_model', 'model_from_dict', 'model_to_dict',
@@ -190,7 +190,7 @@ def model_from_dict(d: Mapping[str, Any] | None) -> FfsmModel:
     d = dict(d or {})
     for k in d:
         if k not in _MODEL_KEYS:
-            raise ConfigError(f'model.{k}', 'unknown key; known: ' + ', '.join(_MODEL_KEYS))
+            raise ConfigError(f'model.{k}', f'unknown key{closest_key(k, _MODEL_KEYS)}; known: ' + ', '.join(_MODEL_KEYS))
     kw: dict[str, Any] = {}
     if 'links' in d:
         raw = d['links']
@@ -202,7 +202,7 @@ def model_from_dict(d: Mapping[str, Any] | None) -> FfsmModel:
                 raise ConfigError(f'model.links[{i}]', 'expected a mapping with a, b, m, I', ld)
             for k in ld:
                 if k not in _LINK_KEYS:
-                    raise ConfigError(f'model.links[{i}].{k}', 'unknown key; known: a, b, m, I')
+                    raise ConfigError(f'model.links[{i}].{k}', f'unknown key{closest_key(k, _LINK_KEYS)}; known: a, b, m, I')
             missing = [k for k in _LINK_KEYS if k not in ld]
             if missing:
                 raise ConfigError(f'model.links[{i}].{missing[0]}', 'is required')

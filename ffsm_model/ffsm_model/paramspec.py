@@ -6,7 +6,6 @@ against the same specs, so a bad value gets the same error naming the parameter 
 """
 from __future__ import annotations
 
-import difflib
 import json
 import math
 from dataclasses import dataclass, field
@@ -14,10 +13,10 @@ from typing import Any, Sequence
 
 import yaml
 
-from ffsm_model.errors import ConfigError
+from ffsm_model.errors import ConfigError, closest_key
 
 __all__ = ['ParamSpec', 'validate_value', 'validate_params', 'defaults', 'parameter_table', 'range_text',
-           'parse_yaml_param', 'dump_yaml_param', 'closest_key']
+           'parse_yaml_param', 'dump_yaml_param']
 
 _TYPES = ('bool', 'int', 'float', 'str', 'float_list', 'str_list', 'int_list')
 
@@ -126,12 +125,6 @@ def validate_params(specs: Sequence[ParamSpec], values: dict[str, Any], prefix: 
     for s in specs:
         out[s.name] = validate_value(s, values.get(s.name, s.default), prefix)
     return out
-
-
-def closest_key(key: str, known: Sequence[str]) -> str:
-    """' (did you mean X?)' for the known key closest to ``key`` (difflib), or '' if none is close."""
-    near = difflib.get_close_matches(str(key), [str(k) for k in known], n=1, cutoff=0.5)
-    return f' (did you mean {near[0]}?)' if near else ''
 
 
 # ---- structured values carried by a string parameter (ROS parameters hold no nested mappings)

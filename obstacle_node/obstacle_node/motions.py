@@ -28,7 +28,7 @@ from typing import Any, Mapping, Protocol, Sequence
 import numpy as np
 
 from ffsm_model.paramspec import ParamSpec, validate_params
-from ffsm_model.errors import ConfigError
+from ffsm_model.errors import ConfigError, closest_key
 
 __all__ = ['Motion', 'ConstantVelocity', 'Circular', 'Waypoints', 'Obstacle', 'MOTION_TYPES', 'MOTION_SPECS',
            'PAPER_DEFAULTS', 'PAPER_T1', 'DEFAULT_RADIUS', 'motion_from_dict', 'obstacle_from_dict', 'obstacles_from_list',
@@ -210,7 +210,8 @@ def _canonical_obstacle(d: Any, index: int, where: str) -> dict[str, Any]:
     known = [s.name for s in OBSTACLE_SPECS] + ['motion']
     for key in d:
         if key not in known:
-            raise ConfigError(f'{where}.{key}', 'unknown parameter; known: ' + ', '.join(known), d[key])
+            raise ConfigError(f'{where}.{key}', f'unknown parameter{closest_key(key, known)}; known: ' + ', '.join(known),
+                              d[key])
     motion = _canonical_motion(d.pop('motion', None), f'{where}.motion')
     d.setdefault('id', index)
     out = validate_params(OBSTACLE_SPECS, d, prefix=where + '.')

@@ -31,7 +31,7 @@ import numpy as np
 
 from ffsm_model.paramspec import ParamSpec, dump_yaml_param, parse_yaml_param, validate_params
 from ffsm_interfaces.topics import WORLD_FRAME
-from ffsm_model.errors import ConfigError
+from ffsm_model.errors import ConfigError, closest_key
 from obstacle_node.motions import Obstacle, obstacle_states, obstacles_from_list, obstacles_to_list
 
 __all__ = ['OBSTACLE_NODE_SPECS', 'ObstacleNodeConfig', 'obstacle_config', 'to_params', 'from_params',
@@ -69,7 +69,7 @@ def to_params(obstacles: Any = None, node_section: Mapping[str, Any] | None = No
     sec = dict(node_section or {})
     for key in sec:
         if key not in _NODE_KEYS:
-            raise ConfigError(f'{node_where}.{key}', 'unknown key; known: ' + ', '.join(_NODE_KEYS))
+            raise ConfigError(f'{node_where}.{key}', f'unknown key{closest_key(key, _NODE_KEYS)}; known: ' + ', '.join(_NODE_KEYS))
     sec['obstacles_yaml'] = dump_yaml_param(lst)
     return validate_params(OBSTACLE_NODE_SPECS, sec, prefix=node_where + '.')
 

@@ -44,9 +44,9 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ffsm_model.paramspec import ParamSpec, closest_key, dump_yaml_param, parse_yaml_param, validate_params
+from ffsm_model.paramspec import ParamSpec, dump_yaml_param, parse_yaml_param, validate_params
 from ffsm_interfaces.topics import WORLD_FRAME
-from ffsm_model.errors import ConfigError
+from ffsm_model.errors import ConfigError, closest_key
 from virtual_leader.dropouts import (DropoutSchedule, dropouts_from_dict, dropouts_to_dict,
                                      noise_offsets)
 from virtual_leader.trajectories import Trajectory, trajectory_from_dict, trajectory_to_dict
