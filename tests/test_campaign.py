@@ -118,6 +118,40 @@ def test_outage_figures_with_the_dropout_free_twin():
     assert 'reference_trackable' not in o
 
 
+def test_outage_recovery_is_judged_against_the_twin_and_censored_at_the_end():
+    """Recovery is "back within 10 mm of the dropout-free twin, for good up to the next outage": an
+    error that the twin has too, long after the outage (the reference leaves what the arm can follow),
+    is not the outage's (recovery_s 0.0, while the absolute figure recovery_abs_s stays 'never'); the
+    same late error without it in the twin is (recovery 'never'); an outage still on at the end of the
+    run has no recovery to measure and is flagged, not counted as unrecovered."""
+    model = fm.default_model()
+    K = 400
+    kw = dict(d_uf=0.05, d_if=0.3, tau_max=np.array([10.0, 10.0]), settle_s=0.0, cf_timeout_s=0.05)
+
+    def run(twin_has_it: bool, cf_to_end: bool = False):
+        tr = _synthetic_trace(model, np.full(K, 9.0))
+        tr.obstacles = np.zeros((K, 0, 5))
+        twin = _synthetic_trace(model, np.full(K, 9.0))
+        tr.link_up[80:125] = False
+        tr.cf[85:130] = True
+        if cf_to_end:
+            tr.link_up[80:] = False
+            tr.cf[85:] = True
+        tr.ref = tr.ref.copy()
+        tr.ref[350:, 1] += 0.03                                  # 30 mm off late in the run
+        if twin_has_it:
+            twin.ref = tr.ref
+        (o,) = scenario_metrics(model, tr, nocf=twin, **kw)['outages']
+        return o
+
+    o = run(twin_has_it=True)
+    assert o['recovery_s'] == 0.0 and o['recovered'] and math.isinf(o['recovery_abs_s'])
+    o = run(twin_has_it=False)
+    assert math.isinf(o['recovery_s']) and not o['recovered']
+    o = run(twin_has_it=True, cf_to_end=True)
+    assert o['ongoing_at_end'] and math.isinf(o['recovery_s'])
+
+
 def test_screen_flags_start_in_conflict_and_a_pass_through_the_base():
     model = fm.default_model()
     q0 = straight_arm()

@@ -12,8 +12,12 @@ obstacle motion of the scenario, independently of what the controller believed:
 - tracking RMS *outside disturbances*: after ``settle_s``, outside every detected outage and the
   ``RECOVERY_WINDOW_S`` after it, and outside every encounter (see below) and the same window after;
 - per outage (the leader's link down for longer than the controller's timeout, as detected by the
-  controller): max error during it, recovery time after the link returns (error back under
-  ``RECOVERED_M`` and staying there until the next disturbance or the end), the max error over the
+  controller): max error during it, recovery time after the link returns (``recovery_s``: the error
+  back within ``RECOVERED_M`` of the dropout-free twin's error and staying there until the next
+  outage or the end -- an error the twin has too is the reference's, not the outage's;
+  ``recovery_abs_s``: the error itself back under ``RECOVERED_M`` for good; the window ends early at
+  the start of an obstacle encounter, ``window_cut_by_encounter``; ``ongoing_at_end``: the
+  link had not returned when the run ended, so there is no recovery to measure), the max error over the
   ``BEFORE_S`` before it and whether the arm was tracking then (under ``TRACKED_BEFORE_M``: an arm
   that cannot follow the reference under its torque limits is not the predictor's error), the
   time from the link's return to the next outage or the end (``window_s``), and with the
@@ -190,18 +194,37 @@ def scenario_metrics(model: fm.FfsmModel, tr: Trace, *, d_uf: float, d_if: float
     down_runs = intervals(~tr.link_up)
     row['dropped_messages'] = int(np.sum(~tr.link_up))
     row['longest_gap_s'] = float(max(((j - i) * h for i, j in down_runs), default=0.0))
+    # where an obstacle comes within d_if (of the obstacle-free twin's arm; without a twin, of the arm):
+    # an outage's recovery is judged up to the next outage or the next such encounter, whichever first
+    m_obs = tr.obstacles.shape[1] if tr.obstacles.ndim == 3 else 0
+    enc_start = np.zeros(0, int)
+    if m_obs:
+        q_enc = free.q if free is not None and free.q.shape == tr.q.shape else tr.q
+        near = body_clearances(model, q_enc, tr.obstacles).min(axis=2).min(axis=1) < d_if
+        enc_start = np.array([i for i, _ in intervals(near)], int)
     for n_o, (i, j) in enumerate(cf_runs):
         # the outage: from the last message before the CF was detected to the link's return
         start = i
         while start > 0 and not tr.link_up[start - 1]:
             start -= 1
         nxt = cf_runs[n_o + 1][0] if n_o + 1 < len(cf_runs) else K
-        rec = _recovery(t, err, j, nxt, RECOVERED_M) if j < K else math.inf
+        later = enc_start[enc_start >= j]
+        cut = bool(later.size and later[0] < nxt)
+        nxt = int(later[0]) if cut else nxt
+        # recovered: back within RECOVERED_M of what the arm does without the outage (the dropout-
+        # free twin's error), for good up to the next outage or the end; a later error that the twin
+        # has as well (the reference beyond the torque limit or the workspace) is not the outage's.
+        # Without a twin, or when the twin is not comparable: the error itself (recovery_abs_s).
+        rec_abs = _recovery(t, err, j, nxt, RECOVERED_M) if j < K else math.inf
+        rec = rec_abs if err_nocf is None or j >= K else _recovery(
+            t, np.maximum(err - err_nocf, 0.0), j, nxt, RECOVERED_M)
         before = err[max(0, start - int(round(BEFORE_S / h))):start]
         stop = min(K, j + int(round(RECOVERY_WINDOW_S / h)))
         o = {'start_s': float(t[start]), 'end_s': float(t[j - 1] + h), 'length_s': float((j - start) * h),
-             'max_error_m': float(err[start:j].max()), 'recovery_s': rec,
-             'recovered': bool(math.isfinite(rec)), 'window_s': float((nxt - j) * h),
+             'max_error_m': float(err[start:j].max()), 'recovery_s': rec, 'recovery_abs_s': rec_abs,
+             'recovered': bool(math.isfinite(rec)), 'ongoing_at_end': bool(j >= K),
+             'window_cut_by_encounter': cut,
+             'window_s': float((nxt - j) * h),
              'error_before_m': float(before.max()) if before.size else math.nan,
              'tracking_before': bool(before.size and before.max() < TRACKED_BEFORE_M)}
         if err_nocf is not None:

@@ -203,7 +203,8 @@ def evaluate_index(spec_data: dict[str, Any], spec_source: str, index: int, mode
     row['cf_max_error_m'] = max((o['max_error_m'] for o in outs), default=math.nan)
     rec = [o['recovery_s'] for o in outs]
     row['cf_recovery_max_s'] = max(rec, default=math.nan)
-    row['cf_unrecovered'] = int(sum(1 for r in rec if not math.isfinite(r)))
+    row['cf_unrecovered'] = int(sum(1 for o in outs if not math.isfinite(o['recovery_s'])
+                                    and not o.get('ongoing_at_end', False)))
     row['cf_untrackable'] = int(sum(1 for o in outs if not o.get('reference_trackable', True)))
     enc = [e for e in m['encounters'] if e['needed_m'] > 0]
     row['detour_m'] = max((e['detour_m'] for e in enc), default=math.nan)
@@ -474,11 +475,15 @@ def summarise(out: Path) -> dict[str, Any]:
                 sel = [o for o in sel if (o.get('_noise') == key if not isinstance(key, tuple)
                                           else (o.get('_family'), o.get('_noise')) == key)]
             errs = [_num(o['max_error_m']) for o in sel]
-            recs = [_num(o['recovery_s']) for o in sel]
+            # an outage still on at the end of the run has no recovery to measure: counted apart
+            ended = [o for o in sel if not o.get('ongoing_at_end', False)]
+            recs = [_num(o['recovery_s']) for o in ended]
             tab.append({'length_s': [lo, hi], 'outages': len(sel), 'max_error_median_m': _q(errs, 50),
                         'max_error_p90_m': _q(errs, 90), 'max_error_max_m': max(errs, default=None),
                         'recovery_p50_s': _q(recs, 50), 'recovery_p90_s': _q(recs, 90),
-                        'unrecovered': sum(1 for x in recs if not math.isfinite(x))})
+                        'recovery_max_s': max(recs, default=None),
+                        'unrecovered': sum(1 for x in recs if not math.isfinite(x)),
+                        'ongoing_at_end': len(sel) - len(ended)})
         return tab
     for r in results:
         encs_r = r['detail'].get('encounters', [])
@@ -526,7 +531,11 @@ def summarise(out: Path) -> dict[str, Any]:
                                for fam, nz in sorted({(o['_family'], o['_noise']) for o in outages})},
         'cf_by_length': cf_table(None, bins),
         'cf_by_length_noise': {str(nz): cf_table(nz, bins) for nz in sorted({o['_noise'] for o in outages})},
-        'cf_unrecovered': sum(1 for o in outages if not math.isfinite(_num(o['recovery_s']))),
+        'cf_unrecovered': sum(1 for o in outages if not math.isfinite(_num(o['recovery_s']))
+                              and not o.get('ongoing_at_end', False)),
+        'cf_unrecovered_abs': sum(1 for o in outages if not math.isfinite(_num(o.get('recovery_abs_s', o['recovery_s'])))
+                                  and not o.get('ongoing_at_end', False)),
+        'cf_ongoing_at_end': sum(1 for o in outages if o.get('ongoing_at_end', False)),
         'encounters_needing_deviation': len(encs),
         'detour_ratio_median': _q(ratios, 50), 'detour_ratio_p90': _q(ratios, 90),
         'detour_median_m': _q([_num(e['detour_m']) for e in encs], 50),

@@ -184,20 +184,23 @@ def write_report(out: Path, s: dict[str, Any], results: list[dict[str, Any]]) ->
          f'| detour, needed (medians) | {_fmt(s["detour_median_m"], " m")}, {_fmt(s["needed_median_m"], " m")} |',
          f'| back under 1 mm within 2 s after an encounter | {_fmt(s["avoid_recovery_within_2s"], " %", 100, 1)} |', '',
          '## Communication failures', '',
-         f'{s["cf_outages"]} detected outages, {s["cf_unrecovered"]} not back under 10 mm before the next '
-         f'disturbance or the end ({s.get("cf_outages_cut", "")} of them with less than 2 s before the next '
-         f'outage or the end). {s.get("cf_outages_untrackable", "")} lie where the dropout-free, obstacle-free '
+         f'{s["cf_outages"]} detected outages ({s.get("cf_ongoing_at_end", 0)} still on when the run ended), '
+         f'{s["cf_unrecovered"]} not back within 10 mm of the dropout-free twin run before the next outage or the '
+         f'end ({s.get("cf_unrecovered_abs", "")} not back under 10 mm absolute; '
+         f'{s.get("cf_outages_cut", "")} with less than 2 s before the next outage or the end). '
+         f'{s.get("cf_outages_untrackable", "")} lie where the dropout-free, obstacle-free '
          'twin run is itself more than 10 mm off during the outage or the 2 s after (a reference the arm cannot '
          f'follow under its torque limit). The tables use the {s.get("cf_outages_in_tables", "")} outages that '
          'began with the arm tracking (error under 5 mm over the 0.5 s before), on a reference the twin follows, '
          f'and had no obstacle encounter during them or the 2 s after ({s.get("cf_outages_with_encounter", "")} '
          'had one): the others measure the torque limit or an avoidance, not the predictor.', '',
-         '| outage length [s] | outages | max error median / p90 / max [mm] | recovery p50 / p90 [s] | unrecovered |',
+         '| outage length [s] | outages | max error median / p90 / max [mm] | recovery p50 / p90 / max [s] | unrecovered |',
          '|---|---|---|---|---|']
     for b in s['cf_by_length']:
         L.append(f'| {b["length_s"][0]}-{b["length_s"][1]} | {b["outages"]} | {_fmt(b["max_error_median_m"], "", 1e3, 1)} / '
                  f'{_fmt(b["max_error_p90_m"], "", 1e3, 1)} / {_fmt(b["max_error_max_m"], "", 1e3, 1)} | '
-                 f'{_fmt(b["recovery_p50_s"], "", 1, 2)} / {_fmt(b["recovery_p90_s"], "", 1, 2)} | {b["unrecovered"]} |')
+                 f'{_fmt(b["recovery_p50_s"], "", 1, 2)} / {_fmt(b["recovery_p90_s"], "", 1, 2)} / '
+                 f'{_fmt(b.get("recovery_max_s"), "", 1, 2)} | {b["unrecovered"]} |')
     L += ['', 'By pose noise std [m] (max error median / max [mm] per length band):', '']
     for nz, tab in s['cf_by_length_noise'].items():
         if not any(b['outages'] for b in tab):
