@@ -30,7 +30,9 @@ obstacle motion of the scenario, independently of what the controller believed:
   arm would have gone had it just tracked): the *needed* deviation ``max(0, d_uf - twin clearance)``
   (how far the tracking arm comes inside r + d_uf) and the *detour*, the largest distance between
   the EE and the twin's EE over the encounter and ``RECOVERY_WINDOW_S`` after it; and the time until
-  the EE is back under 1 mm of the reference after it.
+  the EE is back under 1 mm of the reference after it: ``recovery_1mm_s`` the error beyond the
+  obstacle-free twin's back under 1 mm for good up to the next encounter (the twin has the same
+  reference, noise and dropouts), ``recovery_1mm_abs_s`` the error itself.
 """
 from __future__ import annotations
 
@@ -238,6 +240,9 @@ def scenario_metrics(model: fm.FfsmModel, tr: Trace, *, d_uf: float, d_if: float
     encounters = []
     if m and free is not None and free.q.shape == tr.q.shape:
         ee_free = fm.end_effector_position(model, free.q)
+        # the error beyond the obstacle-free twin's (same reference, noise and dropouts): what the
+        # avoidance left; under pose noise the error itself is never under 1 mm for long
+        excess = np.maximum(err - np.linalg.norm(ee_free - free.ref, axis=1), 0.0)
         clf = body_clearances(model, free.q, tr.obstacles).min(axis=2)         # (K, m) twin clearance
         runs = []
         for jj in range(m):
@@ -249,10 +254,12 @@ def scenario_metrics(model: fm.FfsmModel, tr: Trace, *, d_uf: float, d_if: float
             dev = float(np.max(np.linalg.norm(ee[i:stop] - ee_free[i:stop], axis=1)))
             needed = float(max(0.0, d_uf - clf[i:j, jj].min()))
             nxt = runs[n_e + 1][0] if n_e + 1 < len(runs) else K
-            rec = _recovery(t, err, j, max(nxt, j), TRACKED_M) if j < K else math.inf
+            rec_abs = _recovery(t, err, j, max(nxt, j), TRACKED_M) if j < K else math.inf
+            rec = _recovery(t, excess, j, max(nxt, j), TRACKED_M) if j < K else math.inf
             encounters.append({'obstacle': int(jj), 'start_s': float(t[i]), 'end_s': float(t[j - 1] + h),
                                'needed_m': needed, 'detour_m': dev,
-                               'twin_min_clearance_m': float(clf[i:j, jj].min()), 'recovery_1mm_s': rec})
+                               'twin_min_clearance_m': float(clf[i:j, jj].min()), 'recovery_1mm_s': rec,
+                               'recovery_1mm_abs_s': rec_abs, 'window_s': float(max(nxt - j, 0) * h)})
             disturbed[i:stop] = True
         row['twin_min_clearance_m'] = float(clf.min())
     elif m:

@@ -495,7 +495,13 @@ def summarise(out: Path) -> dict[str, Any]:
                                   for e in encs_r)
     bins = [(0.0, 1.0), (1.0, 2.0), (2.0, 3.0), (3.0, 6.5)]
     ratios = [_num(e['detour_m']) / _num(e['needed_m']) for e in encs]
-    arec = [_num(e['recovery_1mm_s']) for r in results if r['row'] in ran for e in r['detail'].get('encounters', [])]
+    # an encounter followed within 2 s by the next one (or the end) cannot show a 2 s recovery unless
+    # it recovered inside its window: such censored ones are counted apart, not as failures
+    enc_all = [e for r in results if r['row'] in ran for e in r['detail'].get('encounters', [])]
+    arec = [_num(e['recovery_1mm_s']) for e in enc_all
+            if _num(e.get('window_s', math.inf)) >= 2.0 or _num(e['recovery_1mm_s']) <= 2.0]
+    arec_abs = [_num(e.get('recovery_1mm_abs_s', e['recovery_1mm_s'])) for e in enc_all
+                if _num(e.get('window_s', math.inf)) >= 2.0 or _num(e.get('recovery_1mm_abs_s', math.inf)) <= 2.0]
     summary = {
         'campaign': yaml.safe_load((out / 'campaign.yaml').read_text()).get('name') if (out / 'campaign.yaml').exists() else '',
         'scenarios': len(rows), 'classes': classes,
@@ -541,6 +547,8 @@ def summarise(out: Path) -> dict[str, Any]:
         'detour_median_m': _q([_num(e['detour_m']) for e in encs], 50),
         'needed_median_m': _q([_num(e['needed_m']) for e in encs], 50),
         'avoid_recovery_within_2s': (sum(1 for x in arec if x <= 2.0) / len(arec)) if arec else None,
+        'avoid_recovery_within_2s_abs': (sum(1 for x in arec_abs if x <= 2.0) / len(arec_abs)) if arec_abs else None,
+        'avoid_recovery_judged': len(arec), 'encounters': len(enc_all),
         'avoid_recovery_p90_s': _q(arec, 90),
         'worst': [{'name': r['name'], 'class': r['class'], 'min_clearance_m': r['min_clearance_m'],
                    'body': r.get('min_clearance_body'), 'avoidability': r.get('avoidability'),

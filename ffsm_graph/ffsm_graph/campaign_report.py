@@ -182,7 +182,10 @@ def write_report(out: Path, s: dict[str, Any], results: list[dict[str, Any]]) ->
          f'| encounters needing a deviation | {s["encounters_needing_deviation"]} |',
          f'| detour / needed (median / p90) | {_fmt(s["detour_ratio_median"], "", 1, 2)} / {_fmt(s["detour_ratio_p90"], "", 1, 2)} |',
          f'| detour, needed (medians) | {_fmt(s["detour_median_m"], " m")}, {_fmt(s["needed_median_m"], " m")} |',
-         f'| back under 1 mm within 2 s after an encounter | {_fmt(s["avoid_recovery_within_2s"], " %", 100, 1)} |', '',
+         f'| back within 1 mm of the obstacle-free twin within 2 s after an encounter (of those with 2 s '
+         f'before the next or the end, or back sooner) | {_fmt(s["avoid_recovery_within_2s"], " %", 100, 1)} of '
+         f'{s.get("avoid_recovery_judged", "")} ({s.get("encounters", "")} encounters) |',
+         f'| ... the error itself back under 1 mm within 2 s | {_fmt(s.get("avoid_recovery_within_2s_abs"), " %", 100, 1)} |', '',
          '## Communication failures', '',
          f'{s["cf_outages"]} detected outages ({s.get("cf_ongoing_at_end", 0)} still on when the run ended), '
          f'{s["cf_unrecovered"]} not back within 10 mm of the dropout-free twin run before the next outage or the '
