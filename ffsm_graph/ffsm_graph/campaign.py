@@ -203,7 +203,8 @@ def evaluate_index(spec_data: dict[str, Any], spec_source: str, index: int, mode
     row['cf_max_error_m'] = max((o['max_error_m'] for o in outs), default=math.nan)
     rec = [o['recovery_s'] for o in outs]
     row['cf_recovery_max_s'] = max(rec, default=math.nan)
-    row['cf_unrecovered'] = int(sum(1 for r in rec if not math.isfinite(r)))
+    row['cf_unrecovered'] = int(sum(1 for o in outs if not math.isfinite(o['recovery_s'])
+                                    and not o.get('ongoing_at_end', False)))
     row['cf_untrackable'] = int(sum(1 for o in outs if not o.get('reference_trackable', True)))
     enc = [e for e in m['encounters'] if e['needed_m'] > 0]
     row['detour_m'] = max((e['detour_m'] for e in enc), default=math.nan)
@@ -474,11 +475,15 @@ def summarise(out: Path) -> dict[str, Any]:
                 sel = [o for o in sel if (o.get('_noise') == key if not isinstance(key, tuple)
                                           else (o.get('_family'), o.get('_noise')) == key)]
             errs = [_num(o['max_error_m']) for o in sel]
-            recs = [_num(o['recovery_s']) for o in sel]
+            # an outage still on at the end of the run has no recovery to measure: counted apart
+            ended = [o for o in sel if not o.get('ongoing_at_end', False)]
+            recs = [_num(o['recovery_s']) for o in ended]
             tab.append({'length_s': [lo, hi], 'outages': len(sel), 'max_error_median_m': _q(errs, 50),
                         'max_error_p90_m': _q(errs, 90), 'max_error_max_m': max(errs, default=None),
                         'recovery_p50_s': _q(recs, 50), 'recovery_p90_s': _q(recs, 90),
-                        'unrecovered': sum(1 for x in recs if not math.isfinite(x))})
+                        'recovery_max_s': max(recs, default=None),
+                        'unrecovered': sum(1 for x in recs if not math.isfinite(x)),
+                        'ongoing_at_end': len(sel) - len(ended)})
         return tab
     for r in results:
         encs_r = r['detail'].get('encounters', [])
@@ -490,7 +495,13 @@ def summarise(out: Path) -> dict[str, Any]:
                                   for e in encs_r)
     bins = [(0.0, 1.0), (1.0, 2.0), (2.0, 3.0), (3.0, 6.5)]
     ratios = [_num(e['detour_m']) / _num(e['needed_m']) for e in encs]
-    arec = [_num(e['recovery_1mm_s']) for r in results if r['row'] in ran for e in r['detail'].get('encounters', [])]
+    # an encounter followed within 2 s by the next one (or the end) cannot show a 2 s recovery unless
+    # it recovered inside its window: such censored ones are counted apart, not as failures
+    enc_all = [e for r in results if r['row'] in ran for e in r['detail'].get('encounters', [])]
+    arec = [_num(e['recovery_1mm_s']) for e in enc_all
+            if _num(e.get('window_s', math.inf)) >= 2.0 or _num(e['recovery_1mm_s']) <= 2.0]
+    arec_abs = [_num(e.get('recovery_1mm_abs_s', e['recovery_1mm_s'])) for e in enc_all
+                if _num(e.get('window_s', math.inf)) >= 2.0 or _num(e.get('recovery_1mm_abs_s', math.inf)) <= 2.0]
     summary = {
         'campaign': yaml.safe_load((out / 'campaign.yaml').read_text()).get('name') if (out / 'campaign.yaml').exists() else '',
         'scenarios': len(rows), 'classes': classes,
@@ -526,12 +537,18 @@ def summarise(out: Path) -> dict[str, Any]:
                                for fam, nz in sorted({(o['_family'], o['_noise']) for o in outages})},
         'cf_by_length': cf_table(None, bins),
         'cf_by_length_noise': {str(nz): cf_table(nz, bins) for nz in sorted({o['_noise'] for o in outages})},
-        'cf_unrecovered': sum(1 for o in outages if not math.isfinite(_num(o['recovery_s']))),
+        'cf_unrecovered': sum(1 for o in outages if not math.isfinite(_num(o['recovery_s']))
+                              and not o.get('ongoing_at_end', False)),
+        'cf_unrecovered_abs': sum(1 for o in outages if not math.isfinite(_num(o.get('recovery_abs_s', o['recovery_s'])))
+                                  and not o.get('ongoing_at_end', False)),
+        'cf_ongoing_at_end': sum(1 for o in outages if o.get('ongoing_at_end', False)),
         'encounters_needing_deviation': len(encs),
         'detour_ratio_median': _q(ratios, 50), 'detour_ratio_p90': _q(ratios, 90),
         'detour_median_m': _q([_num(e['detour_m']) for e in encs], 50),
         'needed_median_m': _q([_num(e['needed_m']) for e in encs], 50),
         'avoid_recovery_within_2s': (sum(1 for x in arec if x <= 2.0) / len(arec)) if arec else None,
+        'avoid_recovery_within_2s_abs': (sum(1 for x in arec_abs if x <= 2.0) / len(arec_abs)) if arec_abs else None,
+        'avoid_recovery_judged': len(arec), 'encounters': len(enc_all),
         'avoid_recovery_p90_s': _q(arec, 90),
         'worst': [{'name': r['name'], 'class': r['class'], 'min_clearance_m': r['min_clearance_m'],
                    'body': r.get('min_clearance_body'), 'avoidability': r.get('avoidability'),
