@@ -134,8 +134,7 @@ def test_recorder_ledger_uses_the_input_publishers():
 # ---------------------------------------------------------------- the A/B executor loops (ROS)
 
 @pytest.mark.ros
-@pytest.mark.parametrize('exe,env', [('virtual_leader_node', {'FFSM_SPIN': 'executor'}),
-                                     ('ffsm_nmpc_node', {'FFSM_NMPC_LOOP': 'executor'})])
+@pytest.mark.parametrize('exe,env', [('virtual_leader_node', {'FFSM_SPIN': 'executor'})])
 def test_unchecked_executor_loop_needs_allow_foreign_publishers(ros_domain, exe, env):
     """The executor loops cannot check publishers (rclpy's take has no GID): with the check on, the
     node refuses to start (exit 2, naming the parameter); with allow_foreign_publishers it runs and

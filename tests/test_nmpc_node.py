@@ -351,8 +351,8 @@ def _step_with_inputs(feed_ahead: bool, ahead_first: bool = True) -> bytes:
             node._on_odom(odometry_msg(t0, q0[:3], [0.0, 0.0, 0.0]))
             node._on_joint_state(joint_state_msg(t0, ['joint1', 'joint2'], q0[3:], [0.0, 0.0]))
             assert node.service(None), 'no step on the state of t0'
-            assert node._last_stamp_ns == t0
-            held = sorted(d[0] for d in node._deferred)
+            assert node._slot.answered_ns == t0
+            held = node._ticks.held_stamps()
             assert held == ([t1, t1, t1] if feed_ahead else [])       # pose, preview, obstacles of t1
             return node._last_cmd
         finally:

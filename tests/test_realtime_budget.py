@@ -136,7 +136,7 @@ def test_sim_markers_are_world_fixed_and_deleted_when_not_drawable():
 def test_obstacle_markers_delete_the_obstacles_that_vanished():
     from visualization_msgs.msg import Marker
 
-    from obstacle_node.node import markers
+    from obstacle_node.markers import ObstacleMarkers, markers
     states = np.array([[0.5, 0.0, 0.1, 0.0, 0.1], [1.0, 1.0, 0.0, 0.0, 0.2]])
     arr = markers(10, 'world', states, [3, 7], gone={1, 5})
     acts = [(m.action, m.id) for m in arr.markers]
@@ -144,6 +144,12 @@ def test_obstacle_markers_delete_the_obstacles_that_vanished():
     assert all(m.frame_locked is False and m.ns == 'obstacles' for m in arr.markers)
     assert arr.markers[3].scale.x == pytest.approx(0.4)
     assert [m.action for m in markers(10, 'world', states[:0], [], gone=()).markers] == []
+    seq = ObstacleMarkers()                      # successive arrays: the vanished ones are deleted once
+    assert [(m.action, m.id) for m in seq.update(1, 'world', states, [3, 7]).markers] == [
+        (Marker.ADD, 3), (Marker.ADD, 7)]
+    assert [(m.action, m.id) for m in seq.update(2, 'world', states[1:], [7]).markers] == [
+        (Marker.DELETE, 3), (Marker.ADD, 7)]
+    assert [(m.action, m.id) for m in seq.update(3, 'world', states[1:], [7]).markers] == [(Marker.ADD, 7)]
 
 
 def test_pose_stamped_reader_matches_rclpy_serialization():

@@ -24,8 +24,8 @@ from ffsm_interfaces.topics import OBSTACLE_FIELDS, WORLD_FRAME
 from ffsm_model.errors import FfsmError
 
 __all__ = ['InvalidMessage', 'FLOAT64', 'OBSTACLE_POINT_STEP', 'OBSTACLE_DTYPE', 'obstacles_to_cloud_fields',
-           'cloud_to_obstacles', 'obstacles_to_cloud', 'labelled_row', 'make_labelled_row', 'stamp_to_ns',
-           'ns_to_stamp']
+           'cloud_to_obstacles', 'obstacles_to_cloud', 'labelled_row', 'labelled_values', 'make_labelled_row',
+           'stamp_to_ns', 'ns_to_stamp']
 
 FLOAT64 = 8                      # sensor_msgs/PointField.FLOAT64
 OBSTACLE_POINT_STEP = 8 * len(OBSTACLE_FIELDS)
@@ -157,11 +157,20 @@ def make_labelled_row(labels: Sequence[str], values: Sequence[float]):
 def labelled_row(msg: Any) -> dict[str, float]:
     """Decode a labelled ``Float64MultiArray`` row into {label: value}; InvalidMessage(``bad_layout``)
     if the labels and the data do not match."""
-    if not msg.layout.dim:
+    labels = msg.layout.dim[0].label.split(',') if msg.layout.dim else []
+    return labelled_values(labels, msg.data, msg.layout.data_offset)
+
+
+def labelled_values(labels: Sequence[str], data: Sequence[float], data_offset: int) -> dict[str, float]:
+    """{label: value} from the parts of a labelled row: the labels of ``layout.dim[0]`` (comma-split;
+    [] when the layout has no dimension), ``data`` and ``layout.data_offset`` (what
+    ``ffsm_interfaces.cdr.decode_labelled_row`` reads from the serialized message).
+    InvalidMessage(``bad_layout``) without labels or when they do not match the data."""
+    if not labels:
         raise InvalidMessage('bad_layout', 'layout.dim is empty (no labels)')
-    labels = [s.strip() for s in msg.layout.dim[0].label.split(',')]
-    data = list(msg.data)
-    off = int(msg.layout.data_offset)
+    labels = [s.strip() for s in labels]
+    data = list(data)
+    off = int(data_offset)
     if len(data) - off != len(labels):
         raise InvalidMessage('bad_layout', f'{len(labels)} labels for {len(data) - off} values')
     return dict(zip(labels, (float(v) for v in data[off:])))

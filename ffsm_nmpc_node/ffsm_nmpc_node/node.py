@@ -18,6 +18,11 @@ messages of the same lockstep tick are in before the step. The state is paired w
 odometry of the same stamp (``odom_stamp_tolerance_s``); until a valid odometry has arrived the node
 waits (no command; counted as ``waiting_for_odom``). The state stamp is "now" for the CF detection.
 
+The policy is in pure modules, tested without DDS: the checks of one message in
+``ffsm_nmpc_node.inputs``, what an admitted message changes (ordering, odometry pairing, the
+lockstep tick inputs, the startup hold) in ``ffsm_nmpc_node.pairing``. This file subscribes,
+converts, asks them and calls the controller.
+
 Bad input (docs/controller_node.md): every message is checked (NaN/Inf, lengths, joint names
 reordered by name or rejected when missing/unknown, huge values, stamps in the future / out of
 order / stale, frame ids, empty or overlong paths) and rejected with a counter
@@ -46,11 +51,11 @@ plan, references and obstacles and starts over (``time_resets``).
 from __future__ import annotations
 
 import math
-import os
 import struct
 import sys
 import time
 from collections import deque
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -60,7 +65,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
@@ -77,10 +82,12 @@ from ffsm_interfaces.spin import TakeLoop, input_key, install_gate
 from ffsm_interfaces.step_info import step_info_labels
 from ffsm_model import model as fm
 from ffsm_model.errors import ConfigError
-from ffsm_nmpc_node.inputs import clock_went_back, is_due, is_future, is_stale
+from ffsm_nmpc_node.inputs import (clock_went_back, is_due, joint_state_reason, leader_pose_reason, obstacles_reason,
+                                    odometry_reason, preview_reason)
 from ffsm_nmpc_node.mpc import NmpcController, step_info_row
 from ffsm_nmpc_node.obstacles import ObstacleTracker
-from ffsm_nmpc_node.params import NODE_PARAMS, REJECT_REASONS, NodeConfig, check_values, node_config
+from ffsm_nmpc_node.pairing import OdomBuffer, StartupHold, StateSlot, TickInputs
+from ffsm_nmpc_node.params import NODE_PARAMS, REJECT_REASONS, NodeConfig, node_config
 from ffsm_nmpc_node.reference import ReferenceTracker, end_effector_state
 
 __all__ = ['NmpcNode', 'main', 'NODE_NAME', 'decode_path_cdr']
@@ -88,16 +95,14 @@ __all__ = ['NmpcNode', 'main', 'NODE_NAME', 'decode_path_cdr']
 NODE_NAME = 'ffsm_nmpc'
 PREVIEW_QOS = tp.QosSpec(tp.QOS_LATEST.reliability, tp.QOS_LATEST.durability, 100)
 _ERROR_COUNTERS = ('step_exceptions', 'torque_non_finite')
-_TICK_INPUTS = ('leader_pose', 'leader_preview', 'obstacles')
-_DEFERRED_MAX = 64
 
 
 class NmpcNode(Node):
     """The controller as a ROS node. Raises ``ConfigError`` (naming the parameter) from the constructor."""
 
     def __init__(self, node_name: str = NODE_NAME, diagnostics_timer: bool = True, **kwargs: Any) -> None:
-        """``diagnostics_timer``: publish ``/diagnostics`` from an rclpy timer (any executor); False
-        when the spin loop calls :meth:`diagnostics_tick` itself (:func:`main`, ``TakeLoop``)."""
+        """``diagnostics_timer``: publish ``/diagnostics`` from an rclpy timer (the node embedded in
+        an executor); False when the spin loop calls :meth:`diagnostics_tick` itself (:func:`main`)."""
         super().__init__(node_name, **kwargs)
         self._param_values = declare_and_get(self, NODE_PARAMS, on_change=self._on_param_change)
         self.cfg: NodeConfig = node_config(self._param_values)
@@ -116,14 +121,12 @@ class NmpcNode(Node):
             'torque_clamped_node': 0, 'brake_steps': 0, 'callback_exceptions': 0,
             'lockstep_input_waits': 0, 'lockstep_inputs_missing': 0, 'startup_holds': 0,
             'parameter_changes': 0, 'deferred_dropped': 0}
-        self._startup_done = False
-        self._startup_held = False
+        self._startup = StartupHold()
         for topic, reasons in REJECT_REASONS.items():
             for r in reasons:
                 self.counters[f'rejected_{topic}_{r}'] = 0
         self._reported = dict(self.counters)
         self._level = DiagnosticStatus.OK
-        self._cb_seq = 0
         self._timing = {'step_ms': deque(maxlen=1000), 'solve_ms': deque(maxlen=1000),
                         'ctrl_ms': deque(maxlen=1000), 'drain_ms': deque(maxlen=1000)}
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -153,10 +156,9 @@ class NmpcNode(Node):
         self._started_mono = time.monotonic()
         self.create_subscription(Odometry, tp.TOPIC_BASE_ODOM, self._on_odom, tp.qos(tp.QOS_STATE))
         self.create_subscription(JointState, tp.TOPIC_JOINT_STATES, self._on_joint_state, tp.qos(tp.QOS_STATE))
-        # publisher identity of every input, /clock included (dropped before the callbacks)
-        legacy = os.environ.get('FFSM_NMPC_LOOP', '').strip().lower() == 'executor'
-        self._gate = install_gate(self, declare_and_get(self, PUBLISHER_SPECS), self._on_refused,
-                                  unchecked_loop='FFSM_NMPC_LOOP=executor' if legacy else '')
+        # publisher identity of every input, /clock included (dropped before the callbacks; the
+        # node's own loop, main's TakeLoop, always checks)
+        self._gate = install_gate(self, declare_and_get(self, PUBLISHER_SPECS), self._on_refused, unchecked_loop='')
         reject_unknown_overrides(self)
         for sub in self.subscriptions:
             if self._gate.guards(sub.topic_name):
@@ -198,19 +200,12 @@ class NmpcNode(Node):
         self.ctrl.reset()
         self.ref = ReferenceTracker(c)
         self.obst = ObstacleTracker(c)
-        self._odom: deque[tuple[int, np.ndarray, np.ndarray]] = deque(maxlen=32)
-        self._odom_ever = False
-        self._pending: tuple[int, np.ndarray, np.ndarray] | None = None
-        self._waited_stamp: int | None = None
-        self._last_stamp_ns: int | None = None       # newest state answered
+        self._odom = OdomBuffer()
+        self._slot = StateSlot()                     # the state waiting for its step, the newest answered
         self._last_cmd: bytes | None = None          # serialized JointState
         self._obst_stamp_ns: int | None = None
-        # lockstep: newest stamp received per tick input, and whether it was in at the last two steps
-        self._rx: dict[str, int] = {k: -1 for k in _TICK_INPUTS}
-        # lockstep: checked tick inputs stamped after the clock, held until their step (_defer)
-        self._deferred: list[tuple[int, int, Any, tuple]] = []
-        self._defer_seq = 0
-        self._had: dict[str, tuple[bool, bool]] = {k: (False, False) for k in _TICK_INPUTS}
+        # lockstep: the tick inputs stamped after the clock (held until their step) and the watermarks
+        self._ticks = TickInputs(on_drop=partial(self._count, 'deferred_dropped'))
         self._last_info = None
 
     def _now_ns(self) -> int:
@@ -224,56 +219,40 @@ class NmpcNode(Node):
             self._clock_ever = not self.use_sim_time or self._now_ns() > 0
         return self._clock_ever
 
-    def _reject(self, topic: str, reason: str) -> None:
-        key = f'rejected_{topic}_{reason}'
+    def _count(self, key: str) -> None:
         self.counters[key] = self.counters.get(key, 0) + 1
+
+    def _reject(self, topic: str, reason: str) -> None:
+        self._count(f'rejected_{topic}_{reason}')
         if self._level == DiagnosticStatus.OK:
             self._publish_diagnostics()            # report at once on the change of level
 
     def _on_refused(self, topic: str, reason: str) -> None:
         self._reject(input_key(topic), reason)
 
-    def _future(self, stamp_ns: int) -> bool:
-        """Later than this node's clock by more than the tolerance (sim time: 0 before the first
-        /clock, so a stamp far ahead is refused then too)."""
-        return is_future(stamp_ns, self._now_ns(), self.cfg.future_tolerance_s)
-
-    def _stale(self, stamp_ns: int) -> bool:
-        """Earlier than this node's clock by more than the tolerance (no ordering watermark needed)."""
-        return is_stale(stamp_ns, self._now_ns(), self.cfg.future_tolerance_s)
-
-    def _due(self, stamp_ns: int) -> bool:
-        """Sim time: the node's clock has reached ``stamp_ns`` (realtime: always)."""
-        return is_due(stamp_ns, self._now_ns(), self.use_sim_time)
-
     def _seen(self, stamp_ns: int) -> None:
-        """Track the newest stamp; a ROS clock that went back by more than the tolerance, or to 0 (a
-        restarted simulator), is a new run."""
+        """A ROS clock that went back by more than the tolerance, or to 0 (a restarted simulator),
+        is a new run (``ffsm_nmpc_node.inputs.clock_went_back``)."""
         now = self._now_ns()
-        if clock_went_back(now, self._last_stamp_ns, self.cfg.future_tolerance_s, self.use_sim_time,
-                           self.use_sim_time and self._last_stamp_ns is not None and self._clock_started()):
+        last = self._slot.answered_ns
+        if clock_went_back(now, last, self.cfg.future_tolerance_s, self.use_sim_time,
+                           self.use_sim_time and last is not None and self._clock_started()):
             self.counters['time_resets'] += 1
             self.get_logger().warn(f'ROS clock went back ({now * 1e-9:.3f} s < last state '
-                                   f'{self._last_stamp_ns * 1e-9:.3f} s): new run, plan and references reset')
+                                   f'{last * 1e-9:.3f} s): new run, plan and references reset')
             self._new_run()
-
-    def _frame_ok(self, frame_id: str) -> bool:
-        return frame_id == self.cfg.frame_id
 
     # ------------------------------------------------------------------------------ callbacks
     def _on_joint_state(self, msg: JointState) -> None:
-        self._cb_seq += 1
         topic = 'joint_states'
         stamp_ns = stamp_to_ns(msg.header.stamp)
         self._seen(stamp_ns)
-        if stamp_ns == self._last_stamp_ns:
-            # lockstep resend of a tick already answered: answer again (idempotent at the sim)
+        repeat = self._slot.repeat(stamp_ns)
+        if repeat is not None:
+            # lockstep resend: of a tick already answered, answer again (idempotent at the sim)
             self.counters['duplicate_states'] += 1
-            if self._last_cmd is not None:
+            if repeat == 'answered' and self._last_cmd is not None:
                 self.pub_cmd.publish(self._last_cmd)
-            return
-        if self._pending is not None and stamp_ns == self._pending[0]:
-            self.counters['duplicate_states'] += 1
             return
         if not msg.name:
             return self._reject(topic, 'missing_joint')      # states must name their joints
@@ -281,24 +260,17 @@ class NmpcNode(Node):
             pos, vel, _ = joint_state_arrays(msg, self.joint_names)
         except InvalidMessage as exc:
             return self._reject(topic, exc.reason)
-        if len(pos) != self.n or len(vel) != self.n:
-            return self._reject(topic, 'wrong_length')
-        bad = check_values(pos, self.cfg.max_abs_position) or check_values(vel, self.cfg.max_abs_rate)
+        now = self._now_ns()
+        bad = joint_state_reason(stamp_ns, now, pos, vel, self.cfg)
         if bad:
             return self._reject(topic, bad)
-        if self._future(stamp_ns):
-            return self._reject(topic, 'future_stamp')
-        if self._stale(stamp_ns):
-            return self._reject(topic, 'stale_stamp')
-        if (self._last_stamp_ns is not None and stamp_ns < self._last_stamp_ns) or (
-                self._pending is not None and stamp_ns < self._pending[0] and self._due(self._pending[0])):
-            return self._reject(topic, 'stale_stamp')   # (an early pending state does not count)
-        if self._pending is not None:
+        order = self._slot.offer(stamp_ns, pos, vel, now, self.use_sim_time)
+        if order == 'stale_stamp':
+            return self._reject(topic, order)
+        if order == 'superseded':
             self.counters['states_superseded'] += 1
-        self._pending = (stamp_ns, pos, vel)
 
     def _on_odom(self, msg: Odometry) -> None:
-        self._cb_seq += 1
         topic = 'base_odom'
         stamp_ns = stamp_to_ns(msg.header.stamp)
         self._seen(stamp_ns)
@@ -308,42 +280,22 @@ class NmpcNode(Node):
             pose, twist = odometry_to_base(msg)
         except InvalidMessage as exc:
             return self._reject(topic, exc.reason)
-        if not np.all(np.isfinite(quat)):
-            return self._reject(topic, 'non_finite')
-        if not self._frame_ok(msg.header.frame_id) or msg.child_frame_id != self.cfg.base_frame_id:
-            return self._reject(topic, 'wrong_frame')
-        if abs(float(np.linalg.norm(quat)) - 1.0) > 1e-3 or abs(o.x) > 1e-6 or abs(o.y) > 1e-6:
-            return self._reject(topic, 'bad_quaternion')     # planar: rotation about z, unit length
-        bad = check_values(pose, self.cfg.max_abs_position) or check_values(twist, self.cfg.max_abs_rate)
+        bad = (odometry_reason(stamp_ns, self._now_ns(), msg.header.frame_id, msg.child_frame_id, quat, pose,
+                               twist, self.cfg)
+               or self._odom.add(stamp_ns, pose, twist))
         if bad:
-            return self._reject(topic, bad)
-        if self._future(stamp_ns):
-            return self._reject(topic, 'future_stamp')
-        if self._stale(stamp_ns):
-            return self._reject(topic, 'stale_stamp')
-        if self._odom and stamp_ns <= self._odom[-1][0]:
-            if stamp_ns < self._odom[-1][0]:
-                self._reject(topic, 'stale_stamp')
-            return                                            # == : a resend, already have it
-        self._odom.append((stamp_ns, pose, twist))
-        self._odom_ever = True
+            self._reject(topic, bad)
 
     def _on_leader_pose(self, msg: PoseStamped) -> None:
-        self._cb_seq += 1
         topic = 'leader_pose'
         stamp_ns = stamp_to_ns(msg.header.stamp)
         self._seen(stamp_ns)
         xy = np.array([msg.pose.position.x, msg.pose.position.y], float)
-        bad = check_values(xy, self.cfg.max_abs_position)
+        now = self._now_ns()
+        bad = leader_pose_reason(stamp_ns, now, msg.header.frame_id, xy, self.cfg)
         if bad:
             return self._reject(topic, bad)
-        if not self._frame_ok(msg.header.frame_id):
-            return self._reject(topic, 'wrong_frame')
-        if self._future(stamp_ns):
-            return self._reject(topic, 'future_stamp')
-        if self._stale(stamp_ns):
-            return self._reject(topic, 'stale_stamp')
-        if not self._defer(topic, stamp_ns, self._apply_pose, stamp_ns, xy):
+        if not self._ticks.hold(topic, stamp_ns, now, self.use_sim_time, partial(self._apply_pose, stamp_ns, xy)):
             self._apply_pose(stamp_ns, xy)
 
     def _apply_pose(self, stamp_ns: int, xy: np.ndarray) -> None:
@@ -353,13 +305,11 @@ class NmpcNode(Node):
             return                                            # lockstep resend of the same pose
         if not self.ref.on_pose(t, xy):
             return self._reject(topic, 'out_of_order')
-        self._rx[topic] = max(self._rx[topic], stamp_ns)
+        self._ticks.received(topic, stamp_ns)
 
     def _on_leader_preview(self, msg: Path | bytes) -> None:
         """The preview, serialized (the subscription is raw) or as a message."""
-        self._cb_seq += 1
         topic = 'leader_preview'
-        frame = self.cfg.frame_id
         decoded = None
         if isinstance(msg, (bytes, bytearray, memoryview)):
             try:
@@ -376,32 +326,21 @@ class NmpcNode(Node):
                 times = np.array([ps.header.stamp.sec + ps.header.stamp.nanosec * 1e-9 for ps in msg.poses])
                 xys = np.array([[ps.pose.position.x, ps.pose.position.y] for ps in msg.poses], float)
         self._seen(stamp_ns)
-        if m == 0:
-            return self._reject(topic, 'empty')
-        if m > self.cfg.max_preview_poses:
-            return self._reject(topic, 'too_long')
-        if not frames <= {'', frame}:
-            return self._reject(topic, 'wrong_frame')
-        bad = check_values(xys, self.cfg.max_abs_position)
+        now = self._now_ns()
+        bad = preview_reason(stamp_ns, now, header_frame, m, frames, xys, self.cfg)
         if bad:
             return self._reject(topic, bad)
-        if not self._frame_ok(header_frame):
-            return self._reject(topic, 'wrong_frame')
-        if self._future(stamp_ns):
-            return self._reject(topic, 'future_stamp')
-        if self._stale(stamp_ns):
-            return self._reject(topic, 'stale_stamp')
-        if not self._defer(topic, stamp_ns, self._apply_preview, stamp_ns, times, xys):
+        if not self._ticks.hold(topic, stamp_ns, now, self.use_sim_time,
+                                partial(self._apply_preview, stamp_ns, times, xys)):
             self._apply_preview(stamp_ns, times, xys)
 
     def _apply_preview(self, stamp_ns: int, times: np.ndarray, xys: np.ndarray) -> None:
         topic = 'leader_preview'
         if not self.ref.on_preview(times, xys):
             return self._reject(topic, 'out_of_order')        # pose stamps not increasing
-        self._rx[topic] = max(self._rx[topic], stamp_ns)
+        self._ticks.received(topic, stamp_ns)
 
     def _on_obstacles(self, msg: PointCloud2) -> None:
-        self._cb_seq += 1
         topic = 'obstacles'
         stamp_ns = stamp_to_ns(msg.header.stamp)
         self._seen(stamp_ns)
@@ -409,17 +348,12 @@ class NmpcNode(Node):
             states, _ids = cloud_to_obstacles(msg)
         except InvalidMessage as exc:
             return self._reject(topic, exc.reason)
-        if not self._frame_ok(msg.header.frame_id):
-            return self._reject(topic, 'wrong_frame')
-        bad = (check_values(states[:, [0, 1, 4]], self.cfg.max_abs_position)
-               or check_values(states[:, 2:4], self.cfg.max_abs_rate))
+        now = self._now_ns()
+        bad = obstacles_reason(stamp_ns, now, msg.header.frame_id, states, self.cfg)
         if bad:
             return self._reject(topic, bad)
-        if self._future(stamp_ns):
-            return self._reject(topic, 'future_stamp')
-        if self._stale(stamp_ns):
-            return self._reject(topic, 'stale_stamp')
-        if not self._defer(topic, stamp_ns, self._apply_obstacles, stamp_ns, states):
+        if not self._ticks.hold(topic, stamp_ns, now, self.use_sim_time,
+                                partial(self._apply_obstacles, stamp_ns, states)):
             self._apply_obstacles(stamp_ns, states)
 
     def _apply_obstacles(self, stamp_ns: int, states: np.ndarray) -> None:
@@ -430,76 +364,13 @@ class NmpcNode(Node):
             return
         if self.obst.update(stamp_ns * 1e-9, states):
             self._obst_stamp_ns = stamp_ns
-            self._rx[topic] = max(self._rx[topic], stamp_ns)
+            self._ticks.received(topic, stamp_ns)
         else:
             self._reject(topic, 'non_finite')
 
-    # ------------------------------------------------------------------ pairing by stamp (lockstep)
-    def _defer(self, topic: str, stamp_ns: int, apply, *args) -> bool:
-        """Sim time: a checked tick input stamped after this node's clock (the leader and the
-        obstacle node publish tick k+1 ahead, on /clock t_k) is held, and applied just before the step
-        on the first state stamped at or after it (:meth:`_apply_deferred`): the step on state t_k
-        sees exactly the inputs stamped <= t_k, whatever order DDS delivered them in. Its arrival
-        counts for the input wait at once (the watermark ``_rx``). Returns True if held."""
-        if not self.use_sim_time or stamp_ns <= self._now_ns():
-            return False
-        q = self._deferred
-        if len(q) >= _DEFERRED_MAX:                 # bounded: ahead means one or two ticks per input
-            self.counters['deferred_dropped'] += 1
-            q.pop(0)
-        self._defer_seq += 1
-        q.append((stamp_ns, self._defer_seq, apply, args))
-        self._rx[topic] = max(self._rx[topic], stamp_ns)
-        return True
-
-    def _apply_deferred(self, upto_ns: int) -> None:
-        """Apply the held inputs stamped <= ``upto_ns`` (by stamp, then arrival), keep the rest."""
-        q = self._deferred
-        if not q:
-            return
-        due = sorted((d for d in q if d[0] <= upto_ns), key=lambda d: (d[0], d[1]))
-        if not due:
-            return
-        self._deferred = [d for d in q if d[0] > upto_ns]
-        for _stamp, _seq, apply, args in due:
-            apply(*args)
-
     # ------------------------------------------------------------------------------ the step
-    def drain(self, loop) -> None:
-        """Serve the messages already received, at most ``drain_max``.
-
-        ``loop``: an ``ffsm_interfaces.spin.TakeLoop`` (messages taken from the subscriptions directly,
-        rounds in creation order until one takes nothing: a few C calls when nothing is pending), or
-        an rclpy executor (``spin_once(timeout_sec=0)`` until two calls in a row ran none of this
-        node's callbacks; each such call builds a new wait set, ~0.3-1 ms of CPU)."""
-        if hasattr(loop, 'take_pending'):
-            loop.take_pending(self.cfg.drain_max)
-            return
-        idle = 0
-        for _ in range(self.cfg.drain_max):
-            before = self._cb_seq
-            loop.spin_once(timeout_sec=0.0)
-            idle = idle + 1 if self._cb_seq == before else 0
-            if idle >= 2:
-                break
-
-    def _hold_for_discovery(self) -> bool:
-        """Lockstep, before the first step of the process: hold the state (the simulator re-sends
-        the tick) until every tick input (leader pose, preview, obstacles) has a matched publisher,
-        at most ``lockstep_startup_wait_s`` after the node started. Otherwise the first ticks would
-        depend on how fast DDS discovery matched the leader to this node: measured, a run braked
-        its first 14 ticks because the simulator (already matched to the leader) released them
-        before this node had matched the leader's writers."""
-        if not self.use_sim_time or self.counters['steps'] or self._startup_done:
-            return False
-        if (all(self._entitled_matched(s) for s in self._input_subs.values())
-                or time.monotonic() - self._started_mono > self.cfg.lockstep_startup_wait_s):
-            self._startup_done = True
-            return False
-        if not self._startup_held:
-            self._startup_held = True
-            self.counters['startup_holds'] += 1
-        return True
+    def _tick_inputs_matched(self) -> bool:
+        return all(self._entitled_matched(s) for s in self._input_subs.values())
 
     def _entitled_matched(self, sub) -> bool:
         """The subscription has a matched publisher, and (publisher checks on) the graph names the
@@ -512,63 +383,58 @@ class NmpcNode(Node):
         want = self._gate.entitled[topic]
         return any(i.node_name == want for i in self.get_publishers_info_by_topic(topic))
 
-    def _await_tick_inputs(self, loop, stamp_ns: int) -> None:
-        """Lockstep: the inputs of tick ``stamp_ns`` (leader pose and preview, obstacles) that came at
-        each of the last two steps are expected for this one too; if one is not in yet, wait for it
-        (at most ``lockstep_input_wait_s`` wall), so the step never depends on how fast DDS delivered
-        it (the simulator released the state only after the leader's and the obstacle node's answers
-        for this tick). A source with gaps (lower rate, dropout) is not waited for after a gap: a
-        dropout costs one bounded wait at its start."""
-        missing = [k for k in _TICK_INPUTS if all(self._had[k]) and self._rx[k] < stamp_ns]
-        if missing and hasattr(loop, 'wait'):
+    def _await_tick_inputs(self, loop: TakeLoop, stamp_ns: int) -> None:
+        """Lockstep: wait for the inputs of tick ``stamp_ns`` that are expected and not in yet
+        (``TickInputs.missing``), at most ``lockstep_input_wait_s`` wall, so the step never depends
+        on how fast DDS delivered them (the simulator released the state only after the leader's
+        and the obstacle node's answers for this tick). A source with gaps (lower rate, dropout) is
+        not waited for after a gap: a dropout costs one bounded wait at its start."""
+        missing = self._ticks.missing(stamp_ns)
+        if missing:
             self.counters['lockstep_input_waits'] += 1
             deadline = time.monotonic() + self.cfg.lockstep_input_wait_s
-            while any(self._rx[k] < stamp_ns for k in missing) and self._pending is not None:
+            while not self._ticks.arrived(missing, stamp_ns) and self._slot.pending is not None:
                 left = deadline - time.monotonic()
                 if left <= 0:
                     self.counters['lockstep_inputs_missing'] += 1
                     break
                 if loop.wait(min(left, 0.005)):
                     loop.take_pending(self.cfg.drain_max)
-        if self._pending is not None and self._pending[0] == stamp_ns:
-            for k in _TICK_INPUTS:
-                self._had[k] = (self._had[k][1], self._rx[k] >= stamp_ns)
+        if self._slot.pending is not None and self._slot.pending[0] == stamp_ns:
+            self._ticks.note_step(stamp_ns)
 
-    def service(self, loop=None) -> bool:
+    def service(self, loop: TakeLoop | None = None) -> bool:
         """Run the step for the pending joint state if its odometry is in. Returns True if stepped.
-        ``loop`` (a ``TakeLoop`` or an executor) drains the pending messages first (:meth:`drain`)."""
-        if self._pending is None:
+        ``loop`` (the node's ``TakeLoop``) serves the messages already received first (at most
+        ``drain_max``), and in lockstep waits for the tick's inputs (:meth:`_await_tick_inputs`)."""
+        if self._slot.pending is None:
             return False
-        if not self._due(self._pending[0]):
+        if not is_due(self._slot.pending[0], self._now_ns(), self.use_sim_time):
             return False                             # sim time: wait for the clock to reach it
-        if self._hold_for_discovery():
+        if self._startup.hold(self.use_sim_time, self.counters['steps'], self._tick_inputs_matched,
+                              time.monotonic() - self._started_mono, self.cfg.lockstep_startup_wait_s):
+            self.counters['startup_holds'] = self._startup.holds
             return False
         t0 = time.perf_counter()
         if loop is not None:
-            self.drain(loop)
-            if self.use_sim_time and self.cfg.lockstep_input_wait_s > 0 and self._pending is not None:
-                self._await_tick_inputs(loop, self._pending[0])
-        if self._pending is None:                    # a clock reset while draining
+            loop.take_pending(self.cfg.drain_max)
+            if self.use_sim_time and self.cfg.lockstep_input_wait_s > 0 and self._slot.pending is not None:
+                self._await_tick_inputs(loop, self._slot.pending[0])
+        slot = self._slot                            # (a clock reset while draining makes a new one)
+        if slot.pending is None:
             return False
         drain_ms = 1e3 * (time.perf_counter() - t0)
-        stamp_ns, pos, vel = self._pending
-        self._apply_deferred(stamp_ns)
-        tol = self.cfg.odom_stamp_tolerance_s * 1e9
-        odom = None
-        for rec in reversed(self._odom):
-            if abs(rec[0] - stamp_ns) <= tol:
-                odom = rec
-                break
+        stamp_ns, pos, vel = slot.pending
+        for apply in self._ticks.release(stamp_ns):
+            apply()
+        odom, note = self._odom.pair(stamp_ns, self.cfg.odom_stamp_tolerance_s)
         if odom is None:
-            if not self._odom_ever:
-                if self._waited_stamp != stamp_ns:
-                    self._waited_stamp = stamp_ns
-                    self.counters['waiting_for_odom'] += 1
-            elif self._odom[-1][0] > stamp_ns + tol:  # its odometry will never come
-                self.counters['states_without_odom'] += 1
-                self._pending = None
+            if note is not None:
+                self.counters[note] += 1
+            if note == 'states_without_odom':        # its odometry will never come
+                slot.pending = None
             return False
-        self._pending = None
+        slot.pending = None
         self._timing['drain_ms'].append(drain_ms)
         t1 = time.perf_counter()
         try:
@@ -635,7 +501,7 @@ class NmpcNode(Node):
         msg = joint_state_cdr(stamp_ns, self.joint_names, effort=tau)
         self.pub_cmd.publish(msg)
         self._last_cmd = msg
-        self._last_stamp_ns = stamp_ns
+        self._slot.answered_ns = stamp_ns
         return tau
 
     # ------------------------------------------------------------------------------ diagnostics
@@ -658,9 +524,9 @@ class NmpcNode(Node):
         message = ('control step failed since the last report' if err else
                    'inputs rejected since the last report' if bad else 'ok')
         vals: dict[str, str] = {'mode': 'lockstep' if self.use_sim_time else 'realtime',
-                                'last_state_s': ('' if self._last_stamp_ns is None
-                                                 else f'{self._last_stamp_ns * 1e-9:.9f}'),
-                                'waiting_for': ('odometry' if not self._odom_ever else '')}
+                                'last_state_s': ('' if self._slot.answered_ns is None
+                                                 else f'{self._slot.answered_ns * 1e-9:.9f}'),
+                                'waiting_for': ('odometry' if not self._odom.ever else '')}
         vals.update({k: str(v) for k, v in self.counters.items()})
         vals.update({f'controller_{k}': str(v) for k, v in self.ctrl.counters.items()})
         info = self._last_info
@@ -678,35 +544,25 @@ class NmpcNode(Node):
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ffsm_nmpc_node``: 0 on a clean stop, 2 on an invalid parameter.
 
-    The spin loop is a ``ffsm_interfaces.spin.TakeLoop``; ``FFSM_NMPC_LOOP=executor`` in the environment
-    selects the previous loop (``SingleThreadedExecutor.spin_once`` + a ``spin_once(0)`` drain), kept
-    for A/B measurements (docs/performance.md)."""
+    The spin loop is a ``ffsm_interfaces.spin.TakeLoop``: wait for a message (or the next
+    diagnostics / housekeeping instant), take what is pending, then :meth:`NmpcNode.service`."""
     from rclpy.signals import SignalHandlerOptions
 
     from ffsm_interfaces import stopsignal
-    legacy = os.environ.get('FFSM_NMPC_LOOP', '').strip().lower() == 'executor'
     stopsignal.install()        # SIGINT / SIGTERM: a flag the loop checks (clean stop at any moment)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     loop = None
     try:
         try:
-            node = NmpcNode(diagnostics_timer=legacy)
+            node = NmpcNode(diagnostics_timer=False)
         except ConfigError as exc:
             get_logger(NODE_NAME).error(f'invalid parameter {exc}')
             return 2
-        if legacy:
-            loop = SingleThreadedExecutor()
-            loop.add_node(node)
-        else:
-            loop = TakeLoop(node)
+        loop = TakeLoop(node)
         last_log = -math.inf
         while rclpy.ok() and not stopsignal.requested():
             try:
-                if legacy:
-                    loop.spin_once(timeout_sec=0.05)
-                    node.service(loop)
-                    continue
                 now = time.monotonic()
                 loop.housekeeping(now)
                 timeout = min(0.05, node.diagnostics_tick(now), loop.time_to_housekeeping(now))

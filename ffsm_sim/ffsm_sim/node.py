@@ -14,11 +14,12 @@ Topics (names and QoS from ``ffsm_interfaces.topics``, encodings in docs/ARCHITE
 
 Modes (docs/sim.md has the user's view):
 
-- ``lockstep``: tick k has time ``t_k = k * T`` (integer ns). Publish ``/clock = t_k``; wait for the
-  inputs in ``lockstep_wait_for`` stamped t_k (inputs stamped for a later tick are kept: the leader
-  and the obstacle node publish tick k+1 ahead, on ``/clock`` t_k); publish the state stamped t_k; on the command stamped
-  t_k integrate one period (zero-order hold), k += 1. If nothing happens for ``lockstep_resend_s``
-  (wall) tick k is re-published (clock, and the state if it was already out).
+- ``lockstep`` (the state machine: ``ffsm_sim.lockstep.Lockstep``): tick k has time
+  ``t_k = k * T`` (integer ns). Publish ``/clock = t_k``; wait for the inputs in
+  ``lockstep_wait_for`` stamped t_k (inputs stamped for a later tick are kept: the leader and the
+  obstacle node publish tick k+1 ahead, on ``/clock`` t_k); publish the state stamped t_k; on the
+  command stamped t_k integrate one period (zero-order hold), k += 1. If nothing happens for
+  ``lockstep_resend_s`` (wall) tick k is re-published (clock, and the state if it was already out).
 - ``realtime``: a wall-clock timer at T; each tick publishes the state stamped with the node clock.
   The period after a state is integrated with the newest accepted command: as soon as the command
   answering that state arrives (``integrated_early``; the state of the next tick is then ready at
@@ -69,13 +70,14 @@ from visualization_msgs.msg import MarkerArray
 from ffsm_interfaces import topics as tp
 from ffsm_interfaces.cdr import (clock_cdr, decode_labelled_row, header_stamp_ns, joint_state_cdr, odometry_cdr,
                             pose_stamped_cdr)
-from ffsm_interfaces.convert import (InvalidMessage, labelled_row, ns_to_stamp, odometry_values, stamp_to_ns,
-                                yaw_to_quaternion)
+from ffsm_interfaces.convert import (InvalidMessage, labelled_row, labelled_values, ns_to_stamp, odometry_values,
+                                     stamp_to_ns, yaw_to_quaternion)
 from ffsm_interfaces.rosparams import declare_and_get, reject_unknown_overrides
 from ffsm_interfaces.admission import PUBLISHER_REASONS, PUBLISHER_SPECS
 from ffsm_interfaces.spin import input_key, install_gate, spin
 from ffsm_model import model as fm
 from ffsm_model.errors import ConfigError
+from ffsm_sim.lockstep import Lockstep
 from ffsm_sim.markers import MARKER_IDS, MARKER_NS, markers_delete_all, markers_msg  # noqa: F401 (re-exported)
 from ffsm_sim.params import REJECT_REASONS, SIM_SPECS, SimConfig, check_torque_command, sim_config
 from ffsm_sim.plant import Plant
@@ -89,23 +91,6 @@ NODE_NAME = 'ffsm_sim'
 REALTIME_WINDOW = 10000
 _WARN_COUNTERS = frozenset(['rejected_' + r for r in REJECT_REASONS] + ['clamped_beyond_limits',
                                                                         'zero_torque_timeouts'])
-
-
-class _LabelledRow:
-    """What ``ffsm_interfaces.convert.labelled_row`` reads of a Float64MultiArray, from its raw decoding."""
-
-    class _Dim:
-        def __init__(self, label: str) -> None:
-            self.label = label
-
-    class _Layout:
-        def __init__(self, labels: list[str], offset: int) -> None:
-            self.dim = [_LabelledRow._Dim(','.join(labels))] if labels else []
-            self.data_offset = offset
-
-    def __init__(self, labels: list[str], data: list[float], offset: int) -> None:
-        self.layout = self._Layout(labels, offset)
-        self.data = data
 
 
 class SimNode(Node):
@@ -142,15 +127,11 @@ class SimNode(Node):
 
         if cfg.mode == 'lockstep':
             self.pub_clock = self.create_publisher(ClockMsg, tp.TOPIC_CLOCK, tp.qos(tp.QOS_LATEST))
-            self.k = 0
-            self._state_out = False
-            self._waiting: set[str] = set()
-            # stamps [ns] received per awaited input, from the current tick on: the leader and the
-            # obstacle node publish tick k+1 ahead, on /clock t_k (issue 16), so a tick's inputs are
-            # usually in before the tick starts
-            self._got: dict[str, set[int]] = {w: set() for w in cfg.lockstep_wait_for}
+            stop = cfg.lockstep_stop_at_s
+            # hold tick 0 until the run is opened (./ffsm run: once the recorder is subscribed)
+            self.lockstep = Lockstep(cfg.period_ns, cfg.lockstep_wait_for, cfg.lockstep_resend_s,
+                                     round(stop * 1e9) if stop > 0 else 0, started=not cfg.lockstep_start_topic)
             self.counters.update({'lockstep_inputs_ahead': 0, 'lockstep_inputs_awaited': 0})
-            self._last_progress = time.monotonic()
             # raw: only the tick's time is read from these (ffsm_interfaces.cdr), the Python messages
             # (a PointCloud2 with its PointField objects) are never built
             if 'leader' in cfg.lockstep_wait_for:
@@ -160,14 +141,10 @@ class SimNode(Node):
                 self.create_subscription(PointCloud2, tp.TOPIC_OBSTACLES, self._on_obstacles,
                                          tp.qos(tp.QOS_STATE), raw=True)
             self.create_timer(min(0.05, cfg.lockstep_resend_s / 4), self._resend_check, clock=self._steady)
-            self._stopped = False
             if cfg.lockstep_start_topic:
-                # hold tick 0 until the run is opened (./ffsm run: once the recorder is subscribed)
-                self._started = False
                 self._start_sub = self.create_subscription(Empty, cfg.lockstep_start_topic, self._on_start,
                                                            tp.qos(tp.QOS_START))
             else:
-                self._started = True
                 self._start_tick()
         else:
             self._last_cmd: np.ndarray | None = None
@@ -207,8 +184,12 @@ class SimNode(Node):
 
     # ------------------------------------------------------------------------------- common
     @property
+    def k(self) -> int:
+        return self.lockstep.k
+
+    @property
     def t_k_ns(self) -> int:
-        return self.k * self.cfg.period_ns
+        return self.lockstep.t_k_ns
 
     def _publish_state(self, stamp_ns: int) -> None:
         # serialized directly (ffsm_interfaces.cdr: the bytes of joint_state_msg / odometry_msg /
@@ -248,57 +229,33 @@ class SimNode(Node):
         return check_torque_command(msg.name, msg.effort, self.joint_names, self.cfg.tau_max)
 
     # ----------------------------------------------------------------------------- lockstep
-    def _has_input(self, key: str, t_ns: int) -> bool:
-        return any(abs(s - t_ns) < 1000 for s in self._got[key])
-
-    def _got_input(self, key: str, stamp_ns: int) -> None:
-        """An awaited input stamped ``stamp_ns``: kept if it is for this tick or a later one."""
-        t_k = self.t_k_ns
-        if stamp_ns < t_k - 1000:
-            return
-        got = self._got[key]
-        if len(got) < 64:                       # (a bounded set: ahead means one or two ticks)
-            got.add(stamp_ns)
-        if key in self._waiting and abs(stamp_ns - t_k) < 1000:
-            self._waiting.discard(key)
-            self._maybe_publish_state()
-
     def _start_tick(self, publish_state: bool = True) -> None:
-        t_k = self.t_k_ns
-        for key, got in self._got.items():
-            got.difference_update([s for s in got if s < t_k - 1000])
-        self._waiting = {w for w in self.cfg.lockstep_wait_for if not self._has_input(w, t_k)}
-        # ticks whose inputs were all in at the tick's start (published ahead) / still awaited then
-        self.counters['lockstep_inputs_ahead' if not self._waiting else 'lockstep_inputs_awaited'] += 1
-        self._state_out = False
-        self._last_progress = time.monotonic()
+        self.counters[self.lockstep.start_tick(time.monotonic())] += 1
         self.pub_clock.publish(clock_cdr(self.t_k_ns))
         if publish_state:
             self._maybe_publish_state()
 
     def _maybe_publish_state(self) -> None:
-        if not self._waiting and not self._state_out:
-            self._state_out = True
-            self._last_progress = time.monotonic()
+        if self.lockstep.take_state(time.monotonic()):
             self._publish_state(self.t_k_ns)
 
     def _on_leader_truth(self, msg: Float64MultiArray | bytes) -> None:
         try:
             if isinstance(msg, (bytes, bytearray, memoryview)):
                 try:
-                    labels, data, off = decode_labelled_row(bytes(msg))
+                    row = labelled_values(*decode_labelled_row(bytes(msg)))
                 except (ValueError, struct.error, UnicodeDecodeError):
-                    msg = deserialize_message(bytes(msg), Float64MultiArray)   # not plain CDR
-                else:
-                    msg = _LabelledRow(labels, data, off)
-            t_s = labelled_row(msg)['t_s']
+                    row = labelled_row(deserialize_message(bytes(msg), Float64MultiArray))   # not plain CDR
+            else:
+                row = labelled_row(msg)
+            t_s = row['t_s']
         except (InvalidMessage, KeyError):
             return
         except Exception:  # noqa: BLE001 - bytes rclpy cannot decode either: dropped, counted
             self._count('rejected_leader_ground_truth_malformed')
             return
-        if 'leader' in self._got and math.isfinite(t_s):
-            self._got_input('leader', int(round(t_s * 1e9)))
+        if math.isfinite(t_s) and self.lockstep.got_input('leader', int(round(t_s * 1e9))):
+            self._maybe_publish_state()
 
     def _on_obstacles(self, msg: PointCloud2 | bytes) -> None:
         try:
@@ -312,24 +269,20 @@ class SimNode(Node):
         except Exception:  # noqa: BLE001 - bytes rclpy cannot decode either: dropped, counted
             self._count('rejected_obstacles_malformed')
             return
-        if 'obstacles' in self._got:
-            self._got_input('obstacles', stamp)
+        if self.lockstep.got_input('obstacles', stamp):
+            self._maybe_publish_state()
 
     def _on_start(self, _msg: Empty) -> None:
-        if not self._started:
-            self._started = True
+        if self.lockstep.start():
             self.get_logger().info(f'start signal on {self.cfg.lockstep_start_topic}: running')
             self._start_tick()
 
     def _resend_check(self) -> None:
-        if not self._started or self._stopped:
-            return
-        if time.monotonic() - self._last_progress < self.cfg.lockstep_resend_s:
+        if not self.lockstep.resend_due(time.monotonic()):
             return
         self._count('lockstep_resends')
-        self._last_progress = time.monotonic()
         self.pub_clock.publish(clock_cdr(self.t_k_ns))
-        if self._state_out:
+        if self.lockstep.state_out:
             self._publish_state(self.t_k_ns)
 
     def _on_command(self, msg: JointState) -> None:
@@ -339,27 +292,23 @@ class SimNode(Node):
             self._on_command_realtime(msg)
 
     def _on_command_lockstep(self, msg: JointState) -> None:
-        stamp = stamp_to_ns(msg.header.stamp)
         chk = self._check(msg)
-        current = stamp == self.t_k_ns and self._state_out
         if not chk.accepted:
             # dropped: it does not answer the tick (the tick waits for a valid command)
             self._count('rejected_' + chk.reason)
             return
-        if stamp < self.t_k_ns:
-            self._count('rejected_stale_stamp')
-            return
-        if not current:
-            self._count('rejected_future_stamp')
+        late = self.lockstep.command_verdict(stamp_to_ns(msg.header.stamp))
+        if late is not None:
+            self._count('rejected_' + late)
             return
         self._count('commands_accepted')
         if chk.clamped:
             self._count('clamped_beyond_limits')
-        stop = self.cfg.lockstep_stop_at_s
-        if stop > 0 and self.t_k_ns >= round(stop * 1e9):
-            if not self._stopped:                        # the run is over: hold the last state
-                self._stopped = True
-                self.get_logger().info(f'reached lockstep_stop_at_s = {stop} s at tick {self.k}: holding')
+        was_stopped = self.lockstep.stopped
+        if self.lockstep.at_stop():                      # the run is over: hold the last state
+            if not was_stopped:
+                self.get_logger().info(f'reached lockstep_stop_at_s = {self.cfg.lockstep_stop_at_s} s '
+                                       f'at tick {self.k}: holding')
             return
         self._advance(chk.tau)
 
@@ -371,8 +320,8 @@ class SimNode(Node):
         # only after the integration. The controller cannot see t_{k+1} inputs early either: it has
         # already answered tick k.
         tau = np.array(tau, dtype=float)
-        self.k += 1
-        self._start_tick(publish_state=False)
+        self.counters[self.lockstep.advance(time.monotonic())] += 1
+        self.pub_clock.publish(clock_cdr(self.t_k_ns))
         self.plant.step(tau)
         self.applied = tau
         self._maybe_publish_state()

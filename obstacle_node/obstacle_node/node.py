@@ -17,51 +17,21 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import PointCloud2
-from visualization_msgs.msg import Marker, MarkerArray
+from visualization_msgs.msg import MarkerArray
 
 from ffsm_interfaces import topics as T
 from ffsm_interfaces.cdr import point_cloud_cdr
-from ffsm_interfaces.convert import (OBSTACLE_POINT_STEP, diagnostic_array, ns_to_stamp, obstacles_to_cloud_fields,
-                                stamp_to_ns)
+from ffsm_interfaces.convert import OBSTACLE_POINT_STEP, diagnostic_array, obstacles_to_cloud_fields, stamp_to_ns
 from ffsm_interfaces.rosparams import declare_and_get, reject_unknown_overrides, resolve_clock_mode
 from ffsm_interfaces.admission import PUBLISHER_REASONS, PUBLISHER_SPECS
+from ffsm_interfaces.ahead import TicksAhead
 from ffsm_interfaces.spin import input_key, install_gate
+from obstacle_node.markers import ObstacleMarkers
 from obstacle_node.params import OBSTACLE_NODE_SPECS, ObstacleCore, obstacle_config
 
-__all__ = ['ObstacleNode', 'main', 'markers']
+__all__ = ['ObstacleNode', 'main']
 
 NODE_NAME = 'obstacle_node'
-
-
-def markers(stamp_ns: int, frame_id: str, states, ids, gone=()) -> MarkerArray:
-    """One SPHERE per obstacle (scale = diameter), namespace ``obstacles``, marker id = obstacle id,
-    ``frame_locked`` False (world-frame positions, re-published); a DELETE for every id in ``gone``
-    (obstacles drawn before that are not in this message: they vanished)."""
-    arr = MarkerArray()
-    for i in sorted(int(g) for g in gone):
-        m = Marker()
-        m.header.stamp = ns_to_stamp(stamp_ns)
-        m.header.frame_id = frame_id
-        m.ns = 'obstacles'
-        m.id = i
-        m.action = Marker.DELETE
-        arr.markers.append(m)
-    for s, i in zip(states, ids):
-        m = Marker()
-        m.header.stamp = ns_to_stamp(stamp_ns)
-        m.header.frame_id = frame_id
-        m.ns = 'obstacles'
-        m.id = int(i)
-        m.type = Marker.SPHERE
-        m.action = Marker.ADD
-        m.frame_locked = False
-        m.pose.position.x = float(s[0])
-        m.pose.position.y = float(s[1])
-        m.pose.orientation.w = 1.0
-        m.scale.x = m.scale.y = m.scale.z = 2.0 * float(s[4])
-        m.color.r, m.color.g, m.color.b, m.color.a = 0.9, 0.3, 0.1, 0.8
-        arr.markers.append(m)
-    return arr
 
 
 class ObstacleNode(Node):
@@ -77,12 +47,9 @@ class ObstacleNode(Node):
         self.pub_states = self.create_publisher(PointCloud2, T.TOPIC_OBSTACLES, T.qos(T.QOS_STATE))
         self.pub_markers = self.create_publisher(MarkerArray, T.TOPIC_OBSTACLE_MARKERS, T.qos(T.QOS_LATEST))
         self.pub_diag = self.create_publisher(DiagnosticArray, T.TOPIC_DIAGNOSTICS, T.qos(T.QOS_STATE))
-        self._last_clock_ns: int | None = None
-        self._step_ns: int | None = None                # lockstep: the clock's period [ns]
-        # lockstep: tick stamp -> serialized PointCloud2, for the ticks published (the newest two)
-        self._msgs: dict[int, bytes] = {}
-        self.repeats = 0
-        self._marker_ids: set[int] = set()                    # ids drawn by the last marker array
+        # lockstep: the ticks published (ffsm_interfaces.ahead), with their serialized PointCloud2
+        self._ahead: TicksAhead[bytes] = TicksAhead()
+        self._markers = ObstacleMarkers()
         self.callback_exceptions = 0
         self._epoch_ns: int | None = 0 if mode == 'lockstep' else None
         self.start_instant_ns: int | None = None          # realtime, common start: the instant S
@@ -110,34 +77,14 @@ class ObstacleNode(Node):
         self._refused[key] = self._refused.get(key, 0) + 1
 
     def _on_clock(self, msg: ClockMsg) -> None:
-        t_ns = stamp_to_ns(msg.clock)
-        if t_ns < 0:                    # not a time (rclpy's TimeSource refuses it too): dropped, counted
+        """Lockstep: this tick (if not published yet) and the next one ahead (``ffsm_interfaces.ahead``)."""
+        act = self._ahead.on_clock(stamp_to_ns(msg.clock))
+        if act.refused:                 # not a time (rclpy's TimeSource refuses it too): dropped, counted
             self._refused['rejected_clock_negative'] = self._refused.get('rejected_clock_negative', 0) + 1
-            return
-        if t_ns == self._last_clock_ns:
-            self.repeats += 1
-            for stamp in sorted(self._msgs):            # this tick's states and the ones ahead
-                if stamp >= t_ns:
-                    self.pub_states.publish(self._msgs[stamp])
-            return
-        prev, self._last_clock_ns = self._last_clock_ns, t_ns
-        if prev is not None and t_ns < prev:            # the clock went back (a restarted simulator)
-            self._msgs.clear()
-            self._step_ns = None
-            prev = None
-        if t_ns not in self._msgs:
-            self._publish(t_ns, 0)
-        if prev is not None and t_ns > prev:
-            # ahead of the clock: tick t_k + T, while the simulator and the controller work on t_k.
-            # T = the smallest clock step seen: /clock is keep-last 1, so a node that lags behind sees
-            # a skipped value as a double step; predicting with that would publish out of order
-            step = t_ns - prev
-            self._step_ns = step if self._step_ns is None else min(self._step_ns, step)
-            nxt = t_ns + self._step_ns
-            if nxt not in self._msgs:
-                self._publish(nxt, 0)
-        for stamp in [s for s in self._msgs if s < t_ns]:
-            del self._msgs[stamp]
+        for raw in act.republish:
+            self.pub_states.publish(raw)
+        for t in act.compute:
+            self._publish(t, 0)
 
     def _on_start(self, start_ns: int) -> None:
         """Realtime common start: motion time 0 is the instant S itself; first tick now."""
@@ -159,16 +106,14 @@ class ObstacleNode(Node):
         msg = point_cloud_cdr(t_ns, self.cfg.frame_id, fields, 1, len(data) // OBSTACLE_POINT_STEP,
                               OBSTACLE_POINT_STEP, data)
         if self.mode == 'lockstep':
-            self._msgs[t_ns] = msg
+            self._ahead.keep(t_ns, msg)
         self.pub_states.publish(msg)
         if markers_due:
-            now_ids = {int(i) for i in ids}
-            self.pub_markers.publish(markers(t_ns, self.cfg.frame_id, states, ids, self._marker_ids - now_ids))
-            self._marker_ids = now_ids
+            self.pub_markers.publish(self._markers.update(t_ns, self.cfg.frame_id, states, ids))
 
     def _publish_diagnostics(self) -> None:
         c = dict(self.core.counters)
-        c['repeated_clock'] = self.repeats
+        c['repeated_clock'] = self._ahead.repeats
         c['callback_exceptions'] = self.callback_exceptions
         c.update(self._refused)
         c['mode'] = self.mode

@@ -30,6 +30,7 @@ from ffsm_interfaces.cdr import labelled_row_cdr, path_cdr, pose_stamped_cdr
 from ffsm_interfaces.convert import diagnostic_array, stamp_to_ns
 from ffsm_interfaces.rosparams import declare_and_get, reject_unknown_overrides, resolve_clock_mode
 from ffsm_interfaces.admission import PUBLISHER_REASONS, PUBLISHER_SPECS
+from ffsm_interfaces.ahead import TicksAhead
 from ffsm_interfaces.spin import input_key, install_gate
 from virtual_leader.params import LEADER_SPECS, LeaderCore, LeaderTick, leader_config
 
@@ -52,12 +53,9 @@ class VirtualLeaderNode(Node):
         self.pub_preview = self.create_publisher(Path, T.TOPIC_LEADER_PREVIEW, T.qos(T.QOS_LATEST))
         self.pub_truth = self.create_publisher(Float64MultiArray, T.TOPIC_LEADER_TRUTH, T.qos(T.QOS_LOG))
         self.pub_diag = self.create_publisher(DiagnosticArray, T.TOPIC_DIAGNOSTICS, T.qos(T.QOS_STATE))
-        self._last_clock_ns: int | None = None
-        self._step_ns: int | None = None                # lockstep: the clock's period [ns]
-        # lockstep: tick stamp -> serialized ground-truth row, for the ticks published (the newest two)
-        self._truths: dict[int, bytes] = {}
+        # lockstep: the ticks published (ffsm_interfaces.ahead), with their serialized ground-truth rows
+        self._ahead: TicksAhead[bytes] = TicksAhead()
         self._truth_label = ','.join(T.GROUND_TRUTH_FIELDS)
-        self.repeats = 0
         self.callback_exceptions = 0
         self._epoch_ns: int | None = 0 if mode == 'lockstep' else None
         self._counter = 0
@@ -89,34 +87,14 @@ class VirtualLeaderNode(Node):
 
     # ------------------------------------------------------------------ ticks
     def _on_clock(self, msg: ClockMsg) -> None:
-        t_ns = stamp_to_ns(msg.clock)
-        if t_ns < 0:                    # not a time (rclpy's TimeSource refuses it too): dropped, counted
+        """Lockstep: this tick (if not published yet) and the next one ahead (``ffsm_interfaces.ahead``)."""
+        act = self._ahead.on_clock(stamp_to_ns(msg.clock))
+        if act.refused:                 # not a time (rclpy's TimeSource refuses it too): dropped, counted
             self._refused['rejected_clock_negative'] = self._refused.get('rejected_clock_negative', 0) + 1
-            return
-        if t_ns == self._last_clock_ns:
-            self.repeats += 1
-            for stamp in sorted(self._truths):          # this tick's row and the one ahead
-                if stamp >= t_ns:
-                    self.pub_truth.publish(self._truths[stamp])
-            return
-        prev, self._last_clock_ns = self._last_clock_ns, t_ns
-        if prev is not None and t_ns < prev:            # the clock went back (a restarted simulator)
-            self._truths.clear()
-            self._step_ns = None
-            prev = None
-        if t_ns not in self._truths:
-            self._publish(self.core.tick(t_ns, 0))
-        if prev is not None and t_ns > prev:
-            # ahead of the clock: tick t_k + T, while the simulator and the controller work on t_k.
-            # T = the smallest clock step seen: /clock is keep-last 1, so a node that lags behind sees
-            # a skipped value as a double step; predicting with that would publish out of order
-            step = t_ns - prev
-            self._step_ns = step if self._step_ns is None else min(self._step_ns, step)
-            nxt = t_ns + self._step_ns
-            if nxt not in self._truths:
-                self._publish(self.core.tick(nxt, 0))
-        for stamp in [s for s in self._truths if s < t_ns]:
-            del self._truths[stamp]
+        for raw in act.republish:
+            self.pub_truth.publish(raw)
+        for t in act.compute:
+            self._publish(self.core.tick(t, 0))
 
     def _on_start(self, start_ns: int) -> None:
         """Realtime common start: trajectory time 0 is the instant S itself; first tick now."""
@@ -141,14 +119,14 @@ class VirtualLeaderNode(Node):
             self.pub_preview.publish(path_cdr(tick.t_ns, frame, tick.preview_ns.tolist(), tick.preview))
         truth = labelled_row_cdr(self._truth_label, tick.truth)
         if self.mode == 'lockstep':
-            self._truths[tick.t_ns] = truth
+            self._ahead.keep(tick.t_ns, truth)
         self.pub_truth.publish(truth)
 
     # ------------------------------------------------------------------ diagnostics
     def _publish_diagnostics(self) -> None:
         c = dict(self.core.counters)
         c['dropped'] = c['dropped_window'] + c['dropped_random']
-        c['repeated_clock'] = self.repeats
+        c['repeated_clock'] = self._ahead.repeats
         c['callback_exceptions'] = self.callback_exceptions
         c.update(self._refused)
         c['mode'] = self.mode
