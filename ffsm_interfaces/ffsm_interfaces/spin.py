@@ -45,9 +45,9 @@ def guard_inputs(node: Any, gate: Any, on_reject: Any) -> None:
     (``ffsm_interfaces.gidtake``), and a message the gate refuses is dropped before its callback and
     reported as ``on_reject(topic, reason)``. The executor never serves these subscriptions (they
     are moved into a callback group that never executes), so the check cannot be bypassed by the
-    housekeeping ``spin_once``. The A/B executor loops (``FFSM_SPIN=executor``,
-    ``FFSM_NMPC_LOOP=executor``) cannot check (rclpy's take gives no GID): :func:`install_gate`
-    refuses to start a node in one of them unless ``allow_foreign_publishers`` is true."""
+    housekeeping ``spin_once``. The A/B executor loop (``FFSM_SPIN=executor``) cannot check
+    (rclpy's take gives no GID): :func:`install_gate` refuses to start a node in it unless
+    ``allow_foreign_publishers`` is true."""
     node.ffsm_gate = (gate, on_reject)
 
 

@@ -20,13 +20,13 @@ Modes (docs/sim.md has the user's view):
   obstacle node publish tick k+1 ahead, on ``/clock`` t_k); publish the state stamped t_k; on the
   command stamped t_k integrate one period (zero-order hold), k += 1. If nothing happens for
   ``lockstep_resend_s`` (wall) tick k is re-published (clock, and the state if it was already out).
-- ``realtime``: a wall-clock timer at T; each tick publishes the state stamped with the node clock.
-  The period after a state is integrated with the newest accepted command: as soon as the command
-  answering that state arrives (``integrated_early``; the state of the next tick is then ready at
-  its start), else at the tick with the command held (counted ``missed_periods``); only a held
-  command whose stamp is older than ``command_timeout_s`` is replaced by zero torque (counted as
-  ``zero_torque_timeouts``; before the first command the torque is zero too, counted
-  ``ticks_before_first_command``). With ``realtime_start_topic`` the first tick waits for the common start
+- ``realtime`` (the policy and the timing statistics: ``ffsm_sim.realtime.Realtime``): a wall-clock
+  timer at T; each tick publishes the state stamped with the node clock. The period after a state
+  is integrated with the newest accepted command: as soon as the command answering that state
+  arrives (``integrated_early``; the state of the next tick is then ready at its start), else at the
+  tick with the command held (counted ``missed_periods``); only a held command whose stamp is older
+  than ``command_timeout_s`` is replaced by zero torque (counted as ``zero_torque_timeouts``; before
+  the first command the torque is zero too, counted ``ticks_before_first_command``). With ``realtime_start_topic`` the first tick waits for the common start
   instant (``ffsm_interfaces.startgate``).
 
 Command checks (``ffsm_sim.params.check_torque_command`` and the stamp checks here): rejected
@@ -81,7 +81,7 @@ from ffsm_sim.lockstep import Lockstep
 from ffsm_sim.markers import MARKER_IDS, MARKER_NS, markers_delete_all, markers_msg  # noqa: F401 (re-exported)
 from ffsm_sim.params import REJECT_REASONS, SIM_SPECS, SimConfig, check_torque_command, sim_config
 from ffsm_sim.plant import Plant
-from ffsm_sim.stats import Window
+from ffsm_sim.realtime import Realtime
 
 __all__ = ['SimNode', 'main', 'markers_msg', 'markers_delete_all', 'MARKER_NS', 'MARKER_IDS']
 
@@ -147,19 +147,7 @@ class SimNode(Node):
             else:
                 self._start_tick()
         else:
-            self._last_cmd: np.ndarray | None = None
-            self._last_cmd_ns = -1
-            self._last_state_ns = -1
-            self._first = True
-            # measured here (docs/performance.md): command latency = arrival at this node (the
-            # callback, wall clock) - the stamp of the state it answers [ms]; a missed period is a
-            # tick at which the command for the previous state had not arrived; a late tick is a
-            # timer tick more than 1.5 periods after the previous one (the simulator itself late)
-            self._latency_ms = Window(REALTIME_WINDOW)
-            self._tick_ms = Window(REALTIME_WINDOW)
-            self._last_tick_mono = None
-            self._lat_stamp_ns = -1
-            self._integrated_for = -1            # stamp of the state whose period is integrated already
+            self.realtime = Realtime(cfg.n, cfg.control_period_s, cfg.command_timeout_s, REALTIME_WINDOW)
             self.counters.update({'missed_periods': 0, 'late_ticks': 0, 'commands_late': 0,
                                   'integrated_early': 0, 'ticks_before_first_command': 0})
             timer = self.create_timer(cfg.control_period_s, self._realtime_tick, clock=self._steady)
@@ -328,35 +316,23 @@ class SimNode(Node):
 
     # ----------------------------------------------------------------------------- realtime
     def _on_command_realtime(self, msg: JointState) -> None:
-        stamp = stamp_to_ns(msg.header.stamp)
         chk = self._check(msg)
         if not chk.accepted:
             self._count('rejected_' + chk.reason)
             return
-        if self._lat_stamp_ns < stamp <= self._last_state_ns:      # first answer to a state we sent
-            self._lat_stamp_ns = stamp
-            lat_ms = (self.get_clock().now().nanoseconds - stamp) * 1e-6
-            self._latency_ms.add(lat_ms)
-            if lat_ms > self.cfg.control_period_s * 1e3:
-                self.counters['commands_late'] += 1
-        if stamp <= self._last_cmd_ns:
-            self._count('rejected_stale_stamp')
-            return
-        if stamp > self._last_state_ns:
-            self._count('rejected_future_stamp')
+        v = self.realtime.command(stamp_to_ns(msg.header.stamp), chk.tau, self.get_clock().now().nanoseconds)
+        if v.late:
+            self._count('commands_late')
+        if v.reason is not None:
+            self._count('rejected_' + v.reason)
             return
         self._count('commands_accepted')
         if chk.clamped:
             self._count('clamped_beyond_limits')
-        self._last_cmd, self._last_cmd_ns = chk.tau, stamp
-        if stamp == self._last_state_ns and self._integrated_for != stamp:
-            # the answer to the newest state: integrate the period now, while waiting for the tick,
-            # so the next state goes out at the start of its period (issue 16). The same torque the
-            # tick would apply (the newest accepted command at the tick), only earlier.
-            self._integrated_for = stamp
+        if v.integrate:
             self.plant.step(chk.tau)
             self.applied = np.array(chk.tau, dtype=float)
-            self.counters['integrated_early'] += 1
+            self._count('integrated_early')
 
     def _on_realtime_start(self, start_ns: int) -> None:
         self.start_instant_ns = start_ns
@@ -366,33 +342,12 @@ class SimNode(Node):
 
     def _realtime_tick(self) -> None:
         now_ns = self.get_clock().now().nanoseconds
-        mono = time.monotonic()
-        if self._last_tick_mono is not None:
-            dt_ms = (mono - self._last_tick_mono) * 1e3
-            self._tick_ms.add(dt_ms)
-            if dt_ms > 1.5e3 * self.cfg.control_period_s:
-                self.counters['late_ticks'] += 1
-        self._last_tick_mono = mono
-        if self._first:
-            self._first = False
-        elif self._integrated_for != self._last_state_ns:
-            # the previous state was not answered in its period: hold the newest command until its
-            # stamp is command_timeout_s old, zero torque only after that (the documented timeout)
-            if 0 <= self._last_cmd_ns < self._last_state_ns:
-                self.counters['missed_periods'] += 1            # (counted from the first command on)
-            fresh = (self._last_cmd is not None
-                     and now_ns - self._last_cmd_ns <= self.cfg.command_timeout_s * 1e9)
-            if fresh:
-                tau = self._last_cmd
-            elif self._last_cmd is None:
-                tau = np.zeros(self.cfg.n)                      # no command yet: not a timeout
-                self.counters['ticks_before_first_command'] += 1
-            else:
-                tau = np.zeros(self.cfg.n)
-                self._count('zero_torque_timeouts')
-            self.plant.step(tau)
-            self.applied = np.array(tau, dtype=float)
-        self._last_state_ns = now_ns
+        plan = self.realtime.tick(now_ns, time.monotonic())
+        for key in plan.events:
+            self._count(key)
+        if plan.tau is not None:
+            self.plant.step(plan.tau)
+            self.applied = np.array(plan.tau, dtype=float)
         self._publish_state(now_ns)
 
     # -------------------------------------------------------------------------- diagnostics
@@ -421,8 +376,8 @@ class SimNode(Node):
             vals['start_instant_ns'] = str(self.start_instant_ns)
             vals['start_lag_ms'] = f'{self.start_lag_ms:.3f}'
         if self.cfg.mode == 'realtime':
-            vals.update(self._latency_ms.values('cmd_latency'))
-            vals.update(self._tick_ms.values('tick'))
+            vals.update(self.realtime.latency_ms.values('cmd_latency'))
+            vals.update(self.realtime.tick_ms.values('tick'))
         st.values = [KeyValue(key=k, value=v) for k, v in vals.items()]
         arr = DiagnosticArray()
         # lockstep: stamped with the simulated time, as every other node's /diagnostics of the run
