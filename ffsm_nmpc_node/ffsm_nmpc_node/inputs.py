@@ -80,14 +80,16 @@ def odometry_reason(stamp_ns: int, now_ns: int, frame_id: str, child_frame_id: s
             or stamp_verdict(stamp_ns, now_ns, cfg.future_tolerance_s))
 
 
-def leader_pose_reason(stamp_ns: int, now_ns: int, frame_id: str, xy: np.ndarray, cfg: NodeConfig) -> str | None:
+def leader_pose_reason(stamp_ns: int, now_ns: int, frame_id: str, xy: np.ndarray,
+                       cfg: NodeConfig) -> str | None:
     """``/leader/pose``: ``xy`` (2,) [m] in ``frame_id``."""
     return (check_values(xy, cfg.max_abs_position) or (None if frame_id == cfg.frame_id else 'wrong_frame')
             or stamp_verdict(stamp_ns, now_ns, cfg.future_tolerance_s))
 
 
-def preview_reason(stamp_ns: int, now_ns: int, frame_id: str, count: int, pose_frames: AbstractSet[str] | None,
-                   xys: np.ndarray | None, cfg: NodeConfig) -> str | None:
+def preview_reason(stamp_ns: int, now_ns: int, frame_id: str, count: int,
+                   pose_frames: AbstractSet[str] | None, xys: np.ndarray | None,
+                   cfg: NodeConfig) -> str | None:
     """``/leader/preview``: ``count`` poses; ``pose_frames`` (the set of the poses' frame ids) and
     ``xys`` (count, 2) [m] are only read when ``0 < count <= max_preview_poses``."""
     if count == 0:
@@ -100,7 +102,8 @@ def preview_reason(stamp_ns: int, now_ns: int, frame_id: str, count: int, pose_f
             or stamp_verdict(stamp_ns, now_ns, cfg.future_tolerance_s))
 
 
-def obstacles_reason(stamp_ns: int, now_ns: int, frame_id: str, states: np.ndarray, cfg: NodeConfig) -> str | None:
+def obstacles_reason(stamp_ns: int, now_ns: int, frame_id: str, states: np.ndarray,
+                     cfg: NodeConfig) -> str | None:
     """``/obstacles/states``: ``states`` (m, 5) rows ``(x, y, vx, vy, r)`` [m, m/s]."""
     if frame_id != cfg.frame_id:
         return 'wrong_frame'

@@ -82,8 +82,8 @@ from ffsm_interfaces.spin import TakeLoop, input_key, install_gate
 from ffsm_interfaces.step_info import step_info_labels
 from ffsm_model import model as fm
 from ffsm_model.errors import ConfigError
-from ffsm_nmpc_node.inputs import (clock_went_back, is_due, joint_state_reason, leader_pose_reason, obstacles_reason,
-                                    odometry_reason, preview_reason)
+from ffsm_nmpc_node.inputs import (clock_went_back, is_due, joint_state_reason, leader_pose_reason,
+                                    obstacles_reason, odometry_reason, preview_reason)
 from ffsm_nmpc_node.mpc import NmpcController, step_info_row
 from ffsm_nmpc_node.obstacles import ObstacleTracker
 from ffsm_nmpc_node.pairing import OdomBuffer, StartupHold, StateSlot, TickInputs
@@ -158,7 +158,8 @@ class NmpcNode(Node):
         self.create_subscription(JointState, tp.TOPIC_JOINT_STATES, self._on_joint_state, tp.qos(tp.QOS_STATE))
         # publisher identity of every input, /clock included (dropped before the callbacks; the
         # node's own loop, main's TakeLoop, always checks)
-        self._gate = install_gate(self, declare_and_get(self, PUBLISHER_SPECS), self._on_refused, unchecked_loop='')
+        self._gate = install_gate(self, declare_and_get(self, PUBLISHER_SPECS), self._on_refused,
+                                  unchecked_loop='')
         reject_unknown_overrides(self)
         for sub in self.subscriptions:
             if self._gate.guards(sub.topic_name):
@@ -295,7 +296,8 @@ class NmpcNode(Node):
         bad = leader_pose_reason(stamp_ns, now, msg.header.frame_id, xy, self.cfg)
         if bad:
             return self._reject(topic, bad)
-        if not self._ticks.hold(topic, stamp_ns, now, self.use_sim_time, partial(self._apply_pose, stamp_ns, xy)):
+        if not self._ticks.hold(topic, stamp_ns, now, self.use_sim_time,
+                                partial(self._apply_pose, stamp_ns, xy)):
             self._apply_pose(stamp_ns, xy)
 
     def _apply_pose(self, stamp_ns: int, xy: np.ndarray) -> None:

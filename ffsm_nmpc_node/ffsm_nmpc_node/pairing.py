@@ -49,7 +49,8 @@ class StateSlot:
             return 'pending'
         return None
 
-    def offer(self, stamp_ns: int, pos: np.ndarray, vel: np.ndarray, now_ns: int, use_sim_time: bool) -> str | None:
+    def offer(self, stamp_ns: int, pos: np.ndarray, vel: np.ndarray, now_ns: int,
+              use_sim_time: bool) -> str | None:
         """A checked new state: ``stale_stamp`` (refused: older than the state answered, or than
         the waiting state once that one is due), ``superseded`` (it replaces the waiting state) or
         None (it waits)."""
@@ -114,7 +115,8 @@ class TickInputs:
         self._held: list[tuple[int, int, Callable[[], None]]] = []
         self._seq = 0
 
-    def hold(self, key: str, stamp_ns: int, now_ns: int, use_sim_time: bool, apply: Callable[[], None]) -> bool:
+    def hold(self, key: str, stamp_ns: int, now_ns: int, use_sim_time: bool,
+             apply: Callable[[], None]) -> bool:
         """Sim time, ``stamp_ns`` after the clock ``now_ns``: hold ``apply`` (called by
         :meth:`release` at its step); its arrival counts for the watermark at once. Returns True if
         held, False if it is to be applied now."""
@@ -159,10 +161,11 @@ class TickInputs:
 
 class StartupHold:
     """Lockstep, before the first step of the process: hold the state (the simulator re-sends the
-    tick) until every tick input has a matched entitled publisher, at most ``wait_s`` after the node
-    started (``lockstep_startup_wait_s``). Otherwise the first ticks would depend on how fast DDS discovery matched the leader to
-    this node (measured: a run braked its first 14 ticks because the simulator, already matched to
-    the leader, released them before this node had matched the leader's writers)."""
+    tick) until every tick input has a matched entitled publisher, at most ``wait_s``
+    (``lockstep_startup_wait_s``) after the node started. Otherwise the first ticks would depend on
+    how fast DDS discovery matched the leader to this node (measured: a run braked its first 14
+    ticks because the simulator, already matched to the leader, released them before this node had
+    matched the leader's writers)."""
 
     def __init__(self) -> None:
         self.done = False

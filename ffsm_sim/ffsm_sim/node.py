@@ -54,7 +54,7 @@ from typing import Any
 import numpy as np
 
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
@@ -70,8 +70,8 @@ from visualization_msgs.msg import MarkerArray
 from ffsm_interfaces import topics as tp
 from ffsm_interfaces.cdr import (clock_cdr, decode_labelled_row, header_stamp_ns, joint_state_cdr, odometry_cdr,
                             pose_stamped_cdr)
-from ffsm_interfaces.convert import (InvalidMessage, labelled_row, labelled_values, ns_to_stamp, odometry_values,
-                                     stamp_to_ns, yaw_to_quaternion)
+from ffsm_interfaces.convert import (InvalidMessage, diagnostic_array, labelled_row, labelled_values, ns_to_stamp,
+                                     odometry_values, stamp_to_ns, yaw_to_quaternion)
 from ffsm_interfaces.rosparams import declare_and_get, reject_unknown_overrides
 from ffsm_interfaces.admission import PUBLISHER_REASONS, PUBLISHER_SPECS
 from ffsm_interfaces.spin import input_key, install_gate, spin
@@ -360,12 +360,8 @@ class SimNode(Node):
         level = DiagnosticStatus.ERROR if not finite else (DiagnosticStatus.WARN if bad else DiagnosticStatus.OK)
         self._reported = dict(self.counters)
         self._level = level
-        st = DiagnosticStatus()
-        st.level = level
-        st.name = self.get_name()
-        st.hardware_id = 'ffsm_sim'
-        st.message = ('state not finite' if not finite else
-                      'commands rejected, clamped or timed out since the last report' if bad else 'ok')
+        message = ('state not finite' if not finite else
+                   'commands rejected, clamped or timed out since the last report' if bad else 'ok')
         t_s = (self.t_k_ns if self.cfg.mode == 'lockstep' else self.get_clock().now().nanoseconds) * 1e-9
         vals = {'mode': self.cfg.mode, 'sim_time_s': f'{t_s:.9f}',
                 'tick': str(self.k if self.cfg.mode == 'lockstep' else self._states_published),
@@ -378,14 +374,10 @@ class SimNode(Node):
         if self.cfg.mode == 'realtime':
             vals.update(self.realtime.latency_ms.values('cmd_latency'))
             vals.update(self.realtime.tick_ms.values('tick'))
-        st.values = [KeyValue(key=k, value=v) for k, v in vals.items()]
-        arr = DiagnosticArray()
         # lockstep: stamped with the simulated time, as every other node's /diagnostics of the run
         # (they run on sim time); the simulator itself owns that clock, its node clock is wall time
-        arr.header.stamp = (ns_to_stamp(self.t_k_ns) if self.cfg.mode == 'lockstep'
-                            else self.get_clock().now().to_msg())
-        arr.status = [st]
-        self.pub_diag.publish(arr)
+        stamp = ns_to_stamp(self.t_k_ns) if self.cfg.mode == 'lockstep' else self.get_clock().now().to_msg()
+        self.pub_diag.publish(diagnostic_array(stamp, self.get_name(), 'ffsm_sim', message, vals, level))
 
 
 def main(args: list[str] | None = None) -> int:
