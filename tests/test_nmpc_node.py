@@ -368,3 +368,45 @@ def test_tick_inputs_stamped_ahead_wait_for_their_own_step():
     alone = _step_with_inputs(feed_ahead=False)
     assert _step_with_inputs(feed_ahead=True, ahead_first=True) == alone
     assert _step_with_inputs(feed_ahead=True, ahead_first=False) == alone
+
+
+def test_each_rejection_is_counted_once_under_its_reason_and_changes_nothing():
+    """In-process (no messages exchanged): the callbacks ask ffsm_nmpc_node.inputs / .pairing and
+    count each refused message once, ``rejected_<topic>_<reason>``; nothing else moves."""
+    import rclpy
+    from rclpy.parameter import Parameter
+    from rclpy.time import Time
+
+    from ffsm_interfaces.convert import joint_state_msg, obstacles_to_cloud, odometry_msg, pose_stamped_msg
+    from ffsm_nmpc_node.node import NmpcNode
+    t0, s = 5_000_000_000, 1_000_000_000
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        node = NmpcNode(context=ctx, parameter_overrides=[Parameter('use_sim_time', value=True)])
+        try:
+            clock = node.get_clock()
+            clock._set_ros_time_is_active(True)
+            clock.set_ros_time_override(Time(nanoseconds=t0, clock_type=clock.clock_type))
+            before = dict(node.counters)
+            names = ['joint1', 'joint2']
+            node._on_joint_state(joint_state_msg(t0 + s, names, [0.1, 0.2], [0.0, 0.0]))     # future
+            node._on_joint_state(joint_state_msg(t0, names, [np.nan, 0.2], [0.0, 0.0]))      # NaN
+            node._on_leader_pose(pose_stamped_msg(t0, [np.nan, 0.0]))                        # NaN
+            node._on_leader_pose(pose_stamped_msg(t0, [1.0, 0.0]))                           # ok
+            node._on_leader_pose(pose_stamped_msg(t0 - 1_000_000, [1.0, 0.0]))               # out of order
+            cloud = obstacles_to_cloud(t0, np.array([[1.0, 0.0, 0.0, 0.0, 0.1]]), [0])
+            cloud.header.frame_id = 'map'
+            node._on_obstacles(cloud)                                                        # wrong frame
+            node._on_odom(odometry_msg(t0 - s, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]))            # stale
+            node._on_odom(odometry_msg(t0, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]))                # ok
+            node._on_odom(odometry_msg(t0 - 1_000_000, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]))    # older: stale
+            moved = {k: v - before.get(k, 0) for k, v in node.counters.items() if v != before.get(k, 0)}
+            assert moved == {'rejected_joint_states_future_stamp': 1, 'rejected_joint_states_non_finite': 1,
+                             'rejected_leader_pose_non_finite': 1, 'rejected_leader_pose_out_of_order': 1,
+                             'rejected_obstacles_wrong_frame': 1, 'rejected_base_odom_stale_stamp': 2}
+            assert node._slot.pending is None and node._ticks.held_stamps() == []
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)
