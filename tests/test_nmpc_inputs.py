@@ -113,3 +113,15 @@ def test_obstacles():
     assert obstacles_reason(NOW, NOW, 'world', row * [1, 1, np.nan, 1, 1], CFG) == 'non_finite'    # velocity
     assert obstacles_reason(NOW - TOL - 1, NOW, 'world', row, CFG) == 'stale_stamp'
     assert obstacles_reason(NOW, NOW, 'world', np.zeros((0, 5)), CFG) is None                     # none in view
+
+
+def test_checked_command_zeroes_non_finite_and_clamps():
+    from ffsm_nmpc_node.inputs import checked_command
+    lim = np.array([10.0, 5.0])
+    tau, note = checked_command(np.array([3.0, -4.0]), lim)
+    assert note is None and tau.tolist() == [3.0, -4.0]
+    tau, note = checked_command(np.array([30.0, -6.0]), lim)
+    assert note == 'torque_clamped_node' and tau.tolist() == [10.0, -5.0]
+    for bad in (np.array([np.nan, 0.0]), np.array([1.0, 2.0, 3.0]), np.array([np.inf, 1e9])):
+        tau, note = checked_command(bad, lim)
+        assert note == 'torque_non_finite' and tau.tolist() == [0.0, 0.0]

@@ -15,7 +15,8 @@ against the newest stamp received:
   restarted simulator), once the clock has started: a new run.
 
 What a message may change once admitted (ordering against the messages admitted before, the
-lockstep pairing) is in ``ffsm_nmpc_node.pairing``.
+lockstep pairing) is in ``ffsm_nmpc_node.pairing``. The node's own command gets one last check too
+(:func:`checked_command`).
 """
 from __future__ import annotations
 
@@ -27,7 +28,7 @@ from ffsm_interfaces.admission import judge_stamp
 from ffsm_nmpc_node.params import NodeConfig, check_values
 
 __all__ = ['is_future', 'is_stale', 'is_due', 'clock_went_back', 'stamp_verdict', 'joint_state_reason',
-           'odometry_reason', 'leader_pose_reason', 'preview_reason', 'obstacles_reason']
+           'odometry_reason', 'leader_pose_reason', 'preview_reason', 'obstacles_reason', 'checked_command']
 
 
 def is_future(stamp_ns: int, now_ns: int, tolerance_s: float) -> bool:
@@ -110,3 +111,18 @@ def obstacles_reason(stamp_ns: int, now_ns: int, frame_id: str, states: np.ndarr
     return (check_values(states[:, [0, 1, 4]], cfg.max_abs_position)
             or check_values(states[:, 2:4], cfg.max_abs_rate)
             or stamp_verdict(stamp_ns, now_ns, cfg.future_tolerance_s))
+
+
+def checked_command(tau: np.ndarray, tau_max: np.ndarray) -> tuple[np.ndarray, str | None]:
+    """The torque the node sends for the controller's ``tau`` (n,) [N m], and what to count:
+    not n finite values -> zeros, ``torque_non_finite``; beyond ``tau_max`` (n,) [N m] -> clamped,
+    ``torque_clamped_node``; else unchanged, None."""
+    lim = np.asarray(tau_max, float)
+    tau = np.asarray(tau, float).reshape(-1)
+    note = None
+    if tau.shape != lim.shape or not np.all(np.isfinite(tau)):
+        note, tau = 'torque_non_finite', np.zeros(lim.shape)
+    if np.any(np.abs(tau) > lim):
+        note, tau = 'torque_clamped_node', np.clip(tau, -lim, lim)
+    assert np.all(np.isfinite(tau)) and np.all(np.abs(tau) <= lim)
+    return tau, note

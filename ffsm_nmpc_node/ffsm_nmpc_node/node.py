@@ -82,8 +82,8 @@ from ffsm_interfaces.spin import TakeLoop, input_key, install_gate
 from ffsm_interfaces.step_info import step_info_labels
 from ffsm_model import model as fm
 from ffsm_model.errors import ConfigError
-from ffsm_nmpc_node.inputs import (clock_went_back, is_due, joint_state_reason, leader_pose_reason,
-                                    obstacles_reason, odometry_reason, preview_reason)
+from ffsm_nmpc_node.inputs import (checked_command, clock_went_back, is_due, joint_state_reason,
+                                    leader_pose_reason, obstacles_reason, odometry_reason, preview_reason)
 from ffsm_nmpc_node.mpc import NmpcController, step_info_row
 from ffsm_nmpc_node.obstacles import ObstacleTracker
 from ffsm_nmpc_node.pairing import OdomBuffer, StartupHold, StateSlot, TickInputs
@@ -490,16 +490,11 @@ class NmpcNode(Node):
         return path_cdr(stamp_ns, self.cfg.frame_id, stamps, xy)
 
     def _publish_command(self, stamp_ns: int, tau) -> np.ndarray:
-        """Check (finite, within tau_max), publish and remember the command for ``stamp_ns``."""
-        tau = np.asarray(tau, float).reshape(-1)
-        if tau.shape != (self.n,) or not np.all(np.isfinite(tau)):
-            self.counters['torque_non_finite'] += 1
-            tau = np.zeros(self.n)
-        lim = self.cfg.tau_max
-        if np.any(np.abs(tau) > lim):
-            self.counters['torque_clamped_node'] += 1
-            tau = np.clip(tau, -lim, lim)
-        assert np.all(np.isfinite(tau)) and np.all(np.abs(tau) <= lim)
+        """Check (``inputs.checked_command``: finite, within tau_max), publish and remember the
+        command for ``stamp_ns``."""
+        tau, note = checked_command(tau, self.cfg.tau_max)
+        if note is not None:
+            self.counters[note] += 1
         msg = joint_state_cdr(stamp_ns, self.joint_names, effort=tau)
         self.pub_cmd.publish(msg)
         self._last_cmd = msg
