@@ -67,6 +67,7 @@ from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import Empty, Float64MultiArray
 from visualization_msgs.msg import MarkerArray
 
+from ffsm_interfaces import startgate
 from ffsm_interfaces import topics as tp
 from ffsm_interfaces.cdr import (clock_cdr, decode_labelled_row, header_stamp_ns, joint_state_cdr, odometry_cdr,
                             pose_stamped_cdr)
@@ -153,7 +154,6 @@ class SimNode(Node):
             timer = self.create_timer(cfg.control_period_s, self._realtime_tick, clock=self._steady)
             if cfg.realtime_start_topic:
                 # the common start (ffsm_interfaces.startgate): the first state at the instant S
-                from ffsm_interfaces import startgate
                 startgate.install(self, cfg.realtime_start_topic, [timer], self._on_realtime_start,
                                   lambda why: self.get_logger().warn(why))
         # publisher identity of every input (dropped before the callbacks, counted here)

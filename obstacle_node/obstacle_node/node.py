@@ -19,13 +19,14 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import MarkerArray
 
+from ffsm_interfaces import startgate
 from ffsm_interfaces import topics as T
 from ffsm_interfaces.cdr import point_cloud_cdr
 from ffsm_interfaces.convert import OBSTACLE_POINT_STEP, diagnostic_array, obstacles_to_cloud_fields, stamp_to_ns
 from ffsm_interfaces.rosparams import declare_and_get, reject_unknown_overrides, resolve_clock_mode
 from ffsm_interfaces.admission import PUBLISHER_REASONS, PUBLISHER_SPECS
 from ffsm_interfaces.ahead import TicksAhead
-from ffsm_interfaces.spin import input_key, install_gate
+from ffsm_interfaces.spin import input_key, install_gate, run_node
 from obstacle_node.markers import ObstacleMarkers
 from obstacle_node.params import OBSTACLE_NODE_SPECS, ObstacleCore, obstacle_config
 
@@ -59,7 +60,6 @@ class ObstacleNode(Node):
         else:
             timer = self.create_timer(1.0 / self.cfg.rate_hz, self._on_timer)
             if self.start_topic:
-                from ffsm_interfaces import startgate
                 startgate.install(self, self.start_topic, [timer], self._on_start,
                                   lambda why: self.get_logger().warn(why))
         # publisher identity of /clock (its own subscription and rclpy's TimeSource one)
@@ -126,7 +126,6 @@ class ObstacleNode(Node):
 
 def main(args=None) -> int:
     """Console script ``obstacle_node``: 0 on a clean shutdown, 2 on an invalid parameter."""
-    from ffsm_interfaces.spin import run_node
     return run_node(ObstacleNode, NODE_NAME, args)
 
 

@@ -25,13 +25,14 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64MultiArray
 
+from ffsm_interfaces import startgate
 from ffsm_interfaces import topics as T
 from ffsm_interfaces.cdr import labelled_row_cdr, path_cdr, pose_stamped_cdr
 from ffsm_interfaces.convert import diagnostic_array, stamp_to_ns
 from ffsm_interfaces.rosparams import declare_and_get, reject_unknown_overrides, resolve_clock_mode
 from ffsm_interfaces.admission import PUBLISHER_REASONS, PUBLISHER_SPECS
 from ffsm_interfaces.ahead import TicksAhead
-from ffsm_interfaces.spin import input_key, install_gate
+from ffsm_interfaces.spin import input_key, install_gate, run_node
 from virtual_leader.params import LEADER_SPECS, LeaderCore, LeaderTick, leader_config
 
 __all__ = ['VirtualLeaderNode', 'main']
@@ -66,7 +67,6 @@ class VirtualLeaderNode(Node):
         else:
             timer = self.create_timer(1.0 / self.cfg.rate_hz, self._on_timer)
             if self.start_topic:
-                from ffsm_interfaces import startgate
                 startgate.install(self, self.start_topic, [timer], self._on_start,
                                   lambda why: self.get_logger().warn(why))
         # publisher identity of /clock (its own subscription and rclpy's TimeSource one)
@@ -139,7 +139,6 @@ class VirtualLeaderNode(Node):
 
 def main(args=None) -> int:
     """Console script ``virtual_leader_node``: 0 on a clean shutdown, 2 on an invalid parameter."""
-    from ffsm_interfaces.spin import run_node
     return run_node(VirtualLeaderNode, NODE_NAME, args)
 
 
