@@ -46,3 +46,10 @@ python3-piqp-pip:
   ubuntu:
     pip:
       packages: [piqp]
+python3-numba-pip:
+  debian:
+    pip:
+      packages: [numba]
+  ubuntu:
+    pip:
+      packages: [numba]

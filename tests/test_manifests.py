@@ -45,6 +45,7 @@ IMPORT_KEYS = {
     'casadi': 'casadi-pip',
     'daqp': 'python3-daqp-pip',
     'piqp': 'python3-piqp-pip',
+    'numba': 'python3-numba-pip',
 }
 ROS_PACKAGES = {'rclpy', 'ament_index_python', 'launch', 'launch_ros', 'builtin_interfaces', 'rcl_interfaces',
                 'std_msgs', 'sensor_msgs', 'geometry_msgs', 'nav_msgs', 'visualization_msgs', 'diagnostic_msgs',

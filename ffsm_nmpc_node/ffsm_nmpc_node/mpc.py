@@ -40,6 +40,7 @@ from ffsm_model.model import FfsmModel
 from ffsm_nmpc_node.barycentric import BarycentricModel, perp
 from ffsm_nmpc_node.condensed import condense
 from ffsm_nmpc_node.config import LIVE_PARAMS, NmpcConfig
+from ffsm_nmpc_node import kernels
 from ffsm_nmpc_node.dampers import BodyClearance, clearances, rotate
 from ffsm_nmpc_node.qp import (PiqpBackend, Qp, QpLayout, QpSolution, assemble, is_finite_qp, make_backend,
                                violation)
@@ -219,6 +220,21 @@ def shape_reference(R: np.ndarray, obs: np.ndarray, ee: np.ndarray, shoulder: np
     return R, moved
 
 
+def _kernel_functions(bm: BarycentricModel, which: str):
+    """``(evaluate, clearances, name)`` of the ``kernels`` choice of ``NmpcController``."""
+    if which not in ('auto', 'numba', 'numpy'):
+        raise ValueError(f"kernels must be 'auto', 'numba' or 'numpy', not {which!r}")
+    if which == 'numba' and not kernels.AVAILABLE:
+        raise ValueError("kernels='numba' but numba cannot be imported (pip install numba)")
+    if which == 'numpy' or not kernels.AVAILABLE:
+        return bm.evaluate, clearances, 'numpy'
+    kernels.warm_up(bm)
+
+    def evaluate(theta, theta_dot, psi0, dynamics=True, da=False, with_a=False):
+        return kernels.evaluate(bm, theta, theta_dot, psi0, dynamics=dynamics, da=da, with_a=with_a)
+    return evaluate, kernels.clearances, 'numba'
+
+
 @dataclass
 class _Nominal:
     """The nominal trajectory of one step (Eq. 12) and everything evaluated along it (Eq. 13-14)."""
@@ -256,13 +272,17 @@ class NmpcController:
     ----------
     model : FfsmModel     the controller's model (the plant may differ).
     config : NmpcConfig
+    kernels : ``'auto'`` (compiled when numba is there, else numpy), ``'numba'`` or ``'numpy'``: who
+        evaluates the model along the nominal and the clearances (``kernels.py``; the numpy path
+        is the reference, the two agree to rounding).
     """
 
-    def __init__(self, model: FfsmModel, config: NmpcConfig | None = None) -> None:
+    def __init__(self, model: FfsmModel, config: NmpcConfig | None = None, kernels: str = 'auto') -> None:
         self.model = model
         self.config = c = config or NmpcConfig()
         self.n = n = model.n
         self.bm = BarycentricModel(model)
+        self._evaluate, self._clearances, self.kernels = _kernel_functions(self.bm, kernels)
         _, th_min, th_max, thd_max = c.joint_limits(n)
         self.th_min, self.th_max = np.array(th_min), np.array(th_max)
         self.thd_max = np.array(thd_max)
@@ -405,7 +425,7 @@ class NmpcController:
         else:
             th_eval = np.broadcast_to(theta, th_all.shape)
             thd_eval = np.broadcast_to(theta_dot, thd_all.shape)
-        ev = self.bm.evaluate(th_eval, thd_eval, self._psi0_zero, dynamics=True, da=True)
+        ev = self._evaluate(th_eval, thd_eval, self._psi0_zero, dynamics=True, da=True)
         a, da = ev['a'], ev['da']                                 # (Np+1, n), (Np+1, n, n)
         if c.relinearize:
             # psi along the horizon (trapezoid of psi_dot = a . theta_dot) and its sensitivity
@@ -576,7 +596,7 @@ class NmpcController:
         if obs.shape[0] > 1:                  # (a single obstacle needs no ordering)
             ev_now = {k: ev[k][0:1] for k in ('points', 'dpoints', 'corners', 'a')}
             ob0 = np.concatenate([obs[:, 0:2] - nom.offset, obs[:, 4:5]], axis=1)
-            cl0 = clearances(ev_now, psi_all[0:1], ob0[None])
+            cl0 = self._clearances(ev_now, psi_all[0:1], ob0[None])
             order = np.argsort(cl0.d[0].min(axis=1), kind='stable')[:L.n_obs]
             obs = obs[order]
         m = obs.shape[0]
@@ -586,7 +606,7 @@ class NmpcController:
         ob = np.concatenate([oc, np.broadcast_to(obs[None, :, 4:5], (nd, m, 1))], axis=-1)
         # nominal clearances at the damper steps; the derivatives of d_dot (forward differences
         # below) are needed only where a row is active
-        cl = clearances({key: ev[key][steps] for key in ('points', 'dpoints', 'corners', 'a')},
+        cl = self._clearances({key: ev[key][steps] for key in ('points', 'dpoints', 'corners', 'a')},
                         psi_all[steps], ob)
         speed = np.sqrt(obs[:, 2] * obs[:, 2] + obs[:, 3] * obs[:, 3])   # (m,)
         xi_e = np.maximum(c.xi, c.closing_gain * speed)
@@ -666,7 +686,7 @@ class NmpcController:
         eps = 1e-6
         thj = Xall[sk, :n]
         thp = thj[:, None, :] + eps * np.eye(n)[None, :, :]      # (nk, n, n)
-        evp = self.bm.evaluate(thp, np.zeros_like(thp), np.zeros(thp.shape[:-1]), dynamics=False,
+        evp = self._evaluate(thp, np.zeros_like(thp), np.zeros(thp.shape[:-1]), dynamics=False,
                                with_a=True)
         evb = {}
         for key in ('points', 'dpoints', 'corners', 'a'):
@@ -679,7 +699,7 @@ class NmpcController:
         psib = np.empty((nk, n + 1))
         psib[:] = psi_s[:, None]
         psib[:, n] = psi_s + eps
-        clb = clearances(evb, psib, np.broadcast_to(ob[:, None], (nk, n + 1) + ob.shape[1:]))
+        clb = self._clearances(evb, psib, np.broadcast_to(ob[:, None], (nk, n + 1) + ob.shape[1:]))
         # contiguous copies: the same memory layout (and so the same reduction order) as separate calls
         clp, clq = (BodyClearance(*(np.ascontiguousarray(f[:, sel]) for f in clb))
                     for sel in (slice(0, n), n))

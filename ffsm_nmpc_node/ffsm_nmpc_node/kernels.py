@@ -1,0 +1,345 @@
+"""Compiled twins of the controller's two hot kernels (numba, pure, no rclpy).
+
+    ev = evaluate(bm, theta, theta_dot, psi0, dynamics=True, da=True)   # = bm.evaluate(...)
+    cl = clearances(ev, psi, obstacles)                                # = dampers.clearances(...)
+
+Same arguments, same outputs (shapes, keys, fields) as the numpy reference
+``BarycentricModel.evaluate`` (``barycentric.py``) and ``dampers.clearances`` (``dampers.py``),
+whose docstrings state the equations; the loops below are those expressions written out element by
+element (sums in index order), so the two paths agree to rounding (``tests/test_kernels.py``:
+1e-12). Why: per control step the controller evaluates the model at the Np+1 nominal points and the
+clearances of every body to every obstacle at the damper steps, small arrays where numpy's per-call
+cost dominated the step (issue 13, "Build cost"; measured in BENCHMARKS.md).
+
+The JIT is cached on disk (``cache=True``) in the virtual environment, ``<sys.prefix>/numba_cache``
+unless ``NUMBA_CACHE_DIR`` says otherwise: the first process after an install compiles (a few
+seconds, reported by ``tools/step_parts.py``), later ones load the machine code.
+
+``AVAILABLE`` is False when numba cannot be imported; the controller then uses the numpy path
+(``NmpcController(kernels='auto')``).
+"""
+from __future__ import annotations
+
+import math
+import os
+import sys
+
+import numpy as np
+
+from ffsm_nmpc_node.dampers import BodyClearance
+
+__all__ = ['AVAILABLE', 'evaluate', 'clearances', 'warm_up']
+
+os.environ.setdefault('NUMBA_CACHE_DIR', os.path.join(sys.prefix, 'numba_cache'))
+
+try:
+    import numba as _nb
+    AVAILABLE = True
+except ImportError:                                   # the numpy reference is used instead
+    _nb = None
+    AVAILABLE = False
+
+
+def _jit(f):
+    return _nb.njit(cache=True, fastmath=False, nogil=True)(f) if AVAILABLE else f
+
+
+@_jit
+def _evaluate_kernel(W, S, G, Idiag, alpha, bl, theta, theta_dot, psi0, dyn, want_a, want_da,
+                     points, dpoints, corners, phi_out, a_out, H_out, c_out, da_out):
+    N, n = theta.shape
+    P = W.shape[0]
+    K = n + 1
+    e = np.empty((K, 2))
+    D = np.empty((K, K))
+    GS = np.empty((K, K))
+    D1 = np.empty(K)
+    Bm = np.empty((K, n))
+    phid = np.empty(K)
+    hvec = np.empty(K)
+    dD1 = np.empty((n, K))
+    num = np.empty(n)
+    for b in range(N):
+        ps = psi0[b]
+        phi_out[b, 0] = ps + alpha
+        acc = 0.0
+        for k in range(n):
+            acc += theta[b, k]
+            phi_out[b, k + 1] = acc + ps
+        for k in range(K):
+            e[k, 0] = math.cos(phi_out[b, k])
+            e[k, 1] = math.sin(phi_out[b, k])
+        for p in range(P):
+            sx = 0.0
+            sy = 0.0
+            for k in range(K):
+                sx += W[p, k] * e[k, 0]
+                sy += W[p, k] * e[k, 1]
+            points[b, p, 0] = sx
+            points[b, p, 1] = sy
+            for j in range(n):
+                sx = 0.0
+                sy = 0.0
+                for k in range(K):
+                    w = W[p, k] * S[k, j]
+                    sx += w * -e[k, 1]
+                    sy += w * e[k, 0]
+                dpoints[b, p, 0, j] = sx
+                dpoints[b, p, 1, j] = sy
+        c0 = math.cos(ps)
+        s0 = math.sin(ps)
+        for i in range(4):
+            corners[b, i, 0] = points[b, 0, 0] + (c0 * bl[i, 0] - s0 * bl[i, 1])
+            corners[b, i, 1] = points[b, 0, 1] + (s0 * bl[i, 0] + c0 * bl[i, 1])
+        if not (dyn or want_a or want_da):
+            continue
+        for k in range(K):
+            for l in range(K):
+                dphi = phi_out[b, k] - phi_out[b, l]
+                D[k, l] = G[k, l] * math.cos(dphi) + (Idiag[k] if k == l else 0.0)
+                GS[k, l] = G[k, l] * math.sin(dphi)
+        den = 0.0
+        for l in range(K):
+            s = 0.0
+            for k in range(K):
+                s += D[k, l]
+            D1[l] = s
+            den += s
+        for j in range(n):
+            s = 0.0
+            for l in range(K):
+                s += D1[l] * S[l, j]
+            num[j] = s
+            a_out[b, j] = -s / den
+        if dyn:
+            for k in range(K):
+                for j in range(n):
+                    Bm[k, j] = S[k, j] + a_out[b, j]
+            for i in range(n):
+                for j in range(n):
+                    s = 0.0
+                    for k in range(K):
+                        for l in range(K):
+                            s += Bm[k, i] * D[k, l] * Bm[l, j]
+                    H_out[b, i, j] = s
+            for k in range(K):
+                s = 0.0
+                for j in range(n):
+                    s += Bm[k, j] * theta_dot[b, j]
+                phid[k] = s
+            for k in range(K):
+                s = 0.0
+                for l in range(K):
+                    s += GS[k, l] * (phid[l] * phid[l])
+                hvec[k] = s
+            for i in range(n):
+                s = 0.0
+                for k in range(K):
+                    s += Bm[k, i] * hvec[k]
+                c_out[b, i] = s
+        if want_da:
+            # dD[m, k, l] = -GS[k, l] (S[k, m] - S[l, m]); dD1[m, l] = sum_k dD[m, k, l]
+            for m in range(n):
+                for l in range(K):
+                    s = 0.0
+                    for k in range(K):
+                        s += -GS[k, l] * (S[k, m] - S[l, m])
+                    dD1[m, l] = s
+            for m in range(n):
+                dden = 0.0
+                for l in range(K):
+                    dden += dD1[m, l]
+                q = dden / (den * den)
+                for i in range(n):
+                    s = 0.0
+                    for l in range(K):
+                        s += dD1[m, l] * S[l, i]
+                    da_out[b, i, m] = -s / den + num[i] * q
+
+
+def evaluate(bm, theta: np.ndarray, theta_dot: np.ndarray, psi0: np.ndarray, dynamics: bool = True,
+             da: bool = False, with_a: bool = False) -> dict:
+    """``bm.evaluate(...)`` (``BarycentricModel``, same arguments and keys) by the compiled kernel.
+
+    theta, theta_dot : (..., n) [rad, rad/s]; psi0 : (...) [rad].
+    """
+    theta = np.asarray(theta, float)
+    n = theta.shape[-1]
+    batch = theta.shape[:-1]
+    th = np.ascontiguousarray(theta.reshape(-1, n))
+    thd = np.ascontiguousarray(np.broadcast_to(np.asarray(theta_dot, float), theta.shape).reshape(-1, n))
+    ps = np.ascontiguousarray(np.broadcast_to(np.asarray(psi0, float), batch).reshape(-1))
+    N = th.shape[0]
+    P = bm.W.shape[0]
+    want_a = bool(dynamics or da or with_a)
+    points = np.empty((N, P, 2))
+    dpoints = np.empty((N, P, 2, n))
+    corners = np.empty((N, 4, 2))
+    phi = np.empty((N, n + 1))
+    a = np.empty((N, n) if want_a else (0, n))
+    H = np.empty((N, n, n) if dynamics else (0, n, n))
+    c = np.empty((N, n) if dynamics else (0, n))
+    dA = np.empty((N, n, n) if da else (0, n, n))
+    _evaluate_kernel(bm.W, bm.S, bm.G, bm.Idiag, float(bm.alpha), bm.base_local, th, thd, ps,
+                     bool(dynamics), want_a, bool(da), points, dpoints, corners, phi, a, H, c, dA)
+    out = {'points': points.reshape(batch + (P, 2)), 'dpoints': dpoints.reshape(batch + (P, 2, n)),
+           'corners': corners.reshape(batch + (4, 2)), 'phi': phi.reshape(batch + (n + 1,))}
+    if want_a:
+        out['a'] = a.reshape(batch + (n,))
+    if dynamics:
+        out['H'] = H.reshape(batch + (n, n))
+        out['c'] = c.reshape(batch + (n,))
+    if da:
+        out['da'] = dA.reshape(batch + (n, n))
+    return out
+
+
+@_jit
+def _clearance_kernel(pts0, dpts0, cor0, a, psi, obst, d, nv, Pt, dd_dth, dd_dpsi, jg):
+    N, m = obst.shape[0], obst.shape[1]
+    n = dpts0.shape[3]
+    nv_ = n + 6                       # points (n+2), corners (4)
+    px = np.empty(nv_)
+    py = np.empty(nv_)
+    dpx = np.empty((n + 2, n))
+    dpy = np.empty((n + 2, n))
+    nseg = n + 4
+    ax = np.empty(nseg)
+    ay = np.empty(nseg)
+    abx = np.empty(nseg)
+    aby = np.empty(nseg)
+    for b in range(N):
+        c = math.cos(psi[b])
+        s = math.sin(psi[b])
+        for i in range(n + 2):
+            vx, vy = pts0[b, i, 0], pts0[b, i, 1]
+            px[i] = c * vx - s * vy
+            py[i] = s * vx + c * vy
+            for j in range(n):
+                dx, dy = dpts0[b, i, 0, j], dpts0[b, i, 1, j]
+                dpx[i, j] = c * dx - s * dy
+                dpy[i, j] = s * dx + c * dy
+        for i in range(4):
+            vx, vy = cor0[b, i, 0], cor0[b, i, 1]
+            px[n + 2 + i] = c * vx - s * vy
+            py[n + 2 + i] = s * vx + c * vy
+        # segments: links k = 1..n (points k .. k+1), then the base edges (corner i .. i+1)
+        for k in range(nseg):
+            if k < n:
+                ia, ib = k + 1, k + 2
+            else:
+                ia = n + 2 + (k - n)
+                ib = n + 2 + ((k - n + 1) % 4)
+            ax[k] = px[ia]
+            ay[k] = py[ia]
+            abx[k] = px[ib] - px[ia]
+            aby[k] = py[ib] - py[ia]
+        for o in range(m):
+            ox, oy, rad = obst[b, o, 0], obst[b, o, 1], obst[b, o, 2]
+            best = np.inf
+            kb = -1
+            cmin = np.inf
+            bt = 0.0
+            bPx = 0.0
+            bPy = 0.0
+            bex = 0.0
+            bey = 0.0
+            bdist = 0.0
+            for k in range(nseg):
+                wx = ox - ax[k]
+                wy = oy - ay[k]
+                den = abx[k] * abx[k] + aby[k] * aby[k]
+                num = wx * abx[k] + wy * aby[k]
+                t = num / den if den > 0 else 0.0
+                t = min(max(t, 0.0), 1.0) if t == t else t          # np.clip keeps NaN
+                Px = ax[k] + t * abx[k]
+                Py = ay[k] + t * aby[k]
+                ex = ox - Px
+                ey = oy - Py
+                dist = math.sqrt(ex * ex + ey * ey)
+                if k < n:
+                    sc = max(dist, 1e-12)
+                    nx = ex / sc
+                    ny = ey / sc
+                    d[b, o, k] = dist - rad
+                    nv[b, o, k, 0] = nx
+                    nv[b, o, k, 1] = ny
+                    Pt[b, o, k, 0] = Px
+                    Pt[b, o, k, 1] = Py
+                    dd_dpsi[b, o, k] = -(nx * -Py + ny * Px)
+                    for j in range(n):
+                        gx = (1.0 - t) * dpx[k + 1, j] + t * dpx[k + 2, j]
+                        gy = (1.0 - t) * dpy[k + 1, j] + t * dpy[k + 2, j]
+                        dd_dth[b, o, k, j] = -(nx * gx + ny * gy)
+                        jg[b, o, k, 0, j] = gx + -Py * a[b, j]
+                        jg[b, o, k, 1, j] = gy + Px * a[b, j]
+                else:
+                    # np.argmin: the first minimum (a NaN wins)
+                    if kb < 0 or dist < best or (dist != dist and best == best):
+                        best, kb = dist, k
+                        bt, bPx, bPy, bex, bey, bdist = t, Px, Py, ex, ey, dist
+                    cr = abx[k] * wy - aby[k] * wx
+                    if cr != cr or cmin != cmin:
+                        cmin = np.nan
+                    elif cr < cmin:
+                        cmin = cr
+            inside = cmin >= 0.0
+            sc = max(bdist, 1e-12)
+            nx = bex / sc
+            ny = bey / sc
+            if inside:
+                d[b, o, n] = -bdist - rad
+                nx, ny = -nx, -ny
+            else:
+                d[b, o, n] = bdist - rad
+            nv[b, o, n, 0] = nx
+            nv[b, o, n, 1] = ny
+            Pt[b, o, n, 0] = bPx
+            Pt[b, o, n, 1] = bPy
+            dd_dpsi[b, o, n] = -(nx * -bPy + ny * bPx)
+            for j in range(n):
+                gx = dpx[0, j]
+                gy = dpy[0, j]
+                dd_dth[b, o, n, j] = -(nx * gx + ny * gy)
+                jg[b, o, n, 0, j] = gx + -bPy * a[b, j]
+                jg[b, o, n, 1, j] = gy + bPx * a[b, j]
+
+
+def clearances(ev: dict, psi: np.ndarray, obstacles: np.ndarray) -> BodyClearance:
+    """``dampers.clearances`` (same arguments, same ``BodyClearance``) by the compiled kernel.
+
+    ev : ``points`` (..., n+2, 2), ``dpoints`` (..., n+2, 2, n), ``corners`` (..., 4, 2), ``a``
+    (..., n) at psi0 = 0; psi : (...) [rad]; obstacles : (..., m, 3) centre [m] and radius [m].
+    """
+    pts0 = np.asarray(ev['points'], float)
+    n = pts0.shape[-2] - 2
+    batch = pts0.shape[:-2]
+    obstacles = np.asarray(obstacles, float)
+    m = obstacles.shape[-2]
+    B = n + 1
+    pts = np.ascontiguousarray(pts0.reshape((-1, n + 2, 2)))
+    N = pts.shape[0]
+    dpts = np.ascontiguousarray(np.asarray(ev['dpoints'], float).reshape((N, n + 2, 2, n)))
+    cor = np.ascontiguousarray(np.asarray(ev['corners'], float).reshape((N, 4, 2)))
+    a = np.ascontiguousarray(np.broadcast_to(np.asarray(ev['a'], float), batch + (n,)).reshape((N, n)))
+    ps = np.ascontiguousarray(np.broadcast_to(np.asarray(psi, float), batch).reshape(N))
+    ob = np.ascontiguousarray(np.broadcast_to(obstacles, batch + (m, 3)).reshape((N, m, 3)))
+    d = np.empty((N, m, B))
+    nv = np.empty((N, m, B, 2))
+    P = np.empty((N, m, B, 2))
+    dd_dth = np.empty((N, m, B, n))
+    dd_dpsi = np.empty((N, m, B))
+    jg = np.empty((N, m, B, 2, n))
+    _clearance_kernel(pts, dpts, cor, a, ps, ob, d, nv, P, dd_dth, dd_dpsi, jg)
+    sh = batch + (m, B)
+    return BodyClearance(d.reshape(sh), nv.reshape(sh + (2,)), P.reshape(sh + (2,)),
+                         dd_dth.reshape(sh + (n,)), dd_dpsi.reshape(sh), jg.reshape(sh + (2, n)))
+
+
+def warm_up(bm) -> None:
+    """Compile (or load from the cache) both kernels for ``bm``'s arm, so the first control step
+    does not pay for it."""
+    n = bm.n
+    ev = evaluate(bm, np.zeros((2, n)), np.zeros((2, n)), np.zeros(2), dynamics=True, da=True)
+    evaluate(bm, np.zeros((2, n)), np.zeros((2, n)), np.zeros(2), dynamics=False, with_a=True)
+    clearances(ev, np.zeros(2), np.array([[[1.0, 1.0, 0.1]], [[1.0, 1.0, 0.1]]]))

@@ -1,0 +1,118 @@
+"""The compiled kernels (ffsm_nmpc_node.kernels) against the numpy reference they replace.
+
+The numpy path (``BarycentricModel.evaluate``, ``dampers.clearances``) is the reference (itself
+tested against ``ffsm_model`` and finite differences in test_barycentric.py / test_dampers.py); the
+compiled one must give the same outputs to 1e-12 on random states, obstacles inside and outside
+the bodies, and every batch shape the controller uses; a closed loop with either must command the
+same torques.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ffsm_model.model import default_model
+from ffsm_nmpc_node import kernels
+from ffsm_nmpc_node.barycentric import BarycentricModel
+from ffsm_nmpc_node.dampers import clearances
+from ffsm_nmpc_node.mpc import NmpcController
+
+pytestmark = pytest.mark.skipif(not kernels.AVAILABLE, reason='numba not installed')
+
+TOL = 1e-12
+
+
+@pytest.fixture(scope='module')
+def bm():
+    return BarycentricModel(default_model())
+
+
+def _close(a, b):
+    a, b = np.asarray(a), np.asarray(b)
+    assert a.shape == b.shape
+    scale = np.maximum(1.0, np.abs(a))
+    return float(np.max(np.abs(a - b) / scale)) if a.size else 0.0
+
+
+@pytest.mark.parametrize('batch', [(1,), (21,), (6, 3), (2, 3, 4)])
+@pytest.mark.parametrize('kw', [dict(dynamics=True, da=True), dict(dynamics=True),
+                                dict(dynamics=False, with_a=True), dict(dynamics=False)])
+def test_evaluate_matches_the_numpy_model(bm, batch, kw):
+    rng = np.random.default_rng(len(batch) * 7 + len(kw))
+    th = rng.uniform(-np.pi, np.pi, batch + (bm.n,))
+    thd = rng.normal(0.0, 2.0, batch + (bm.n,))
+    psi = rng.uniform(-np.pi, np.pi, batch)
+    ref = bm.evaluate(th, thd, psi, **kw)
+    got = kernels.evaluate(bm, th, thd, psi, **kw)
+    assert ref.keys() == got.keys()
+    for key in ref:
+        assert _close(ref[key], got[key]) <= TOL, key
+
+
+@pytest.mark.parametrize('batch', [(1,), (20,), (4, 4)])
+def test_clearances_match_the_numpy_reference(bm, batch):
+    rng = np.random.default_rng(sum(batch))
+    th = rng.uniform(-np.pi, np.pi, batch + (bm.n,))
+    psi = rng.uniform(-np.pi, np.pi, batch)
+    ev = bm.evaluate(th, np.zeros_like(th), np.zeros(batch), dynamics=False, with_a=True)
+    m = 6
+    obs = np.empty(batch + (m, 3))
+    obs[..., :2] = rng.uniform(-1.5, 1.5, batch + (m, 2))
+    obs[..., 2] = rng.uniform(0.02, 0.3, batch + (m,))
+    # one centre exactly inside the base (its CoM, rotated), one on a joint (zero distance)
+    c, s = np.cos(psi), np.sin(psi)
+    p0, p2 = ev['points'][..., 0, :], ev['points'][..., 2, :]
+    obs[..., 0, 0], obs[..., 0, 1] = c * p0[..., 0] - s * p0[..., 1], s * p0[..., 0] + c * p0[..., 1]
+    obs[..., 1, 0], obs[..., 1, 1] = c * p2[..., 0] - s * p2[..., 1], s * p2[..., 0] + c * p2[..., 1]
+    ref = clearances(ev, psi, obs)
+    got = kernels.clearances(ev, psi, obs)
+    assert (ref.d[..., 0, -1] < 0).all(), 'the first obstacle is inside the base'
+    for f in ref._fields:
+        assert _close(getattr(ref, f), getattr(got, f)) <= TOL, f
+
+
+def test_clearances_broadcast_obstacles_like_the_controller(bm):
+    # _active_damper_rows passes the obstacles of each damper step broadcast over the perturbed states
+    rng = np.random.default_rng(3)
+    th = rng.uniform(-np.pi, np.pi, (5, bm.n + 1, bm.n))
+    ev = bm.evaluate(th, np.zeros_like(th), np.zeros(th.shape[:-1]), dynamics=False, with_a=True)
+    psi = rng.uniform(-1, 1, th.shape[:-1])
+    ob = np.concatenate([rng.uniform(-1.5, 1.5, (5, 3, 2)), np.full((5, 3, 1), 0.1)], axis=-1)
+    obs = np.broadcast_to(ob[:, None], (5, bm.n + 1, 3, 3))
+    ref, got = clearances(ev, psi, obs), kernels.clearances(ev, psi, obs)
+    for f in ref._fields:
+        assert _close(getattr(ref, f), getattr(got, f)) <= TOL, f
+
+
+def test_kernels_choice_is_checked():
+    with pytest.raises(ValueError, match='kernels'):
+        NmpcController(default_model(), kernels='fortran')
+
+
+def test_closed_loop_with_either_kernel_commands_the_same_torque():
+    """The bench's scenario with five obstacles near the arm (damper rows active): both
+    controllers see the same states (one plant, the numba controller's torque applied) and must
+    command the same torque to 1e-9 N m at every step."""
+    from ffsm_bench import bench
+    from ffsm_model import model as fm
+    from ffsm_nmpc_node.config import config_from_dict
+    from ffsm_sim.plant import Plant
+    model = default_model()
+    cfg = config_from_dict({'h': 0.01, 'Np': 20, 'Nc': 10, 'max_obstacles': 5})
+    ref_ctrl = NmpcController(model, cfg, kernels='numpy')
+    fast = NmpcController(model, cfg, kernels='numba')
+    assert (ref_ctrl.kernels, fast.kernels) == ('numpy', 'numba')
+    q0 = fm.configuration_at_rest(model, bench.initial_theta_on_circle(model))
+    plant = Plant(model, 0.001, 10, q0=q0, qd0=np.zeros_like(q0))
+    obs = bench.obstacles_near_arm(5)
+    active = 0
+    for k in range(150):
+        t = 0.01 * k
+        q, qd = plant.state
+        r = bench.reference(t + 0.01 * np.arange(1, 21))
+        a, b = ref_ctrl.step(t, q, qd, r, obs), fast.step(t, q, qd, r, obs)
+        assert np.max(np.abs(a.tau - b.tau)) <= 1e-9, k
+        assert a.active_dampers == b.active_dampers
+        active += b.active_dampers
+        plant.step(b.tau)
+    assert active > 0, 'the scenario exercises the damper rows'
