@@ -89,28 +89,34 @@ def test_kernels_choice_is_checked():
         NmpcController(default_model(), kernels='fortran')
 
 
-def test_closed_loop_with_either_kernel_commands_the_same_torque():
-    """The bench's scenario with five obstacles near the arm (damper rows active): both
-    controllers see the same states (one plant, the numba controller's torque applied) and must
-    command the same torque to 1e-9 N m at every step."""
+@pytest.mark.parametrize('moving, braking', [(False, True), (True, True), (True, False)])
+def test_closed_loop_with_either_kernel_commands_the_same_torque(moving, braking):
+    """The bench's scenario with five obstacles near the arm (damper rows active), static or
+    moving, braking-curve gains or the constant gain: both controllers see the same states (one
+    plant, the numba controller's torque applied) and must command the same torque to 1e-9 N m at
+    every step."""
     from ffsm_bench import bench
     from ffsm_model import model as fm
     from ffsm_nmpc_node.config import config_from_dict
     from ffsm_sim.plant import Plant
     model = default_model()
-    cfg = config_from_dict({'h': 0.01, 'Np': 20, 'Nc': 10, 'max_obstacles': 5})
+    cfg = config_from_dict({'h': 0.01, 'Np': 20, 'Nc': 10, 'max_obstacles': 5, 'damper_braking': braking})
     ref_ctrl = NmpcController(model, cfg, kernels='numpy')
     fast = NmpcController(model, cfg, kernels='numba')
     assert (ref_ctrl.kernels, fast.kernels) == ('numpy', 'numba')
     q0 = fm.configuration_at_rest(model, bench.initial_theta_on_circle(model))
     plant = Plant(model, 0.001, 10, q0=q0, qd0=np.zeros_like(q0))
     obs = bench.obstacles_near_arm(5)
+    if moving:
+        obs[:, 2:4] = -0.2 * obs[:, 0:2] / np.hypot(obs[:, 0], obs[:, 1])[:, None]   # 0.2 m/s inwards
     active = 0
     for k in range(150):
         t = 0.01 * k
         q, qd = plant.state
         r = bench.reference(t + 0.01 * np.arange(1, 21))
-        a, b = ref_ctrl.step(t, q, qd, r, obs), fast.step(t, q, qd, r, obs)
+        o = obs.copy()
+        o[:, 0:2] += t * obs[:, 2:4]
+        a, b = ref_ctrl.step(t, q, qd, r, o), fast.step(t, q, qd, r, o)
         assert np.max(np.abs(a.tau - b.tau)) <= 1e-9, k
         assert a.active_dampers == b.active_dampers
         active += b.active_dampers

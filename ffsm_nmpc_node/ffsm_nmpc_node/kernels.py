@@ -28,7 +28,7 @@ import numpy as np
 
 from ffsm_nmpc_node.dampers import BodyClearance
 
-__all__ = ['AVAILABLE', 'evaluate', 'clearances', 'warm_up']
+__all__ = ['AVAILABLE', 'evaluate', 'clearances', 'damper_rows', 'warm_up']
 
 os.environ.setdefault('NUMBA_CACHE_DIR', os.path.join(sys.prefix, 'numba_cache'))
 
@@ -157,6 +157,15 @@ def _evaluate_kernel(W, S, G, Idiag, alpha, bl, theta, theta_dot, psi0, dyn, wan
                     da_out[b, i, m] = -s / den + num[i] * q
 
 
+def _flat(x, shape: tuple, flat: tuple) -> np.ndarray:
+    """``x`` broadcast to ``shape``, as a C-contiguous float array of shape ``flat`` (no copy when
+    it already is one: np.broadcast_to costs more than the kernels' work at these sizes)."""
+    x = np.asarray(x, float)
+    if x.shape != shape:
+        x = np.broadcast_to(x, shape)
+    return np.ascontiguousarray(x).reshape(flat)
+
+
 def evaluate(bm, theta: np.ndarray, theta_dot: np.ndarray, psi0: np.ndarray, dynamics: bool = True,
              da: bool = False, with_a: bool = False) -> dict:
     """``bm.evaluate(...)`` (``BarycentricModel``, same arguments and keys) by the compiled kernel.
@@ -166,9 +175,9 @@ def evaluate(bm, theta: np.ndarray, theta_dot: np.ndarray, psi0: np.ndarray, dyn
     theta = np.asarray(theta, float)
     n = theta.shape[-1]
     batch = theta.shape[:-1]
-    th = np.ascontiguousarray(theta.reshape(-1, n))
-    thd = np.ascontiguousarray(np.broadcast_to(np.asarray(theta_dot, float), theta.shape).reshape(-1, n))
-    ps = np.ascontiguousarray(np.broadcast_to(np.asarray(psi0, float), batch).reshape(-1))
+    th = _flat(theta, theta.shape, (-1, n))
+    thd = _flat(theta_dot, theta.shape, (-1, n))
+    ps = _flat(psi0, batch, (-1,))
     N = th.shape[0]
     P = bm.W.shape[0]
     want_a = bool(dynamics or da or with_a)
@@ -321,9 +330,9 @@ def clearances(ev: dict, psi: np.ndarray, obstacles: np.ndarray) -> BodyClearanc
     N = pts.shape[0]
     dpts = np.ascontiguousarray(np.asarray(ev['dpoints'], float).reshape((N, n + 2, 2, n)))
     cor = np.ascontiguousarray(np.asarray(ev['corners'], float).reshape((N, 4, 2)))
-    a = np.ascontiguousarray(np.broadcast_to(np.asarray(ev['a'], float), batch + (n,)).reshape((N, n)))
-    ps = np.ascontiguousarray(np.broadcast_to(np.asarray(psi, float), batch).reshape(N))
-    ob = np.ascontiguousarray(np.broadcast_to(obstacles, batch + (m, 3)).reshape((N, m, 3)))
+    a = _flat(ev['a'], batch + (n,), (N, n))
+    ps = _flat(psi, batch, (N,))
+    ob = _flat(obstacles, batch + (m, 3), (N, m, 3))
     d = np.empty((N, m, B))
     nv = np.empty((N, m, B, 2))
     P = np.empty((N, m, B, 2))
@@ -334,6 +343,96 @@ def clearances(ev: dict, psi: np.ndarray, obstacles: np.ndarray) -> BodyClearanc
     sh = batch + (m, B)
     return BodyClearance(d.reshape(sh), nv.reshape(sh + (2,)), P.reshape(sh + (2,)),
                          dd_dth.reshape(sh + (n,)), dd_dpsi.reshape(sh), jg.reshape(sh + (2, n)))
+
+
+@_jit
+def _damper_row_kernel(jk, om, bb, s1, thd, vo, nrm, jg, d, dd_dth, dd_dpsi, pn, pj, Dpsi, xi_e, D_e, a_brk,
+                       use_brk, d_u, h, eps, out_x, d_out, ddot_out, gain_out, brk_out):
+    r_n = jk.shape[0]
+    n = thd.shape[1]
+    Np = Dpsi.shape[0]
+    nX = Dpsi.shape[2]
+    cap = 0.5 / h
+    for r in range(r_n):
+        j, o, b = jk[r], om[r], bb[r]
+        # d_dot = nv^T (v_o - J_g theta_dot) at the nominal, and at the n theta- and the psi-perturbed states
+        ddot = nrm[j, o, b, 0] * vo[o, 0] + nrm[j, o, b, 1] * vo[o, 1]
+        s = 0.0
+        for k in range(n):
+            s += (nrm[j, o, b, 0] * jg[j, o, b, 0, k] + nrm[j, o, b, 1] * jg[j, o, b, 1, k]) * thd[r, k]
+        ddot = ddot - s
+        gain = xi_e[o] / D_e[o, b]
+        dr = d[j, o, b]
+        brk = False
+        if use_brk:
+            g = dr - d_u
+            kb = math.sqrt(2.0 * a_brk[o, b] / max(g, 1e-12))
+            kb = min(kb, cap)
+            brk = kb >= gain
+            gain = max(gain, kb)
+        # psi-perturbed state (batch index n)
+        q = pn[j, n, o, b, 0] * vo[o, 0] + pn[j, n, o, b, 1] * vo[o, 1]
+        s = 0.0
+        for x in range(2):
+            for k in range(n):
+                s += pn[j, n, o, b, x] * pj[j, n, o, b, x, k] * thd[r, k]
+        dpsi = ((q - s) - ddot) / eps
+        i = s1[r]
+        ddp = dd_dpsi[j, o, b]
+        # row . dX = gain dd/dX - nJ (theta_dot_i slot) + d d_dot / d psi_i Dpsi_i + d d_dot / d theta_i
+        for t in range(Np):
+            for x in range(nX):
+                dv = ddp * Dpsi[i, t, x]
+                out_x[r_n + r, t * nX + x] = dv
+                out_x[r, t * nX + x] = gain * dv + dpsi * Dpsi[i, t, x]
+        for k in range(n):
+            dv = out_x[r_n + r, i * nX + k] + dd_dth[j, o, b, k]
+            out_x[r_n + r, i * nX + k] = dv
+            # theta_k-perturbed state (batch index k)
+            q = pn[j, k, o, b, 0] * vo[o, 0] + pn[j, k, o, b, 1] * vo[o, 1]
+            s = 0.0
+            for x in range(2):
+                for kk in range(n):
+                    s += pn[j, k, o, b, x] * pj[j, k, o, b, x, kk] * thd[r, kk]
+            dth = ((q - s) - ddot) / eps
+            out_x[r, i * nX + k] = gain * dv + dpsi * Dpsi[i, i, k] + dth
+            nJ = nrm[j, o, b, 0] * jg[j, o, b, 0, k] + nrm[j, o, b, 1] * jg[j, o, b, 1, k]
+            out_x[r, i * nX + n + k] = out_x[r, i * nX + n + k] - nJ
+        d_out[r] = dr
+        ddot_out[r] = ddot
+        gain_out[r] = gain
+        brk_out[r] = brk
+
+
+def damper_rows(jk, om, bb, s1, thd, vo, cl: BodyClearance, clb: BodyClearance, Dpsi, xi_e, D_e, a_brk,
+                d_u: float, h: float, eps: float):
+    """The per-row arithmetic of ``NmpcController._active_damper_rows`` in one compiled loop.
+
+    Rows ``r`` = (damper step ``jk``, obstacle ``om``, body ``bb``) index ``cl`` (nk, ma, B, ...);
+    ``clb`` the clearances at the states perturbed by ``eps`` in theta_1..n and psi (nk, n+1, ma, B,
+    ...); ``s1`` (r,) the horizon index of the row's state, ``thd`` (r, n) its joint rates, ``vo``
+    (ma, 2) the obstacle velocities; ``Dpsi`` (Np, Np, 2n); ``xi_e`` (ma,), ``D_e`` (ma, B), ``a_brk``
+    (ma, B) or None (constant gain). Returns ``(X, d, ddot, gain, braking)``: ``X`` (2r, Np 2n)
+    stacks the rows' gradients in the stacked state (the row, then the clearance gradient
+    ``d d / d X``), ``d`` the nominal clearances, ``ddot`` the nominal d_dot, ``gain`` and
+    ``braking`` as in the numpy path.
+    """
+    r = jk.size
+    Np, nX = Dpsi.shape[0], Dpsi.shape[2]
+    out = np.empty((2 * r, Np * nX))
+    d = np.empty(r)
+    ddot = np.empty(r)
+    gain = np.empty(r)
+    brk = np.empty(r, np.bool_)
+    use = a_brk is not None
+    ab = np.ascontiguousarray(a_brk, float) if use else np.zeros((1, 1))
+    _damper_row_kernel(jk, om, bb, s1, np.ascontiguousarray(thd), np.ascontiguousarray(vo),
+                       np.ascontiguousarray(cl.normal), np.ascontiguousarray(cl.jg), np.ascontiguousarray(cl.d),
+                       np.ascontiguousarray(cl.dd_dtheta), np.ascontiguousarray(cl.dd_dpsi),
+                       clb.normal, clb.jg, np.ascontiguousarray(Dpsi), np.ascontiguousarray(xi_e, float),
+                       np.ascontiguousarray(D_e, float), ab, use, float(d_u), float(h), float(eps),
+                       out, d, ddot, gain, brk)
+    return out, d, ddot, gain, brk
 
 
 def warm_up(bm) -> None:

@@ -700,14 +700,33 @@ class NmpcController:
         psib[:] = psi_s[:, None]
         psib[:, n] = psi_s + eps
         clb = self._clearances(evb, psib, np.broadcast_to(ob[:, None], (nk, n + 1) + ob.shape[1:]))
+        # only the active (step, obstacle, body) rows from here on
+        jk, om, bb = np.nonzero(act)
+        s1 = sk[jk] - 1                                           # horizon index of the row's state
+        thd = Xall[sk, n:][jk]                                    # (r, n)
+        if self.kernels == 'numba':
+            X2, d_r, ddot_nom, gain, braking = kernels.damper_rows(
+                jk, om, bb, s1, thd, obs[:, 2:4], cl, clb, Dpsi, xi_e, D_e, a_brk, d_u, c.h, eps)
+            both = X2 @ self._Th
+        else:
+            both, d_r, ddot_nom, gain, braking = self._damper_row_data(cl, clb, jk, om, bb, s1, thd, obs, Dpsi,
+                                                                       xi_e, D_e, a_brk, d_u, eps)
+        row_u, Gd = both[:jk.size], both[jk.size:]                # (r, n_u) each
+        const = ddot_nom + gain * (d_r - d_u)                     # row . dX + const + s >= 0
+        lb = -const + row_u @ dU_nom                              # row_u dU + s >= lb
+        pairs = oa[om] * B + bb
+        rows = L.rows_damp.start + pairs * nd + ks[jk]
+        o = np.argsort(rows)                                      # the layout's row order
+        return rows[o], pairs[o], row_u[o], lb[o], d_r[o], Gd[o], braking[o]
+
+    def _damper_row_data(self, cl, clb, jk, om, bb, s1, thd, obs, Dpsi, xi_e, D_e, a_brk, d_u, eps):
+        """The rows' gradients (numpy reference of ``kernels.damper_rows``): ``(both, d, d_dot, gain,
+        braking)``, ``both`` (2r, n_u) the rows in dU stacked over their clearance gradients."""
+        c, n = self.config, self.n
         # contiguous copies: the same memory layout (and so the same reduction order) as separate calls
         clp, clq = (BodyClearance(*(np.ascontiguousarray(f[:, sel]) for f in clb))
                     for sel in (slice(0, n), n))
-        # only the active (step, obstacle, body) rows from here on
-        jk, om, bb = np.nonzero(act)
         r_ = np.arange(jk.size)
-        s1 = sk[jk] - 1                                           # horizon index of the row's state
-        thd = Xall[sk, n:][jk]                                    # (r, n)
         vo_ = obs[om, 2:4]                                        # (r, 2)
         nrm, jg = cl.normal[jk, om, bb], cl.jg[jk, om, bb]        # (r, 2), (r, 2, n)
         # velocity part: d_dot = nv^T (v_o - Jg theta_dot)
@@ -736,13 +755,7 @@ class NmpcController:
         row_x[r_, s1, :n] += dddot_dth
         nX = c.Np * 2 * n
         both = np.concatenate([row_x.reshape(-1, nX), dd_dX.reshape(-1, nX)]) @ self._Th
-        row_u, Gd = both[:jk.size], both[jk.size:]                # (r, n_u) each
-        const = ddot_nom + gain * (d_r - d_u)                     # row . dX + const + s >= 0
-        lb = -const + row_u @ dU_nom                              # row_u dU + s >= lb
-        pairs = oa[om] * B + bb
-        rows = L.rows_damp.start + pairs * nd + ks[jk]
-        o = np.argsort(rows)                                      # the layout's row order
-        return rows[o], pairs[o], row_u[o], lb[o], d_r[o], Gd[o], braking[o]
+        return both, d_r, ddot_nom, gain, braking
 
     # ------------------------------------------------------------------ fallbacks
     def _first_step_rows(self, damp: _Dampers, u_prev: np.ndarray):
