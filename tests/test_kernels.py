@@ -122,3 +122,38 @@ def test_closed_loop_with_either_kernel_commands_the_same_torque(moving, braking
         active += b.active_dampers
         plant.step(b.tau)
     assert active > 0, 'the scenario exercises the damper rows'
+
+
+def test_linearisation_and_stopping_distance_match_the_numpy_path():
+    """The compiled output sensitivity (psi along the horizon, d psi / d x, EE, d Y / d dU) and the
+    stopping distance against the controller's numpy code at random states, obstacles moving."""
+    from ffsm_nmpc_node.config import config_from_dict
+    model = default_model()
+    cfg = config_from_dict({'h': 0.01, 'Np': 20, 'Nc': 10, 'max_obstacles': 3})
+    ref_ctrl, fast = NmpcController(model, cfg, kernels='numpy'), NmpcController(model, cfg, kernels='numba')
+    rng = np.random.default_rng(11)
+    n = model.n
+    for _ in range(5):
+        q = np.concatenate([rng.normal(0, 0.1, 2), rng.uniform(-np.pi, np.pi, 1 + n)])
+        qd = np.concatenate([rng.normal(0, 0.05, 3), rng.normal(0, 1.0, n)])
+        for ctrl in (ref_ctrl, fast):
+            ctrl._u_prev = np.full(n, 0.3)
+        noms = []
+        for ctrl in (ref_ctrl, fast):
+            nom = ctrl._nominal_rollout(q, qd)
+            ctrl._linearise(nom, q)
+            noms.append(nom)
+        a, b = noms
+        for f in ('psi_all', 'Dpsi', 'offset', 'ee', 'Y_nom', 'Gy'):
+            assert _close(getattr(a, f), getattr(b, f)) <= TOL, f
+        obs = np.concatenate([rng.uniform(-1.5, 1.5, (3, 2)), rng.normal(0, 0.3, (3, 2)),
+                              rng.uniform(0.05, 0.2, (3, 1))], axis=1)
+        steps = ref_ctrl.L.damp_steps
+        ob = np.concatenate([obs[None, :, 0:2] + (steps * 0.01)[:, None, None] * obs[None, :, 2:4] - a.offset,
+                             np.broadcast_to(obs[None, :, 4:5], (len(steps), 3, 1))], axis=-1)
+        cl = clearances({k: a.ev[k][steps] for k in ('points', 'dpoints', 'corners', 'a')}, a.psi_all[steps], ob)
+        thd = a.X[steps[0], n:]
+        s_ref = ref_ctrl._stopping_distance(a.ev, cl, steps[0], obs, thd, with_cap=True)
+        s_fast = fast._stopping_distance(a.ev, cl, steps[0], obs, thd, with_cap=True)
+        for x, y in zip(s_ref, s_fast):
+            assert _close(x, y) <= TOL

@@ -28,7 +28,7 @@ import numpy as np
 
 from ffsm_nmpc_node.dampers import BodyClearance
 
-__all__ = ['AVAILABLE', 'evaluate', 'clearances', 'damper_rows', 'warm_up']
+__all__ = ['AVAILABLE', 'evaluate', 'clearances', 'damper_rows', 'linearise', 'stopping_distance', 'warm_up']
 
 os.environ.setdefault('NUMBA_CACHE_DIR', os.path.join(sys.prefix, 'numba_cache'))
 
@@ -433,6 +433,121 @@ def damper_rows(jk, om, bb, s1, thd, vo, cl: BodyClearance, clb: BodyClearance, 
                        np.ascontiguousarray(D_e, float), ab, use, float(d_u), float(h), float(eps),
                        out, d, ddot, gain, brk)
     return out, d, ddot, gain, brk
+
+
+@_jit
+def _linearise_kernel(a, da, thd, pe, dpe, p00, psi, q01, h, wmask, psi_all, Dpsi, offset, ee, Cy):
+    Np1, n = a.shape
+    Np = Np1 - 1
+    nX = 2 * n
+    # psi along the horizon: trapezoid of psi_dot = a . theta_dot
+    prev = 0.0
+    for i in range(n):
+        prev += a[0, i] * thd[0, i]
+    acc = 0.0
+    psi_all[0] = psi
+    for j in range(1, Np1):
+        rate = 0.0
+        for i in range(n):
+            rate += a[j, i] * thd[j, i]
+        acc += 0.5 * h * (prev + rate)
+        psi_all[j] = acc + psi
+        prev = rate
+    c0, s0 = math.cos(psi), math.sin(psi)
+    offset[0] = q01[0] - (c0 * p00[0] - s0 * p00[1])
+    offset[1] = q01[1] - (s0 * p00[0] + c0 * p00[1])
+    # d rate_i / d x_i, then d psi_j / d x_i = w_ji r_i
+    rv = np.empty((Np, nX))
+    for i in range(Np):
+        for m in range(n):
+            s = 0.0
+            for k in range(n):
+                s += da[i + 1, k, m] * thd[i + 1, k]
+            rv[i, m] = s
+            rv[i, n + m] = a[i + 1, m]
+    for j in range(Np):
+        for i in range(Np):
+            for x in range(nX):
+                Dpsi[j, i, x] = wmask[j, i] * rv[i, x]
+    for j in range(Np1):
+        c, s = math.cos(psi_all[j]), math.sin(psi_all[j])
+        ee[j, 0] = (c * pe[j, 0] - s * pe[j, 1]) + offset[0]
+        ee[j, 1] = (s * pe[j, 0] + c * pe[j, 1]) + offset[1]
+    # C_y: d y_j = R_j dg_j dtheta_j + perp(y_j) dpsi_j
+    for j in range(Np):
+        c, s = math.cos(psi_all[j + 1]), math.sin(psi_all[j + 1])
+        py0 = -(ee[j + 1, 1] - offset[1])
+        py1 = ee[j + 1, 0] - offset[0]
+        for i in range(Np):
+            for x in range(nX):
+                Cy[2 * j, i * nX + x] = py0 * Dpsi[j, i, x]
+                Cy[2 * j + 1, i * nX + x] = py1 * Dpsi[j, i, x]
+        for k in range(n):
+            dx, dy = dpe[j + 1, 0, k], dpe[j + 1, 1, k]
+            Cy[2 * j, j * nX + k] += c * dx - s * dy
+            Cy[2 * j + 1, j * nX + k] += s * dx + c * dy
+
+
+def linearise(ev: dict, thd: np.ndarray, psi: float, q01: np.ndarray, h: float, wmask: np.ndarray):
+    """The output sensitivity of ``NmpcController._linearise`` (relinearised path) in one compiled loop.
+
+    ev : the model at the Np+1 nominal points (``points``, ``dpoints``, ``a``, ``da``); thd (Np+1, n)
+    the nominal joint rates [rad/s]; psi the measured base attitude [rad]; q01 (2,) the measured base
+    position [m]; h [s]; wmask (Np, Np) the trapezoid weights ``w_ji``.
+    Returns ``(psi_all (Np+1,), Dpsi (Np, Np, 2n), offset (2,), ee (Np+1, 2), Cy (2 Np, Np 2n))``.
+    """
+    a = ev['a']
+    Np1, n = a.shape
+    Np = Np1 - 1
+    psi_all = np.empty(Np1)
+    Dpsi = np.empty((Np, Np, 2 * n))
+    offset = np.empty(2)
+    ee = np.empty((Np1, 2))
+    Cy = np.empty((2 * Np, Np * 2 * n))
+    pts = ev['points']
+    _linearise_kernel(a, ev['da'], np.ascontiguousarray(thd), np.ascontiguousarray(pts[:, -1]),
+                      np.ascontiguousarray(ev['dpoints'][:, -1]), np.ascontiguousarray(pts[0, 0]), float(psi),
+                      np.ascontiguousarray(q01, float), float(h), wmask, psi_all, Dpsi, offset, ee, Cy)
+    return psi_all, Dpsi, offset, ee, Cy
+
+
+@_jit
+def _stopping_kernel(H, cb, nrm, jg, thd, vo, tau_max, share, floor, stop, cap):
+    m, B = nrm.shape[0], nrm.shape[1]
+    n = thd.shape[0]
+    nJ = np.empty((n, m * B))
+    for o in range(m):
+        for b in range(B):
+            for k in range(n):
+                nJ[k, o * B + b] = nrm[o, b, 0] * jg[o, b, 0, k] + nrm[o, b, 1] * jg[o, b, 1, k]
+    g = np.linalg.solve(H, nJ)                     # (n, m B): H^-1 nJ^T (H symmetric)
+    for o in range(m):
+        for b in range(B):
+            r = o * B + b
+            s1 = 0.0
+            s2 = 0.0
+            s3 = 0.0
+            for k in range(n):
+                s1 += abs(g[k, r]) * tau_max[k]
+                s2 += g[k, r] * cb[k]
+                s3 += nJ[k, r] * thd[k]
+            cp = max(share * (s1 - abs(s2)), floor)
+            v = max(s3 - (nrm[o, b, 0] * vo[o, 0] + nrm[o, b, 1] * vo[o, 1]), 0.0)
+            stop[o, b] = v * v / cp
+            cap[o, b] = cp
+
+
+def stopping_distance(H, cb, normal, jg, thd, vo, tau_max, share: float, floor: float):
+    """``NmpcController._stopping_distance`` (``with_cap``) in one compiled loop: ``(distance (m, B)
+    [m], deceleration (m, B) [m/s^2])`` from H (n, n), c (n,), the normals (m, B, 2) and generalized
+    Jacobians (m, B, 2, n) at the step, its joint rates thd (n,) and the obstacle velocities vo (m, 2)."""
+    m, B = normal.shape[0], normal.shape[1]
+    stop = np.empty((m, B))
+    cap = np.empty((m, B))
+    _stopping_kernel(np.ascontiguousarray(H), np.ascontiguousarray(cb), np.ascontiguousarray(normal),
+                     np.ascontiguousarray(jg), np.ascontiguousarray(thd), np.ascontiguousarray(vo, float),
+                     tau_max, float(share), float(floor), stop, cap)
+    return stop, cap
 
 
 def warm_up(bm) -> None:

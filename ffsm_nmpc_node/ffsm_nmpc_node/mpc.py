@@ -311,6 +311,7 @@ class NmpcController:
         self._jj = jj
         self._wmask = np.where(jj[:, None] > jj[None, :], c.h,
                                np.where(jj[:, None] == jj[None, :], 0.5 * c.h, 0.0))[:, :, None]
+        self._wmask2 = np.ascontiguousarray(self._wmask[:, :, 0])
         self._psi0_zero = np.zeros(Np + 1)
         self._apply_live(c)
         self._brake_rows = (np.arange(Np)[:, None] * 2 * n + n + np.arange(n)[None, :]).ravel()
@@ -426,6 +427,11 @@ class NmpcController:
             th_eval = np.broadcast_to(theta, th_all.shape)
             thd_eval = np.broadcast_to(theta_dot, thd_all.shape)
         ev = self._evaluate(th_eval, thd_eval, self._psi0_zero, dynamics=True, da=True)
+        if c.relinearize and self.kernels == 'numba':
+            psi_all, Dpsi, offset, ee, Cy = kernels.linearise(ev, thd_all, nom.psi, q[0:2], c.h, self._wmask2)
+            nom.ev, nom.psi_all, nom.Dpsi, nom.offset, nom.ee, nom.Y_nom = ev, psi_all, Dpsi, offset, ee, ee[1:]
+            nom.Gy = Cy @ self._Th
+            return
         a, da = ev['a'], ev['da']                                 # (Np+1, n), (Np+1, n, n)
         if c.relinearize:
             # psi along the horizon (trapezoid of psi_dot = a . theta_dot) and its sensitivity
@@ -656,6 +662,10 @@ class NmpcController:
         (m, B) the deceleration [m/s^2] (used by ``damper_braking``).
         """
         H, cb = ev['H'][step], ev['c'][step]
+        if self.kernels == 'numba':
+            stop, cap = kernels.stopping_distance(H, cb, cl.normal[0], cl.jg[0], thd, obs[:, 2:4], self.tau_max,
+                                                  self.config.stopping_decel_share, _BRAKE_FLOOR)
+            return (stop, cap) if with_cap else stop
         nrm = cl.normal[0]
         nJ = np.einsum('mbx,mbxk->mbk', nrm, cl.jg[0])                   # (m, B, n)
         g = np.linalg.solve(H, nJ.reshape(-1, self.n).T).T.reshape(nJ.shape)   # nJ H^-1 (H sym.)
