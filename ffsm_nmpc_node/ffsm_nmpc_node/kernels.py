@@ -512,42 +512,42 @@ def linearise(ev: dict, thd: np.ndarray, psi: float, q01: np.ndarray, h: float, 
 
 
 @_jit
-def _stopping_kernel(H, cb, nrm, jg, thd, vo, tau_max, share, floor, stop, cap):
+def _stopping_kernel(H, cb, nrm, jg, tau_max, share, floor, nJ_out, cap):
     m, B = nrm.shape[0], nrm.shape[1]
-    n = thd.shape[0]
+    n = H.shape[0]
     nJ = np.empty((n, m * B))
     for o in range(m):
         for b in range(B):
             for k in range(n):
-                nJ[k, o * B + b] = nrm[o, b, 0] * jg[o, b, 0, k] + nrm[o, b, 1] * jg[o, b, 1, k]
+                v = nrm[o, b, 0] * jg[o, b, 0, k] + nrm[o, b, 1] * jg[o, b, 1, k]
+                nJ[k, o * B + b] = v
+                nJ_out[o, b, k] = v
     g = np.linalg.solve(H, nJ)                     # (n, m B): H^-1 nJ^T (H symmetric)
     for o in range(m):
         for b in range(B):
             r = o * B + b
             s1 = 0.0
             s2 = 0.0
-            s3 = 0.0
             for k in range(n):
                 s1 += abs(g[k, r]) * tau_max[k]
                 s2 += g[k, r] * cb[k]
-                s3 += nJ[k, r] * thd[k]
-            cp = max(share * (s1 - abs(s2)), floor)
-            v = max(s3 - (nrm[o, b, 0] * vo[o, 0] + nrm[o, b, 1] * vo[o, 1]), 0.0)
-            stop[o, b] = v * v / cp
-            cap[o, b] = cp
+            cap[o, b] = max(share * (s1 - abs(s2)), floor)
 
 
 def stopping_distance(H, cb, normal, jg, thd, vo, tau_max, share: float, floor: float):
-    """``NmpcController._stopping_distance`` (``with_cap``) in one compiled loop: ``(distance (m, B)
-    [m], deceleration (m, B) [m/s^2])`` from H (n, n), c (n,), the normals (m, B, 2) and generalized
-    Jacobians (m, B, 2, n) at the step, its joint rates thd (n,) and the obstacle velocities vo (m, 2)."""
+    """``NmpcController._stopping_distance`` (``with_cap``): ``(distance (m, B) [m], deceleration
+    (m, B) [m/s^2])`` from H (n, n), c (n,), the normals (m, B, 2) and generalized Jacobians (m, B, 2,
+    n) at the step, its joint rates thd (n,) and the obstacle velocities vo (m, 2). The deceleration
+    (with H^-1) in one compiled loop; the closing speed ``v = nJ theta_dot - nv v_o`` stays numpy's
+    (its matmul rounds differently from a plain loop, by one ulp, and the loop would then differ
+    from the reference)."""
     m, B = normal.shape[0], normal.shape[1]
-    stop = np.empty((m, B))
+    nJ = np.empty((m, B, H.shape[0]))
     cap = np.empty((m, B))
     _stopping_kernel(np.ascontiguousarray(H), np.ascontiguousarray(cb), np.ascontiguousarray(normal),
-                     np.ascontiguousarray(jg), np.ascontiguousarray(thd), np.ascontiguousarray(vo, float),
-                     tau_max, float(share), float(floor), stop, cap)
-    return stop, cap
+                     np.ascontiguousarray(jg), tau_max, float(share), float(floor), nJ, cap)
+    v = np.maximum(nJ @ thd - np.einsum('mbx,mx->mb', normal, vo), 0.0)   # -d_dot
+    return v * v / cap, cap
 
 
 def warm_up(bm) -> None:

@@ -315,6 +315,8 @@ class NmpcController:
         self._psi0_zero = np.zeros(Np + 1)
         self._apply_live(c)
         self._brake_rows = (np.arange(Np)[:, None] * 2 * n + n + np.arange(n)[None, :]).ravel()
+        self._no_dampers = _Dampers(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, L.n_u)), np.zeros(0),
+                                    np.zeros(0), math.inf, None)
         self.solver = make_backend(c.qp_solver, c)
         self.backstop = PiqpBackend() if c.qp_solver == 'daqp' else None
         self.reset()
@@ -590,8 +592,7 @@ class NmpcController:
     def _dampers(self, nom: _Nominal, obs: np.ndarray) -> _Dampers:
         """The active damper rows (Eq. 21) in dU, their lower bounds and the rows' slack weights."""
         c, L, n = self.config, self.L, self.n
-        none = _Dampers(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, L.n_u)), np.zeros(0),
-                        np.zeros(0), math.inf, None)
+        none = self._no_dampers
         if L.n_pairs == 0 or obs.shape[0] == 0:
             return none
         ev, psi_all, Xall, Dpsi, dU_nom = nom.ev, nom.psi_all, nom.X, nom.Dpsi, nom.dU_nom
@@ -609,7 +610,9 @@ class NmpcController:
         # obstacle centres at the damper steps (constant velocity), in the CoM frame
         tj = steps * c.h
         oc = obs[None, :, 0:2] + tj[:, None, None] * obs[None, :, 2:4] - nom.offset       # (nd, m, 2)
-        ob = np.concatenate([oc, np.broadcast_to(obs[None, :, 4:5], (nd, m, 1))], axis=-1)
+        ob = np.empty((nd, m, 3))
+        ob[..., 0:2] = oc
+        ob[..., 2] = obs[:, 4]
         # nominal clearances at the damper steps; the derivatives of d_dot (forward differences
         # below) are needed only where a row is active
         cl = self._clearances({key: ev[key][steps] for key in ('points', 'dpoints', 'corners', 'a')},
@@ -637,9 +640,13 @@ class NmpcController:
         # the rows then follows the active rows, not the obstacles in view)
         oa = np.flatnonzero(act.any(axis=(0, 2)))
         ks = np.flatnonzero(act.any(axis=(1, 2)))
-        sub = BodyClearance(*(f[ks][:, oa] for f in cl))
+        if ks.size == nd and oa.size == m:
+            sub, act_s, ob_s = cl, act, ob
+        else:
+            ix = np.ix_(ks, oa)
+            sub, act_s, ob_s = BodyClearance(*(f[ix] for f in cl)), act[ix], ob[ix]
         rows_idx, pairs, G, lb, d_r, Gd, braking = self._active_damper_rows(
-            nom, sub, act[ks][:, oa], ks, oa, obs[oa], ob[ks][:, oa], xi_e[oa], D_e[oa], d_u,
+            nom, sub, act_s, ks, oa, obs[oa], ob_s, xi_e[oa], D_e[oa], d_u,
             a_brk[oa] if c.damper_braking else None)
         w = row_weights(d_r, braking, c)
         rest = float(dnom[~act].min()) if (~act).any() else math.inf
