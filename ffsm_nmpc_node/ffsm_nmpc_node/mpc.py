@@ -519,8 +519,10 @@ class NmpcController:
         """Solve; DAQP's backstop (PIQP) on anything but optimal; an iterate at the cap (OSQP, PIQP)
         is accepted when primal feasible to 1e-3 in the rows' units."""
         c, n = self.config, self.n
-        z0 = np.zeros(qp.P.shape[0])
-        z0[:self.L.n_u] = (nom.u_prev[None, :] + np.cumsum(nom.dU_nom.reshape(c.Nc, n), axis=0)).ravel()
+        z0 = None                            # the shifted plan: a warm start only OSQP uses
+        if self.solver.name == 'osqp':
+            z0 = np.zeros(qp.P.shape[0])
+            z0[:self.L.n_u] = (nom.u_prev[None, :] + np.cumsum(nom.dU_nom.reshape(c.Nc, n), axis=0)).ravel()
         sol = self.solver.solve(qp, z0)
         if sol.status != 'solved' and self.backstop is not None:
             self.counters['backstop_used'] += 1

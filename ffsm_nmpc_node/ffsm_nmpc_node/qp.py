@@ -231,7 +231,9 @@ class DaqpBackend:
         sc = qp.slack_cols if qp.slack_cols is not None else np.zeros(0, np.int64)
         ns = sc.size
         if ns:
-            perm = np.concatenate([sc, np.setdiff1d(np.arange(nz), sc)])
+            rest = np.ones(nz, bool)
+            rest[sc] = False
+            perm = np.concatenate([sc, np.flatnonzero(rest)])      # = [sc, the other columns in order]
             gen = np.arange(qp.A.shape[0] - ns)                  # the s >= 0 rows are the last ns
             H = qp.P[np.ix_(perm, perm)]
             f = qp.q[perm]
