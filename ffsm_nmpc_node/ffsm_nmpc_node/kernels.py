@@ -426,6 +426,7 @@ def damper_rows(jk, om, bb, s1, thd, vo, cl: BodyClearance, clb: BodyClearance, 
     brk = np.empty(r, np.bool_)
     use = a_brk is not None
     ab = np.ascontiguousarray(a_brk, float) if use else np.zeros((1, 1))
+    jk, om, bb, s1 = (np.ascontiguousarray(x, np.int64) for x in (jk, om, bb, s1))   # np.nonzero gives strided views
     _damper_row_kernel(jk, om, bb, s1, np.ascontiguousarray(thd), np.ascontiguousarray(vo),
                        np.ascontiguousarray(cl.normal), np.ascontiguousarray(cl.jg), np.ascontiguousarray(cl.d),
                        np.ascontiguousarray(cl.dd_dtheta), np.ascontiguousarray(cl.dd_dpsi),
@@ -551,9 +552,21 @@ def stopping_distance(H, cb, normal, jg, thd, vo, tau_max, share: float, floor: 
 
 
 def warm_up(bm) -> None:
-    """Compile (or load from the cache) both kernels for ``bm``'s arm, so the first control step
-    does not pay for it."""
-    n = bm.n
-    ev = evaluate(bm, np.zeros((2, n)), np.zeros((2, n)), np.zeros(2), dynamics=True, da=True)
-    evaluate(bm, np.zeros((2, n)), np.zeros((2, n)), np.zeros(2), dynamics=False, with_a=True)
-    clearances(ev, np.zeros(2), np.array([[[1.0, 1.0, 0.1]], [[1.0, 1.0, 0.1]]]))
+    """Compile (or load from the cache) every kernel for ``bm``'s arm with the argument types the
+    controller passes, so that no control step pays for it (cold, without a cache: tens of seconds
+    on a loaded 2-core machine; from the cache: well under a second, docs/history)."""
+    n, B = bm.n, bm.n + 1
+    z = np.zeros((3, n))
+    ev = evaluate(bm, z, z, np.zeros(3), dynamics=True, da=True)
+    evaluate(bm, z, z, np.zeros(3), dynamics=False, with_a=True)
+    obs = np.array([[[1.0, 1.0, 0.1]]] * 3)
+    cl = clearances(ev, np.zeros(3), obs)
+    linearise(ev, z, 0.0, np.zeros(2), 0.01, np.zeros((2, 2)))
+    stopping_distance(ev['H'][0], ev['c'][0], cl.normal[0], cl.jg[0], z[0], np.zeros((1, 2)), np.ones(n), 1.0, 0.05)
+    zb = np.zeros((1, n + 1, n))
+    evb = evaluate(bm, zb, zb, np.zeros((1, n + 1)), dynamics=False, with_a=True)
+    clb = clearances(evb, np.zeros((1, n + 1)), np.broadcast_to(obs[:1, None], (1, n + 1, 1, 3)))
+    idx = np.zeros(1, np.int64)
+    sub = BodyClearance(*(f[:1] for f in cl))
+    damper_rows(idx, idx, idx, idx, z[:1], np.zeros((1, 2)), sub, clb, np.zeros((2, 2, 2 * n)), np.ones(1),
+                np.ones((1, B)), np.ones((1, B)), 0.05, 0.01, 1e-6)
