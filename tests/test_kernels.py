@@ -157,3 +157,27 @@ def test_linearisation_and_stopping_distance_match_the_numpy_path():
         s_fast = fast._stopping_distance(a.ev, cl, steps[0], obs, thd, with_cap=True)
         for x, y in zip(s_ref, s_fast):
             assert _close(x, y) <= TOL
+
+
+def test_compiled_assemble_gives_the_same_qp():
+    """``qp.assemble(..., compiled=True)`` copies the same blocks into the same places: every array of
+    the QP equal (exactly) to the numpy assembly, on a step with active damper rows."""
+    from ffsm_nmpc_node.config import config_from_dict
+    from ffsm_bench import bench
+    from ffsm_model import model as fm
+    model = default_model()
+    ctrl = NmpcController(model, config_from_dict({'h': 0.01, 'Np': 20, 'Nc': 10, 'max_obstacles': 5}),
+                          kernels='numpy')
+    q0 = fm.configuration_at_rest(model, bench.initial_theta_on_circle(model))
+    obs = bench.obstacles_near_arm(5)
+    obs[:, 0:2] *= 0.85                       # closer to the arm: damper rows active at once
+    nom = ctrl._nominal_rollout(q0, np.zeros_like(q0))
+    ctrl._linearise(nom, q0)
+    P_du, q_du = ctrl._cost(nom, bench.reference(0.01 * np.arange(1, 21)))
+    damp = ctrl._dampers(nom, obs)
+    assert damp.rows.size > 0
+    ref = ctrl._constraints(nom, P_du, q_du, damp)
+    ctrl.kernels = 'numba'
+    got = ctrl._constraints(nom, P_du, q_du, damp)
+    for f in ('P', 'q', 'A', 'l', 'u', 'cols', 'rows', 'slack_cols'):
+        assert np.array_equal(getattr(ref, f), getattr(got, f)), f

@@ -28,7 +28,7 @@ import numpy as np
 
 from ffsm_nmpc_node.dampers import BodyClearance
 
-__all__ = ['AVAILABLE', 'evaluate', 'clearances', 'damper_rows', 'linearise', 'stopping_distance', 'warm_up']
+__all__ = ['AVAILABLE', 'evaluate', 'clearances', 'damper_rows', 'linearise', 'stopping_distance', 'assemble_arrays', 'warm_up']
 
 os.environ.setdefault('NUMBA_CACHE_DIR', os.path.join(sys.prefix, 'numba_cache'))
 
@@ -551,6 +551,87 @@ def stopping_distance(H, cb, normal, jg, thd, vo, tau_max, share: float, floor: 
     return v * v / cap, cap
 
 
+@_jit
+def _assemble_kernel(P_u, q_u, A_tau, l_tau, u_tau, held_rows, held_weight, A_bnd, l_bnd, u_bnd, G, lb,
+                     row_weight, slack_quadratic, n_e, damp_rows, damp_start, cols_s_start, bounds_start,
+                     slack_start, P, q, A, l, u, cols, rows):
+    n_u = P_u.shape[0]
+    nr = G.shape[0]
+    nz = n_u + n_e + nr
+    nt, nb = A_tau.shape[0], A_bnd.shape[0]
+    P[:, :] = 0.0
+    A[:, :] = 0.0
+    for i in range(n_u):
+        for j in range(n_u):
+            P[i, j] = P_u[i, j]
+        q[i] = q_u[i]
+    for i in range(n_u, n_u + n_e):
+        P[i, i] = held_weight
+        q[i] = 0.0
+    for k in range(nr):
+        i = n_u + n_e + k
+        P[i, i] = slack_quadratic
+        q[i] = row_weight[k]
+    for r in range(nt):
+        for j in range(n_u):
+            A[r, j] = A_tau[r, j]
+        l[r] = l_tau[r]
+        u[r] = u_tau[r]
+    for e in range(n_e):
+        A[held_rows[e], n_u + e] = -1.0
+    for r in range(nb):
+        for j in range(n_u):
+            A[nt + r, j] = A_bnd[r, j]
+        l[nt + r] = l_bnd[r]
+        u[nt + r] = u_bnd[r]
+    r0 = nt + nb
+    for k in range(nr):
+        for j in range(n_u):
+            A[r0 + k, j] = G[k, j]
+        A[r0 + k, n_u + n_e + k] = 1.0
+        l[r0 + k] = lb[k]
+        u[r0 + k] = np.inf
+        A[r0 + nr + k, n_u + n_e + k] = 1.0
+        l[r0 + nr + k] = 0.0
+        u[r0 + nr + k] = np.inf
+    for i in range(n_u + n_e):
+        cols[i] = i
+    for r in range(nt):
+        rows[r] = r
+    for r in range(nb):
+        rows[nt + r] = bounds_start + r
+    for k in range(nr):
+        di = damp_rows[k] - damp_start
+        cols[n_u + n_e + k] = cols_s_start + di
+        rows[r0 + k] = damp_rows[k]
+        rows[r0 + nr + k] = slack_start + di
+
+
+def assemble_arrays(layout, P_u, q_u, A_tau, l_tau, u_tau, held_weight, A_bnd, l_bnd, u_bnd, damp_rows, G, lb,
+                    row_weight, slack_quadratic):
+    """``qp.assemble``'s arrays ``(P, q, A, l, u, cols, rows)`` filled by one compiled loop (the same
+    values: it only copies the blocks into place)."""
+    L = layout
+    n_u, n_e = L.n_u, L.cols_e.stop - L.cols_e.start
+    nr = G.shape[0]
+    nz = n_u + n_e + nr
+    nt, nb = A_tau.shape[0], A_bnd.shape[0]
+    m = nt + nb + 2 * nr
+    P = np.empty((nz, nz))
+    q = np.empty(nz)
+    A = np.empty((m, nz))
+    l = np.empty(m)
+    u = np.empty(m)
+    cols = np.empty(nz, np.int64)
+    rows = np.empty(m, np.int64)
+    c = np.ascontiguousarray
+    _assemble_kernel(c(P_u), c(q_u), c(A_tau), c(l_tau), c(u_tau), c(L.held_rows, np.int64), float(held_weight),
+                     c(A_bnd, float), c(l_bnd, float), c(u_bnd, float), c(G), c(lb), c(row_weight, float),
+                     float(slack_quadratic), n_e, c(damp_rows, np.int64), L.rows_damp.start, L.cols_s.start,
+                     L.rows_bounds.start, L.rows_slack.start, P, q, A, l, u, cols, rows)
+    return P, q, A, l, u, cols, rows
+
+
 def warm_up(bm) -> None:
     """Compile (or load from the cache) every kernel for ``bm``'s arm with the argument types the
     controller passes, so that no control step pays for it (cold, without a cache: tens of seconds
@@ -570,3 +651,7 @@ def warm_up(bm) -> None:
     sub = BodyClearance(*(f[:1] for f in cl))
     damper_rows(idx, idx, idx, idx, z[:1], np.zeros((1, 2)), sub, clb, np.zeros((2, 2, 2 * n)), np.ones(1),
                 np.ones((1, B)), np.ones((1, B)), 0.05, 0.01, 1e-6)
+    f2, f1, i1 = np.zeros((1, 1)), np.zeros(1), np.zeros(1, np.int64)
+    _assemble_kernel(f2, f1, f2, f1, f1, i1, 1.0, f2, f1, f1, f2, f1, f1, 1.0, 1, i1, 0, 0, 0, 0,
+                     np.zeros((3, 3)), np.zeros(3), np.zeros((4, 3)), np.zeros(4), np.zeros(4),
+                     np.zeros(3, np.int64), np.zeros(4, np.int64))

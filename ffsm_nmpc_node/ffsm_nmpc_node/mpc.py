@@ -181,6 +181,8 @@ def shape_reference(R: np.ndarray, obs: np.ndarray, ee: np.ndarray, shoulder: np
         rel_all = R[None] - cen
         L_all = (obs[:, 4] + clearance) * reach
         hit = np.flatnonzero((np.einsum('mij,mij->mi', rel_all, rel_all) < (L_all * L_all)[:, None]).any(axis=1))
+        if not hit.size:
+            break                     # nothing moved: the second pass would find the same
         for i in hit:
             o = obs[i]
             rho = float(o[4]) + clearance
@@ -513,7 +515,7 @@ class NmpcController:
         P_u = Dm.T @ P_du @ Dm
         q_u = Dm.T @ (q_du - P_du @ wv)
         return assemble(L, P_u, q_u, A_tau_u, l_tau, u_tau, c.held_torque_weight, A_b, l_b, u_b,
-                        damp.rows, G_u, lb_u, damp.weight, c.slack_quadratic)
+                        damp.rows, G_u, lb_u, damp.weight, c.slack_quadratic, compiled=self.kernels == 'numba')
 
     def _solve(self, qp: Qp, nom: _Nominal) -> tuple[QpSolution, str]:
         """Solve; DAQP's backstop (PIQP) on anything but optimal; an iterate at the cap (OSQP, PIQP)

@@ -49,6 +49,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from ffsm_nmpc_node import kernels
 from ffsm_nmpc_node.config import QP_SOLVERS
 
 __all__ = ['QpLayout', 'Qp', 'QpSolution', 'assemble', 'objective', 'violation', 'make_backend',
@@ -151,19 +152,25 @@ class QpSolution(NamedTuple):
 def assemble(layout: QpLayout, P_u: np.ndarray, q_u: np.ndarray, A_tau: np.ndarray, l_tau: np.ndarray,
              u_tau: np.ndarray, held_weight: float, A_bnd: np.ndarray, l_bnd: np.ndarray,
              u_bnd: np.ndarray, damp_rows: np.ndarray, G: np.ndarray, lb: np.ndarray,
-             row_weight: np.ndarray, slack_quadratic: float) -> Qp:
+             row_weight: np.ndarray, slack_quadratic: float, compiled: bool = False) -> Qp:
     """The compact QP of one step in the layout's order, from its blocks in the input coordinates U.
 
     P_u (n_u, n_u), q_u (n_u,): the input part of the cost; A_tau (n_tau, n_u), l_tau, u_tau: all
     torque rows; A_bnd, l_bnd, u_bnd: the state-bound rows; damp_rows (r,) the full-layout row
     indices of the active damper rows, G (r, n_u), lb (r,): ``G U + s >= lb``; row_weight (r,) the
     exact-penalty weight of each row's slack. Only the active rows get a slack column and a
-    ``s >= 0`` row (module docstring).
+    ``s >= 0`` row (module docstring). ``compiled``: the same arrays filled by
+    ``kernels.assemble_arrays`` (one call instead of ~25 numpy calls).
     """
     L = layout
     n_u, n_e = L.n_u, L.cols_e.stop - L.cols_e.start
     nr = G.shape[0]
     nz = n_u + n_e + nr
+    if compiled:
+        P, q, A, l, u, cols, rows = kernels.assemble_arrays(L, P_u, q_u, A_tau, l_tau, u_tau, held_weight, A_bnd,
+                                                            l_bnd, u_bnd, damp_rows, G, lb, row_weight,
+                                                            slack_quadratic)
+        return Qp(P, q, A, l, u, cols, rows, np.arange(n_u + n_e, nz))
     nt, nb = A_tau.shape[0], A_bnd.shape[0]
     m = nt + nb + 2 * nr
     P = np.zeros((nz, nz))
