@@ -40,6 +40,7 @@ from ffsm_model.model import FfsmModel
 from ffsm_nmpc_node.barycentric import BarycentricModel, perp
 from ffsm_nmpc_node.condensed import condense
 from ffsm_nmpc_node.config import LIVE_PARAMS, NmpcConfig
+from ffsm_nmpc_node import kernels
 from ffsm_nmpc_node.dampers import BodyClearance, clearances, rotate
 from ffsm_nmpc_node.qp import (PiqpBackend, Qp, QpLayout, QpSolution, assemble, is_finite_qp, make_backend,
                                violation)
@@ -180,6 +181,8 @@ def shape_reference(R: np.ndarray, obs: np.ndarray, ee: np.ndarray, shoulder: np
         rel_all = R[None] - cen
         L_all = (obs[:, 4] + clearance) * reach
         hit = np.flatnonzero((np.einsum('mij,mij->mi', rel_all, rel_all) < (L_all * L_all)[:, None]).any(axis=1))
+        if not hit.size:
+            break                     # nothing moved: the second pass would find the same
         for i in hit:
             o = obs[i]
             rho = float(o[4]) + clearance
@@ -219,6 +222,21 @@ def shape_reference(R: np.ndarray, obs: np.ndarray, ee: np.ndarray, shoulder: np
     return R, moved
 
 
+def _kernel_functions(bm: BarycentricModel, which: str):
+    """``(evaluate, clearances, name)`` of the ``kernels`` choice of ``NmpcController``."""
+    if which not in ('auto', 'numba', 'numpy'):
+        raise ValueError(f"kernels must be 'auto', 'numba' or 'numpy', not {which!r}")
+    if which == 'numba' and not kernels.AVAILABLE:
+        raise ValueError("kernels='numba' but numba cannot be imported (pip install numba)")
+    if which == 'numpy' or not kernels.AVAILABLE:
+        return bm.evaluate, clearances, 'numpy'
+    kernels.warm_up(bm)
+
+    def evaluate(theta, theta_dot, psi0, dynamics=True, da=False, with_a=False):
+        return kernels.evaluate(bm, theta, theta_dot, psi0, dynamics=dynamics, da=da, with_a=with_a)
+    return evaluate, kernels.clearances, 'numba'
+
+
 @dataclass
 class _Nominal:
     """The nominal trajectory of one step (Eq. 12) and everything evaluated along it (Eq. 13-14)."""
@@ -256,13 +274,17 @@ class NmpcController:
     ----------
     model : FfsmModel     the controller's model (the plant may differ).
     config : NmpcConfig
+    kernels : ``'auto'`` (compiled when numba is there, else numpy), ``'numba'`` or ``'numpy'``: who
+        evaluates the model along the nominal and the clearances (``kernels.py``; the numpy path
+        is the reference, the two agree to rounding).
     """
 
-    def __init__(self, model: FfsmModel, config: NmpcConfig | None = None) -> None:
+    def __init__(self, model: FfsmModel, config: NmpcConfig | None = None, kernels: str = 'auto') -> None:
         self.model = model
         self.config = c = config or NmpcConfig()
         self.n = n = model.n
         self.bm = BarycentricModel(model)
+        self._evaluate, self._clearances, self.kernels = _kernel_functions(self.bm, kernels)
         _, th_min, th_max, thd_max = c.joint_limits(n)
         self.th_min, self.th_max = np.array(th_min), np.array(th_max)
         self.thd_max = np.array(thd_max)
@@ -291,9 +313,12 @@ class NmpcController:
         self._jj = jj
         self._wmask = np.where(jj[:, None] > jj[None, :], c.h,
                                np.where(jj[:, None] == jj[None, :], 0.5 * c.h, 0.0))[:, :, None]
+        self._wmask2 = np.ascontiguousarray(self._wmask[:, :, 0])
         self._psi0_zero = np.zeros(Np + 1)
         self._apply_live(c)
         self._brake_rows = (np.arange(Np)[:, None] * 2 * n + n + np.arange(n)[None, :]).ravel()
+        self._no_dampers = _Dampers(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, L.n_u)), np.zeros(0),
+                                    np.zeros(0), math.inf, None)
         self.solver = make_backend(c.qp_solver, c)
         self.backstop = PiqpBackend() if c.qp_solver == 'daqp' else None
         self.reset()
@@ -405,7 +430,12 @@ class NmpcController:
         else:
             th_eval = np.broadcast_to(theta, th_all.shape)
             thd_eval = np.broadcast_to(theta_dot, thd_all.shape)
-        ev = self.bm.evaluate(th_eval, thd_eval, self._psi0_zero, dynamics=True, da=True)
+        ev = self._evaluate(th_eval, thd_eval, self._psi0_zero, dynamics=True, da=True)
+        if c.relinearize and self.kernels == 'numba':
+            psi_all, Dpsi, offset, ee, Cy = kernels.linearise(ev, thd_all, nom.psi, q[0:2], c.h, self._wmask2)
+            nom.ev, nom.psi_all, nom.Dpsi, nom.offset, nom.ee, nom.Y_nom = ev, psi_all, Dpsi, offset, ee, ee[1:]
+            nom.Gy = Cy @ self._Th
+            return
         a, da = ev['a'], ev['da']                                 # (Np+1, n), (Np+1, n, n)
         if c.relinearize:
             # psi along the horizon (trapezoid of psi_dot = a . theta_dot) and its sensitivity
@@ -485,14 +515,16 @@ class NmpcController:
         P_u = Dm.T @ P_du @ Dm
         q_u = Dm.T @ (q_du - P_du @ wv)
         return assemble(L, P_u, q_u, A_tau_u, l_tau, u_tau, c.held_torque_weight, A_b, l_b, u_b,
-                        damp.rows, G_u, lb_u, damp.weight, c.slack_quadratic)
+                        damp.rows, G_u, lb_u, damp.weight, c.slack_quadratic, compiled=self.kernels == 'numba')
 
     def _solve(self, qp: Qp, nom: _Nominal) -> tuple[QpSolution, str]:
         """Solve; DAQP's backstop (PIQP) on anything but optimal; an iterate at the cap (OSQP, PIQP)
         is accepted when primal feasible to 1e-3 in the rows' units."""
         c, n = self.config, self.n
-        z0 = np.zeros(qp.P.shape[0])
-        z0[:self.L.n_u] = (nom.u_prev[None, :] + np.cumsum(nom.dU_nom.reshape(c.Nc, n), axis=0)).ravel()
+        z0 = None                            # the shifted plan: a warm start only OSQP uses
+        if self.solver.name == 'osqp':
+            z0 = np.zeros(qp.P.shape[0])
+            z0[:self.L.n_u] = (nom.u_prev[None, :] + np.cumsum(nom.dU_nom.reshape(c.Nc, n), axis=0)).ravel()
         sol = self.solver.solve(qp, z0)
         if sol.status != 'solved' and self.backstop is not None:
             self.counters['backstop_used'] += 1
@@ -564,8 +596,7 @@ class NmpcController:
     def _dampers(self, nom: _Nominal, obs: np.ndarray) -> _Dampers:
         """The active damper rows (Eq. 21) in dU, their lower bounds and the rows' slack weights."""
         c, L, n = self.config, self.L, self.n
-        none = _Dampers(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, L.n_u)), np.zeros(0),
-                        np.zeros(0), math.inf, None)
+        none = self._no_dampers
         if L.n_pairs == 0 or obs.shape[0] == 0:
             return none
         ev, psi_all, Xall, Dpsi, dU_nom = nom.ev, nom.psi_all, nom.X, nom.Dpsi, nom.dU_nom
@@ -576,17 +607,19 @@ class NmpcController:
         if obs.shape[0] > 1:                  # (a single obstacle needs no ordering)
             ev_now = {k: ev[k][0:1] for k in ('points', 'dpoints', 'corners', 'a')}
             ob0 = np.concatenate([obs[:, 0:2] - nom.offset, obs[:, 4:5]], axis=1)
-            cl0 = clearances(ev_now, psi_all[0:1], ob0[None])
+            cl0 = self._clearances(ev_now, psi_all[0:1], ob0[None])
             order = np.argsort(cl0.d[0].min(axis=1), kind='stable')[:L.n_obs]
             obs = obs[order]
         m = obs.shape[0]
         # obstacle centres at the damper steps (constant velocity), in the CoM frame
         tj = steps * c.h
         oc = obs[None, :, 0:2] + tj[:, None, None] * obs[None, :, 2:4] - nom.offset       # (nd, m, 2)
-        ob = np.concatenate([oc, np.broadcast_to(obs[None, :, 4:5], (nd, m, 1))], axis=-1)
+        ob = np.empty((nd, m, 3))
+        ob[..., 0:2] = oc
+        ob[..., 2] = obs[:, 4]
         # nominal clearances at the damper steps; the derivatives of d_dot (forward differences
         # below) are needed only where a row is active
-        cl = clearances({key: ev[key][steps] for key in ('points', 'dpoints', 'corners', 'a')},
+        cl = self._clearances({key: ev[key][steps] for key in ('points', 'dpoints', 'corners', 'a')},
                         psi_all[steps], ob)
         speed = np.sqrt(obs[:, 2] * obs[:, 2] + obs[:, 3] * obs[:, 3])   # (m,)
         xi_e = np.maximum(c.xi, c.closing_gain * speed)
@@ -611,9 +644,13 @@ class NmpcController:
         # the rows then follows the active rows, not the obstacles in view)
         oa = np.flatnonzero(act.any(axis=(0, 2)))
         ks = np.flatnonzero(act.any(axis=(1, 2)))
-        sub = BodyClearance(*(f[ks][:, oa] for f in cl))
+        if ks.size == nd and oa.size == m:
+            sub, act_s, ob_s = cl, act, ob
+        else:
+            ix = np.ix_(ks, oa)
+            sub, act_s, ob_s = BodyClearance(*(f[ix] for f in cl)), act[ix], ob[ix]
         rows_idx, pairs, G, lb, d_r, Gd, braking = self._active_damper_rows(
-            nom, sub, act[ks][:, oa], ks, oa, obs[oa], ob[ks][:, oa], xi_e[oa], D_e[oa], d_u,
+            nom, sub, act_s, ks, oa, obs[oa], ob_s, xi_e[oa], D_e[oa], d_u,
             a_brk[oa] if c.damper_braking else None)
         w = row_weights(d_r, braking, c)
         rest = float(dnom[~act].min()) if (~act).any() else math.inf
@@ -636,6 +673,10 @@ class NmpcController:
         (m, B) the deceleration [m/s^2] (used by ``damper_braking``).
         """
         H, cb = ev['H'][step], ev['c'][step]
+        if self.kernels == 'numba':
+            stop, cap = kernels.stopping_distance(H, cb, cl.normal[0], cl.jg[0], thd, obs[:, 2:4], self.tau_max,
+                                                  self.config.stopping_decel_share, _BRAKE_FLOOR)
+            return (stop, cap) if with_cap else stop
         nrm = cl.normal[0]
         nJ = np.einsum('mbx,mbxk->mbk', nrm, cl.jg[0])                   # (m, B, n)
         g = np.linalg.solve(H, nJ.reshape(-1, self.n).T).T.reshape(nJ.shape)   # nJ H^-1 (H sym.)
@@ -666,7 +707,7 @@ class NmpcController:
         eps = 1e-6
         thj = Xall[sk, :n]
         thp = thj[:, None, :] + eps * np.eye(n)[None, :, :]      # (nk, n, n)
-        evp = self.bm.evaluate(thp, np.zeros_like(thp), np.zeros(thp.shape[:-1]), dynamics=False,
+        evp = self._evaluate(thp, np.zeros_like(thp), np.zeros(thp.shape[:-1]), dynamics=False,
                                with_a=True)
         evb = {}
         for key in ('points', 'dpoints', 'corners', 'a'):
@@ -679,15 +720,34 @@ class NmpcController:
         psib = np.empty((nk, n + 1))
         psib[:] = psi_s[:, None]
         psib[:, n] = psi_s + eps
-        clb = clearances(evb, psib, np.broadcast_to(ob[:, None], (nk, n + 1) + ob.shape[1:]))
+        clb = self._clearances(evb, psib, np.broadcast_to(ob[:, None], (nk, n + 1) + ob.shape[1:]))
+        # only the active (step, obstacle, body) rows from here on
+        jk, om, bb = np.nonzero(act)
+        s1 = sk[jk] - 1                                           # horizon index of the row's state
+        thd = Xall[sk, n:][jk]                                    # (r, n)
+        if self.kernels == 'numba':
+            X2, d_r, ddot_nom, gain, braking = kernels.damper_rows(
+                jk, om, bb, s1, thd, obs[:, 2:4], cl, clb, Dpsi, xi_e, D_e, a_brk, d_u, c.h, eps)
+            both = X2 @ self._Th
+        else:
+            both, d_r, ddot_nom, gain, braking = self._damper_row_data(cl, clb, jk, om, bb, s1, thd, obs, Dpsi,
+                                                                       xi_e, D_e, a_brk, d_u, eps)
+        row_u, Gd = both[:jk.size], both[jk.size:]                # (r, n_u) each
+        const = ddot_nom + gain * (d_r - d_u)                     # row . dX + const + s >= 0
+        lb = -const + row_u @ dU_nom                              # row_u dU + s >= lb
+        pairs = oa[om] * B + bb
+        rows = L.rows_damp.start + pairs * nd + ks[jk]
+        o = np.argsort(rows)                                      # the layout's row order
+        return rows[o], pairs[o], row_u[o], lb[o], d_r[o], Gd[o], braking[o]
+
+    def _damper_row_data(self, cl, clb, jk, om, bb, s1, thd, obs, Dpsi, xi_e, D_e, a_brk, d_u, eps):
+        """The rows' gradients (numpy reference of ``kernels.damper_rows``): ``(both, d, d_dot, gain,
+        braking)``, ``both`` (2r, n_u) the rows in dU stacked over their clearance gradients."""
+        c, n = self.config, self.n
         # contiguous copies: the same memory layout (and so the same reduction order) as separate calls
         clp, clq = (BodyClearance(*(np.ascontiguousarray(f[:, sel]) for f in clb))
                     for sel in (slice(0, n), n))
-        # only the active (step, obstacle, body) rows from here on
-        jk, om, bb = np.nonzero(act)
         r_ = np.arange(jk.size)
-        s1 = sk[jk] - 1                                           # horizon index of the row's state
-        thd = Xall[sk, n:][jk]                                    # (r, n)
         vo_ = obs[om, 2:4]                                        # (r, 2)
         nrm, jg = cl.normal[jk, om, bb], cl.jg[jk, om, bb]        # (r, 2), (r, 2, n)
         # velocity part: d_dot = nv^T (v_o - Jg theta_dot)
@@ -716,13 +776,7 @@ class NmpcController:
         row_x[r_, s1, :n] += dddot_dth
         nX = c.Np * 2 * n
         both = np.concatenate([row_x.reshape(-1, nX), dd_dX.reshape(-1, nX)]) @ self._Th
-        row_u, Gd = both[:jk.size], both[jk.size:]                # (r, n_u) each
-        const = ddot_nom + gain * (d_r - d_u)                     # row . dX + const + s >= 0
-        lb = -const + row_u @ dU_nom                              # row_u dU + s >= lb
-        pairs = oa[om] * B + bb
-        rows = L.rows_damp.start + pairs * nd + ks[jk]
-        o = np.argsort(rows)                                      # the layout's row order
-        return rows[o], pairs[o], row_u[o], lb[o], d_r[o], Gd[o], braking[o]
+        return both, d_r, ddot_nom, gain, braking
 
     # ------------------------------------------------------------------ fallbacks
     def _first_step_rows(self, damp: _Dampers, u_prev: np.ndarray):
