@@ -196,14 +196,13 @@ def scenario_metrics(model: fm.FfsmModel, tr: Trace, *, d_uf: float, d_if: float
     down_runs = intervals(~tr.link_up)
     row['dropped_messages'] = int(np.sum(~tr.link_up))
     row['longest_gap_s'] = float(max(((j - i) * h for i, j in down_runs), default=0.0))
-    # where an obstacle comes within d_if (of the obstacle-free twin's arm; without a twin, of the arm):
-    # an outage's recovery is judged up to the next outage or the next such encounter, whichever first
-    m_obs = tr.obstacles.shape[1] if tr.obstacles.ndim == 3 else 0
-    enc_start = np.zeros(0, int)
-    if m_obs:
-        q_enc = free.q if free is not None and free.q.shape == tr.q.shape else tr.q
-        near = body_clearances(model, q_enc, tr.obstacles).min(axis=2).min(axis=1) < d_if
-        enc_start = np.array([i for i, _ in intervals(near)], int)
+    # where an obstacle comes within d_if of the obstacle-free twin's arm (without a twin, of the arm;
+    # ``flat`` above): the encounters, and an outage's recovery is judged up to the next outage or the
+    # next such encounter, whichever first
+    twin = bool(m) and free is not None and free.q.shape == tr.q.shape
+    clf = body_clearances(model, free.q, tr.obstacles).min(axis=2) if twin else None   # (K, m)
+    near = ((clf if twin else flat).min(axis=1) < d_if) if m else np.zeros(K, bool)
+    enc_start = np.array([i for i, _ in intervals(near)], int)
     for n_o, (i, j) in enumerate(cf_runs):
         # the outage: from the last message before the CF was detected to the link's return
         start = i
@@ -238,12 +237,11 @@ def scenario_metrics(model: fm.FfsmModel, tr: Trace, *, d_uf: float, d_if: float
     row['cf_events'] = len(outages)
 
     encounters = []
-    if m and free is not None and free.q.shape == tr.q.shape:
+    if twin:
         ee_free = fm.end_effector_position(model, free.q)
         # the error beyond the obstacle-free twin's (same reference, noise and dropouts): what the
         # avoidance left; under pose noise the error itself is never under 1 mm for long
         excess = np.maximum(err - np.linalg.norm(ee_free - free.ref, axis=1), 0.0)
-        clf = body_clearances(model, free.q, tr.obstacles).min(axis=2)         # (K, m) twin clearance
         runs = []
         for jj in range(m):
             for i, j in intervals(clf[:, jj] < d_if):
@@ -264,8 +262,7 @@ def scenario_metrics(model: fm.FfsmModel, tr: Trace, *, d_uf: float, d_if: float
         row['twin_min_clearance_m'] = float(clf.min())
     elif m:
         # no twin: encounters where the real arm is within d_if (no needed / detour figures)
-        flat = body_clearances(model, tr.q, tr.obstacles).min(axis=2).min(axis=1)
-        for i, j in intervals(flat < d_if):
+        for i, j in intervals(near):
             disturbed[i:min(K, j + int(round(RECOVERY_WINDOW_S / h)))] = True
     row['encounters'] = encounters
     row['encounter_count'] = len(encounters)
