@@ -15,14 +15,13 @@ back under 1 mm), and the error over the last second.
 from __future__ import annotations
 
 import sys
-import time
 
 import numpy as np
 
 from ffsm_graph.scenario import list_scenarios, load_scenario
 from ffsm_graph.scenario_params import initial_theta, initial_theta_dot
 from ffsm_model import model as fm
-from ffsm_eval.closed_loop import run_closed_loop
+from ffsm_eval.closed_loop import run_closed_loop, thread_time_of_steps
 from ffsm_nmpc_node.config import config_from_dict
 from ffsm_nmpc_node.mpc import NmpcController
 from obstacle_node.motions import obstacle_states, obstacles_from_list
@@ -92,15 +91,7 @@ def run(path, name_filter: list[str]) -> None:
     q0 = fm.configuration_at_rest(model, np.asarray(theta0), float(sc.initial_state['psi0']))
     qd0 = np.concatenate([fm.base_velocity(model, q0, np.asarray(thd0)), thd0])
     ctrl = NmpcController(model, cfg)
-    cpu: list[float] = []
-    step = ctrl.step
-
-    def timed(*a, **k):
-        t0 = time.thread_time()
-        r = step(*a, **k)
-        cpu.append(time.thread_time() - t0)
-        return r
-    ctrl.step = timed  # type: ignore[method-assign]
+    cpu = thread_time_of_steps(ctrl)
     log = run_closed_loop(model, cfg, float(sc.run['duration_s']), reference=ref, obstacles=obst,
                           link_up=link_up, q0=q0, qd0=qd0, noise=noise,
                           check_substeps=obst is not None, controller=ctrl)

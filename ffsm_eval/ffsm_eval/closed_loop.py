@@ -27,7 +27,7 @@ from ffsm_nmpc_node.mpc import NmpcController
 from ffsm_nmpc_node.obstacles import ObstacleTracker
 from ffsm_nmpc_node.reference import ReferenceTracker, end_effector_state
 
-__all__ = ['initial_configuration', 'circle', 'true_clearance', 'ClosedLoopLog', 'run_closed_loop', 'ClosedLoop',
+__all__ = ['thread_time_of_steps', 'initial_configuration', 'circle', 'true_clearance', 'ClosedLoopLog', 'run_closed_loop', 'ClosedLoop',
            'LoopController', 'Tick',
            'second_lap_error', 'LinearObstacle', 'on_reference_velocity']
 
@@ -253,6 +253,21 @@ def second_lap_error(log: ClosedLoopLog, t_from: float = 2 * math.pi) -> tuple[f
     return float(np.sqrt(np.mean(e ** 2))), float(e.max())
 
 
+def thread_time_of_steps(controller: Any) -> list[float]:
+    """Wrap ``controller.step`` so that each call appends its CPU time (this thread, [s]) to the
+    returned list (a measurement aid for the timing entry points; the step itself is unchanged)."""
+    cpu: list[float] = []
+    step = controller.step
+
+    def timed(*a, **k):
+        t0 = time.thread_time()
+        r = step(*a, **k)
+        cpu.append(time.thread_time() - t0)
+        return r
+    controller.step = timed
+    return cpu
+
+
 def _timing_main(argv: list[str] | None = None) -> None:
     """``python -m ffsm_eval.closed_loop [--obstacle paper] [--Np N] [--Nc N]``: step-time
     percentiles (wall and thread CPU time), OSQP iterations and fallbacks -- a measurement, not a
@@ -275,15 +290,7 @@ def _timing_main(argv: list[str] | None = None) -> None:
     model = fm.default_model()
     cfg = NmpcConfig(Np=args.Np, Nc=min(args.Nc, args.Np), T=args.T)
     ctrl = NmpcController(model, cfg)
-    cpu: list[float] = []
-    step = ctrl.step
-
-    def timed(*a, **k):
-        t0 = time.thread_time()
-        r = step(*a, **k)
-        cpu.append(time.thread_time() - t0)
-        return r
-    ctrl.step = timed  # type: ignore[method-assign]
+    cpu = thread_time_of_steps(ctrl)
     if args.obstacle == 'paper':
         from obstacle_node.motions import PAPER_T1, obstacle_from_dict, obstacle_states
         obs = [obstacle_from_dict({'radius': 0.1, 'motion': {'type': 'paper'}})]
