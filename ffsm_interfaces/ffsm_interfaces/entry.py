@@ -19,7 +19,7 @@ import importlib
 import sys
 from dataclasses import dataclass
 
-__all__ = ['NodeEntry', 'node_help', 'run']
+__all__ = ['NodeEntry', 'node_help', 'run', 'split_ros_args']
 
 
 @dataclass(frozen=True)
@@ -47,9 +47,16 @@ def node_help(node: NodeEntry) -> str:
             f'{parameter_table(specs)}\n')
 
 
+def split_ros_args(argv: list[str]) -> tuple[list[str], list[str]]:
+    """``(ours, ros)``: the program's own arguments and the ROS ones from ``--ros-args`` on."""
+    if '--ros-args' in argv:
+        i = argv.index('--ros-args')
+        return argv[:i], argv[i:]
+    return argv, []
+
+
 def _wants_help(argv: list[str]) -> bool:
-    ours = argv[:argv.index('--ros-args')] if '--ros-args' in argv else argv
-    return any(a in ('-h', '--help') for a in ours)
+    return any(a in ('-h', '--help') for a in split_ros_args(argv)[0])
 
 
 def run(node: NodeEntry) -> int:

@@ -32,6 +32,7 @@ from typing import Any, Sequence
 from ffsm_model.model_params import MODEL_SPECS, model_from_params
 from ffsm_model.paramspec import ParamSpec, validate_params
 from ffsm_recorder.tf_tree import DESCRIPTION_TOPIC
+from ffsm_interfaces.entry import split_ros_args
 from ffsm_model.errors import ConfigError
 
 __all__ = ['BRIDGE_SPECS', 'NODE_NAME', 'Bridge', 'main']
@@ -199,11 +200,7 @@ def run(ros_args: Sequence[str], cli: dict[str, Any]) -> int:
 
 
 def main(args: Sequence[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if args is None else args)
-    ros_args: list[str] = []
-    if '--ros-args' in argv:
-        i = argv.index('--ros-args')
-        argv, ros_args = argv[:i], argv[i:]
+    argv, ros_args = split_ros_args(list(sys.argv[1:] if args is None else args))
     ap = argparse.ArgumentParser(prog='ffsm_foxglove_bridge', description=__doc__.split('\n')[0])
     ap.add_argument('--host', default=None, help='bind address (default 127.0.0.1)')
     ap.add_argument('--port', type=int, default=None, help='WebSocket port (default 8765; 0 = any free port)')

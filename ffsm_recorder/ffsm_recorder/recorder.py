@@ -50,6 +50,7 @@ from typing import Any, Sequence
 
 from ffsm_model.model_params import MODEL_SPECS, model_from_params
 from ffsm_model.paramspec import ParamSpec, validate_params
+from ffsm_interfaces.entry import split_ros_args
 from ffsm_model.errors import ConfigError
 from ffsm_model.model import FfsmModel
 
@@ -727,11 +728,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(args: Sequence[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if args is None else args)
-    ros_args: list[str] = []
-    if '--ros-args' in argv:
-        i = argv.index('--ros-args')
-        argv, ros_args = argv[:i], argv[i:]
+    argv, ros_args = split_ros_args(list(sys.argv[1:] if args is None else args))
     ns = _parser().parse_args(argv)
     values = {k: v for k, v in vars(ns).items() if v is not None}
     cfg = None
