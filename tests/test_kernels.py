@@ -20,6 +20,14 @@ from ffsm_nmpc_node.mpc import NmpcController
 pytestmark = pytest.mark.skipif(not kernels.AVAILABLE, reason='numba not installed')
 
 TOL = 1e-12
+# The torque bound of the closed-loop comparison, from the loop's measured sensitivity: two numpy
+# controllers on the same loop, one fed the state perturbed by 1e-15 (relative, rounding level: what
+# another CPU's BLAS or the compiled sums can differ by), commanded torques up to 3.5e-7 N m apart
+# over these 150 steps (2026-12-18, AMD EPYC; never a different active-row count). On this machine
+# the two kernels agree exactly; 1e-5 N m (30x the measured spread, 1e-6 of tau_max) lets another
+# CPU round differently and still fails a wrong kernel: a compiled clearance 1e-6 m off (injected)
+# moved the torque by 1.6e-5 N m.
+TAU_TOL = 1e-5
 
 
 @pytest.fixture(scope='module')
@@ -93,8 +101,8 @@ def test_kernels_choice_is_checked():
 def test_closed_loop_with_either_kernel_commands_the_same_torque(moving, braking):
     """The bench's scenario with five obstacles near the arm (damper rows active), static or
     moving, braking-curve gains or the constant gain: both controllers see the same states (one
-    plant, the numba controller's torque applied) and must command the same torque to 1e-9 N m at
-    every step."""
+    plant, the numba controller's torque applied) and must command the same torque to TAU_TOL at
+    every step, with the same number of active damper rows."""
     from ffsm_bench import bench
     from ffsm_model import model as fm
     from ffsm_nmpc_node.config import config_from_dict
@@ -117,7 +125,7 @@ def test_closed_loop_with_either_kernel_commands_the_same_torque(moving, braking
         o = obs.copy()
         o[:, 0:2] += t * obs[:, 2:4]
         a, b = ref_ctrl.step(t, q, qd, r, o), fast.step(t, q, qd, r, o)
-        assert np.max(np.abs(a.tau - b.tau)) <= 1e-9, k
+        assert np.max(np.abs(a.tau - b.tau)) <= TAU_TOL, k
         assert a.active_dampers == b.active_dampers
         active += b.active_dampers
         plant.step(b.tau)
