@@ -152,6 +152,34 @@ def test_outage_recovery_is_judged_against_the_twin_and_censored_at_the_end():
     assert o['ongoing_at_end'] and math.isinf(o['recovery_s'])
 
 
+def test_an_avoidance_that_the_linked_twin_makes_too_is_not_the_outages():
+    """The dropout-free twin keeps the obstacles: an excursion 40 mm off the reference right after
+    the link returns that the twin makes as well (an avoidance the link would not have spared) does
+    not delay the outage's recovery, while its absolute recovery waits for it; the outage's own
+    error is what the run adds to the twin's during the outage (20 mm here, where the twin is 5 mm off)."""
+    model = fm.default_model()
+    K = 400
+    kw = dict(d_uf=0.05, d_if=0.3, tau_max=np.array([10.0, 10.0]), settle_s=0.0, cf_timeout_s=0.05)
+    tr = _synthetic_trace(model, np.full(K, 9.0))
+    tr.obstacles = np.zeros((K, 0, 5))
+    twin = _synthetic_trace(model, np.full(K, 9.0))
+    tr.link_up[80:125] = False
+    tr.cf[85:130] = True
+    tr.ref, twin.ref = tr.ref.copy(), twin.ref.copy()
+    tr.ref[100:110, 0] += 0.025                 # the run 25 mm off during the outage ...
+    twin.ref[100:110, 0] += 0.005               # ... where the twin is 5 mm off
+    for r in (tr.ref, twin.ref):
+        r[140:200, 1] += 0.04                   # both 40 mm off after it, for 0.6 s
+    (o,) = scenario_metrics(model, tr, nocf=twin, **kw)['outages']
+    assert o['excess_max_error_m'] == pytest.approx(0.02, abs=1e-12)
+    assert o['recovery_s'] == 0.0
+    assert o['recovery_abs_s'] == pytest.approx(0.70)       # under 10 mm from tick 200 (130 + 70)
+    assert not o['reference_trackable']
+    twin.ref[140:200, 1] -= 0.04                # the twin without the excursion: it is the outage's
+    (o,) = scenario_metrics(model, tr, nocf=twin, **kw)['outages']
+    assert o['recovery_s'] == pytest.approx(0.70)
+
+
 def test_screen_flags_start_in_conflict_and_a_pass_through_the_base():
     model = fm.default_model()
     q0 = straight_arm()

@@ -21,11 +21,12 @@ obstacle motion of the scenario, independently of what the controller believed:
   ``BEFORE_S`` before it and whether the arm was tracking then (under ``TRACKED_BEFORE_M``: an arm
   that cannot follow the reference under its torque limits is not the predictor's error), the
   time from the link's return to the next outage or the end (``window_s``), and with the
-  dropout-free twin (``nocf``: the same scenario without obstacles and without any dropout) the
-  twin's max error over the outage and the ``RECOVERY_WINDOW_S`` after it (``twin_max_error_m``):
-  ``reference_trackable`` is False when that is over ``RECOVERED_M`` -- the arm cannot follow the
-  reference there even without an outage (the torque limit), so the outage's error is not the
-  predictor's;
+  dropout-free twin (``nocf``: the same scenario, obstacles included, without any dropout: the run
+  the link would have given) the twin's max error over the outage and the ``RECOVERY_WINDOW_S``
+  after it (``twin_max_error_m``): ``reference_trackable`` is False when that is over
+  ``RECOVERED_M`` -- the arm cannot follow the reference there even without an outage (the torque
+  limit, or an avoidance), so the outage's error is not the predictor's; and the outage's own error
+  ``excess_max_error_m``, the max over the outage of the error beyond the twin's;
 - per encounter (an obstacle within ``d_if`` of the obstacle-free twin run's arm, i.e. where the
   arm would have gone had it just tracked): the *needed* deviation ``max(0, d_uf - twin clearance)``
   (how far the tracking arm comes inside r + d_uf) and the *detour*, the largest distance between
@@ -137,7 +138,7 @@ def scenario_metrics(model: fm.FfsmModel, tr: Trace, *, d_uf: float, d_if: float
     """The campaign row of one run (flat dict of numbers, strings and lists; see the module doc).
 
     free : the same scenario without obstacles (the twin), for encounters and detours.
-    nocf : the same scenario without obstacles and without dropouts, for the outages' twin figures.
+    nocf : the same scenario without dropouts (obstacles kept), for the outages' twin figures.
     """
     err_nocf = None
     if nocf is not None and nocf.q.shape == tr.q.shape:
@@ -231,6 +232,8 @@ def scenario_metrics(model: fm.FfsmModel, tr: Trace, *, d_uf: float, d_if: float
         if err_nocf is not None:
             o['twin_max_error_m'] = float(err_nocf[start:stop].max())
             o['reference_trackable'] = bool(o['twin_max_error_m'] < RECOVERED_M)
+            # the outage's own error: beyond what the arm does with the link up (same obstacles)
+            o['excess_max_error_m'] = float(np.maximum(err[start:j] - err_nocf[start:j], 0.0).max())
         outages.append(o)
         disturbed[start:stop] = True
     row['outages'] = outages

@@ -62,7 +62,7 @@ TABLE_COLUMNS = (
     'max_window_s', 'random_drops', 'noise_std', 'tau_max', 'mismatch', 'min_clearance_m',
     'min_clearance_body', 'min_clearance_substep_m', 'collisions', 'time_below_d_uf_s', 'max_tau_ratio',
     'non_finite', 'qp_solved', 'qp_iteration_cap', 'fallbacks', 'fallback_counts', 'step_ms_p50',
-    'step_ms_p99', 'step_ms_max', 'tracking_rms_m', 'rms_error_m', 'cf_events', 'cf_max_error_m',
+    'step_ms_p99', 'step_ms_max', 'tracking_rms_m', 'rms_error_m', 'cf_events', 'cf_max_error_m', 'cf_excess_max_error_m',
     'cf_recovery_max_s', 'cf_unrecovered', 'cf_untrackable', 'encounter_count', 'detour_m', 'needed_m',
     'avoid_recovery_max_s', 'avoidability', 'avoid_best_clearance_m', 'avoid_min_deviation_m',
     'dropped_messages', 'longest_gap_s', 'wall_s', 'scenario')
@@ -126,8 +126,9 @@ def evaluate_index(spec_data: dict[str, Any], spec_source: str, index: int, mode
     substep_clearance : pure mode, also measure the clearance at every plant substep (the column
         ``min_clearance_substep_m``; about doubles the cost of a run with one obstacle). The figures
         of the table are computed at the control ticks, as in graph mode.
-    cf_twin : with dropouts, also run the scenario without obstacles and dropouts (pure): each
-        outage's ``twin_max_error_m`` / ``reference_trackable`` (``campaign_metrics``)."""
+    cf_twin : with dropouts, also run the scenario without dropouts (pure, obstacles kept): each
+        outage's ``recovery_s``, ``twin_max_error_m``, ``reference_trackable`` and
+        ``excess_max_error_m`` (``campaign_metrics``)."""
     from ffsm_eval.campaign_metrics import scenario_metrics, screen
     from ffsm_model.clearance import body_clearances
     from ffsm_graph.scenario import scenario_from_dict
@@ -187,9 +188,10 @@ def evaluate_index(spec_data: dict[str, Any], spec_source: str, index: int, mode
         tr = _graph_trace(scn, work_dir)
     else:
         tr = run_scenario_pure(scn, substep_clearance=substep_clearance)
-    # the outages' twin: no obstacle and no dropout (only where the leader drops messages) -- can
-    # the arm follow this reference at all under its torque limits?
-    nocf = (run_scenario_pure(scn, obstacles=False, dropouts=False, substep_clearance=False)
+    # the outages' twin: the same scenario with the link up throughout, obstacles kept (only where the
+    # leader drops messages) -- what would the arm have done without the outage? An error the twin
+    # has too (a reference beyond the torque limits, an avoidance) is not the outage's.
+    nocf = (run_scenario_pure(scn, dropouts=False, substep_clearance=False)
             if cf_twin and scn.leader.get('dropouts') and not np.all(tr.link_up) else None)
     m = scenario_metrics(plant, tr, d_uf=float(cfg.d_uf), d_if=float(cfg.d_if), tau_max=_tau_limits(cfg, n),
                          settle_s=float(scn.evaluation['settle_s']), cf_timeout_s=float(cfg.cf_timeout), free=free,
@@ -201,6 +203,8 @@ def evaluate_index(spec_data: dict[str, Any], spec_source: str, index: int, mode
     row['fallback_counts'] = ';'.join(f'{k}={v}' for k, v in sorted(m['fallback_counts'].items()))
     outs = m['outages']
     row['cf_max_error_m'] = max((o['max_error_m'] for o in outs), default=math.nan)
+    row['cf_excess_max_error_m'] = max((o['excess_max_error_m'] for o in outs if 'excess_max_error_m' in o),
+                                       default=math.nan)
     rec = [o['recovery_s'] for o in outs]
     row['cf_recovery_max_s'] = max(rec, default=math.nan)
     row['cf_unrecovered'] = int(sum(1 for o in outs if not math.isfinite(o['recovery_s'])
@@ -485,6 +489,25 @@ def summarise(out: Path) -> dict[str, Any]:
                         'unrecovered': sum(1 for x in recs if not math.isfinite(x)),
                         'ongoing_at_end': len(sel) - len(ended)})
         return tab
+    def cf_all_table(bins):
+        """Per outage-length band, over every outage with a dropout-free twin (obstacles kept), whatever
+        the arm was doing: the outage's own error (beyond the twin's) and the recovery against the
+        twin; an unrecovered one with less than 2 s to the next outage, encounter or the end is
+        counted as ``censored`` too."""
+        tab = []
+        for lo, hi in bins:
+            sel = [o for o in outages if lo <= _num(o['length_s']) < hi and 'excess_max_error_m' in o]
+            errs = [_num(o['excess_max_error_m']) for o in sel]
+            ended = [o for o in sel if not o.get('ongoing_at_end', False)]
+            recs = [_num(o['recovery_s']) for o in ended]
+            never = [o for o in ended if not math.isfinite(_num(o['recovery_s']))]
+            tab.append({'length_s': [lo, hi], 'outages': len(sel), 'excess_median_m': _q(errs, 50),
+                        'excess_p90_m': _q(errs, 90), 'excess_max_m': max(errs, default=None),
+                        'recovery_p50_s': _q(recs, 50), 'recovery_p90_s': _q(recs, 90),
+                        'recovery_max_s': max(recs, default=None), 'unrecovered': len(never),
+                        'censored': sum(1 for o in never if _num(o.get('window_s', math.inf)) < RECOVERY_WINDOW_S),
+                        'ongoing_at_end': len(sel) - len(ended)})
+        return tab
     for r in results:
         encs_r = r['detail'].get('encounters', [])
         for o in r['detail'].get('outages', []):
@@ -536,6 +559,7 @@ def summarise(out: Path) -> dict[str, Any]:
         'cf_by_family_noise': {f'{fam} {nz}': cf_table((fam, nz), bins)
                                for fam, nz in sorted({(o['_family'], o['_noise']) for o in outages})},
         'cf_by_length': cf_table(None, bins),
+        'cf_all_by_length': cf_all_table(bins),
         'cf_by_length_noise': {str(nz): cf_table(nz, bins) for nz in sorted({o['_noise'] for o in outages})},
         'cf_unrecovered': sum(1 for o in outages if not math.isfinite(_num(o['recovery_s']))
                               and not o.get('ongoing_at_end', False)),

@@ -191,9 +191,9 @@ def write_report(out: Path, s: dict[str, Any], results: list[dict[str, Any]]) ->
          f'{s["cf_unrecovered"]} not back within 10 mm of the dropout-free twin run before the next outage or the '
          f'end ({s.get("cf_unrecovered_abs", "")} not back under 10 mm absolute; '
          f'{s.get("cf_outages_cut", "")} with less than 2 s before the next outage or the end). '
-         f'{s.get("cf_outages_untrackable", "")} lie where the dropout-free, obstacle-free '
-         'twin run is itself more than 10 mm off during the outage or the 2 s after (a reference the arm cannot '
-         f'follow under its torque limit). The tables use the {s.get("cf_outages_in_tables", "")} outages that '
+         f'{s.get("cf_outages_untrackable", "")} lie where the dropout-free twin run (the same scenario with '
+         'the link up throughout, obstacles kept) is itself more than 10 mm off during the outage or the 2 s '
+         f'after (a reference the arm cannot follow under its torque limit, or an avoidance). The tables use the {s.get("cf_outages_in_tables", "")} outages that '
          'began with the arm tracking (error under 5 mm over the 0.5 s before), on a reference the twin follows, '
          f'and had no obstacle encounter during them or the 2 s after ({s.get("cf_outages_with_encounter", "")} '
          'had one): the others measure the torque limit or an avoidance, not the predictor.', '',
@@ -204,6 +204,18 @@ def write_report(out: Path, s: dict[str, Any], results: list[dict[str, Any]]) ->
                  f'{_fmt(b["max_error_p90_m"], "", 1e3, 1)} / {_fmt(b["max_error_max_m"], "", 1e3, 1)} | '
                  f'{_fmt(b["recovery_p50_s"], "", 1, 2)} / {_fmt(b["recovery_p90_s"], "", 1, 2)} / '
                  f'{_fmt(b.get("recovery_max_s"), "", 1, 2)} | {b["unrecovered"]} |')
+    if any(b['outages'] for b in s.get('cf_all_by_length') or []):
+        L += ['', 'Every outage, whatever the arm was doing, judged against the dropout-free twin: the outage\'s own '
+              'error (the max over the outage of the error beyond the twin\'s) and the recovery (back within 10 mm '
+              'of the twin for good up to the next outage, encounter or the end; "censored": not back, with less '
+              'than 2 s to look at):', '',
+              '| outage length [s] | outages | own error median / p90 / max [mm] | recovery p50 / p90 / max [s] | '
+              'unrecovered (censored) |', '|---|---|---|---|---|']
+        for b in s['cf_all_by_length']:
+            L.append(f'| {b["length_s"][0]}-{b["length_s"][1]} | {b["outages"]} | {_fmt(b["excess_median_m"], "", 1e3, 1)} / '
+                     f'{_fmt(b["excess_p90_m"], "", 1e3, 1)} / {_fmt(b["excess_max_m"], "", 1e3, 1)} | '
+                     f'{_fmt(b["recovery_p50_s"], "", 1, 2)} / {_fmt(b["recovery_p90_s"], "", 1, 2)} / '
+                     f'{_fmt(b["recovery_max_s"], "", 1, 2)} | {b["unrecovered"]} ({b["censored"]}) |')
     L += ['', 'By pose noise std [m] (max error median / max [mm] per length band):', '']
     for nz, tab in s['cf_by_length_noise'].items():
         if not any(b['outages'] for b in tab):
