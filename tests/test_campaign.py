@@ -350,3 +350,36 @@ def test_a_killed_campaign_keeps_its_results_leaves_no_worker_and_resumes(tmp_pa
     assert subprocess.run(cmd[:-4] + ['--out', str(full), '--workers', '2'], capture_output=True,
                           timeout=600).returncode == 0
     assert _table(out) == _table(full)
+
+
+def test_detour_yardstick_is_a_verified_motion_that_respects_the_geometry():
+    """The detour yardstick (``--detour-yardstick``) on the paper encounter (obstacle at the EE at
+    3 s): the optimiser's minimum deviation is finite and at least what the geometry forces -- the EE
+    must stay r + d_uf from the disc centre c(t), so at every t of the window the deviation is at
+    least r + d_uf - |ref(t) - c(t)| -- and the run's own deviation over the window is reported."""
+    from ffsm_graph.campaign import _detour_yardstick
+    from ffsm_graph.scenario_loop import run_scenario_pure, scenario_functions
+    from ffsm_nmpc_node.config import config_from_dict
+    d = load_scenario(ROOT / 'ros2_ws' / 'scenarios' / 'paper_no_cf.yaml').to_dict()
+    d['run']['duration_s'] = 4.6
+    scn = scenario_from_dict(d)
+    cfg = config_from_dict(scn.controller)
+    model = fm.model_from_dict(scn.model)
+    tr, free = run_scenario_pure(scn, substep_clearance=False), run_scenario_pure(scn, obstacles=False)
+    m = scenario_metrics(model, tr, d_uf=float(cfg.d_uf), d_if=float(cfg.d_if), tau_max=np.array([10.0, 10.0]),
+                         settle_s=0.5, cf_timeout_s=float(cfg.cf_timeout), free=free)
+    enc = [e for e in m['encounters'] if e['needed_m'] > 0]
+    assert enc
+    _detour_yardstick(scn, tr, free, enc, cfg)
+    ref, obst = scenario_functions(scn)
+    for e in enc:
+        assert math.isfinite(e['yardstick_m']) and e['yardstick_window_s'] > 1.0
+        ts = np.arange(e['yardstick_t0_s'], e['yardstick_t0_s'] + e['yardstick_window_s'], 0.01)
+        forced = max(float(obst(t)[e['obstacle'], 4]) + float(cfg.d_uf)
+                     - float(np.linalg.norm(np.asarray(ref(t))[:2] - obst(t)[e['obstacle'], :2])) for t in ts)
+        assert forced > 0.0
+        assert e['yardstick_m'] >= forced - 1e-3
+        k0 = int(round(e['yardstick_t0_s'] / 0.01))
+        err = np.linalg.norm(fm.end_effector_position(model, tr.q) - tr.ref, axis=1)
+        assert e['detour_window_m'] == pytest.approx(err[k0:k0 + int(round(e['yardstick_window_s'] / 0.01)) + 1].max())
+        assert e['yardstick_ratio'] == pytest.approx(e['detour_window_m'] / e['yardstick_m'])

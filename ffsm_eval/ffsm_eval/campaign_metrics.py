@@ -259,7 +259,9 @@ def scenario_metrics(model: fm.FfsmModel, tr: Trace, *, d_uf: float, d_if: float
             rec = _recovery(t, excess, j, max(nxt, j), TRACKED_M) if j < K else math.inf
             encounters.append({'obstacle': int(jj), 'start_s': float(t[i]), 'end_s': float(t[j - 1] + h),
                                'needed_m': needed, 'detour_m': dev,
-                               'twin_min_clearance_m': float(clf[i:j, jj].min()), 'recovery_1mm_s': rec,
+                               'twin_min_clearance_m': float(clf[i:j, jj].min()),
+                               'twin_min_clearance_time_s': float(t[i + int(np.argmin(clf[i:j, jj]))]),
+                               'recovery_1mm_s': rec,
                                'recovery_1mm_abs_s': rec_abs, 'window_s': float(max(nxt - j, 0) * h)})
             disturbed[i:stop] = True
         row['twin_min_clearance_m'] = float(clf.min())

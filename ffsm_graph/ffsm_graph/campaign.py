@@ -113,13 +113,65 @@ def _avoidability(scn, tr, row: dict[str, Any], cfg) -> dict[str, Any]:
             'avoid_reason': res.reason}
 
 
+YARDSTICK_LEAD_S = 1.5      # the detour yardstick's window starts this long before the twin's closest pass [s]
+YARDSTICK_AFTER_S = 1.5     # and ends this long after it [s]
+
+
+def _detour_yardstick(scn, tr, free, encounters: list[dict[str, Any]], cfg) -> None:
+    """The optimiser's minimum deviation for each encounter that needs one (issue 13's yardstick for
+    detours), written into the encounter dicts.
+
+    Window: ``YARDSTICK_LEAD_S`` before to ``YARDSTICK_AFTER_S`` after the obstacle-free twin's
+    closest pass. From the twin's state at the window's start (the arm tracking, as it would be had
+    nothing come near) :func:`ffsm_eval.avoidability.check_avoidability` finds the collision-free
+    motion (clearance >= d_uf to every obstacle, same torque limits, full knowledge of the obstacle
+    motion) whose largest EE deviation from the reference over the window is smallest:
+    ``yardstick_m`` (nan: it found none). ``detour_window_m`` is the run's largest
+    ``|ee - reference|`` over the same window, ``twin_error_window_m`` the twin's (its noise and
+    tracking floor); ``yardstick_ratio = detour_window_m / yardstick_m``.
+    """
+    from ffsm_eval import avoidability
+    from ffsm_graph.scenario_loop import scenario_functions
+    from ffsm_model import model as fm
+    ref, obst = scenario_functions(scn)
+    model = fm.model_from_dict(scn.model)
+    plant = fm.model_from_dict(scn.plant_model)
+    t = tr.t
+    h = float(t[1] - t[0])
+    n = tr.q.shape[1] - 3
+    qd = free.qd if free.qd is not None else np.gradient(free.q, h, axis=0)
+    err = np.linalg.norm(fm.end_effector_position(model, tr.q) - tr.ref, axis=1)
+    err_free = np.linalg.norm(fm.end_effector_position(model, free.q) - free.ref, axis=1)
+    for e in encounters:
+        if not _num(e['needed_m']) > 0:
+            continue
+        k_min = int(np.argmin(np.abs(t - _num(e['twin_min_clearance_time_s']))))
+        k0 = max(0, k_min - int(round(YARDSTICK_LEAD_S / h)))
+        k1 = min(t.size, k_min + int(round(YARDSTICK_AFTER_S / h)) + 1)
+        duration = float(t[k1 - 1] - t[k0])
+        if duration < 4 * AVOID_DT:
+            continue
+        try:
+            res = avoidability.check_avoidability(
+                model, free.q[k0], qd[k0], float(t[k0]), duration, lambda tt: ref(float(tt)), obst,
+                _tau_limits(cfg, n), float(cfg.d_uf), dt=AVOID_DT, n_guesses=3, plant_model=plant)
+            y = float(res.min_deviation_m)
+        except Exception as exc:  # noqa: BLE001 - the optimiser failing is reported, not fatal
+            e['yardstick_error'] = f'{type(exc).__name__}: {exc}'[:200]
+            y = math.nan
+        e.update(yardstick_m=y, yardstick_t0_s=float(t[k0]), yardstick_window_s=duration,
+                 detour_window_m=float(err[k0:k1].max()), twin_error_window_m=float(err_free[k0:k1].max()),
+                 yardstick_ratio=float(err[k0:k1].max() / y) if y > 0 else math.nan)
+
+
 def _tau_limits(cfg, n: int) -> np.ndarray:
     return np.asarray(cfg.per_joint('tau_max', n), float)
 
 
 def evaluate_index(spec_data: dict[str, Any], spec_source: str, index: int, mode: str = 'pure',
                    avoidability: bool = True, work_dir: str | None = None,
-                   substep_clearance: bool = False, cf_twin: bool = True) -> dict[str, Any]:
+                   substep_clearance: bool = False, cf_twin: bool = True,
+                   detour_yardstick: bool = False) -> dict[str, Any]:
     """Draw, run and measure scenario ``index``; returns ``{'row', 'detail', 'yaml'}`` (plain data:
     runs in a worker process or on a Dask worker).
 
@@ -128,7 +180,9 @@ def evaluate_index(spec_data: dict[str, Any], spec_source: str, index: int, mode
         of the table are computed at the control ticks, as in graph mode.
     cf_twin : with dropouts, also run the scenario without dropouts (pure, obstacles kept): each
         outage's ``recovery_s``, ``twin_max_error_m``, ``reference_trackable`` and
-        ``excess_max_error_m`` (``campaign_metrics``)."""
+        ``excess_max_error_m`` (``campaign_metrics``).
+    detour_yardstick : for every encounter that needs a deviation, the long-horizon optimiser's
+        minimum deviation (:func:`_detour_yardstick`; tens of seconds per encounter)."""
     from ffsm_eval.campaign_metrics import scenario_metrics, screen
     from ffsm_model.clearance import body_clearances
     from ffsm_graph.scenario import scenario_from_dict
@@ -196,6 +250,10 @@ def evaluate_index(spec_data: dict[str, Any], spec_source: str, index: int, mode
     m = scenario_metrics(plant, tr, d_uf=float(cfg.d_uf), d_if=float(cfg.d_if), tau_max=_tau_limits(cfg, n),
                          settle_s=float(scn.evaluation['settle_s']), cf_timeout_s=float(cfg.cf_timeout), free=free,
                          nocf=nocf)
+    if detour_yardstick and free is not None and m['encounters']:
+        if free.qd is None:
+            free = run_scenario_pure(scn, obstacles=False)
+        _detour_yardstick(scn, tr, free, m['encounters'], cfg)
     detail.update({k: m[k] for k in ('min_clearance_per', 'status_counts', 'fallback_counts', 'outages', 'encounters')})
     for k in TABLE_COLUMNS:
         if k in m and k not in ('obstacles',):
@@ -270,9 +328,10 @@ def _worker_init() -> None:
 
 
 def _worker(args: tuple) -> dict[str, Any]:
-    spec_data, source, index, mode, avoid, work_dir, substep = args
+    spec_data, source, index, mode, avoid, work_dir, substep, yardstick = args
     try:
-        return evaluate_index(spec_data, source, index, mode, avoid, work_dir, substep)
+        return evaluate_index(spec_data, source, index, mode, avoid, work_dir, substep,
+                              detour_yardstick=yardstick)
     except Exception as exc:  # noqa: BLE001 - a crashed scenario is a result, not a lost one
         return {'row': {'index': index, 'name': f'{spec_data.get("name", "campaign")}-{index:04d}',
                         'class': 'error', 'reason': f'{type(exc).__name__}: {exc}'[:300]},
@@ -344,7 +403,7 @@ def _executor(workers: int, scheduler: str | None):
 def run_campaign(spec: CampaignSpec, out: Path, *, workers: int = 1, mode: str = 'pure',
                  scheduler: str | None = None, resume: bool = False, limit: int | None = None,
                  indices: Iterable[int] | None = None, avoidability: bool = True, substep_clearance: bool = False,
-                 say: Callable[[str], None] | None = None) -> dict[str, Any]:
+                 detour_yardstick: bool = False, say: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Run the campaign into ``out``; returns the summary (also written to ``out/summary.json``)."""
     say = say or (lambda s: print(f'ffsm campaign: {s}', file=sys.stderr, flush=True))
     out = Path(out)
@@ -389,7 +448,7 @@ def run_campaign(spec: CampaignSpec, out: Path, *, workers: int = 1, mode: str =
             while queue and len(pending) < width:
                 i = queue.pop(0)
                 pending.add(submit(_worker, (spec.data, spec.source, i, mode, avoidability, work_dir,
-                                             substep_clearance)))
+                                             substep_clearance, detour_yardstick)))
             ready, pending = wait_any(pending)
             pending = set(pending)
             for f in ready:
@@ -525,6 +584,9 @@ def summarise(out: Path) -> dict[str, Any]:
             if _num(e.get('window_s', math.inf)) >= 2.0 or _num(e['recovery_1mm_s']) <= 2.0]
     arec_abs = [_num(e.get('recovery_1mm_abs_s', e['recovery_1mm_s'])) for e in enc_all
                 if _num(e.get('window_s', math.inf)) >= 2.0 or _num(e.get('recovery_1mm_abs_s', math.inf)) <= 2.0]
+    # the optimiser's yardstick (--detour-yardstick): the run's deviation over the window / the minimum
+    ystick = [e for e in encs if 'yardstick_m' in e]
+    yratio = [_num(e['yardstick_ratio']) for e in ystick if _num(e['yardstick_m']) > 0]
     summary = {
         'campaign': yaml.safe_load((out / 'campaign.yaml').read_text()).get('name') if (out / 'campaign.yaml').exists() else '',
         'scenarios': len(rows), 'classes': classes,
@@ -573,6 +635,11 @@ def summarise(out: Path) -> dict[str, Any]:
         'avoid_recovery_within_2s': (sum(1 for x in arec if x <= 2.0) / len(arec)) if arec else None,
         'avoid_recovery_within_2s_abs': (sum(1 for x in arec_abs if x <= 2.0) / len(arec_abs)) if arec_abs else None,
         'avoid_recovery_judged': len(arec), 'encounters': len(enc_all),
+        'yardstick_encounters': len(ystick),
+        'yardstick_none': sum(1 for e in ystick if not _num(e['yardstick_m']) > 0),
+        'yardstick_ratio_median': _q(yratio, 50), 'yardstick_ratio_p90': _q(yratio, 90),
+        'yardstick_median_m': _q([_num(e['yardstick_m']) for e in ystick], 50),
+        'detour_window_median_m': _q([_num(e['detour_window_m']) for e in ystick], 50),
         'avoid_recovery_p90_s': _q(arec, 90),
         'worst': [{'name': r['name'], 'class': r['class'], 'min_clearance_m': r['min_clearance_m'],
                    'body': r.get('min_clearance_body'), 'avoidability': r.get('avoidability'),
@@ -602,6 +669,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--limit', type=int, help='only the first K scenarios of the spec')
     p.add_argument('--indices', help='only these scenario indices of the spec, comma-separated (17,25,26): '
                    'each drawn exactly as in the full campaign')
+    p.add_argument('--detour-yardstick', action='store_true',
+                   help='for every encounter needing a deviation, also find the long-horizon optimiser\'s '
+                        'minimum deviation (the yardstick for detours; tens of seconds per encounter)')
     p.add_argument('--no-avoidability', action='store_true',
                    help='skip the long-horizon avoidability check of the runs that come below d_uf')
     p.add_argument('--substep-clearance', action='store_true',
@@ -627,7 +697,7 @@ def main(args: argparse.Namespace) -> int:
         s = run_campaign(spec, Path(args.out), workers=args.workers, mode=args.mode, scheduler=args.scheduler,
                          resume=args.resume, limit=args.limit,
                          indices=_parse_indices(args.indices) if args.indices else None, avoidability=not args.no_avoidability,
-                         substep_clearance=args.substep_clearance)
+                         substep_clearance=args.substep_clearance, detour_yardstick=args.detour_yardstick)
     except ConfigError as exc:
         print(f'ffsm campaign: error: {exc}', file=sys.stderr)
         return 2

@@ -185,7 +185,14 @@ def write_report(out: Path, s: dict[str, Any], results: list[dict[str, Any]]) ->
          f'| back within 1 mm of the obstacle-free twin within 2 s after an encounter (of those with 2 s '
          f'before the next or the end, or back sooner) | {_fmt(s["avoid_recovery_within_2s"], " %", 100, 1)} of '
          f'{s.get("avoid_recovery_judged", "")} ({s.get("encounters", "")} encounters) |',
-         f'| ... the error itself back under 1 mm within 2 s | {_fmt(s.get("avoid_recovery_within_2s_abs"), " %", 100, 1)} |', '',
+         f'| ... the error itself back under 1 mm within 2 s | {_fmt(s.get("avoid_recovery_within_2s_abs"), " %", 100, 1)} |']
+    if s.get('yardstick_encounters'):
+        L += [f'| run\'s max deviation / the optimiser\'s minimum over the same 3 s window (median / p90; '
+              f'{s["yardstick_encounters"]} encounters, no motion found for {s["yardstick_none"]}) | '
+              f'{_fmt(s["yardstick_ratio_median"], "", 1, 2)} / {_fmt(s["yardstick_ratio_p90"], "", 1, 2)} |',
+              f'| run\'s deviation, optimiser\'s minimum (medians) | {_fmt(s["detour_window_median_m"], " m")}, '
+              f'{_fmt(s["yardstick_median_m"], " m")} |']
+    L += ['',
          '## Communication failures', '',
          f'{s["cf_outages"]} detected outages ({s.get("cf_ongoing_at_end", 0)} still on when the run ended), '
          f'{s["cf_unrecovered"]} not back within 10 mm of the dropout-free twin run before the next outage or the '
