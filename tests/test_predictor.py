@@ -131,12 +131,14 @@ FAMILIES = {
     'ellipse': (lambda t: tj.ellipse(center=(0.1, 0.2), a=1.1, b=0.7, omega=0.6, rotation=0.4).position(t),
                 ('harmonic', 'conic')),
     'lissajous': (lambda t: tj.lissajous(center=(0.9, 0.0), amplitude=(0.3, 0.4), omega=(0.4, 0.6),
-                                         phase=(0.0, 0.5)).position(t), ('fourier1', 'fourier2')),
+                                         phase=(0.0, 0.5)).position(t),
+                  ('lissajous', 'fourier1', 'fourier2')),
     'figure_eight': (lambda t: tj.figure_eight(center=(1.1, 0.0), amplitude=(0.4, 0.3), omega=0.5).position(t),
-                     ('fourier1', 'fourier2')),
+                     ('lissajous', 'fourier1', 'fourier2')),
 }
 OWN = {'cv': ['line'], 'ca': ['line', 'parabola'], 'circle': ['circle', 'line'],   # (line fallback)
        'conic': ['circle', 'ellipse'], 'harmonic': ['circle', 'ellipse'],
+       'lissajous': ['lissajous', 'figure_eight'],
        'fourier': ['circle', 'ellipse', 'lissajous', 'figure_eight']}
 
 
@@ -154,7 +156,8 @@ def test_each_model_is_exact_on_its_family_and_bounded_elsewhere(kind):
         assert np.all(np.isfinite(e))
         if fam in OWN[kind]:
             # exact up to rounding (the Fourier / harmonic fits: up to their frequency search, measured 5e-6 m)
-            assert e.max() < (2e-5 if kind in ('fourier', 'harmonic') else 1e-6), (kind, fam, e.max())
+            exact = 2e-5 if kind in ('fourier', 'harmonic', 'lissajous') else 1e-6
+            assert e.max() < exact, (kind, fam, e.max())
         else:
             assert 1e-4 < e.max() < 50.0, (kind, fam, e.max())   # wrong model: off, but finite
 
@@ -175,15 +178,16 @@ def test_selection_with_2_mm_noise(fam):
     after 2 s and 3 s, and the trust bound above the actual error."""
     for seed in range(3):
         e, m = _err('auto', fam, noise=0.002, seed=seed)
-        assert m.name in ('circle', 'harmonic', 'conic', 'fourier1', 'fourier2'), (fam, m.name, m.scores)
+        assert m.name in ('circle', 'harmonic', 'conic', 'lissajous', 'fourier1', 'fourier2'), \
+            (fam, m.name, m.scores)
         assert e[199] < 0.010 and e.max() < 0.020, (fam, seed, e[199], e.max())
         assert np.all(m.bound(TQ) >= e), (fam, seed)
 
 
 def test_error_growth_orders():
     # a degree-k polynomial misses the Taylor term of degree k + 1; the periodic models drift in phase
-    assert [P.error_growth(n) for n in ('cv', 'ca', 'circle', 'harmonic', 'conic', 'fourier1', 'fourier2')] \
-        == [2, 3, 1, 1, 1, 1, 1]
+    assert [P.error_growth(n) for n in ('cv', 'ca', 'circle', 'harmonic', 'conic', 'lissajous', 'fourier1',
+                                        'fourier2')] == [2, 3, 1, 1, 1, 1, 1, 1]
     assert P.error_growth('poly', K=5) == 6 and P.error_growth('poly', K=3) == 4
 
 
@@ -203,18 +207,20 @@ def test_short_history_selects_by_the_extrapolated_error(fam):
     order, a periodic model wins and is exact."""
     tr = SHORT[fam]
     m = P.select_model(T_SHORT, tr.position(T_SHORT))
-    assert m.growth == 1 and m.name in ('circle', 'harmonic', 'conic', 'fourier1', 'fourier2'), (m.name, m.lead_scores)
+    assert m.growth == 1 and m.name in ('circle', 'harmonic', 'conic', 'lissajous', 'fourier1', 'fourier2'), \
+        (m.name, m.lead_scores)
     e = np.linalg.norm(m.xy(TQ_SHORT) - tr.position(TQ_SHORT), axis=1)
     assert e.max() < 2e-5, e          # the Fourier fit's frequency search: measured 5e-6 m on 6 s
     assert np.all(m.bound(TQ_SHORT) < 1e-3)
 
 
-@pytest.mark.parametrize('fam,at_2s', [('figure_eight', 0.04), ('circle', 0.01), ('ellipse', 0.6)])
+@pytest.mark.parametrize('fam,at_2s', [('figure_eight', 0.04), ('circle', 0.01), ('ellipse', 0.05)])
 def test_short_history_with_2_mm_noise(fam, at_2s):
     """2.4 s of history with 2 mm noise (4 draws): a periodic model, never a polynomial; the error
-    2 s ahead measured 22 mm (figure-eight), 4 mm (circle) and 314 mm (ellipse: a 2.4 s arc of a
-    1.2 x 0.9 m ellipse at 0.6 rad/s does not determine its shape under 2 mm noise; was 561 mm
-    with the constant-acceleration model chosen before). Limits about 2x the measured values."""
+    2 s ahead measured 22 mm (figure-eight), 4 mm (circle) and 25 mm (ellipse: 314 mm while the
+    harmonic fit searched only rates with a quarter period over the 2.4 s, above the ellipse's
+    0.6 rad/s; 561 mm with the constant-acceleration model chosen before that). Limits about 2x
+    the measured values."""
     tr = SHORT[fam]
     for seed in range(4):
         r = tr.position(T_SHORT) + np.random.default_rng(seed).normal(0.0, 0.002, (len(T_SHORT), 2))
@@ -233,6 +239,63 @@ def test_harmonic_fit_shares_one_rate():
     liss = FAMILIES['lissajous'][0]
     m = P.fit_model('harmonic', T_HIST, liss(T_HIST))
     assert np.linalg.norm(m.xy(TQ) - liss(TQ), axis=1).max() > 0.01
+
+
+def test_harmonic_finds_a_slow_ellipse_on_a_short_arc():
+    """0.32 rad/s over 2.6 s (0.83 rad of the ellipse, exact samples): the shared rate is searched
+    down to an eighth of a period over the span; with the per-axis quarter period (0.60 rad/s and
+    up) the fit was 483 mm off 2 s later (measured)."""
+    tr = tj.ellipse(a=1.2, b=0.9, omega=0.32, phase=1.0)
+    t = H * np.arange(261)
+    tq = t[-1] + np.array([2.0, 3.0])
+    m = P.fit_model('harmonic', t, tr.position(t))
+    assert m.name == 'harmonic'
+    assert np.linalg.norm(m.xy(tq) - tr.position(tq), axis=1).max() < 2e-5
+
+
+def test_lissajous_fit_shares_one_fundamental():
+    """``lissajous``: x at p w0, y at q w0 with one w0. Exact on a 2 : 3 Lissajous curve and a
+    figure-eight; not applicable to an ellipse (1 : 1, that is ``harmonic``: hold fallback)."""
+    for fam in ('lissajous', 'figure_eight'):
+        e, m = _err('lissajous', fam)
+        assert m.name == 'lissajous' and m.code == P.PREDICTOR_CODES['lissajous'], m.name
+        assert e.max() < 2e-5, (fam, e.max())
+    _, m = _err('lissajous', 'ellipse')
+    assert m.name == 'hold'
+
+
+def test_lissajous_fast_axis_fixes_the_slow_axis_rate_under_noise():
+    """A figure-eight at 0.9 rad/s with 3.1 s of history (x covers 0.44 of its period, y 0.89) and
+    2 mm noise, 8 draws: the per-axis rate of x is loose and ``fourier1`` (a rate per axis) was up
+    to 34 mm off 2 s later (the error the open-loop table showed, 29.7 mm); with the rate from both
+    axes ``lissajous`` measured at most 3.4 / 3.9 mm at 2 / 3 s. Limit 10 mm."""
+    tr = tj.figure_eight(center=(1.1, 0.0), amplitude=(0.45, 0.3), omega=0.9)
+    t = H * np.arange(311)
+    tq = t[-1] + np.array([2.0, 3.0])
+    for seed in range(8):
+        r = tr.position(t) + np.random.default_rng(seed).normal(0.0, 0.002, (len(t), 2))
+        m = P.fit_model('lissajous', t, r)
+        assert m.name == 'lissajous'
+        assert np.linalg.norm(m.xy(tq) - tr.position(tq), axis=1).max() < 0.01, seed
+
+
+def test_lissajous_with_the_slow_axis_below_the_searched_rates():
+    """A figure-eight at 0.5 rad/s with 1.9 s of history: x covers 0.95 rad, less than the quarter
+    period the per-axis search needs (``fourier1`` measured 169 mm off at 2 s, exact samples); the
+    rate from y alone, the ratio 1 : 2 by the least residual: exact, and with 1 mm noise (4 draws,
+    measured at most 4.1 mm at 2 s) under 10 mm; ``auto`` picks it."""
+    tr = tj.figure_eight(center=(1.1, 0.0), amplitude=(0.4, 0.3), omega=0.5)
+    t = H * np.arange(191)
+    tq = t[-1] + np.array([2.0, 3.0])
+    m = P.fit_model('lissajous', t, tr.position(t))
+    assert np.linalg.norm(m.xy(tq) - tr.position(tq), axis=1).max() < 2e-5
+    per_axis = P.fit_model('fourier1', t, tr.position(t))
+    assert np.linalg.norm(per_axis.xy(tq) - tr.position(tq), axis=1).max() > 0.05
+    for seed in range(4):
+        r = tr.position(t) + np.random.default_rng(seed).normal(0.0, 0.001, (len(t), 2))
+        m = P.select_model(t, r)
+        assert m.name == 'lissajous', (seed, m.lead_scores)
+        assert np.linalg.norm(m.xy(tq[:1]) - tr.position(tq[:1]), axis=1).max() < 0.01, seed
 
 
 def test_huber_weights_ignore_a_glitch():

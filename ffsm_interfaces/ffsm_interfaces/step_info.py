@@ -20,7 +20,8 @@ STATUS_CODES = {
 FALLBACK_CODES = {'none': 0, 'shifted_plan': 1, 'zero_accel': 2, 'brake': 3, 'qp_iterate': 4}
 MODE_CODES = {'track': 0, 'brake': 1}
 PREDICTOR_CODES = {'none': 0, 'hold': 1, 'poly': 2, 'circle': 3, 'circle_line_fallback': 4,
-                   'cv': 5, 'ca': 6, 'conic': 7, 'fourier': 8, 'preview': 9, 'harmonic': 10}
+                   'cv': 5, 'ca': 6, 'conic': 7, 'fourier': 8, 'preview': 9, 'harmonic': 10,
+                   'lissajous': 11}
 """``predictor`` column: 0 = leader reference in use (no CF); ``preview`` = the last received
 preview, used first during a CF (``ReferenceTracker``)."""
 

@@ -15,7 +15,8 @@ from ffsm_model.errors import ConfigError
 
 __all__ = ['NMPC_PARAMS', 'LIVE_PARAMS', 'NmpcConfig', 'config_from_dict', 'PREDICTOR_TYPES', 'QP_SOLVERS']
 
-PREDICTOR_TYPES = ('auto', 'poly', 'circle', 'conic', 'harmonic', 'fourier', 'cv', 'ca', 'hold')  # predictor.PREDICTOR_KINDS
+PREDICTOR_TYPES = ('auto', 'poly', 'circle', 'conic', 'harmonic', 'lissajous', 'fourier', 'cv', 'ca',
+                   'hold')  # predictor.PREDICTOR_KINDS
 QP_SOLVERS = ('daqp', 'osqp')
 
 _INF = math.inf

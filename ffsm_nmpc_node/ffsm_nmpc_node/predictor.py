@@ -20,6 +20,10 @@
 - ``harmonic``: ``c + a cos(w t) + b sin(w t)`` with one rate for both axes (7 parameters): exact
   on any ellipse traversed harmonically in time (circles included); steadier than ``conic`` and
   the per-axis Fourier fit on a short noisy arc.
+- ``lissajous``: ``x`` at rate ``p w0``, ``y`` at ``q w0`` (coprime p, q <= 4, not both 1), each
+  ``c + a cos + b sin``, one fundamental w0 (7 parameters): exact on closed Lissajous curves and
+  figure-eights (1 : 2); the fast axis fixes the rate of the slow one, which on a short history
+  covers a fraction of its period (the per-axis ``fourier`` fit is loose there under noise).
 - ``fourier``: a truncated Fourier series in time per axis, each axis with its own fundamental
   (grid search and golden-section refinement of the frequency, the coefficients by least squares),
   one or two harmonics: exact on circles, ellipses, Lissajous curves and figure-eights.
@@ -46,7 +50,7 @@ __all__ = ['Prediction', 'FittedModel', 'normal_equations', 'cramer_solve', 'fit
            'predict', 'predict_hold', 'predict_poly', 'predict_circle', 'fit_model', 'select_model',
            'PREDICTOR_CODES', 'PREDICTOR_KINDS', 'AUTO_CANDIDATES', 'error_growth']
 
-PREDICTOR_KINDS = ('auto', 'poly', 'circle', 'conic', 'harmonic', 'fourier', 'cv', 'ca', 'hold')
+PREDICTOR_KINDS = ('auto', 'poly', 'circle', 'conic', 'harmonic', 'lissajous', 'fourier', 'cv', 'ca', 'hold')
 
 _MAX_POLY_COND = 1e14     # normal matrix beyond this: the fit is rounding noise, use a lower degree
 
@@ -173,8 +177,10 @@ _MAX_FIT_POINTS = 240      # long-window fits use at most this many samples (eve
 _SELECT_TOL = 0.15         # the simplest candidate within 15 % of the best held-out residual wins
 _SELECT_ATOL = 1e-6       # [m] ... and within 1 um (noise-free data: rounding differences)
 _OMEGA_GRID = np.geomspace(0.05, 8.0, 120)    # [rad/s] candidate fundamentals of the Fourier fit
+_MIN_ARC = math.pi / 2     # [rad] a per-axis Fourier fit: the slowest rate has a quarter period over the span
+_MIN_ARC_SHARED = math.pi / 4   # [rad] ``harmonic`` (one rate from both axes of a 2-D arc): an eighth
 _SELECT_LEAD = 2.0         # [s] candidates are ranked by their error extrapolated to this lead
-AUTO_CANDIDATES = ('cv', 'ca', 'circle', 'harmonic', 'conic', 'fourier1', 'fourier2', 'poly')
+AUTO_CANDIDATES = ('cv', 'ca', 'circle', 'harmonic', 'conic', 'lissajous', 'fourier1', 'fourier2', 'poly')
 """Candidates of ``auto`` in order of complexity (``fourierM``: M harmonics)."""
 
 
@@ -305,7 +311,7 @@ def _fourier_axis(s, x, w, harmonics, span):
     return _fourier_fit(s, x[:, None], w, harmonics, span)
 
 
-def _fourier_fit(s, x, w, harmonics, span):
+def _fourier_fit(s, x, w, harmonics, span, min_arc=_MIN_ARC):
     """``x(s) = c + sum_m a_m cos(m w s) + b_m sin(m w s)``, x (n, d) (every column with the same
     fundamental w): w by a grid search and a golden-section refinement of the least-squares
     residual. Returns (coefficients (p, d), w) or None."""
@@ -314,7 +320,7 @@ def _fourier_fit(s, x, w, harmonics, span):
         c = _wlstsq(A, x, w)
         return float(np.sum(w[:, None] * (A @ c - x) ** 2)), c
     # the data must cover at least a quarter of the slowest period (else: a polynomial trend)
-    grid = _OMEGA_GRID[_OMEGA_GRID * span >= np.pi / 2]
+    grid = _OMEGA_GRID[_OMEGA_GRID * span >= min_arc]
     if grid.size < 3:
         return None
     # the grid in one batch: residual of each normal-equation solve (G, p, p)
@@ -359,16 +365,128 @@ def _fourier_model(t, r, w, harmonics, span=None):
     return f
 
 
+_RATIO_MAX = 4             # ``lissajous``: axis rates n_x w0, n_y w0 with coprime 1 <= n_x, n_y <= 4
+_RATIOS = tuple((p, q) for p in range(1, _RATIO_MAX + 1) for q in range(1, _RATIO_MAX + 1)
+                if math.gcd(p, q) == 1 and (p, q) != (1, 1))      # (1, 1) is ``harmonic``
+_RATIO_TOL = 0.15          # per-axis rate ratio within 15 % of p / q: the pair is tried
+_RATIO_BRACKET = 0.05      # the shared rate is searched within 5 % around the per-axis estimates
+
+
+def _golden(fun, lo: float, hi: float, iters: int = 20) -> float:
+    """Golden-section minimum of ``fun`` on [lo, hi] (bracket / 1.6e4 after 20 steps)."""
+    g = (math.sqrt(5.0) - 1.0) / 2.0
+    a, b = hi - g * (hi - lo), lo + g * (hi - lo)
+    fa, fb = fun(a), fun(b)
+    for _ in range(iters):
+        if fa < fb:
+            hi, b, fb = b, a, fa
+            a = hi - g * (hi - lo)
+            fa = fun(a)
+        else:
+            lo, a, fa = a, b, fb
+            b = lo + g * (hi - lo)
+            fb = fun(b)
+    return 0.5 * (lo + hi)
+
+
+def _sine_fit(om: float, s: np.ndarray, x: np.ndarray, w: np.ndarray) -> tuple[float, np.ndarray]:
+    """``x ~ c + a cos(om s) + b sin(om s)`` by weighted least squares (3 x 3 normal equations):
+    (weighted residual sum of squares, coefficients (3,))."""
+    A = _fourier_design(om, s, 1)
+    Aw = A * w[:, None]
+    c = np.linalg.solve(Aw.T @ A + 1e-12 * np.eye(3), Aw.T @ x)
+    return float(np.sum(w * (A @ c - x) ** 2)), c
+
+
+def _axis_rates(s, x, w, span):
+    """The rate of each column of x (n, 2) fitted alone (as ``fourier1``: grid and golden section),
+    one batch for both columns (the grid's normal matrices depend on the weights only). None for a
+    column whose best rate is the slowest one searched (it covers too little of its period)."""
+    grid = _OMEGA_GRID[_OMEGA_GRID * span >= _MIN_ARC]
+    if grid.size < 3:
+        return [None, None]
+    arg = grid[:, None] * s[None, :]                                             # (G, n)
+    A = np.stack([np.ones_like(arg), np.cos(arg), np.sin(arg)], axis=2)          # (G, n, 3)
+    Aw = A * w[None, :, None]
+    G = np.einsum('gni,gnj->gij', Aw, A) + 1e-12 * np.eye(3)
+    c = np.linalg.solve(G, np.einsum('gni,nd->gid', Aw, x))                      # (G, 3, 2)
+    res = np.einsum('gnd,n->gd', (np.einsum('gni,gid->gnd', A, c) - x[None]) ** 2, w)
+    out = []
+    for j in range(2):
+        k = int(np.argmin(res[:, j]))
+        lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
+        om = _golden(lambda o: _sine_fit(o, s, x[:, j], w)[0], lo, hi)
+        out.append(None if om <= grid[0] * (1.0 + 1e-4) else om)
+    return out
+
+
+def _lissajous_model(t, r, w, span=None, hint=None):
+    """``x = cx + ax cos(p w0 t) + bx sin(p w0 t)``, ``y = cy + ay cos(q w0 t) + by sin(q w0 t)``
+    with coprime integers p, q <= ``_RATIO_MAX`` (not both 1: that is ``harmonic``) and ONE
+    fundamental w0 for both axes, 7 parameters: any closed Lissajous curve (figure-eights: 1 : 2).
+    The per-axis Fourier fit (``fourier1``, a rate per axis) determines the rate of an axis only
+    from that axis: on a short history the slow axis covers a fraction of its period and its rate
+    (hence its prediction) is loose under noise; here the fast axis fixes it. The ratio: the pairs
+    p / q within ``_RATIO_TOL`` of the ratio of the per-axis rates (an axis whose rate the samples
+    do not determine: every pair that makes it the slower one), w0 by a golden-section search of
+    the summed residual around the per-axis estimates; the pair with the least residual.
+    ``hint``: ((p, q), w0) of a previous fit to the same samples (the Huber refit): only that pair,
+    w0 searched around it. The returned function carries its ``hint``."""
+    if len(t) < 8 or not t[-1] - t[0] > _MIN_SPAN:
+        return None
+    t_end = float(t[-1])
+    s = t - t_end
+    span = float(t[-1] - t[0]) if span is None else float(span)
+
+    def cost(om0, n):
+        fits = [_sine_fit(n[j] * om0, s, r[:, j], w) for j in range(2)]
+        return fits[0][0] + fits[1][0], [fits[0][1], fits[1][1]]
+
+    tries = []
+    if hint is not None:
+        n, om0 = hint
+        tries.append((n, om0 * (1.0 - _RATIO_BRACKET), om0 * (1.0 + _RATIO_BRACKET)))
+    else:
+        oms = _axis_rates(s, r, w, span)
+        if oms[0] is None and oms[1] is None:
+            return None
+        for n in _RATIOS:
+            seeds = [oms[j] / n[j] for j in range(2) if oms[j] is not None]
+            if len(seeds) == 2:
+                if abs(seeds[1] / seeds[0] - 1.0) > _RATIO_TOL:
+                    continue
+            elif n[0 if oms[0] is not None else 1] <= n[1 if oms[0] is not None else 0]:
+                continue                 # the undetermined axis must be the slower one
+            tries.append((n, min(seeds) * (1.0 - _RATIO_BRACKET), max(seeds) * (1.0 + _RATIO_BRACKET)))
+    best = None
+    for n, lo, hi in tries:
+        om0 = _golden(lambda o: cost(o, n)[0], lo, hi)
+        f0, cs = cost(om0, n)
+        if best is None or f0 < best[0]:
+            best = (f0, om0, n, cs)
+    if best is None:
+        return None
+    _, om0, n, cs = best
+
+    def f(tq):
+        sq = np.asarray(tq, float) - t_end
+        return np.column_stack([_fourier_design(n[j] * om0, sq, 1) @ cs[j] for j in range(2)])
+    f.hint = (n, om0)
+    return f
+
+
 def _harmonic_model(t, r, w, span=None):
     """``c + a cos(w t) + b sin(w t)`` with vectors c, a, b (2,) and one rate w for both axes: any
     ellipse (circles included, any orientation) traversed by a harmonic motion in time, 7
     parameters (the per-axis Fourier fit has a rate per axis, 8, and is looser under noise on a
-    short arc)."""
+    short arc). Both axes of the arc determine the one rate: it is searched down to rates whose
+    period the samples cover an eighth of (``_MIN_ARC_SHARED``; a quarter for the per-axis fits) --
+    a slow ellipse early in a run (2.6 s of history at 0.32 rad/s: 0.82 rad) is then still found."""
     if len(t) < 8 or not t[-1] - t[0] > _MIN_SPAN:
         return None
     t_end = float(t[-1])
     span = float(t[-1] - t[0]) if span is None else float(span)
-    fit = _fourier_fit(t - t_end, r, w, 1, span)
+    fit = _fourier_fit(t - t_end, r, w, 1, span, _MIN_ARC_SHARED)
     if fit is None:
         return None
     c, om = fit
@@ -386,6 +504,8 @@ def _fit(name: str, t: np.ndarray, r: np.ndarray, w: np.ndarray, K: int, span=No
         return _conic_model(t, r, w)
     if name == 'harmonic':
         return _harmonic_model(t, r, w, span)
+    if name == 'lissajous':
+        return _lissajous_model(t, r, w, span)
     if name.startswith('fourier'):
         return _fourier_model(t, r, w, int(name[7:] or 1), span)
     if name == 'poly':       # the paper's Cramer fit (unweighted, as in the paper)
@@ -406,7 +526,10 @@ def _robust(name: str, t: np.ndarray, r: np.ndarray, K: int, span=None):
             res = np.linalg.norm(f(t) - r, axis=1)
             if not np.all(np.isfinite(res)):
                 return None
-            f2 = _fit(name, t, r, _huber_weights(res), K, span)
+            if name == 'lissajous':     # the Huber refit: the same ratio, w0 near the first fit's
+                f2 = _lissajous_model(t, r, _huber_weights(res), span, f.hint)
+            else:
+                f2 = _fit(name, t, r, _huber_weights(res), K, span)
     except (np.linalg.LinAlgError, ValueError, FloatingPointError):
         return None
     return f2 if f2 is not None else f
