@@ -331,20 +331,8 @@ def _fourier_fit(s, x, w, harmonics, span, min_arc=_MIN_ARC):
     G = np.einsum('gni,gnj->gij', Aw, A) + 1e-12 * np.eye(A.shape[2])
     c = np.linalg.solve(G, np.einsum('gni,nd->gid', Aw, x))                         # (G, p, d)
     k = int(np.argmin(np.einsum('gnd,n->g', (np.einsum('gni,gid->gnd', A, c) - x[None]) ** 2, w)))
-    lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
-    g = (math.sqrt(5.0) - 1.0) / 2.0
-    a, b = hi - g * (hi - lo), lo + g * (hi - lo)
-    fa, fb = cost(a)[0], cost(b)[0]
-    for _ in range(20):            # bracket / 1.6e4: relative accuracy of w ~ 3e-6
-        if fa < fb:
-            hi, b, fb = b, a, fa
-            a = hi - g * (hi - lo)
-            fa = cost(a)[0]
-        else:
-            lo, a, fa = a, b, fb
-            b = lo + g * (hi - lo)
-            fb = cost(b)[0]
-    om = 0.5 * (lo + hi)
+    # golden section on the grid's bracket: bracket / 1.6e4, relative accuracy of w ~ 3e-6
+    om = _golden(lambda o: cost(o)[0], grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)])
     return cost(om)[1], om
 
 
