@@ -59,6 +59,12 @@ def _check_result(res: dict, with_peer: bool) -> None:
         assert math.isclose(cmp_['step_ratio_median'],
                             peer['step_ms']['median'] / cl['step_ms']['median'])
         assert math.isclose(cmp_['rms_ratio'], cl['rms_mm'] / peer['rms_mm'])
+        # the side by side with one obstacle: both controllers on the same task and steps
+        po, oo = peer['one_obstacle'], peer['ours_one_obstacle']
+        assert po['steps'] == oo['steps'] > 0 and oo['rms_mm'] >= 0 and po['rms_mm'] >= 0
+        assert oo['min_clearance_m'] > 0 and STAT_KEYS <= set(oo['step_ms'])
+        sp = next(t for t in res['targets'] if t['id'] == 'peer_speedup_obstacle')
+        assert math.isclose(sp['value'], po['step_ms']['median'] / oo['step_ms']['median'])
     else:
         assert res['peer']['available'] is False and 'reason' in res['peer']
     assert res['graph']['available'] in (True, False)

@@ -457,10 +457,26 @@ def bench_peer(model: Any, opts: BenchOptions, log: Log) -> dict[str, Any]:
     obs = obstacles_near_arm(1)
     run_o = pi.run_peer_closed_loop(peer, k_obs * opts.h, x0=x0, model=model,
                                     obstacles_fn=lambda t: obs)
+    err_o = run_o.error()
     out['one_obstacle'] = {'steps': k_obs, 'step_ms': _stats_ms(run_o.step_time_s),
                            'ipopt_iterations': _stats(run_o.iterations),
                            'success_rate': float(np.mean(run_o.success)),
-                           'min_clearance_m': float(np.min(run_o.min_clearance))}
+                           'min_clearance_m': float(np.min(run_o.min_clearance)),
+                           'rms_mm': float(np.sqrt(np.mean(err_o ** 2)) * 1e3),
+                           'max_err_mm': float(np.max(err_o) * 1e3)}
+    # ours on the same task (same start, obstacle, plant and steps; the settings of bench_tracking):
+    # the side-by-side with an obstacle, the error over the whole run (start transient included)
+    _, config_from_dict, _ = _controller_api()
+    loop = _Loop(model, {'h': opts.h, 'Np': 20, 'Nc': 10, 'T': float(opts.track_T),
+                         'osqp_eps_abs': float(opts.track_eps), 'osqp_eps_rel': float(opts.track_eps)},
+                 opts.h, opts.substeps)
+    ticks: list[Any] = []
+    rec = loop.run(k_obs, obs, ticks=ticks)
+    out['ours_one_obstacle'] = {'steps': k_obs, 'step_ms': _stats_ms(rec['step_s']),
+                                'min_clearance_m': float(min(tk.clearance for tk in ticks)),
+                                'rms_mm': float(np.sqrt(np.mean(rec['err'] ** 2)) * 1e3),
+                                'max_err_mm': float(np.max(rec['err']) * 1e3),
+                                'fallback_steps': int(np.sum(rec['fallback']))}
     return out
 
 
@@ -758,6 +774,8 @@ TARGETS: tuple[tuple[str, str], ...] = (
     ('step_p99', 'Np = 20, one obstacle: controller step p99 <= 2 ms'),
     ('peer_speedup', '>= 100x faster per step (median) than the IPOPT peer'),
     ('peer_rms', 'tracking RMS within 5x of the peer (same window)'),
+    ('peer_speedup_obstacle', 'median step at least 100x faster than the IPOPT peer, one obstacle near the arm'),
+    ('peer_rms_obstacle', 'tracking RMS within 5x of the peer, one obstacle near the arm'),
     ('growth_Np', 'step cost no worse than linear in Np up to 80 (exponent <= 1)'),
     ('growth_obstacles', 'step cost no worse than linear in obstacles up to 20 (exponent <= 1)'),
     ('lockstep', 'lockstep graph >= 10x faster than real time'),
@@ -797,6 +815,17 @@ def evaluate_targets(res: dict[str, Any]) -> list[dict[str, Any]]:
             f"ours {cmp_['ours_rms_mm']:.3g} mm, peer {cmp_['peer_rms_mm']:.3g} mm, t in [{w[0]:.2f}, {w[1]:.2f}) s")
     else:
         put('peer_rms', None, 5.0, 'x', None, cmp_.get('reason', 'peer or controller not run'))
+    po = (res.get('peer') or {}).get('one_obstacle') or {}
+    oo = (res.get('peer') or {}).get('ours_one_obstacle') or {}
+    if 'rms_mm' in po and 'rms_mm' in oo:
+        sp = po['step_ms']['median'] / oo['step_ms']['median']
+        put('peer_speedup_obstacle', sp, 100.0, 'x', sp >= 100.0, f"{po['steps']} steps, one obstacle near the arm")
+        rr = oo['rms_mm'] / po['rms_mm'] if po['rms_mm'] > 0 else None
+        put('peer_rms_obstacle', rr, 5.0, 'x', None if rr is None else rr <= 5.0,
+            f"ours {oo['rms_mm']:.3g} mm, peer {po['rms_mm']:.3g} mm over the whole run")
+    else:
+        put('peer_speedup_obstacle', None, 100.0, 'x', None, 'peer or controller not run')
+        put('peer_rms_obstacle', None, 5.0, 'x', None, 'peer or controller not run')
     g = ctrl.get('growth', {})
     for tid, key, pts in (('growth_Np', 'Np_exponent', 'Np_points'),
                           ('growth_obstacles', 'obstacle_exponent', 'obstacle_points')):
@@ -991,6 +1020,20 @@ def _sections(res: dict[str, Any]) -> list[tuple[str, list[str], list[list[Any]]
             notes.append(f"peer with one obstacle near the arm ({o['steps']} steps): p50 "
                          f"{_f(o['step_ms']['median'], '.2f')} ms, p99 {_f(o['step_ms']['p99'], '.2f')} ms, "
                          f"min clearance {_f(o['min_clearance_m'], '.3f')} m")
+        ob = peer.get('ours_one_obstacle', {})
+        if o and ob and 'rms_mm' in o:
+            rows += [['ours, one obstacle near the arm', _f(ob['step_ms']['median']), _f(ob['step_ms']['p99']),
+                      _f(ob['rms_mm'], '.5f'), _f(ob['max_err_mm'], '.5f'), '-'],
+                     ['peer, one obstacle near the arm', _f(o['step_ms']['median'], '.2f'),
+                      _f(o['step_ms']['p99'], '.2f'), _f(o['rms_mm'], '.5f'), _f(o['max_err_mm'], '.5f'),
+                      f"{_f(o['ipopt_iterations']['median'], '.0f')} / {_f(o['ipopt_iterations']['max'], '.0f')}"],
+                     ['ratio, one obstacle',
+                      f"peer/ours {_f(o['step_ms']['median'] / ob['step_ms']['median'], '.0f')}x",
+                      f"{_f(o['step_ms']['p99'] / ob['step_ms']['p99'], '.0f')}x",
+                      f"ours/peer {_f(ob['rms_mm'] / o['rms_mm'] if o['rms_mm'] > 0 else None, '.2f')}x", '', '']]
+            notes.append(f"one obstacle: {o['steps']} steps from the start at rest (the error over the whole run, "
+                         f"start transient included); min clearance ours {_f(ob['min_clearance_m'], '.3f')} m, "
+                         f"peer {_f(o['min_clearance_m'], '.3f')} m; our fallbacks {ob['fallback_steps']}")
         secs.append(('Side by side with the IPOPT peer (Np = 20, same task, plant, initial state)',
                      ['controller', 'step p50 ms', 'step p99 ms', 'RMS mm', 'max mm', 'IPOPT iter p50/max'],
                      rows, notes))
