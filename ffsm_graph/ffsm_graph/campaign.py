@@ -587,6 +587,9 @@ def summarise(out: Path) -> dict[str, Any]:
     # the optimiser's yardstick (--detour-yardstick): the run's deviation over the window / the minimum
     ystick = [e for e in encs if 'yardstick_m' in e]
     yratio = [_num(e['yardstick_ratio']) for e in ystick if _num(e['yardstick_m']) > 0]
+    # stricter: the run's detour over the whole encounter and the 2 s after (detour_m, which also
+    # holds a catch-up after the window) against the optimiser's minimum over its window
+    ywhole = [_num(e['detour_m']) / _num(e['yardstick_m']) for e in ystick if _num(e['yardstick_m']) > 0]
     summary = {
         'campaign': yaml.safe_load((out / 'campaign.yaml').read_text()).get('name') if (out / 'campaign.yaml').exists() else '',
         'scenarios': len(rows), 'classes': classes,
@@ -638,6 +641,7 @@ def summarise(out: Path) -> dict[str, Any]:
         'yardstick_encounters': len(ystick),
         'yardstick_none': sum(1 for e in ystick if not _num(e['yardstick_m']) > 0),
         'yardstick_ratio_median': _q(yratio, 50), 'yardstick_ratio_p90': _q(yratio, 90),
+        'yardstick_whole_ratio_median': _q(ywhole, 50), 'yardstick_whole_ratio_p90': _q(ywhole, 90),
         'yardstick_median_m': _q([_num(e['yardstick_m']) for e in ystick], 50),
         'detour_window_median_m': _q([_num(e['detour_window_m']) for e in ystick], 50),
         'avoid_recovery_p90_s': _q(arec, 90),

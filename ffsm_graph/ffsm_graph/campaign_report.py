@@ -190,6 +190,8 @@ def write_report(out: Path, s: dict[str, Any], results: list[dict[str, Any]]) ->
         L += [f'| run\'s max deviation / the optimiser\'s minimum over the same 3 s window (median / p90; '
               f'{s["yardstick_encounters"]} encounters, no motion found for {s["yardstick_none"]}) | '
               f'{_fmt(s["yardstick_ratio_median"], "", 1, 2)} / {_fmt(s["yardstick_ratio_p90"], "", 1, 2)} |',
+              f'| ... the run\'s detour over the whole encounter and 2 s after / the same minimum (median / p90) | '
+              f'{_fmt(s.get("yardstick_whole_ratio_median"), "", 1, 2)} / {_fmt(s.get("yardstick_whole_ratio_p90"), "", 1, 2)} |',
               f'| run\'s deviation, optimiser\'s minimum (medians) | {_fmt(s["detour_window_median_m"], " m")}, '
               f'{_fmt(s["yardstick_median_m"], " m")} |']
     L += ['',
