@@ -324,6 +324,12 @@ def _main_rows(ctrl: dict[str, Any]) -> list[dict[str, Any]]:
     return [r for r in ctrl.get('configs', []) if r.get('qp_solver') == d]
 
 
+def _tracking_config(opts: BenchOptions) -> dict[str, Any]:
+    """Our controller's settings beside the peer (bench_tracking's docstring says why)."""
+    return {'h': opts.h, 'Np': 20, 'Nc': 10, 'T': float(opts.track_T),
+            'osqp_eps_abs': float(opts.track_eps), 'osqp_eps_rel': float(opts.track_eps)}
+
+
 def bench_tracking(model: Any, opts: BenchOptions, log: Log) -> dict[str, Any]:
     """Our controller in closed loop on the circle (no obstacle): RMS and simulated s per wall s.
 
@@ -344,10 +350,8 @@ def bench_tracking(model: Any, opts: BenchOptions, log: Log) -> dict[str, Any]:
     runs at tol 1e-8). The step times of the comparison are those of this run, so the cost of the
     tighter tolerance is in the speed ratio too.
     """
-    _, config_from_dict, _ = _controller_api()
     K = int(round(opts.track_t_end / opts.h))
-    cfg = {'h': opts.h, 'Np': 20, 'Nc': 10, 'T': float(opts.track_T),
-           'osqp_eps_abs': float(opts.track_eps), 'osqp_eps_rel': float(opts.track_eps)}
+    cfg = _tracking_config(opts)
     log(f'  our closed loop: {K} steps ({opts.track_t_end:.2f} s simulated), Np=20, Nc=10, '
         f'T={opts.track_T:g}, OSQP eps {opts.track_eps:g}, other defaults')
     loop = _Loop(model, cfg, opts.h, opts.substeps)
@@ -466,10 +470,7 @@ def bench_peer(model: Any, opts: BenchOptions, log: Log) -> dict[str, Any]:
                            'max_err_mm': float(np.max(err_o) * 1e3)}
     # ours on the same task (same start, obstacle, plant and steps; the settings of bench_tracking):
     # the side-by-side with an obstacle, the error over the whole run (start transient included)
-    _, config_from_dict, _ = _controller_api()
-    loop = _Loop(model, {'h': opts.h, 'Np': 20, 'Nc': 10, 'T': float(opts.track_T),
-                         'osqp_eps_abs': float(opts.track_eps), 'osqp_eps_rel': float(opts.track_eps)},
-                 opts.h, opts.substeps)
+    loop = _Loop(model, _tracking_config(opts), opts.h, opts.substeps)
     ticks: list[Any] = []
     rec = loop.run(k_obs, obs, ticks=ticks)
     out['ours_one_obstacle'] = {'steps': k_obs, 'step_ms': _stats_ms(rec['step_s']),

@@ -89,25 +89,35 @@ AVOID_WINDOW_S = 2.5        # and looks this far ahead (1.5 s past the minimum) 
 AVOID_DT = 0.02             # torque hold of the optimised motion [s]
 
 
-def _avoidability(scn, tr, row: dict[str, Any], cfg) -> dict[str, Any]:
-    """The long-horizon check (:mod:`ffsm_eval.avoidability`) from ``AVOID_LEAD_S`` before the
-    clearance minimum: the optimiser uses the controller's model (its NLP is built once per
-    process and obstacle count), every motion it finds is verified on the plant's model."""
+def _velocities(tr) -> np.ndarray:
+    """The trace's state velocities (recorded in pure mode, else differentiated)."""
+    return tr.qd if tr.qd is not None else np.gradient(tr.q, float(tr.t[1] - tr.t[0]), axis=0)
+
+
+def _check(scn, cfg, q0: np.ndarray, qd0: np.ndarray, t0: float, duration: float, **kw: Any):
+    """The long-horizon optimiser (:func:`ffsm_eval.avoidability.check_avoidability`) on ``scn``
+    from (q0, qd0) at t0: the scenario's reference and true obstacle motion, the controller's model
+    for the optimisation (its NLP is built once per process and obstacle count), every motion found
+    verified on the plant's model, the controller's torque limits and d_uf, torques held AVOID_DT."""
     from ffsm_eval import avoidability
     from ffsm_graph.scenario_loop import scenario_functions
     from ffsm_model import model as fm
     ref, obst = scenario_functions(scn)
+    n = len(q0) - 3
+    return avoidability.check_avoidability(
+        fm.model_from_dict(scn.model), q0, qd0, t0, duration, lambda t: ref(float(t)), obst,
+        _tau_limits(cfg, n), float(cfg.d_uf), dt=AVOID_DT, plant_model=fm.model_from_dict(scn.plant_model), **kw)
+
+
+def _avoidability(scn, tr, row: dict[str, Any], cfg) -> dict[str, Any]:
+    """The long-horizon check (:func:`_check`) from ``AVOID_LEAD_S`` before the clearance minimum,
+    with the run's own torques as one of the guesses."""
     h = float(tr.t[1] - tr.t[0])
     k_min = int(np.argmin(np.abs(tr.t - row['min_clearance_time_s'])))
     k0 = max(0, k_min - int(round(AVOID_LEAD_S / h)))
-    qd = tr.qd if tr.qd is not None else np.gradient(tr.q, h, axis=0)
-    n = tr.q.shape[1] - 3
     stride = max(1, int(round(AVOID_DT / h)))
     rec_tau = tr.tau[k0::stride][:int(round(AVOID_WINDOW_S / AVOID_DT))]
-    res = avoidability.check_avoidability(
-        fm.model_from_dict(scn.model), tr.q[k0], qd[k0], float(tr.t[k0]), AVOID_WINDOW_S,
-        lambda t: ref(float(t)), obst, _tau_limits(cfg, n), float(cfg.d_uf), dt=AVOID_DT,
-        recorded_tau=rec_tau, plant_model=fm.model_from_dict(scn.plant_model))
+    res = _check(scn, cfg, tr.q[k0], _velocities(tr)[k0], float(tr.t[k0]), AVOID_WINDOW_S, recorded_tau=rec_tau)
     return {'avoidability': res.verdict, 'avoid_best_clearance_m': res.best_clearance_m,
             'avoid_min_deviation_m': res.min_deviation_m, 'avoid_t0_s': res.t0, 'avoid_solve_s': res.solve_time_s,
             'avoid_reason': res.reason}
@@ -123,23 +133,18 @@ def _detour_yardstick(scn, tr, free, encounters: list[dict[str, Any]], cfg) -> N
 
     Window: ``YARDSTICK_LEAD_S`` before to ``YARDSTICK_AFTER_S`` after the obstacle-free twin's
     closest pass. From the twin's state at the window's start (the arm tracking, as it would be had
-    nothing come near) :func:`ffsm_eval.avoidability.check_avoidability` finds the collision-free
-    motion (clearance >= d_uf to every obstacle, same torque limits, full knowledge of the obstacle
-    motion) whose largest EE deviation from the reference over the window is smallest:
-    ``yardstick_m`` (nan: it found none). ``detour_window_m`` is the run's largest
-    ``|ee - reference|`` over the same window, ``twin_error_window_m`` the twin's (its noise and
-    tracking floor); ``yardstick_ratio = detour_window_m / yardstick_m``.
+    nothing come near) :func:`_check` finds the collision-free motion (clearance >= d_uf to every
+    obstacle, same torque limits, full knowledge of the obstacle motion) whose largest EE deviation
+    from the reference over the window is smallest: ``yardstick_m`` (nan: it found none).
+    ``detour_window_m`` is the run's largest ``|ee - reference|`` over the same window,
+    ``twin_error_window_m`` the twin's (its noise and tracking floor);
+    ``yardstick_ratio = detour_window_m / yardstick_m``.
     """
-    from ffsm_eval import avoidability
-    from ffsm_graph.scenario_loop import scenario_functions
     from ffsm_model import model as fm
-    ref, obst = scenario_functions(scn)
     model = fm.model_from_dict(scn.model)
-    plant = fm.model_from_dict(scn.plant_model)
     t = tr.t
     h = float(t[1] - t[0])
-    n = tr.q.shape[1] - 3
-    qd = free.qd if free.qd is not None else np.gradient(free.q, h, axis=0)
+    qd = _velocities(free)
     err = np.linalg.norm(fm.end_effector_position(model, tr.q) - tr.ref, axis=1)
     err_free = np.linalg.norm(fm.end_effector_position(model, free.q) - free.ref, axis=1)
     for e in encounters:
@@ -152,10 +157,7 @@ def _detour_yardstick(scn, tr, free, encounters: list[dict[str, Any]], cfg) -> N
         if duration < 4 * AVOID_DT:
             continue
         try:
-            res = avoidability.check_avoidability(
-                model, free.q[k0], qd[k0], float(t[k0]), duration, lambda tt: ref(float(tt)), obst,
-                _tau_limits(cfg, n), float(cfg.d_uf), dt=AVOID_DT, n_guesses=3, plant_model=plant)
-            y = float(res.min_deviation_m)
+            y = float(_check(scn, cfg, free.q[k0], qd[k0], float(t[k0]), duration, n_guesses=3).min_deviation_m)
         except Exception as exc:  # noqa: BLE001 - the optimiser failing is reported, not fatal
             e['yardstick_error'] = f'{type(exc).__name__}: {exc}'[:200]
             y = math.nan
