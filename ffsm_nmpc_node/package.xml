@@ -18,7 +18,6 @@
   <exec_depend>python3-osqp-pip</exec_depend>
   <exec_depend>python3-daqp-pip</exec_depend>
   <exec_depend>python3-piqp-pip</exec_depend>
-  <exec_depend>python3-numba-pip</exec_depend>
   <exec_depend>ffsm_model</exec_depend>
   <exec_depend>ffsm_interfaces</exec_depend>
 

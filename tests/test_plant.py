@@ -6,6 +6,7 @@ import pytest
 
 from ffsm_model import model as fm
 from ffsm_model.errors import ConfigError
+from ffsm_sim import plant_kernel
 from ffsm_sim.plant import Plant, rk4_step, simulate
 
 
@@ -148,7 +149,7 @@ def test_plant_step_bitwise_equal_to_rk4_step():
     rng = np.random.default_rng(3)
     q0 = fm.configuration_at_rest(model, np.array([0.4, -0.7]))
     qd0 = np.concatenate([fm.base_velocity(model, q0, np.array([0.3, -0.2])), [0.3, -0.2]])
-    plant = Plant(model, 0.001, 10, q0, qd0)
+    plant = Plant(model, 0.001, 10, q0, qd0, kernel='numpy')
     x = np.concatenate([q0, qd0, [0.0]])
     for k in range(300):
         tau = rng.normal(size=2) * 2.0
@@ -177,3 +178,58 @@ def test_lean_solve_same_as_linalg_solve():
         out = fm.forward_dynamics_single(model, q, np.zeros(5), np.zeros(2), lean_solve=True)
     assert out.shape == (5,) and not np.all(np.isfinite(out))
     assert np.array_equal(out, ref, equal_nan=True)
+
+
+def _random_start(model, rng):
+    q0 = fm.configuration_at_rest(model, rng.normal(size=model.n))
+    qd0 = np.zeros(model.dof)
+    qd0[3:] = rng.normal(size=model.n) * 0.5
+    qd0[:3] = fm.base_velocity(model, q0, qd0[3:])
+    return q0, qd0
+
+
+@pytest.mark.skipif(not plant_kernel.AVAILABLE, reason='numba is not installed')
+@pytest.mark.parametrize('make', [fm.default_model, _three_link, _one_link])
+def test_compiled_period_agrees_with_the_numpy_reference(make):
+    """Plant(kernel='numba') (ffsm_sim.plant_kernel, Cholesky) against the numpy reference (LU),
+    300 periods of random torques from random moving starts, 2 and 3 links. Measured: at most
+    3e-15 apart, the same as the reference against itself with the start perturbed by 1e-15
+    (relative): rounding, amplified by the dynamics. The bound leaves 300x of that."""
+    model = make()
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        q0, qd0 = _random_start(model, rng)
+        fast = Plant(model, 0.001, 10, q0, qd0, kernel='numba')
+        ref = Plant(model, 0.001, 10, q0, qd0, kernel='numpy')
+        assert fast.kernel == 'numba' and ref.kernel == 'numpy'
+        for k in range(300):
+            tau = rng.normal(size=model.n) * 3.0
+            fast.step(tau)
+            ref.step(tau)
+            np.testing.assert_allclose(np.concatenate(fast.state), np.concatenate(ref.state), rtol=0, atol=1e-12,
+                                       err_msg=f'seed {seed}, period {k}')
+        assert fast.work == pytest.approx(ref.work, abs=1e-12)
+        fast.step(tau, period=0.0035)                      # a shorter period: 4 substeps of 0.875 ms
+        ref.step(tau, period=0.0035)
+        np.testing.assert_allclose(np.concatenate(fast.state), np.concatenate(ref.state), rtol=0, atol=1e-12)
+
+
+@pytest.mark.skipif(not plant_kernel.AVAILABLE, reason='numba is not installed')
+def test_a_period_the_kernel_cannot_integrate_is_the_numpy_paths_result():
+    """A diverging state (huge joint rate: the dynamics overflow): the kernel gives up and the
+    numpy path decides, so both kernels return the same non-finite state."""
+    model = fm.default_model()
+    q0 = fm.configuration_at_rest(model, np.zeros(2))
+    out = []
+    for kernel in ('numba', 'numpy'):
+        p = Plant(model, 0.001, 10, q0, np.array([0.0, 0.0, 0.0, 1e200, 0.0]), kernel=kernel)
+        out.append(np.concatenate(p.step([0.0, 0.0])))
+    assert not np.all(np.isfinite(out[0]))
+    assert np.array_equal(out[0], out[1], equal_nan=True)
+
+
+def test_plant_kernel_choice_is_validated():
+    with pytest.raises(ConfigError, match='kernel'):
+        Plant(fm.default_model(), 0.001, 10, kernel='fortran')
+    assert Plant(fm.default_model(), 0.001, 10, kernel='numpy').kernel == 'numpy'
+    assert Plant(fm.default_model(), 0.001, 10).kernel == ('numba' if plant_kernel.AVAILABLE else 'numpy')

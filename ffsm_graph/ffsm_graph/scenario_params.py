@@ -28,7 +28,7 @@ __all__ = ['node_parameters', 'sim_scenario_specs', 'initial_theta', 'initial_th
            'reach_warnings']
 
 #: simulator parameters a scenario's ``sim:`` section may set (the rest comes from other sections)
-SIM_SCENARIO_KEYS = ('substeps', 'tau_max', 'command_timeout_s', 'lockstep_wait_for', 'lockstep_resend_s',
+SIM_SCENARIO_KEYS = ('substeps', 'plant_kernel', 'tau_max', 'command_timeout_s', 'lockstep_wait_for', 'lockstep_resend_s',
                      'diagnostics_period_s', 'markers_every')
 
 

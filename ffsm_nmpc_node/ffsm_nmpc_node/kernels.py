@@ -11,7 +11,7 @@ element (sums in index order), so the two paths agree to rounding (``tests/test_
 clearances of every body to every obstacle at the damper steps, small arrays where numpy's per-call
 cost dominated the step (issue 13, "Build cost"; measured in BENCHMARKS.md).
 
-The JIT is cached on disk (``cache=True``) in the virtual environment, ``<sys.prefix>/numba_cache``
+The JIT is cached on disk (``ffsm_model.jit``: ``cache=True``) in the virtual environment, ``<sys.prefix>/numba_cache``
 unless ``NUMBA_CACHE_DIR`` says otherwise: the first process after an install compiles (a few
 seconds, reported by ``tools/step_parts.py``), later ones load the machine code.
 
@@ -21,30 +21,15 @@ seconds, reported by ``tools/step_parts.py``), later ones load the machine code.
 from __future__ import annotations
 
 import math
-import os
-import sys
 
 import numpy as np
 
+from ffsm_model.jit import AVAILABLE, jit
 from ffsm_nmpc_node.dampers import BodyClearance
 
 __all__ = ['AVAILABLE', 'evaluate', 'clearances', 'damper_rows', 'linearise', 'stopping_distance', 'assemble_arrays', 'warm_up']
 
-os.environ.setdefault('NUMBA_CACHE_DIR', os.path.join(sys.prefix, 'numba_cache'))
-
-try:
-    import numba as _nb
-    AVAILABLE = True
-except ImportError:                                   # the numpy reference is used instead
-    _nb = None
-    AVAILABLE = False
-
-
-def _jit(f):
-    return _nb.njit(cache=True, fastmath=False, nogil=True)(f) if AVAILABLE else f
-
-
-@_jit
+@jit
 def _evaluate_kernel(W, S, G, Idiag, alpha, bl, theta, theta_dot, psi0, dyn, want_a, want_da,
                      points, dpoints, corners, phi_out, a_out, H_out, c_out, da_out):
     N, n = theta.shape
@@ -203,7 +188,7 @@ def evaluate(bm, theta: np.ndarray, theta_dot: np.ndarray, psi0: np.ndarray, dyn
     return out
 
 
-@_jit
+@jit
 def _clearance_kernel(pts0, dpts0, cor0, a, psi, obst, d, nv, Pt, dd_dth, dd_dpsi, jg):
     N, m = obst.shape[0], obst.shape[1]
     n = dpts0.shape[3]
@@ -345,7 +330,7 @@ def clearances(ev: dict, psi: np.ndarray, obstacles: np.ndarray) -> BodyClearanc
                          dd_dth.reshape(sh + (n,)), dd_dpsi.reshape(sh), jg.reshape(sh + (2, n)))
 
 
-@_jit
+@jit
 def _damper_row_kernel(jk, om, bb, s1, thd, vo, nrm, jg, d, dd_dth, dd_dpsi, pn, pj, Dpsi, xi_e, D_e, a_brk,
                        use_brk, d_u, h, eps, out_x, d_out, ddot_out, gain_out, brk_out):
     r_n = jk.shape[0]
@@ -436,7 +421,7 @@ def damper_rows(jk, om, bb, s1, thd, vo, cl: BodyClearance, clb: BodyClearance, 
     return out, d, ddot, gain, brk
 
 
-@_jit
+@jit
 def _linearise_kernel(a, da, thd, pe, dpe, p00, psi, q01, h, wmask, psi_all, Dpsi, offset, ee, Cy):
     Np1, n = a.shape
     Np = Np1 - 1
@@ -512,7 +497,7 @@ def linearise(ev: dict, thd: np.ndarray, psi: float, q01: np.ndarray, h: float, 
     return psi_all, Dpsi, offset, ee, Cy
 
 
-@_jit
+@jit
 def _stopping_kernel(H, cb, nrm, jg, tau_max, share, floor, nJ_out, cap):
     m, B = nrm.shape[0], nrm.shape[1]
     n = H.shape[0]
@@ -551,7 +536,7 @@ def stopping_distance(H, cb, normal, jg, thd, vo, tau_max, share: float, floor: 
     return v * v / cap, cap
 
 
-@_jit
+@jit
 def _assemble_kernel(P_u, q_u, A_tau, l_tau, u_tau, held_rows, held_weight, A_bnd, l_bnd, u_bnd, G, lb,
                      row_weight, slack_quadratic, n_e, damp_rows, damp_start, cols_s_start, bounds_start,
                      slack_start, P, q, A, l, u, cols, rows):

@@ -106,7 +106,10 @@ class SimNode(Node):
         self.joint_names = tp.joint_names(cfg.n)
         q0 = fm.configuration_at_rest(self.model, cfg.initial_theta, cfg.initial_psi0)
         qd0 = np.concatenate([fm.base_velocity(self.model, q0, cfg.initial_theta_dot), cfg.initial_theta_dot])
-        self.plant = Plant(self.model, cfg.dt_substep, cfg.substeps, q0, qd0)
+        self.plant = Plant(self.model, cfg.dt_substep, cfg.substeps, q0, qd0, kernel=cfg.plant_kernel)
+        if self.plant.kernel == 'numba':               # compile / load the JIT before the first tick
+            from ffsm_sim import plant_kernel
+            plant_kernel.warm_up(self.model)
         self.applied = np.zeros(cfg.n)                 # torque applied over the last period [N m]
         self.counters: dict[str, int] = {'commands_accepted': 0, 'clamped_beyond_limits': 0,
                                          'zero_torque_timeouts': 0, 'lockstep_resends': 0}

@@ -17,6 +17,7 @@ node with exit code 2 and a message naming the parameter)::
                                             velocities follow from zero momentum
     control_period_s            float       control period T [s]
     substeps                    int         RK4 steps per control period
+    plant_kernel                str         auto | numba | numpy: the compiled period or the numpy reference
     tau_max                     float[1|n]  torque limit per joint [N m]; commands beyond it are clamped
     mode                        str         lockstep | realtime
     command_timeout_s           float       realtime: a command older than this gives zero torque [s]
@@ -62,6 +63,9 @@ SIM_SPECS: tuple[ParamSpec, ...] = MODEL_SPECS + (   # model part shared with th
     ParamSpec('control_period_s', 'float', 0.01, 'control period T: one torque per period [s]',
               min=1e-5, max=1.0),
     ParamSpec('substeps', 'int', 10, 'RK4 integration steps per control period [1]', min=1, max=10000),
+    ParamSpec('plant_kernel', 'str', 'auto', 'the plant period: numba (compiled, ffsm_sim.plant_kernel), numpy '
+              '(the reference) or auto (numba when installed); the two agree to rounding',
+              choices=('auto', 'numba', 'numpy')),
     ParamSpec('tau_max', 'float_list', [10.0], 'joint torque limit |tau_i| <= tau_max_i, commands beyond '
               'are clamped [N m] (one value for all joints or one per joint)', min=0.0,
               exclusive_min=True, min_len=1, max_len=16),
@@ -95,6 +99,7 @@ class SimConfig:
     initial_theta_dot: np.ndarray      # (n,) [rad/s]
     control_period_s: float            # [s]
     substeps: int
+    plant_kernel: str
     tau_max: np.ndarray                # (n,) [N m]
     mode: str
     command_timeout_s: float           # [s]
@@ -145,7 +150,7 @@ def sim_config(values: Mapping[str, Any]) -> SimConfig:
         initial_psi0=float(v['initial_psi0']),
         initial_theta_dot=np.broadcast_to(np.asarray(v['initial_theta_dot'], dtype=float), (n,)).copy(),
         control_period_s=float(v['control_period_s']),
-        substeps=int(v['substeps']), tau_max=np.broadcast_to(tau, (n,)).copy(), mode=v['mode'],
+        substeps=int(v['substeps']), plant_kernel=v['plant_kernel'], tau_max=np.broadcast_to(tau, (n,)).copy(), mode=v['mode'],
         command_timeout_s=float(v['command_timeout_s']), lockstep_wait_for=tuple(w for w in v['lockstep_wait_for'] if w != 'none'),
         lockstep_resend_s=float(v['lockstep_resend_s']),
         lockstep_start_topic=v['lockstep_start_topic'], realtime_start_topic=v['realtime_start_topic'], lockstep_stop_at_s=float(v['lockstep_stop_at_s']), diagnostics_period_s=float(v['diagnostics_period_s']),

@@ -1,4 +1,5 @@
-"""Plant integrator: fixed-step RK4 of the full base + arm state under joint torques (pure numpy).
+"""Plant integrator: fixed-step RK4 of the full base + arm state under joint torques (pure numpy,
+with a compiled twin of the constant-torque period in :mod:`ffsm_sim.plant_kernel`).
 
 The state is ``(q, qd)`` of the full system, ``q = [x0, y0, psi0, theta_1..n]``; the base gets no
 force or torque, so whatever the initial momentum, it is conserved up to the integrator error (no
@@ -101,14 +102,28 @@ class Plant:
     q0, qd0 : (3+n,) initial state [m, rad], [m/s, rad/s]; default the zero-momentum rest
         configuration at theta = 0 (``qd0`` default zeros).
     t0 : float [s] initial time.
+    kernel : ``'auto'`` (default: the compiled period of :mod:`ffsm_sim.plant_kernel` when numba
+        is installed, else numpy), ``'numba'`` or ``'numpy'`` (the reference :func:`_rk4_constant`,
+        bit for bit :func:`rk4_step`). Only the constant-torque step uses it; the two agree to
+        rounding, and a period the kernel cannot integrate (singular M, a diverged state) is
+        integrated again with numpy, which raises or returns as before.
     """
 
+    KERNELS = ('auto', 'numba', 'numpy')
+
     def __init__(self, model: FfsmModel, dt_substep: float, substeps: int = 1,
-                 q0: Any = None, qd0: Any = None, t0: float = 0.0) -> None:
+                 q0: Any = None, qd0: Any = None, t0: float = 0.0, kernel: str = 'auto') -> None:
         if not (isinstance(dt_substep, (int, float)) and math.isfinite(dt_substep) and dt_substep > 0):
             raise ConfigError('dt_substep', 'must be a finite number > 0', dt_substep)
         if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
             raise ConfigError('substeps', 'must be an integer >= 1', substeps)
+        if kernel not in self.KERNELS:
+            raise ConfigError('kernel', f'must be one of {", ".join(self.KERNELS)}', kernel)
+        from ffsm_sim import plant_kernel
+        if kernel == 'numba' and not plant_kernel.AVAILABLE:
+            raise ConfigError('kernel', 'numba is not installed', kernel)
+        self.kernel = 'numba' if kernel == 'auto' and plant_kernel.AVAILABLE else kernel.replace('auto', 'numpy')
+        self._consts = plant_kernel.constants(model) if self.kernel == 'numba' else None
         self.model = model
         self.dt_substep = float(dt_substep)
         self.substeps = int(substeps)
@@ -176,6 +191,10 @@ class Plant:
         if callable(tau):
             for i in range(k):
                 x = rk4_step(self.model, x, t0 + i * h, h, tau)
+        elif self._consts is not None:
+            from ffsm_sim.plant_kernel import rk4_period
+            out = np.empty_like(x)
+            x = out if rk4_period(self._consts, x, h, k, tau, out) else _rk4_constant(self.model, x, h, k, tau)
         else:
             x = _rk4_constant(self.model, x, h, k, tau)
         self._x = x
@@ -201,7 +220,7 @@ class SimResult:
 
 
 def simulate(model: FfsmModel, q0: Any, tau: Any, control_period: float, substeps: int = 10,
-             steps: int | None = None, qd0: Any = None, t0: float = 0.0) -> SimResult:
+             steps: int | None = None, qd0: Any = None, t0: float = 0.0, kernel: str = 'auto') -> SimResult:
     """Simulate the plant under a torque sequence (ZOH) or a torque function.
 
     Parameters
@@ -212,12 +231,13 @@ def simulate(model: FfsmModel, q0: Any, tau: Any, control_period: float, substep
         (continuous; ``steps`` required).
     control_period : [s] (> 0); substeps : RK4 steps per period.
     steps : number of periods K (default ``len(tau)``).
+    kernel : the plant's (:class:`Plant`).
 
     Returns
     -------
     SimResult with K+1 samples.
     """
-    plant = Plant(model, control_period / substeps, substeps, q0, qd0, t0)
+    plant = Plant(model, control_period / substeps, substeps, q0, qd0, t0, kernel)
     if callable(tau):
         if steps is None:
             raise ValueError('steps is required with a torque function')

@@ -20,6 +20,7 @@ ffsm_sim:
     # --- integration: one torque per control period (ZOH), RK4 substeps per period
     control_period_s: 0.01
     substeps: 10
+    plant_kernel: auto
     # --- torque limit [N m] (one value for all joints, or one per joint); beyond it commands are clamped
     tau_max: [10.0]
     # --- mode: lockstep (publishes /clock, advances on each command) | realtime (wall-clock timer)

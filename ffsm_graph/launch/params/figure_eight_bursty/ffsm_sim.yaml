@@ -39,6 +39,7 @@
     model_mount:
     - 0.5
     - 0.0
+    plant_kernel: auto
     substeps: 10
     tau_max:
     - 10.0
