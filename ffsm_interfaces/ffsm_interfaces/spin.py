@@ -293,6 +293,8 @@ class TakeLoop:
         subs = list(self.node.subscriptions)
         self._subs = subs
         self._handles = [s.handle for s in subs]
+        self._pointers = [h.pointer for h in self._handles]
+        self._ready: set[int] | None = None          # the ready subscriptions of the last wait
         guard = getattr(self.node, 'ffsm_gate', None)
         self._takers = []
         for s in subs:
@@ -365,7 +367,9 @@ class TakeLoop:
         if self._timer_handles:
             ready = ws.get_ready_entities('timer')
             self._timers_ready = [t for t in self._timers if t.handle.pointer in ready] if ready else []
-        return bool(ws.get_ready_entities('subscription'))
+        ready = ws.get_ready_entities('subscription')
+        self._ready = set(ready)
+        return bool(ready)
 
     def serve_timers(self) -> int:
         """Run the callbacks of the timers the last :meth:`wait` found due (as the executor does:
@@ -383,15 +387,28 @@ class TakeLoop:
 
     def take_pending(self, max_messages: int = 1_000_000) -> int:
         """Serve the messages already received: rounds over the subscriptions in creation order, one
-        message each, until a round takes nothing or ``max_messages`` were taken. Returns the count."""
+        message each, until a round takes nothing or ``max_messages`` were taken. Returns the count.
+
+        Right after a :meth:`wait` only the subscriptions that wait found ready are taken from, and
+        a subscription leaves the rounds at its first empty take: a message that arrives on another
+        one meanwhile is served after the next wait (which returns at once for it). Without a wait
+        since the last call, every subscription is tried. Why: a take on an empty subscription costs
+        ~10 us, and the recorder's 18 subscriptions, tried twice per wake, were ~1.6 ms of its CPU
+        per lockstep tick (docs/performance.md)."""
+        if self._ready is not None:
+            ready, self._ready = self._ready, None
+            active = [t for t, p in zip(self._takers, self._pointers) if p in ready]
+        else:
+            active = list(self._takers)
         n = 0
-        while n < max_messages:
-            took = 0
-            for take, msg_type, raw, callback, msg_only in self._takers:
+        while active and n < max_messages:
+            still = []
+            for entry in active:
+                take, msg_type, raw, callback, msg_only = entry
                 got = take(msg_type, raw)
                 if got is None:
                     continue
-                took += 1
+                still.append(entry)
                 n += 1
                 if got is _REFUSED:
                     pass
@@ -401,8 +418,7 @@ class TakeLoop:
                     callback(*got)
                 if n >= max_messages:
                     break
-            if not took:
-                break
+            active = still
         return n
 
     def housekeeping(self, now: float) -> None:
