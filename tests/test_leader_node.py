@@ -32,7 +32,8 @@ def test_to_params_from_params_round_trip():
                'noise': {'std': 0.001, 'seed': 9}}
     p = to_params(section)
     assert set(p) == {'mode', 'rate_hz', 'preview_n', 'preview_dt', 'frame_id', 'noise_std', 'noise_seed',
-                      'trajectory_yaml', 'dropouts_yaml', 'diagnostics_period_s', 'realtime_start_topic'}
+                      'trajectory_yaml', 'dropouts_yaml', 'diagnostics_period_s', 'realtime_start_topic',
+                      'realtime_phase_s'}
     assert all(isinstance(v, (bool, int, float, str)) for v in p.values())      # flat ROS parameter values
     back = from_params(p)
     assert back['trajectory']['omega'] == [1.0, 2.0] and back['dropouts']['windows'] == [[5.0, 7.0]]

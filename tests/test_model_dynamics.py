@@ -185,3 +185,20 @@ def test_momentum_about_origin_matches_point_masses():
     L = (mass * (r[:, 0] * v[:, 1] - r[:, 1] * v[:, 0])).sum() + inertia @ w
     np.testing.assert_allclose(fm.momentum(m, q, qd), [p[0], p[1], L], atol=1e-12)
     assert fm.kinetic_energy(m, q, qd) == pytest.approx(lag.kinetic_energy(q, qd), rel=1e-13)
+
+
+@pytest.mark.parametrize('n', [1, 2, 3])
+def test_base_velocity_single_is_the_batched_base_velocity(n):
+    """The controller node's one-state base velocity (zero momentum) against the batched one, for
+    random states of 1-3 links: equal to rounding (measured <= 9e-16 relative), and the momentum
+    of the result is zero."""
+    links = (fm.LinkParams(0.5, 0.5, 4.0, 0.333), fm.LinkParams(0.4, 0.4, 3.0, 0.16),
+             fm.LinkParams(0.3, 0.3, 1.5, 0.045))[:n]
+    model = fm.FfsmModel(links=links)
+    rng = np.random.default_rng(n)
+    for _ in range(200):
+        q, thd = rng.normal(size=3 + n) * 2.0, rng.normal(size=n)
+        v = fm.base_velocity_single(model, q, thd)
+        ref = fm.base_velocity(model, q, thd)
+        np.testing.assert_allclose(v, ref, rtol=0, atol=1e-13 * max(1.0, np.abs(ref).max()))
+        np.testing.assert_allclose(fm.momentum(model, q, np.concatenate([v, thd])), 0, atol=1e-12)

@@ -1,6 +1,7 @@
 """Realtime common start (issue 16) on a real DDS domain: simulator, leader and obstacle node in
 realtime mode with ``realtime_start_topic`` hold their first tick until the start instant S arrives
-(``/ffsm/start_at``, published here as the run monitor), then all start at S.
+(``/ffsm/start_at``, published here as the run monitor), then all start at S (the leader and the obstacle node ``realtime_phase_s`` after it, with their
+trajectory time still counted from S).
 
 Not timed: what is checked is exact (every node reports the same S; the leader's and the obstacle
 node's trajectory time 0 *is* S, checked through the positions they publish; no state, pose or
@@ -17,6 +18,7 @@ import pytest
 from rosnode import TestSideNode
 
 TOPIC = '/ffsm/start_at'
+PHASE_S = 0.005          # the leader and the obstacle node tick half a period after the simulator
 
 
 @pytest.mark.ros
@@ -35,8 +37,10 @@ def test_realtime_nodes_start_at_the_common_instant(ros_domain):
     common = {'realtime_start_topic': TOPIC, 'diagnostics_period_s': 0.2}
     spec = GraphSpec(nodes=(
         NodeSpec('ffsm_sim', executable='ffsm_sim_node', parameters={**common, 'mode': 'realtime'}),
-        NodeSpec('virtual_leader', executable='virtual_leader_node', parameters={**common, 'mode': 'realtime'}),
-        NodeSpec('obstacle_node', executable='obstacle_node', parameters={**common, 'mode': 'realtime'}),
+        NodeSpec('virtual_leader', executable='virtual_leader_node',
+                 parameters={**common, 'mode': 'realtime', 'realtime_phase_s': PHASE_S}),
+        NodeSpec('obstacle_node', executable='obstacle_node',
+                 parameters={**common, 'mode': 'realtime', 'realtime_phase_s': PHASE_S}),
     ))
     with Launcher(spec, domain=ros_domain, echo=False, grace_int=3.0) as graph:
         h = TestSideNode(RUN_MONITOR)                 # the entitled publisher of the start instant
@@ -73,9 +77,10 @@ def test_realtime_nodes_start_at_the_common_instant(ros_domain):
     assert reported() == {'ffsm_sim': str(start_ns), 'virtual_leader': str(start_ns),
                           'obstacle_node': str(start_ns)}
     assert min(stamp_to_ns(m.header.stamp) for m in js) >= start_ns
-    assert min(stamp_to_ns(m.header.stamp) for m in poses) >= start_ns
-    assert min(stamp_to_ns(m.header.stamp) for m in clouds) >= start_ns
-    # the leader's trajectory time is t - S: the default circle x = cos(t - S), y = sin(t - S)
+    # with realtime_phase_s the leader's and the obstacle node's ticks start that much after S
+    assert min(stamp_to_ns(m.header.stamp) for m in poses) >= start_ns + PHASE_S * 1e9
+    assert min(stamp_to_ns(m.header.stamp) for m in clouds) >= start_ns + PHASE_S * 1e9
+    # the leader's trajectory time is t - S (the phase shifts its ticks, not its time): the default circle x = cos(t - S), y = sin(t - S)
     for m in truth[:50]:
         r = labelled_row(m)
         tau = (round(r['t_s'] * 1e9) - start_ns) * 1e-9

@@ -103,6 +103,11 @@ def check_output_dir(out: Path, force: bool = False) -> None:
                           'a run needs at least 50 MiB')
 
 
+#: realtime: the leader and the obstacle node tick this fraction of the control period after the
+#: simulator (their messages are stamped when they are made, so nothing else changes)
+REALTIME_PHASE = 0.5
+
+
 def build_graph(scn: Scenario, bag_dir: Path):
     """The GraphSpec of a scenario: simulator, leader, obstacles, controller, recorder."""
     from ffsm_graph.launcher import GraphSpec, NodeSpec
@@ -118,9 +123,12 @@ def build_graph(scn: Scenario, bag_dir: Path):
         params[NODE_SIM]['lockstep_stop_at_s'] = float(scn.run['duration_s'])
     else:
         # the common start (ffsm_interfaces.startgate): simulator, leader and obstacle node hold their
-        # first tick until the run is opened, then all start at the same wall instant
+        # first tick until the run is opened, then all start at the same wall instant; the leader and
+        # the obstacle node tick half a period after it, between the simulator's states
         for name in (NODE_SIM, NODE_LEADER, NODE_OBSTACLES):
             params[name]['realtime_start_topic'] = T.TOPIC_START_AT
+        for name in (NODE_LEADER, NODE_OBSTACLES):
+            params[name]['realtime_phase_s'] = REALTIME_PHASE * float(scn.run['period_s'])
     nodes = [
         NodeSpec(NODE_SIM, executable='ffsm_sim_node', parameters=params[NODE_SIM]),
         NodeSpec(NODE_LEADER, executable='virtual_leader_node', parameters=params[NODE_LEADER]),

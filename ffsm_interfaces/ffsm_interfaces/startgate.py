@@ -59,10 +59,15 @@ def sleep_until_ns(start_ns: int, clock_ns: Callable[[], int] = time.time_ns) ->
 
 
 def install(node: Any, topic: str, timers: Sequence[Any], on_start: Callable[[int], None],
-            on_refused: Callable[[str], None] | None = None) -> Any:
-    """Hold ``timers`` (cancelled) until the start instant arrives on ``topic``; then sleep until it,
-    reset the timers (their period counts from S) and call ``on_start(start_ns)`` (the node's first
-    tick). Returns the subscription. The node's clock must be the system clock (realtime mode)."""
+            on_refused: Callable[[str], None] | None = None, phase_s: float = 0.0) -> Any:
+    """Hold ``timers`` (cancelled) until the start instant arrives on ``topic``; then sleep until it
+    (plus ``phase_s``), reset the timers (their period counts from there) and call
+    ``on_start(start_ns)`` (the node's first tick; ``start_ns`` is S itself, the node's epoch, whatever
+    the phase). Returns the subscription. The node's clock must be the system clock (realtime mode).
+
+    ``phase_s``: the leader and the obstacle node tick half a control period after the simulator
+    (``./ffsm run`` sets it), so their messages go out between the states instead of at the same
+    instant, when the simulator and the controller need both cores."""
     from std_msgs.msg import Header
 
     from ffsm_interfaces import topics as T
@@ -84,8 +89,8 @@ def install(node: Any, topic: str, timers: Sequence[Any], on_start: Callable[[in
                 on_refused(f'start instant {d:.3f} s ahead (more than {MAX_WAIT_S} s) or not a time: ignored')
             return
         state['started'] = True
-        if plan == 'wait':
-            sleep_until_ns(start_ns, now_ns)
+        if plan == 'wait' or phase_s > 0:
+            sleep_until_ns(start_ns + int(round(phase_s * 1e9)), now_ns)
         for t in timers:
             t.reset()
         on_start(start_ns)

@@ -552,26 +552,10 @@ except (ImportError, AttributeError):   # pragma: no cover - another numpy layou
     _SOLVE1 = None
 
 
-def forward_dynamics_single(model: FfsmModel, q: np.ndarray, qd: np.ndarray, tau: np.ndarray,
-                            lean_solve: bool = False) -> np.ndarray:
-    """:func:`forward_dynamics` for one state, without input checks (the plant's inner loop).
-
-    The same Newton-Euler projection as :func:`mass_matrix` / :func:`coriolis_vector` (module
-    docstring), written with scalar math over the n links instead of batched numpy, so one call
-    costs a few small numpy operations (build J (2n, 3+n), ``M = J^T W J + C``, solve).
-
-    Parameters
-    ----------
-    q, qd : (3+n,) float arrays; tau : (n,) [N m]. Not checked.
-    lean_solve : call the LAPACK gufunc of ``np.linalg.solve`` directly (the same computation, bit
-        for bit, without the wrapper's checks and ``errstate``: ~3 of its ~4 us). For a caller that
-        has set ``np.errstate(invalid='ignore')`` around its loop (the plant's RK4); a result that is not finite is computed again with
-        ``np.linalg.solve``, so a singular or non-finite M raises LinAlgError as before.
-
-    Returns
-    -------
-    qdd : (3+n,)
-    """
+def _single_terms(model: FfsmModel, q: np.ndarray, qd: np.ndarray | None):
+    """One state's link CoM Jacobians J (2n, 3+n) and, with ``qd``, their accelerations at qdd = 0
+    (2n,) (else None), with the constant part of M and the row weights: the scalar form of
+    :func:`_rigid_terms` shared by :func:`forward_dynamics_single` and :func:`base_velocity_single`."""
     import math
     a, L, _m, (mx, my), C, mrow = _single_constants(model)
     n = len(a)
@@ -579,7 +563,7 @@ def forward_dynamics_single(model: FfsmModel, q: np.ndarray, qd: np.ndarray, tau
     psi = float(q[2])
     cp, sp = math.cos(psi), math.sin(psi)
     jx, jy = cp * mx - sp * my, sp * mx + cp * my                   # joint 1 - r0 (world)
-    psid = float(qd[2])
+    psid = float(qd[2]) if qd is not None else 0.0
     w0 = psid * psid
     J = np.zeros((2 * n, dof))
     acc = np.empty(2 * n)
@@ -588,7 +572,8 @@ def forward_dynamics_single(model: FfsmModel, q: np.ndarray, qd: np.ndarray, tau
     ax, ay = -w0 * jx, -w0 * jy                                     # acceleration of joint i (qdd = 0)
     for i in range(n):
         phi += float(q[3 + i])
-        phid += float(qd[3 + i])
+        if qd is not None:
+            phid += float(qd[3 + i])
         ex, ey = math.cos(phi), math.sin(phi)
         jxs.append(jx)
         jys.append(jy)
@@ -609,6 +594,42 @@ def forward_dynamics_single(model: FfsmModel, q: np.ndarray, qd: np.ndarray, tau
         ay -= w2 * L[i] * ey
         jx += L[i] * ex
         jy += L[i] * ey
+    return J, (acc if qd is not None else None), C, mrow
+
+
+def base_velocity_single(model: FfsmModel, q: np.ndarray, theta_dot: np.ndarray) -> np.ndarray:
+    """:func:`base_velocity` for one state (q (3+n,), theta_dot (n,), not checked), from the
+    scalar Jacobians of :func:`_single_terms`: the same M, summed by one small matmul instead of
+    the batched one, so equal to rounding (``tests/test_model.py``), at a fraction of the cost
+    (the controller node's per-step base velocity)."""
+    J, _, C, mrow = _single_terms(model, q, None)
+    JtW = J[:, :3].T * mrow
+    Mb = JtW @ J
+    Mb += C[:3]
+    return -np.linalg.solve(Mb[:, :3], Mb[:, 3:] @ np.asarray(theta_dot, float))
+
+
+def forward_dynamics_single(model: FfsmModel, q: np.ndarray, qd: np.ndarray, tau: np.ndarray,
+                            lean_solve: bool = False) -> np.ndarray:
+    """:func:`forward_dynamics` for one state, without input checks (the plant's inner loop).
+
+    The same Newton-Euler projection as :func:`mass_matrix` / :func:`coriolis_vector` (module
+    docstring), written with scalar math over the n links instead of batched numpy, so one call
+    costs a few small numpy operations (build J (2n, 3+n), ``M = J^T W J + C``, solve).
+
+    Parameters
+    ----------
+    q, qd : (3+n,) float arrays; tau : (n,) [N m]. Not checked.
+    lean_solve : call the LAPACK gufunc of ``np.linalg.solve`` directly (the same computation, bit
+        for bit, without the wrapper's checks and ``errstate``: ~3 of its ~4 us). For a caller that
+        has set ``np.errstate(invalid='ignore')`` around its loop (the plant's RK4); a result that is not finite is computed again with
+        ``np.linalg.solve``, so a singular or non-finite M raises LinAlgError as before.
+
+    Returns
+    -------
+    qdd : (3+n,)
+    """
+    J, acc, C, mrow = _single_terms(model, q, qd)
     JtW = J.T * mrow
     M = JtW @ J
     M += C

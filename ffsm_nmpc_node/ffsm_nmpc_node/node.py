@@ -461,7 +461,7 @@ class NmpcNode(Node):
         if cfg.base_velocity_source == 'odometry':
             qd = np.concatenate([twist, theta_dot])
         else:
-            qd = np.concatenate([fm.base_velocity(cfg.model, q, theta_dot), theta_dot])
+            qd = np.concatenate([fm.base_velocity_single(cfg.model, q, theta_dot), theta_dot])
         times = t + self._horizon_offsets
         R, lam, info = self.ref.horizon(t, times, ee=end_effector_state(cfg.model, q, qd))
         mode = 'brake' if info.degraded else 'track'

@@ -71,14 +71,15 @@ class ReferenceInfo(NamedTuple):
 
 def end_effector_state(model, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """EE position (2,) [m] and velocity (2,) [m/s] in ``world`` from q (3+n,), qd (3+n,)
-    (velocity by a central difference of the forward kinematics along qd; any base motion)."""
+    (velocity by a central difference of the forward kinematics along qd; any base motion). The
+    three kinematics evaluations are one batched call: the same numbers as three single ones (the
+    kinematics is elementwise along the batch), a third of the cost."""
     from ffsm_model.model import end_effector_position
     q = np.asarray(q, float)
     qd = np.asarray(qd, float)
     eps = 1e-6
-    p = end_effector_position(model, q)
-    v = (end_effector_position(model, q + eps * qd) - end_effector_position(model, q - eps * qd)) / (2 * eps)
-    return p, v
+    p, hi, lo = end_effector_position(model, np.stack([q, q + eps * qd, q - eps * qd]))
+    return p, (hi - lo) / (2 * eps)
 
 
 class CatchUp(NamedTuple):

@@ -43,6 +43,7 @@ class ObstacleNode(Node):
         values = declare_and_get(self, OBSTACLE_NODE_SPECS)
         self.cfg = obstacle_config(values)
         self.start_topic = values['realtime_start_topic']
+        self.start_phase_s = float(values['realtime_phase_s'])
         self.mode = mode = resolve_clock_mode(self, self.cfg.mode)
         self.core = ObstacleCore(self.cfg)
         self.pub_states = self.create_publisher(PointCloud2, T.TOPIC_OBSTACLES, T.qos(T.QOS_STATE))
@@ -61,7 +62,7 @@ class ObstacleNode(Node):
             timer = self.create_timer(1.0 / self.cfg.rate_hz, self._on_timer)
             if self.start_topic:
                 startgate.install(self, self.start_topic, [timer], self._on_start,
-                                  lambda why: self.get_logger().warn(why))
+                                  lambda why: self.get_logger().warn(why), phase_s=self.start_phase_s)
         # publisher identity of /clock (its own subscription and rclpy's TimeSource one)
         self._gate = install_gate(self, declare_and_get(self, PUBLISHER_SPECS), self._on_refused)
         reject_unknown_overrides(self)

@@ -11,6 +11,7 @@ holding the scenario's ``obstacles`` list verbatim (JSON text, which is YAML too
                            ('' = the paper's single obstacle, '[]' = none)
     diagnostics_period_s float  wall-clock period of /diagnostics [s]
     realtime_start_topic str    realtime: start at the common instant received here (ffsm_interfaces.startgate; '' = at once)
+    realtime_phase_s     float  realtime: tick this long after the common instant (./ffsm run: half a period) [s]
 
 Scenario section (``obstacles:`` is the list; the node settings sit beside it under ``obstacle_node:``)::
 
@@ -47,6 +48,10 @@ OBSTACLE_NODE_SPECS = (
     ParamSpec('diagnostics_period_s', 'float', 1.0, 'wall-clock period of /diagnostics [s]', min=0.0,
               exclusive_min=True),
     ParamSpec('realtime_start_topic', 'str', '', "realtime: hold the first tick until the common start instant arrives on this topic (std_msgs/Header, stamp = the instant, latched; ffsm_interfaces.startgate) and start at it; '' = start at once"),
+    ParamSpec('realtime_phase_s', 'float', 0.0, 'realtime, with realtime_start_topic: the first tick, and the '
+              'period with it, this long after the common start instant [s] (the trajectory time still counts '
+              'from the instant). ./ffsm run sets half the control period: these messages then go out between '
+              "the simulator's states, off the control path", min=0.0, max=1.0),
 )
 _NODE_KEYS = ('mode', 'rate_hz', 'markers_rate_hz', 'frame_id', 'diagnostics_period_s')
 

@@ -13,3 +13,4 @@ obstacle_node:
     obstacles_yaml: '[{"id": 0, "radius": 0.1, "motion": {"type": "paper", "start": [-2.0, 0.5], "velocity": [0.4, 0.0], "t0": 0.0}}]'
     diagnostics_period_s: 1.0  # wall clock [s]
     realtime_start_topic: ''   # realtime: start at the common instant received here (std_msgs/Header; '' = at once)
+    realtime_phase_s: 0.0      # realtime, with the start topic: tick this long after the instant [s] (./ffsm run: half a period)

@@ -18,3 +18,4 @@ virtual_leader:
     dropouts_yaml: '{"windows": [], "random": {"model": "none"}, "seed": 0}'
     diagnostics_period_s: 1.0  # wall clock [s]
     realtime_start_topic: ''   # realtime: start at the common instant received here (std_msgs/Header; '' = at once)
+    realtime_phase_s: 0.0      # realtime, with the start topic: tick this long after the instant [s] (./ffsm run: half a period)

@@ -48,6 +48,7 @@ class VirtualLeaderNode(Node):
         values = declare_and_get(self, LEADER_SPECS)
         self.cfg = leader_config(values)
         self.start_topic = values['realtime_start_topic']
+        self.start_phase_s = float(values['realtime_phase_s'])
         self.mode = mode = resolve_clock_mode(self, self.cfg.mode)
         self.core = LeaderCore(self.cfg)
         self.pub_pose = self.create_publisher(PoseStamped, T.TOPIC_LEADER_POSE, T.qos(T.QOS_STATE))
@@ -68,7 +69,7 @@ class VirtualLeaderNode(Node):
             timer = self.create_timer(1.0 / self.cfg.rate_hz, self._on_timer)
             if self.start_topic:
                 startgate.install(self, self.start_topic, [timer], self._on_start,
-                                  lambda why: self.get_logger().warn(why))
+                                  lambda why: self.get_logger().warn(why), phase_s=self.start_phase_s)
         # publisher identity of /clock (its own subscription and rclpy's TimeSource one)
         self._gate = install_gate(self, declare_and_get(self, PUBLISHER_SPECS), self._on_refused)
         reject_unknown_overrides(self)

@@ -14,6 +14,7 @@ parameters that hold the scenario's nested sections verbatim (JSON text, which i
     dropouts_yaml   str    the scenario's leader.dropouts mapping, e.g. '{"windows": [[5.0, 7.0]]}'
     diagnostics_period_s float  wall-clock period of /diagnostics [s]
     realtime_start_topic str    realtime: start at the common instant received here (ffsm_interfaces.startgate; '' = at once)
+    realtime_phase_s     float  realtime: tick this long after the common instant (./ffsm run: half a period) [s]
 
 The scenario section (``leader:``) uses the node's parameter names; a structured ``*_yaml``
 parameter is written as the structure itself under the name without ``_yaml``::
@@ -71,15 +72,19 @@ LEADER_SPECS = (
     ParamSpec('diagnostics_period_s', 'float', 1.0, 'wall-clock period of /diagnostics [s]', min=0.0,
               exclusive_min=True),
     ParamSpec('realtime_start_topic', 'str', '', "realtime: hold the first tick until the common start instant arrives on this topic (std_msgs/Header, stamp = the instant, latched; ffsm_interfaces.startgate) and start at it; '' = start at once"),
+    ParamSpec('realtime_phase_s', 'float', 0.0, 'realtime, with realtime_start_topic: the first tick, and the '
+              'period with it, this long after the common start instant [s] (the trajectory time still counts '
+              'from the instant). ./ffsm run sets half the control period: these messages then go out between '
+              "the simulator's states, off the control path", min=0.0, max=1.0),
 )
 
 #: structured parameters: scenario key -> the string parameter that carries it
 _STRUCTURED = {'trajectory': 'trajectory_yaml', 'dropouts': 'dropouts_yaml'}
-#: the keys a scenario's ``leader:`` section takes: node parameter names (``realtime_start_topic`` is
-#: the launcher's), the structured ones without ``_yaml``
+#: the keys a scenario's ``leader:`` section takes: node parameter names (``realtime_start_topic`` and
+#: ``realtime_phase_s`` are the launcher's), the structured ones without ``_yaml``
 SECTION_KEYS: tuple[str, ...] = tuple(
     {v: k for k, v in _STRUCTURED.items()}.get(s.name, s.name) for s in LEADER_SPECS
-    if s.name != 'realtime_start_topic')
+    if s.name not in ('realtime_start_topic', 'realtime_phase_s'))
 #: the one table of the scenario keys of earlier releases: (old section, old key) -> node parameter
 LEGACY_KEYS: dict[tuple[str, str], str] = {
     ('preview', 'n'): 'preview_n', ('preview', 'dt'): 'preview_dt',

@@ -12,5 +12,6 @@
       "motion": {"type": "constant_velocity", "start": [2.2, -0.3], "velocity": [-0.08,
       0.0], "t0": 0.0}}]'
     rate_hz: 100.0
+    realtime_phase_s: 0.0
     realtime_start_topic: ''
     use_sim_time: true

@@ -10,5 +10,6 @@
       0.1, "motion": {"type": "constant_velocity", "start": [1.1, -1.2], "velocity":
       [0.0, 0.06], "t0": 0.0}}]'
     rate_hz: 100.0
+    realtime_phase_s: 0.0
     realtime_start_topic: ''
     use_sim_time: true

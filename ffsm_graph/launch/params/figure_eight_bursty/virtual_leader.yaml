@@ -11,6 +11,7 @@
     preview_dt: 0.01
     preview_n: 40
     rate_hz: 100.0
+    realtime_phase_s: 0.0
     realtime_start_topic: ''
     trajectory_yaml: '{"type": "figure_eight", "center": [1.15, 0.0], "amplitude":
       [0.45, 0.35], "omega": 0.6}'

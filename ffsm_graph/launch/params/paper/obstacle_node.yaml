@@ -9,5 +9,6 @@
       [-1.3859894952406235, 0.1975680112838141], "radius": 0.4, "omega": -1.0, "phase":
       2.858407346410207}}]'
     rate_hz: 100.0
+    realtime_phase_s: 0.0
     realtime_start_topic: ''
     use_sim_time: true

@@ -10,6 +10,7 @@
     preview_dt: 0.01
     preview_n: 40
     rate_hz: 100.0
+    realtime_phase_s: 0.0
     realtime_start_topic: ''
     trajectory_yaml: '{"type": "circle", "center": [0.0, 0.0], "radius": 1.0, "omega":
       1.0, "phase": 0.0}'

@@ -7,5 +7,6 @@
     mode: lockstep
     obstacles_yaml: '[]'
     rate_hz: 100.0
+    realtime_phase_s: 0.0
     realtime_start_topic: ''
     use_sim_time: true
