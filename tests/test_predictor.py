@@ -362,3 +362,41 @@ def test_tracker_auto_bridges_a_long_outage_and_brakes_on_the_trust_bound():
     deg = [tr.horizon(k * H, k * H + H * np.arange(1, 21))[2] for k in range(800, 1100)]
     first = next(i for i, d in enumerate(deg) if d.degraded)
     assert deg[first].bound > 0.05 and first * H < cfg.max_prediction_horizon
+
+
+@pytest.mark.parametrize('rejoin', [False, True])
+def test_fit_ahead_gives_the_reference_of_the_synchronous_fit(rejoin):
+    """ReferenceTracker(background=True) (the node's): the outage's auto fit starts on the worker
+    when the CF is declared, is only waited for when the horizon first reaches past the preview,
+    and every reference (and info) through two outages, the link's return and the rejoin is the
+    one of the synchronous tracker, bit for bit."""
+    cfg = NmpcConfig(predictor='auto', cf_timeout=0.05, cf_clear_count=3, rejoin=rejoin)
+    h = 0.01
+    horizon = lambda t: t + h * np.arange(1, 21)  # noqa: E731
+    preview = lambda t: t + h * np.arange(1, 41)  # noqa: E731
+    sync, ahead = ReferenceTracker(cfg), ReferenceTracker(cfg, background=True)
+    rng = np.random.default_rng(5)
+    outages = ((2.0, 3.5), (5.0, 6.2))
+    started_at = None
+    try:
+        for k in range(800):
+            t = k * h
+            if not any(a <= t < b for a, b in outages):
+                xy = _circle(t)[0] + rng.normal(scale=0.001, size=2)
+                for tr in (sync, ahead):
+                    tr.on_pose(t, xy)
+                    tr.on_preview(preview(t), _circle(preview(t)))
+            ee = (_circle(t)[0] + 0.05, np.array([0.0, 1.0]))
+            a = sync.horizon(t, horizon(t), ee=ee)
+            b = ahead.horizon(t, horizon(t), ee=ee)
+            if ahead._ahead is not None and started_at is None:
+                started_at = t
+                assert b[2].cf and b[2].predictor == P.PREDICTOR_CODES['preview']   # still on the preview
+            assert a[0].tobytes() == b[0].tobytes(), t
+            assert a[1] == b[1] and a[2][:3] == b[2][:3] and a[2].degraded == b[2].degraded, t
+            assert a[2].bound == b[2].bound or (math.isnan(a[2].bound) and math.isnan(b[2].bound)), t
+        assert sync.cf_events == ahead.cf_events == 2
+        assert ahead.fits_ahead == 2 and sync.fits_ahead == 0     # each outage's fit came from the worker
+        assert started_at == pytest.approx(outages[0][0] - h + 0.06)      # at the CF declaration
+    finally:
+        ahead.close()

@@ -199,7 +199,11 @@ class NmpcNode(Node):
         """Fresh references, obstacles, odometry and plan (start, or the clock went back)."""
         c = self.cfg.nmpc
         self.ctrl.reset()
-        self.ref = ReferenceTracker(c)
+        old = getattr(self, 'ref', None)
+        if old is not None:
+            old.close()
+        # an outage's predictor fit runs ahead on a worker thread (reference.py, "Fit ahead")
+        self.ref = ReferenceTracker(c, background=True)
         self.obst = ObstacleTracker(c)
         self._odom = OdomBuffer()
         self._slot = StateSlot()                     # the state waiting for its step, the newest answered
@@ -547,6 +551,9 @@ def main(args: list[str] | None = None) -> int:
 
     from ffsm_interfaces import stopsignal
     stopsignal.install()        # SIGINT / SIGTERM: a flag the loop checks (clean stop at any moment)
+    # the predictor's fit-ahead thread must hand the GIL back within a fraction of a period when
+    # the control loop wakes (the default 5 ms switch interval is half of one)
+    sys.setswitchinterval(0.0005)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     loop = None
@@ -579,6 +586,7 @@ def main(args: list[str] | None = None) -> int:
         if loop is not None:
             loop.shutdown()
         if node is not None:
+            node.ref.close()
             node.destroy_node()
         rclpy.try_shutdown()
     return 0

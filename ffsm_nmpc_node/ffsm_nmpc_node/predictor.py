@@ -311,6 +311,17 @@ def _fourier_axis(s, x, w, harmonics, span):
     return _fourier_fit(s, x[:, None], w, harmonics, span)
 
 
+def _grid_residuals(A: np.ndarray, w: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Weighted least squares of x (n, d) on each design A[g] (G, n, p) of a rate grid, through
+    the normal equations: the weighted residual sum of squares (G, d). Batched matmuls (BLAS): a
+    fifth of the cost of the einsum contractions they replaced (the rate grid was most of the
+    ``auto`` selection's time); only the grid's argmin, the bracket of the golden-section search,
+    comes from here."""
+    AwT = (A * w[None, :, None]).transpose(0, 2, 1)                             # (G, p, n)
+    c = np.linalg.solve(AwT @ A + 1e-12 * np.eye(A.shape[2]), AwT @ x)           # (G, p, d)
+    return (((A @ c) - x[None]) ** 2).transpose(0, 2, 1) @ w                    # (G, d)
+
+
 def _fourier_fit(s, x, w, harmonics, span, min_arc=_MIN_ARC):
     """``x(s) = c + sum_m a_m cos(m w s) + b_m sin(m w s)``, x (n, d) (every column with the same
     fundamental w): w by a grid search and a golden-section refinement of the least-squares
@@ -327,10 +338,7 @@ def _fourier_fit(s, x, w, harmonics, span, min_arc=_MIN_ARC):
     m = np.arange(1, harmonics + 1)
     arg = grid[:, None, None] * m[None, None, :] * s[None, :, None]          # (G, n, H)
     A = np.concatenate([np.ones(arg.shape[:2] + (1,)), np.cos(arg), np.sin(arg)], axis=2)
-    Aw = A * w[None, :, None]
-    G = np.einsum('gni,gnj->gij', Aw, A) + 1e-12 * np.eye(A.shape[2])
-    c = np.linalg.solve(G, np.einsum('gni,nd->gid', Aw, x))                         # (G, p, d)
-    k = int(np.argmin(np.einsum('gnd,n->g', (np.einsum('gni,gid->gnd', A, c) - x[None]) ** 2, w)))
+    k = int(np.argmin(_grid_residuals(A, w, x).sum(axis=1)))
     # golden section on the grid's bracket: bracket / 1.6e4, relative accuracy of w ~ 3e-6
     om = _golden(lambda o: cost(o)[0], grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)])
     return cost(om)[1], om
@@ -395,10 +403,7 @@ def _axis_rates(s, x, w, span):
         return [None, None]
     arg = grid[:, None] * s[None, :]                                             # (G, n)
     A = np.stack([np.ones_like(arg), np.cos(arg), np.sin(arg)], axis=2)          # (G, n, 3)
-    Aw = A * w[None, :, None]
-    G = np.einsum('gni,gnj->gij', Aw, A) + 1e-12 * np.eye(3)
-    c = np.linalg.solve(G, np.einsum('gni,nd->gid', Aw, x))                      # (G, 3, 2)
-    res = np.einsum('gnd,n->gd', (np.einsum('gni,gid->gnd', A, c) - x[None]) ** 2, w)
+    res = _grid_residuals(A, w, x)
     out = []
     for j in range(2):
         k = int(np.argmin(res[:, j]))

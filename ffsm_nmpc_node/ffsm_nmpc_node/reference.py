@@ -24,6 +24,13 @@ horizon time (0 inside the preview, NaN for predictors without a bound). The inf
 the CF has lasted longer than ``max_prediction_horizon`` (predictors without a bound) /
 ``trusted_prediction_horizon`` (with one, ``auto``).
 
+Fit ahead (``ReferenceTracker(config, background=True)``, the node's choice): ``auto``'s model
+selection costs tens of ms (85-93 ms on 8 s of history), which inside one control step would hold
+a realtime controller for several periods at each outage. Since the preview covers the first part
+of the outage, the fit is started on a worker thread when the CF is declared and waited for only at
+the first horizon that reaches past the preview; it is the same fit of the same data, so the
+reference is identical with and without it (tests/test_predictor.py), in lockstep too.
+
 Rejoin (``rejoin``, off by default: measured no better than the chase, docs/cf_measurement.md): when
 a CF clears after a brake (or with the end effector, ``ee``: position and velocity, see
 :func:`end_effector_state`, farther than ``rejoin_threshold`` from the reference), the reference is
@@ -145,8 +152,19 @@ def catch_up(t0: float, lag0: float, rate0: float, accel: float, rate_max: float
 class ReferenceTracker:
     """CF state machine + reference buffer + prediction + rejoin (see module docstring)."""
 
-    def __init__(self, config: NmpcConfig, buffer_len: int | None = None) -> None:
+    def __init__(self, config: NmpcConfig, buffer_len: int | None = None, background: bool = False) -> None:
+        """``background``: an outage's predictor fit (``auto``: tens of ms) starts on a worker
+        thread when the CF is declared, while the last preview still covers the horizon, and is
+        waited for only when the horizon first reaches past it (module docstring, "Fit ahead").
+        The fitted model is the same either way (same data, same code): only when it is computed
+        differs, never what the controller is given."""
         self.config = config
+        self._pool = None
+        if background:
+            from concurrent.futures import ThreadPoolExecutor
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix='predictor-fit')
+        self._ahead: tuple[tuple, object] | None = None   # (key, Future) of the fit started ahead
+        self.fits_ahead = 0                               # fits taken from the worker
         size = max(config.predictor_N, buffer_len or 0, 4)
         if config.predictor == 'auto':
             size = max(size, int(math.ceil(config.predictor_history / config.h)) + 1)
@@ -182,6 +200,7 @@ class ReferenceTracker:
             self._t, self._r = deque(self._t, maxlen=size), deque(self._r, maxlen=size)
         if config.predictor != self.config.predictor:
             self._model, self._model_key = None, None      # refit with the new model family
+        self._ahead = None                                  # a fit started ahead used the old settings
         self.config = config
 
     @property
@@ -243,30 +262,77 @@ class ReferenceTracker:
         return (np.concatenate([[self.newest_stamp], self._preview_t[keep]]),
                 np.vstack([self._r[-1][None, :], self._preview_r[keep]]))
 
+    def _fit_key(self) -> tuple:
+        pv = self._preview_t[-1] if self._preview_t is not None else math.nan
+        return (self.newest_stamp, pv, len(self._t))
+
+    def _fit_data(self) -> tuple[np.ndarray, np.ndarray]:
+        """The samples a fit is made from: the received poses, and for ``auto`` the preview after
+        them (received data too), the newest ``predictor_history`` seconds."""
+        c = self.config
+        t = np.fromiter(self._t, float)
+        r = np.array(self._r)
+        if c.predictor == 'auto':
+            prev = self._preview()
+            if prev is not None:             # the preview is received data: fit it too
+                t = np.concatenate([t, prev[0][1:]])
+                r = np.vstack([r, prev[1][1:]])
+            keep = t >= t[-1] - c.predictor_history - 1e-9
+            t, r = t[keep], r[keep]
+        return t, r
+
+    def _fit(self, t: np.ndarray, r: np.ndarray) -> FittedModel:
+        c = self.config
+        return fit_model(c.predictor, t, r, K=c.predictor_K, N=c.predictor_N, holdout=c.predictor_holdout)
+
+    def _fit_ahead(self) -> None:
+        """Start the fit of the current data on the worker (once per key)."""
+        key = self._fit_key()
+        if self._pool is None or (self._model is not None and key == self._model_key) or (
+                self._ahead is not None and self._ahead[0] == key):
+            return
+        self._ahead = (key, self._pool.submit(self._fit, *self._fit_data()))
+
     def _fitted(self) -> FittedModel:
         """The predictor fitted to the received data. During a CF it is fitted once (no new data
         arrive); with the link up (extrapolation past the preview's end, rejoin) a fit is reused
-        until it is ``_REFIT_S`` seconds of data old (``auto`` costs tens of ms)."""
+        until it is ``_REFIT_S`` seconds of data old (``auto`` costs tens of ms). A fit started
+        ahead on the same data is waited for instead of computed again."""
         c = self.config
-        pv = self._preview_t[-1] if self._preview_t is not None else math.nan
-        key = (self.newest_stamp, pv, len(self._t))
+        key = self._fit_key()
         stale = self._model is None or key != self._model_key
         if stale and not self.cf and self._model_key is not None and c.predictor == 'auto':
             stale = not (0.0 <= self.newest_stamp - self._model_key[0] < _REFIT_S)
         if stale:
-            t = np.fromiter(self._t, float)
-            r = np.array(self._r)
-            if c.predictor == 'auto':
-                prev = self._preview()
-                if prev is not None:             # the preview is received data: fit it too
-                    t = np.concatenate([t, prev[0][1:]])
-                    r = np.vstack([r, prev[1][1:]])
-                keep = t >= t[-1] - c.predictor_history - 1e-9
-                t, r = t[keep], r[keep]
-            self._model = fit_model(c.predictor, t, r, K=c.predictor_K, N=c.predictor_N,
-                                    holdout=c.predictor_holdout)
+            ahead, self._ahead = self._ahead, None
+            if ahead is not None and ahead[0] == key:
+                self._model = ahead[1].result()
+                self.fits_ahead += 1
+            else:
+                self._model = self._fit(*self._fit_data())
             self._model_key = key
         return self._model
+
+    def _gap_model(self):
+        """A function returning the model fitted to the data as they are now: at once, or (fit
+        ahead) the worker's result, waited for at the first call."""
+        if self._ahead is None:
+            m = self._fitted()
+            return lambda: m
+        key, fut = self._ahead
+        box: list[FittedModel] = []
+
+        def model() -> FittedModel:
+            if not box:
+                box.append(self._fitted() if self._fit_key() == key else fut.result())
+            return box[0]
+        return model
+
+    def close(self) -> None:
+        """Stop the worker thread (``background``); a pending fit is finished first."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
 
     def _reference(self, times: np.ndarray, source=None) -> tuple[np.ndarray, int, float, float]:
         """Best reference at ``times`` from the received data: the preview where it reaches, the
@@ -275,7 +341,7 @@ class ReferenceTracker:
         if source is None:
             prev, fitted = self._preview(), self._fitted
         else:
-            prev, fitted = source[0], (lambda: source[1])
+            prev, fitted = source[0], source[1]
         if prev is None:
             m = fitted()
             b = m.bound(times[-1:])[0] if len(times) else math.nan
@@ -310,7 +376,10 @@ class ReferenceTracker:
         c = self.config
         if self.cf:
             if self._gap is None and self._cf_t_last == self.newest_stamp:
-                self._gap = (self._preview(), self._fitted())     # what the outage is bridged with
+                # what the outage is bridged with: its preview and the fit of the data at its
+                # start (fitted now, or on the worker and resolved at its first use)
+                self._fit_ahead()
+                self._gap = (self._preview(), self._gap_model())
             R, code, cond, bound = self._reference(times)
             trusted = c.predictor == 'auto' and math.isfinite(bound)
             if trusted and bound > c.prediction_trust_max:
