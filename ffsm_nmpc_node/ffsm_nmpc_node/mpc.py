@@ -46,7 +46,7 @@ from ffsm_nmpc_node.qp import (PiqpBackend, Qp, QpLayout, QpSolution, assemble, 
                                violation)
 from ffsm_nmpc_node.safety import filter_input
 
-__all__ = ['NmpcController', 'StepResult', 'STATUS_CODES', 'FALLBACK_CODES', 'PREDICTOR_CODES',
+__all__ = ['NmpcController', 'StepResult', 'warm_up_steps', 'STATUS_CODES', 'FALLBACK_CODES', 'PREDICTOR_CODES',
            'MODE_CODES', 'step_info_labels', 'step_info_row', 'shape_reference', 'braking_gain', 'row_weights']
 
 
@@ -846,3 +846,22 @@ class NmpcController:
                           min_predicted_clearance=math.nan, clamped=clamped,
                           predicted_ee=np.full((c.Np, 2), np.nan), osqp_status=int(osqp_status),
                           step_time_s=time.perf_counter() - t_start, shaped_points=shaped)
+
+
+def warm_up_steps(model: FfsmModel, config: NmpcConfig) -> float:
+    """Run a throwaway controller through a tracking step near an obstacle and a braking step, so
+    the first control step of a run does not pay the process's first-call costs (the QP solver's
+    first solve, the kernels' first dispatch, lazy imports: 17 ms measured on the node's first
+    realtime step, against 0.8 ms after). The caller's own controller is untouched. Returns the
+    wall time spent [s]."""
+    from ffsm_model.model import configuration_at_rest, end_effector_position
+    t0 = time.perf_counter()
+    ctrl = NmpcController(model, config)
+    q = configuration_at_rest(model, np.full(model.n, 0.5))
+    qd = np.zeros(model.dof)
+    ee = end_effector_position(model, q)
+    R = np.tile(ee + 0.01, (config.Np, 1))
+    obstacle = np.array([[ee[0] + 0.3, ee[1], -0.2, 0.0, 0.1]])
+    ctrl.step(0.0, q, qd, R, obstacle)
+    ctrl.step(config.h, q, qd, R, obstacle, mode='brake')
+    return time.perf_counter() - t0

@@ -50,6 +50,7 @@ plan, references and obstacles and starts over (``time_resets``).
 """
 from __future__ import annotations
 
+import gc
 import math
 import struct
 import sys
@@ -84,7 +85,7 @@ from ffsm_model import model as fm
 from ffsm_model.errors import ConfigError
 from ffsm_nmpc_node.inputs import (checked_command, clock_went_back, is_due, joint_state_reason,
                                     leader_pose_reason, obstacles_reason, odometry_reason, preview_reason)
-from ffsm_nmpc_node.mpc import NmpcController, step_info_row
+from ffsm_nmpc_node.mpc import NmpcController, step_info_row, warm_up_steps
 from ffsm_nmpc_node.obstacles import ObstacleTracker
 from ffsm_nmpc_node.pairing import OdomBuffer, StartupHold, StateSlot, TickInputs
 from ffsm_nmpc_node.params import NODE_PARAMS, REJECT_REASONS, NodeConfig, node_config
@@ -113,6 +114,7 @@ class NmpcNode(Node):
         self.joint_names = tp.joint_names(cfg.n)
         self.labels = step_info_labels(cfg.n)
         self.ctrl = NmpcController(cfg.model, cfg.nmpc)
+        warm_up_steps(cfg.model, cfg.nmpc)           # first-call costs now, not in the first step
         self._horizon_offsets = cfg.nmpc.h * np.arange(1, cfg.nmpc.Np + 1)
         self._new_run()
         self.counters: dict[str, int] = {
@@ -564,6 +566,10 @@ def main(args: list[str] | None = None) -> int:
             get_logger(NODE_NAME).error(f'invalid parameter {exc}')
             return 2
         loop = TakeLoop(node)
+        # the objects of the start-up (imports, node, controller) move to the permanent generation:
+        # the garbage collector no longer walks them in the control loop's collections
+        gc.collect()
+        gc.freeze()
         last_log = -math.inf
         while rclpy.ok() and not stopsignal.requested():
             try:
