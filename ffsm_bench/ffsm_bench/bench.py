@@ -396,26 +396,35 @@ def _jsonable(v: Any) -> Any:
 # the plant alone
 
 def bench_plant(model: Any, opts: BenchOptions, log: Log) -> dict[str, Any]:
+    """The plant's control period with the default kernel (``Plant(kernel='auto')``: the compiled
+    period when numba is installed) and, beside it, the numpy reference."""
     from ffsm_model import model as fm
     from ffsm_sim.plant import Plant
     steps = 100 if opts.quick else 500
-    log(f'  plant: {steps} control periods of {opts.substeps} RK4 substeps')
+    log(f'  plant: {steps} control periods of {opts.substeps} RK4 substeps, each kernel')
     th0 = initial_theta_on_circle(model)
-    plant = Plant(model, opts.h / opts.substeps, opts.substeps, q0=fm.configuration_at_rest(model, th0))
     tau = np.array([1.0, -0.5])[:model.n] if model.n >= 2 else np.ones(model.n)
-    times = np.zeros(steps)
-    for k in range(steps):
-        t0 = time.perf_counter()
-        plant.step(tau * math.cos(0.01 * k))
-        times[k] = time.perf_counter() - t0
+
+    def run(kernel: str) -> tuple[Any, np.ndarray]:
+        plant = Plant(model, opts.h / opts.substeps, opts.substeps, q0=fm.configuration_at_rest(model, th0),
+                      kernel=kernel)
+        plant.step(tau)                                  # the kernel's first call (JIT load) apart
+        times = np.zeros(steps)
+        for k in range(steps):
+            t0 = time.perf_counter()
+            plant.step(tau * math.cos(0.01 * k))
+            times[k] = time.perf_counter() - t0
+        return plant, times
+    plant, times = run('auto')
+    _, ref_times = run('numpy')
     fd = np.zeros(200)
     q, qd = plant.state
     for k in range(fd.size):
         t0 = time.perf_counter()
         fm.forward_dynamics(model, q, qd, tau)
         fd[k] = time.perf_counter() - t0
-    return {'substeps': opts.substeps, 'dt_substep_s': opts.h / opts.substeps,
-            'step_ms': _stats_ms(times), 'forward_dynamics_ms': _stats_ms(fd),
+    return {'substeps': opts.substeps, 'dt_substep_s': opts.h / opts.substeps, 'kernel': plant.kernel,
+            'step_ms': _stats_ms(times), 'numpy_step_ms': _stats_ms(ref_times), 'forward_dynamics_ms': _stats_ms(fd),
             'plant_only_sim_s_per_wall_s': opts.h * steps / float(np.sum(times))}
 
 
@@ -991,8 +1000,11 @@ def _sections(res: dict[str, Any]) -> list[tuple[str, list[str], list[list[Any]]
     cl = res.get('closed_loop', {})
     rows = []
     if 'step_ms' in pl:
-        rows.append(['plant step (one 10 ms period)', _f(pl['step_ms']['median']), _f(pl['step_ms']['p99']),
-                     f"{pl['substeps']} RK4 substeps; forward_dynamics p50 {_f(pl['forward_dynamics_ms']['median'])} ms"])
+        rows.append([f"plant step (one 10 ms period), kernel {pl.get('kernel', 'numpy')}", _f(pl['step_ms']['median']),
+                     _f(pl['step_ms']['p99']), f"{pl['substeps']} RK4 substeps (ffsm_sim.plant_kernel when numba)"])
+        if 'numpy_step_ms' in pl:
+            rows.append(['plant step, numpy reference', _f(pl['numpy_step_ms']['median']), _f(pl['numpy_step_ms']['p99']),
+                         f"forward_dynamics p50 {_f(pl['forward_dynamics_ms']['median'])} ms"])
         rows.append(['plant alone, sim s / wall s', _f(pl['plant_only_sim_s_per_wall_s'], '.2f'), '', ''])
     if 'sim_s_per_wall_s' in cl:
         rows.append(['closed loop (ours + plant), sim s / wall s', _f(cl['sim_s_per_wall_s'], '.2f'), '',
