@@ -23,7 +23,11 @@ class TestSideNode:
 
     spin_step_s = 0.02        # executor wait per round in spin_until [s]
 
-    def __init__(self, name: str, **node_kwargs) -> None:
+    def __init__(self, name: str, take_loop: bool = False, **node_kwargs) -> None:
+        """``take_loop``: serve the subscriptions with ``ffsm_interfaces.spin.TakeLoop`` (every
+        pending message per wake; services, timers and events every 0.1 s) instead of one callback
+        per ``spin_once``: a watcher of the 100 Hz topics that must not fall behind a graph faster
+        than real time (a reliable keep-last writer drops what a slow reader has not taken)."""
         import rclpy
         import rclpy.executors
         self.rclpy = rclpy
@@ -32,6 +36,8 @@ class TestSideNode:
         self.node = rclpy.create_node(name, context=self.ctx, **node_kwargs)
         self.executor = rclpy.executors.SingleThreadedExecutor(context=self.ctx)
         self.executor.add_node(self.node)
+        self._take_loop = take_loop
+        self._loop = None
 
     def spin_until(self, cond: Callable[[], bool], timeout: float) -> bool:
         """Spin until ``cond()`` is true or ``timeout`` [s] of wall time passed; returns ``cond()``."""
@@ -39,7 +45,16 @@ class TestSideNode:
         while time.monotonic() < deadline:
             if cond():
                 return True
-            self.executor.spin_once(timeout_sec=self.spin_step_s)
+            if self._take_loop:
+                from ffsm_interfaces.spin import TakeLoop
+                if self._loop is None:
+                    self._loop = TakeLoop(self.node, executor=self.executor)
+                now = time.monotonic()
+                self._loop.housekeeping(now)
+                if self._loop.wait(min(self.spin_step_s, self._loop.time_to_housekeeping(now))):
+                    self._loop.take_pending()
+            else:
+                self.executor.spin_once(timeout_sec=self.spin_step_s)
         return cond()
 
     def spin_for(self, seconds: float) -> None:
@@ -47,6 +62,9 @@ class TestSideNode:
         self.spin_until(lambda: False, seconds)
 
     def close(self) -> None:
+        if self._loop is not None:
+            self._loop.shutdown()              # (shuts the executor down too)
+            self._loop = None
         self.executor.shutdown()
         self.node.destroy_node()
         self.rclpy.shutdown(context=self.ctx)

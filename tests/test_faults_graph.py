@@ -101,7 +101,7 @@ class Watcher(TestSideNode):
         from std_msgs.msg import Float64MultiArray
 
         from ffsm_interfaces import topics as tp
-        super().__init__('fault_test_watcher', start_parameter_services=False)
+        super().__init__('fault_test_watcher', take_loop=True, start_parameter_services=False)
         self.names = tp.joint_names(n)
         self.rec: dict[str, list] = {k: [] for k in ('state', 'odom', 'ee', 'cmd', 'info', 'pose', 'truth', 'diag')}
         self._max: dict[str, int] = {}
