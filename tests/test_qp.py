@@ -116,9 +116,12 @@ def _check(qp, sol, ref, gap_rel, viol):
 
 def test_daqp_and_osqp_match_the_reference_on_the_same_qps(qps, qps_const):
     daqp = qpm.DaqpBackend()
-    # OSQP with 10x the shipped iteration limit: near the answer, not on it (measured: objective
-    # gaps up to 1.6e-2, violations up to 3e-3 here; ADMM on these
-    # exact-penalty QPs; 100k iterations at eps 1e-9 converged on 1 of 12 of them)
+    # OSQP with 10x the shipped iteration limit: near the answer, not on it (ADMM on these
+    # exact-penalty QPs; 100k iterations at eps 1e-9 converged on 1 of 12 of them). Its iterate at
+    # the cap is chaotic in the data: perturbing these QPs by 1e-11 (relative, 10 draws each) moved
+    # the worst objective gap from 0.039 to 0.047 and the worst violation to 9.0e-3, and the QPs of a
+    # controller whose plans differ by 1e-11 (DAQP warm-started / row generation) gave 0.056:
+    # tolerances 3x those
     osqp = qpm.OsqpBackend(NmpcConfig(osqp_max_iter=10000))
     worst = {'daqp': [0.0, 0.0], 'osqp': [0.0, 0.0]}
     osqp_ok, conflicts = 0, 0
@@ -137,7 +140,7 @@ def test_daqp_and_osqp_match_the_reference_on_the_same_qps(qps, qps_const):
         _check(qp, d, ref, 1e-8, 1e-8)
         o = osqp.solve(qp)
         osqp_ok += o.status in ('solved', 'solved_inaccurate')
-        g, v = _check(qp, o, ref, 5e-2, 1e-2)
+        g, v = _check(qp, o, ref, 0.15, 3e-2)
         worst['osqp'] = [max(worst['osqp'][0], g), max(worst['osqp'][1], v)]
     print(f'\n[qp] {len(qps)} QPs ({conflicts} with conflicting damper rows): worst (relative '
           f'objective gap, violation) {worst}; OSQP converged on {osqp_ok}')
@@ -161,8 +164,8 @@ def test_daqp_is_exact_where_the_dampers_conflict():
 
 def test_backstop_answers_when_daqp_does_not():
     ctrl = NmpcController(MODEL, NmpcConfig())
-    real = ctrl.solver.solve
-    ctrl.solver.solve = lambda qp, z0=None: real(qp, z0)._replace(z=None, status='max_iter_reached')
+    real = ctrl.solver.solve_subset     # every DAQP solve of the controller goes through it
+    ctrl.solver.solve_subset = lambda *a, **k: real(*a, **k)._replace(z=None, status='max_iter_reached')
     q0, qd0 = _state([0.8, -1.1])
     ee = fm.end_effector_position(MODEL, q0)
     obs = np.array([[ee[0] + 0.25, ee[1] + 0.1, -0.2, 0.0, 0.1]])

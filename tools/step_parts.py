@@ -78,7 +78,7 @@ def main() -> None:
             if len(taus) > 1:
                 assert np.max(np.abs(taus[0] - taus[-1])) <= 1e-9, (m, k)
             loop.plant.step(taus[0])
-            loop.k += 1
+            loop.loop.k += 1
         print(f'\n{m} obstacle(s), {args.steps} steps, mean active damper rows {active.mean():.1f}')
         print('  part [ms per step, CPU] mean / p99' + ''.join(f'{k:>20s}' for k in which))
         for name in PARTS:

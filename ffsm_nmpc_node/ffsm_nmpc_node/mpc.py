@@ -43,7 +43,7 @@ from ffsm_nmpc_node.config import LIVE_PARAMS, NmpcConfig
 from ffsm_nmpc_node import kernels
 from ffsm_nmpc_node.dampers import BodyClearance, clearances, rotate
 from ffsm_nmpc_node.qp import (PiqpBackend, Qp, QpLayout, QpSolution, assemble, is_finite_qp, make_backend,
-                               violation)
+                               solve_generating_rows, violation)
 from ffsm_nmpc_node.safety import filter_input
 
 __all__ = ['NmpcController', 'StepResult', 'STATUS_CODES', 'FALLBACK_CODES', 'PREDICTOR_CODES',
@@ -321,6 +321,10 @@ class NmpcController:
                                     np.zeros(0), math.inf, None)
         self.solver = make_backend(c.qp_solver, c)
         self.backstop = PiqpBackend() if c.qp_solver == 'daqp' else None
+        # daqp: solve on the binding damper rows only (qp.solve_generating_rows, the full QP's answer)
+        # and warm-start from the previous step's active set shifted by one horizon step; False: one
+        # cold solve of every active row (the former solve, same answers to DAQP's tolerance)
+        self.generate_rows = self.warm_start = c.qp_solver == 'daqp'
         self.reset()
 
     def _apply_live(self, c: NmpcConfig) -> None:
@@ -361,6 +365,7 @@ class NmpcController:
         self.counters = {'steps': 0, 'fallback_shifted_plan': 0, 'fallback_zero_accel': 0,
                          'fallback_brake': 0, 'clamped': 0, 'qp_failed': 0, 'non_finite_input': 0,
                          'max_iter_accepted': 0, 'fallback_qp_iterate': 0, 'backstop_used': 0}
+        self._working_set: np.ndarray | None = None   # DAQP's last, shifted to this step (qp.working_set)
         self.last_qp: dict[str, Any] | None = None
         self.record_qp = False     # keep the QP data of the last step in last_qp (tests, debugging)
 
@@ -525,7 +530,19 @@ class NmpcController:
         if self.solver.name == 'osqp':
             z0 = np.zeros(qp.P.shape[0])
             z0[:self.L.n_u] = (nom.u_prev[None, :] + np.cumsum(nom.dU_nom.reshape(c.Nc, n), axis=0)).ravel()
-        sol = self.solver.solve(qp, z0)
+        if self.solver.name == 'daqp':
+            start = self._working_set if self.warm_start else None
+            if self.generate_rows:
+                sol = solve_generating_rows(self.solver, qp, self.L.seed_damper_rows(qp.rows[qp.A.shape[0] - 2 * qp.n_damper:
+                                                                                            qp.A.shape[0] - qp.n_damper]),
+                                            start)
+            else:
+                sol = self.solver.solve(qp, start=start)
+            self._working_set = None
+            if sol.active_rows is not None:
+                self._working_set = self.L.shift_working_set(sol.active_rows, sol.active_lower)
+        else:
+            sol = self.solver.solve(qp, z0)
         if sol.status != 'solved' and self.backstop is not None:
             self.counters['backstop_used'] += 1
             b = self.backstop.solve(qp, z0)

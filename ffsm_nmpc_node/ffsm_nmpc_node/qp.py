@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -52,10 +53,14 @@ import numpy as np
 from ffsm_nmpc_node import kernels
 from ffsm_nmpc_node.config import QP_SOLVERS
 
-__all__ = ['QpLayout', 'Qp', 'QpSolution', 'assemble', 'objective', 'violation', 'make_backend',
+__all__ = ['QpLayout', 'Qp', 'QpSolution', 'assemble', 'solve_generating_rows', 'working_set', 'objective', 'violation', 'make_backend',
            'DaqpBackend', 'OsqpBackend', 'PiqpBackend', 'reference_solution', 'QP_SOLVERS']
 
 _BIG = 1e30          # DAQP's infinity
+_DAQP_ACTIVE, _DAQP_LOWER = 1, 2    # DAQP's constraint state bits (``sense``): in the working set, at its lower bound
+# the rows a row-generation solve starts from (QpLayout.seed_damper_rows); measured on the bench's
+# QPs (Np 20, Nc 10, 1 / 5 / 20 obstacles), docs/controller.md
+SEED_DENSE, SEED_STRIDE = 2, 6
 
 
 @dataclass(frozen=True)
@@ -102,6 +107,61 @@ class QpLayout:
         """Row index of the damper of ``obstacle``, ``body`` at damper step index ``k``."""
         return self.rows_damp.start + (obstacle * self.n_bodies + body) * len(self.damp_steps) + k
 
+    def seed_damper_rows(self, rows: np.ndarray) -> np.ndarray:
+        """(r,) bool: the damper rows (full-layout indices, layout order) a row-generation solve
+        starts from (:func:`solve_generating_rows`): of each (obstacle, body) pair's rows, its first
+        ``SEED_DENSE`` rows, every ``SEED_STRIDE``-th after them and its last one. The choice only sets
+        how many solves it takes (the answer is the full QP's); measured on the bench's QPs
+        (docs/controller.md)."""
+        if not rows.size:
+            return np.zeros(0, bool)
+        nd = len(self.damp_steps)
+        rel = rows - self.rows_damp.start
+        pair, k = rel // nd, rel % nd
+        start = np.r_[True, pair[1:] != pair[:-1]]
+        end = np.r_[pair[1:] != pair[:-1], True]
+        first = np.maximum.accumulate(np.where(start, np.arange(rows.size), 0))   # index of the pair's first row
+        kk = k - k[first]
+        return (kk < SEED_DENSE) | (kk % SEED_STRIDE == 0) | end
+
+    def _shift_rows(self, rows: np.ndarray) -> np.ndarray:
+        """Full-layout row indices one control step later (the horizon moves by one step): a row of
+        horizon step j becomes the row of step j - 1 (``-1``: none, e.g. the first step's rows). The
+        held input's torque rows and the state bounds stay where they are (their steps are not
+        consecutive). Used to warm-start DAQP from the previous step's active set."""
+        rows = np.asarray(rows, np.int64)
+        out = np.full(rows.size, -1, np.int64)
+        n, nd = self.n, len(self.damp_steps)
+        # torque rows: j < Nc shift by one step, the held ones stay
+        t = (rows >= self.rows_tau.start) & (rows < self.rows_tau.stop)
+        jt = self.tau_steps[np.clip((rows - self.rows_tau.start) // n, 0, len(self.tau_steps) - 1)]
+        free = t & (jt >= 1) & (jt < self.Nc)
+        out[free] = rows[free] - n
+        held = t & (jt >= self.Nc)
+        out[held] = rows[held]
+        b = (rows >= self.rows_bounds.start) & (rows < self.rows_bounds.stop)
+        out[b] = rows[b]
+        # damper rows and their slack rows: step k -> k - 1 when those are consecutive horizon steps
+        consec = np.r_[False, np.diff(self.damp_steps) == 1]        # step k-1 is step k's predecessor
+        for sl in (self.rows_damp, self.rows_slack):
+            d = (rows >= sl.start) & (rows < sl.stop)
+            k = (rows - sl.start) % nd
+            ok = d & consec[np.where(d, k, 0)]
+            out[ok] = rows[ok] - 1
+        return out
+
+    @cached_property
+    def _shift_table(self) -> np.ndarray:
+        return self._shift_rows(np.arange(self.n_rows))
+
+    def shift_working_set(self, rows: np.ndarray, lower: np.ndarray) -> np.ndarray:
+        """The working set ``rows`` / ``lower`` (DAQP's final one) one control step later, as DAQP's
+        ``sense`` per full-layout row (:func:`working_set`): the rows that still exist, moved by one
+        horizon step (:meth:`_shift_rows`)."""
+        nxt = self._shift_table[rows]
+        ok = nxt >= 0
+        return working_set(nxt[ok], np.asarray(lower)[ok], self.n_rows)
+
     @classmethod
     def build(cls, n: int, Np: int, Nc: int, torque_stride: int, damper_stride: int, n_obs: int,
               bound_state_idx: np.ndarray) -> QpLayout:
@@ -131,6 +191,12 @@ class Qp:
     rows: np.ndarray | None = None
     slack_cols: np.ndarray | None = None   # compact columns that are damper slacks
 
+    @property
+    def n_damper(self) -> int:
+        """Damper rows of this (compact, :func:`assemble`) QP: rows ``[m - 2 r, m - r)``, slack
+        columns ``slack_cols``, ``s >= 0`` rows last."""
+        return 0 if self.slack_cols is None else int(self.slack_cols.size)
+
     def expand(self, z: np.ndarray, nz: int) -> np.ndarray:
         """The compact solution in the full decision vector (dropped columns are 0)."""
         if self.cols is None:
@@ -147,6 +213,9 @@ class QpSolution(NamedTuple):
     solve_time_s: float
     raw_status: int             # the solver's own status / exit flag
     backend: str
+    active_rows: np.ndarray | None = None    # DAQP: full-layout indices of the rows in its final working set
+    active_lower: np.ndarray | None = None   # ... and whether each is at its lower bound
+    solves: int = 1                          # QPs solved for this answer (row generation: > 1)
 
 
 def assemble(layout: QpLayout, P_u: np.ndarray, q_u: np.ndarray, A_tau: np.ndarray, l_tau: np.ndarray,
@@ -219,62 +288,146 @@ def violation(qp: Qp, z: np.ndarray) -> float:
 
 # ------------------------------------------------------------------------------------ backends
 
+class _DaqpBlocks(NamedTuple):
+    """A compact QP (:func:`assemble`) split into the blocks DAQP's problem is made of: the slacks
+    enter only their own diagonal cost, their damper row (coefficient 1) and ``s >= 0``."""
+    Pxx: np.ndarray        # (nx, nx) cost of the non-slack columns
+    qx: np.ndarray
+    sq: np.ndarray         # (r,) diagonal cost of each slack
+    qs: np.ndarray         # (r,) linear cost of each slack (its exact-penalty weight)
+    Ag: np.ndarray         # (d0, nx) the rows before the dampers (torque, state bounds)
+    lg: np.ndarray
+    ug: np.ndarray
+    Ad: np.ndarray         # (r, nx) damper rows: Ad x + s >= ld
+    ld: np.ndarray
+    rows_g: np.ndarray | None   # full-layout indices: rows before the dampers, damper rows, slack rows
+    rows_d: np.ndarray | None
+    rows_s: np.ndarray | None
+
+
+def _finite(v: np.ndarray, big: float) -> np.ndarray:
+    return np.where(np.isfinite(v), v, big)
+
+
 class DaqpBackend:
     """DAQP (dual active set, exact): ``primal_tol`` 1e-9 (its default 1e-6 left objective gaps of
-    several units on these QPs); ``warm``: start from the rows that were active in the previous solve
-    (by full-layout row index) -- measured slower than a cold start here, off by default."""
+    several units on these QPs). The slacks go first, their ``s >= 0`` rows become DAQP's simple
+    bounds (no row in its factorisation).
+
+    ``solve(qp, start=sense)`` starts from a working set: ``sense`` an int array indexed by
+    full-layout row (``qp.rows``), DAQP's state bits of each row (``_DAQP_ACTIVE``, plus
+    ``_DAQP_LOWER`` at its lower bound; e.g. the previous step's active set shifted by one horizon
+    step, ``QpLayout.shift_working_set``); None: cold. The answer carries its final working set
+    (``active_rows``, ``active_lower``). ``solve_subset`` solves the QP on a subset of its damper
+    rows (:func:`solve_generating_rows`)."""
     name = 'daqp'
 
-    def __init__(self, primal_tol: float = 1e-9, iter_limit: int = 2000, warm: bool = False) -> None:
+    def __init__(self, primal_tol: float = 1e-9, iter_limit: int = 2000) -> None:
         import daqp
         self._daqp = daqp
-        self.primal_tol, self.iter_limit, self.warm = primal_tol, iter_limit, warm
-        self._active_rows = np.zeros(0, np.int64)
+        self.primal_tol, self.iter_limit = primal_tol, iter_limit
 
-    def solve(self, qp: Qp, z0: np.ndarray | None = None) -> QpSolution:
-        # DAQP takes bounds on its first ms variables as simple bounds (no row in its factorisation):
-        # the slacks go first and their ``s >= 0`` rows become those bounds
-        nz = qp.P.shape[0]
-        sc = qp.slack_cols if qp.slack_cols is not None else np.zeros(0, np.int64)
-        ns = sc.size
-        if ns:
-            rest = np.ones(nz, bool)
-            rest[sc] = False
-            perm = np.concatenate([sc, np.flatnonzero(rest)])      # = [sc, the other columns in order]
-            gen = np.arange(qp.A.shape[0] - ns)                  # the s >= 0 rows are the last ns
-            H = qp.P[np.ix_(perm, perm)]
-            f = qp.q[perm]
-            A = qp.A[np.ix_(gen, perm)]
-            bu = np.concatenate([np.full(ns, _BIG), qp.u[gen]])
-            bl = np.concatenate([np.zeros(ns), qp.l[gen]])
-            rows = None if qp.rows is None else np.concatenate([qp.rows[-ns:], qp.rows[gen]])
-        else:
-            perm, H, f, A, bu, bl, rows = None, qp.P, qp.q, qp.A, qp.u, qp.l, qp.rows
-        bu = np.where(np.isfinite(bu), bu, _BIG)
-        bl = np.where(np.isfinite(bl), bl, -_BIG)
-        m = bu.size
-        sense = np.zeros(m, np.int32)
-        if self.warm and rows is not None and self._active_rows.size:
-            sense[np.isin(rows, self._active_rows)] = 1
+    @staticmethod
+    def blocks(qp: Qp) -> _DaqpBlocks:
+        nz, m = qp.P.shape[0], qp.A.shape[0]
+        r = qp.n_damper
+        nx, d0 = nz - r, m - 2 * r
+        if r and not np.array_equal(qp.slack_cols, np.arange(nx, nz)):
+            raise ValueError('DaqpBackend: the damper slacks must be the last columns (qp.assemble)')
+        rows = qp.rows
+        isl = np.arange(nx, nz)
+        return _DaqpBlocks(qp.P[:nx, :nx], qp.q[:nx], qp.P[isl, isl], qp.q[nx:], qp.A[:d0, :nx],
+                           _finite(qp.l[:d0], -_BIG), _finite(qp.u[:d0], _BIG), qp.A[d0:d0 + r, :nx],
+                           qp.l[d0:d0 + r], None if rows is None else rows[:d0],
+                           None if rows is None else rows[d0:d0 + r], None if rows is None else rows[d0 + r:])
+
+    def solve(self, qp: Qp, z0: np.ndarray | None = None, start: np.ndarray | None = None) -> QpSolution:
+        return self.solve_subset(self.blocks(qp), None, start)
+
+    def solve_subset(self, b: _DaqpBlocks, keep: np.ndarray | None = None,
+                     start: np.ndarray | None = None) -> QpSolution:
+        """Solve the QP of ``b`` (:meth:`blocks`) with only the damper rows ``keep`` ((r,) bool;
+        None: all) and their slacks; the answer is in the QP's columns, dropped slacks 0."""
+        r, nx, d0 = b.sq.size, b.Pxx.shape[0], b.Ag.shape[0]
+        ks = np.arange(r) if keep is None else np.flatnonzero(keep)
+        k = ks.size
+        nv = k + nx
+        H = np.zeros((nv, nv))
+        ik = np.arange(k)
+        H[ik, ik] = b.sq[ks]
+        H[k:, k:] = b.Pxx
+        f = np.concatenate([b.qs[ks], b.qx])
+        A = np.zeros((d0 + k, nv))
+        A[:d0, k:] = b.Ag
+        A[d0 + ik, ik] = 1.0
+        A[d0:, k:] = b.Ad[ks]
+        bu = np.concatenate([np.full(k, _BIG), b.ug, np.full(k, _BIG)])
+        bl = np.concatenate([np.zeros(k), b.lg, b.ld[ks]])
+        rows = None if b.rows_g is None else np.concatenate([b.rows_s[ks], b.rows_g, b.rows_d[ks]])
+        sense = np.zeros(bu.size, np.int32)
+        if start is not None and rows is not None:
+            inside = rows < start.size
+            sense[inside] = start[rows[inside]]
         t0 = time.perf_counter()
-        x, _, flag, info = self._daqp.solve(np.ascontiguousarray(H), np.ascontiguousarray(f),
-                                            np.ascontiguousarray(A), bu, bl, sense,
-                                            primal_tol=self.primal_tol, iter_limit=self.iter_limit)
+        x, _, flag, info = self._daqp.solve(H, f, A, bu, bl, sense, primal_tol=self.primal_tol,
+                                            iter_limit=self.iter_limit)
         dt = time.perf_counter() - t0
         flag = int(flag)
-        if self.warm and rows is not None:
-            lam = np.asarray(info['lam'])
-            self._active_rows = rows[np.abs(lam) > 0] if lam.size == m else np.zeros(0, np.int64)
         status = {1: 'solved', 2: 'solved', -1: 'primal_infeasible', -3: 'dual_infeasible',
                   -4: 'max_iter_reached'}.get(flag, 'other_failure')
-        z = None
+        z = act_rows = act_lower = None
         if status == 'solved':
-            z = np.empty(nz)
-            if perm is None:
-                z[:] = x
-            else:
-                z[perm] = x
-        return QpSolution(z, status, int(info['iterations']), dt, flag, self.name)
+            x = np.asarray(x)
+            z = np.zeros(nx + r)
+            z[:nx] = x[k:]
+            z[nx + ks] = x[:k]
+            lam = np.asarray(info['lam'])
+            if rows is not None and lam.size == bu.size:
+                on = np.flatnonzero(lam)
+                act_rows, act_lower = rows[on], lam[on] < 0
+        return QpSolution(z, status, int(info['iterations']), dt, flag, self.name, act_rows, act_lower)
+
+
+def working_set(rows: np.ndarray, lower: np.ndarray, size: int) -> np.ndarray:
+    """DAQP's ``sense`` per full-layout row (``size`` rows) for the working set ``rows`` / ``lower``."""
+    sense = np.zeros(size, np.int32)
+    sense[rows] = np.where(lower, _DAQP_ACTIVE | _DAQP_LOWER, _DAQP_ACTIVE)
+    return sense
+
+
+def solve_generating_rows(backend: DaqpBackend, qp: Qp, seed: np.ndarray, start: np.ndarray | None = None,
+                          tol: float = 1e-9, max_solves: int = 8) -> QpSolution:
+    """The exact solution of ``qp`` (compact, :func:`assemble`), solving it on a subset of its damper
+    rows (constraint generation): start from the rows ``seed`` ((r,) bool) and those in the working
+    set ``start`` (:class:`DaqpBackend`); solve; add every dropped row the answer violates (``G x -
+    lb < -tol`` with its slack at 0), warm-started from the last working set, until none is. Each
+    solve is a relaxation of ``qp``, so the last one's answer (dropped slacks 0) is feasible for
+    ``qp`` and optimal: the same answer as one solve of every row. Near-duplicate rows of
+    neighbouring horizon steps (issue 13: |cos| 0.9994-1) reach DAQP only when they bind. The
+    ``max_solves``-th solve takes every row. ``iterations``, ``solve_time_s`` summed over the
+    solves, ``solves`` their number."""
+    b = backend.blocks(qp)
+    r = b.sq.size
+    if not r:
+        return backend.solve_subset(b, None, start)
+    keep = np.asarray(seed, bool).copy()
+    if start is not None and b.rows_d is not None:
+        inside = b.rows_d < start.size
+        keep[inside] |= start[b.rows_d[inside]] != 0
+    size = int(qp.rows.max()) + 1 if qp.rows is not None and qp.rows.size else 0
+    nx = b.Pxx.shape[0]
+    its, dt, solves = 0, 0.0, 0
+    while True:
+        full = bool(keep.all()) or solves + 1 >= max_solves
+        sol = backend.solve_subset(b, None if full else keep, start)
+        its, dt, solves = its + sol.iterations, dt + sol.solve_time_s, solves + 1
+        if sol.z is None or full:
+            return sol._replace(iterations=its, solve_time_s=dt, solves=solves)
+        viol = ~keep & (b.Ad @ sol.z[:nx] - b.ld < -tol)
+        if not viol.any():
+            return sol._replace(iterations=its, solve_time_s=dt, solves=solves)
+        keep |= viol
+        start = None if sol.active_rows is None else working_set(sol.active_rows, sol.active_lower, size)
 
 
 class PiqpBackend:
