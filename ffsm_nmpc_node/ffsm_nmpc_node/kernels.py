@@ -28,7 +28,7 @@ import numpy as np
 
 from ffsm_nmpc_node.dampers import BodyClearance
 
-__all__ = ['AVAILABLE', 'evaluate', 'clearances', 'damper_rows', 'linearise', 'stopping_distance', 'assemble_arrays', 'warm_up']
+__all__ = ['AVAILABLE', 'evaluate', 'clearances', 'damper_rows', 'linearise', 'stopping_distance', 'assemble_arrays', 'daqp_problem', 'warm_up']
 
 os.environ.setdefault('NUMBA_CACHE_DIR', os.path.join(sys.prefix, 'numba_cache'))
 
@@ -632,6 +632,65 @@ def assemble_arrays(layout, P_u, q_u, A_tau, l_tau, u_tau, held_weight, A_bnd, l
     return P, q, A, l, u, cols, rows
 
 
+@_jit
+def _daqp_kernel(P, q, A, l, u, rows, nx, d0, r, ks, start, big, H, f, Ad, bu, bl, sense, rows_out):
+    k = ks.size
+    nv = k + nx
+    H[:, :] = 0.0
+    Ad[:, :] = 0.0
+    for i in range(k):
+        c = nx + ks[i]
+        H[i, i] = P[c, c]
+        f[i] = q[c]
+        bu[i] = big
+        bl[i] = 0.0
+        rows_out[i] = rows[d0 + r + ks[i]]
+    for i in range(nx):
+        for j in range(nx):
+            H[k + i, k + j] = P[i, j]
+        f[k + i] = q[i]
+    for g in range(d0):
+        for j in range(nx):
+            Ad[g, k + j] = A[g, j]
+        bu[k + g] = u[g] if u[g] < big else big
+        bl[k + g] = l[g] if l[g] > -big else -big
+        rows_out[k + g] = rows[g]
+    for i in range(k):
+        g = d0 + ks[i]
+        Ad[d0 + i, i] = 1.0
+        for j in range(nx):
+            Ad[d0 + i, k + j] = A[g, j]
+        bu[k + d0 + i] = big
+        bl[k + d0 + i] = l[g]
+        rows_out[k + d0 + i] = rows[g]
+    m = k + d0 + k
+    for i in range(m):
+        ri = rows_out[i]
+        sense[i] = start[ri] if ri < start.size else 0
+    return nv
+
+
+def daqp_problem(qp, ks: np.ndarray, start: np.ndarray | None, big: float):
+    """``qp.DaqpBackend``'s problem arrays ``(H, f, A, bu, bl, sense, rows)`` for the damper rows
+    ``ks`` of the compact ``qp``, by one compiled loop (the same values as its numpy path: copies)."""
+    nz, m = qp.P.shape[0], qp.A.shape[0]
+    r = qp.slack_cols.size if qp.slack_cols is not None else 0
+    nx, d0 = nz - r, m - 2 * r
+    k = ks.size
+    nv, mc = k + nx, 2 * k + d0
+    H = np.empty((nv, nv))
+    f = np.empty(nv)
+    A = np.empty((d0 + k, nv))
+    bu = np.empty(mc)
+    bl = np.empty(mc)
+    sense = np.empty(mc, np.int32)
+    rows = np.empty(mc, np.int64)
+    st = start if start is not None else np.zeros(0, np.int32)
+    _daqp_kernel(qp.P, qp.q, qp.A, qp.l, qp.u, qp.rows, nx, d0, r, np.ascontiguousarray(ks, np.int64),
+                 st, big, H, f, A, bu, bl, sense, rows)
+    return H, f, A, bu, bl, sense, rows
+
+
 def warm_up(bm) -> None:
     """Compile (or load from the cache) every kernel for ``bm``'s arm with the argument types the
     controller passes, so that no control step pays for it (cold, without a cache: tens of seconds
@@ -655,3 +714,6 @@ def warm_up(bm) -> None:
     _assemble_kernel(f2, f1, f2, f1, f1, i1, 1.0, f2, f1, f1, f2, f1, f1, 1.0, 1, i1, 0, 0, 0, 0,
                      np.zeros((3, 3)), np.zeros(3), np.zeros((4, 3)), np.zeros(4), np.zeros(4),
                      np.zeros(3, np.int64), np.zeros(4, np.int64))
+    _daqp_kernel(np.zeros((3, 3)), np.zeros(3), np.zeros((4, 3)), np.zeros(4), np.zeros(4), np.zeros(4, np.int64),
+                 2, 2, 1, np.zeros(1, np.int64), np.zeros(4, np.int32), 1e30, np.zeros((3, 3)), np.zeros(3),
+                 np.zeros((3, 3)), np.zeros(4), np.zeros(4), np.zeros(4, np.int32), np.zeros(4, np.int64))

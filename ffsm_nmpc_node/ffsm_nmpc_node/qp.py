@@ -288,27 +288,6 @@ def violation(qp: Qp, z: np.ndarray) -> float:
 
 # ------------------------------------------------------------------------------------ backends
 
-class _DaqpBlocks(NamedTuple):
-    """A compact QP (:func:`assemble`) split into the blocks DAQP's problem is made of: the slacks
-    enter only their own diagonal cost, their damper row (coefficient 1) and ``s >= 0``."""
-    Pxx: np.ndarray        # (nx, nx) cost of the non-slack columns
-    qx: np.ndarray
-    sq: np.ndarray         # (r,) diagonal cost of each slack
-    qs: np.ndarray         # (r,) linear cost of each slack (its exact-penalty weight)
-    Ag: np.ndarray         # (d0, nx) the rows before the dampers (torque, state bounds)
-    lg: np.ndarray
-    ug: np.ndarray
-    Ad: np.ndarray         # (r, nx) damper rows: Ad x + s >= ld
-    ld: np.ndarray
-    rows_g: np.ndarray | None   # full-layout indices: rows before the dampers, damper rows, slack rows
-    rows_d: np.ndarray | None
-    rows_s: np.ndarray | None
-
-
-def _finite(v: np.ndarray, big: float) -> np.ndarray:
-    return np.where(np.isfinite(v), v, big)
-
-
 class DaqpBackend:
     """DAQP (dual active set, exact): ``primal_tol`` 1e-9 (its default 1e-6 left objective gaps of
     several units on these QPs). The slacks go first, their ``s >= 0`` rows become DAQP's simple
@@ -319,55 +298,64 @@ class DaqpBackend:
     ``_DAQP_LOWER`` at its lower bound; e.g. the previous step's active set shifted by one horizon
     step, ``QpLayout.shift_working_set``); None: cold. The answer carries its final working set
     (``active_rows``, ``active_lower``). ``solve_subset`` solves the QP on a subset of its damper
-    rows (:func:`solve_generating_rows`)."""
+    rows (:func:`solve_generating_rows`). ``compiled``: DAQP's arrays filled by
+    ``kernels.daqp_problem`` (None: when numba is there), else by numpy (the same values)."""
     name = 'daqp'
 
-    def __init__(self, primal_tol: float = 1e-9, iter_limit: int = 2000) -> None:
+    def __init__(self, primal_tol: float = 1e-9, iter_limit: int = 2000, compiled: bool | None = None) -> None:
         import daqp
         self._daqp = daqp
         self.primal_tol, self.iter_limit = primal_tol, iter_limit
+        self.compiled = kernels.AVAILABLE if compiled is None else bool(compiled)
+
+    def solve(self, qp: Qp, z0: np.ndarray | None = None, start: np.ndarray | None = None) -> QpSolution:
+        return self.solve_subset(qp, None, start)
 
     @staticmethod
-    def blocks(qp: Qp) -> _DaqpBlocks:
+    def problem(qp: Qp, ks: np.ndarray, start: np.ndarray | None):
+        """DAQP's ``(H, f, A, bu, bl, sense, rows)`` for the compact ``qp`` (:func:`assemble`: the
+        slacks are its last columns, each in its own damper row with coefficient 1 and in its
+        ``s >= 0`` row, and in no other row or cost term) with only the damper rows ``ks``:
+        variables ``[s_ks, the other columns]``, constraints ``[s_ks >= 0 (simple bounds), the rows
+        before the dampers, the damper rows ks]``; ``rows`` their full-layout indices; ``sense``
+        from the working set ``start``. Numpy reference of ``kernels.daqp_problem``."""
         nz, m = qp.P.shape[0], qp.A.shape[0]
         r = qp.n_damper
         nx, d0 = nz - r, m - 2 * r
-        if r and not np.array_equal(qp.slack_cols, np.arange(nx, nz)):
-            raise ValueError('DaqpBackend: the damper slacks must be the last columns (qp.assemble)')
-        rows = qp.rows
-        isl = np.arange(nx, nz)
-        return _DaqpBlocks(qp.P[:nx, :nx], qp.q[:nx], qp.P[isl, isl], qp.q[nx:], qp.A[:d0, :nx],
-                           _finite(qp.l[:d0], -_BIG), _finite(qp.u[:d0], _BIG), qp.A[d0:d0 + r, :nx],
-                           qp.l[d0:d0 + r], None if rows is None else rows[:d0],
-                           None if rows is None else rows[d0:d0 + r], None if rows is None else rows[d0 + r:])
-
-    def solve(self, qp: Qp, z0: np.ndarray | None = None, start: np.ndarray | None = None) -> QpSolution:
-        return self.solve_subset(self.blocks(qp), None, start)
-
-    def solve_subset(self, b: _DaqpBlocks, keep: np.ndarray | None = None,
-                     start: np.ndarray | None = None) -> QpSolution:
-        """Solve the QP of ``b`` (:meth:`blocks`) with only the damper rows ``keep`` ((r,) bool;
-        None: all) and their slacks; the answer is in the QP's columns, dropped slacks 0."""
-        r, nx, d0 = b.sq.size, b.Pxx.shape[0], b.Ag.shape[0]
-        ks = np.arange(r) if keep is None else np.flatnonzero(keep)
         k = ks.size
-        nv = k + nx
-        H = np.zeros((nv, nv))
         ik = np.arange(k)
-        H[ik, ik] = b.sq[ks]
-        H[k:, k:] = b.Pxx
-        f = np.concatenate([b.qs[ks], b.qx])
-        A = np.zeros((d0 + k, nv))
-        A[:d0, k:] = b.Ag
+        H = np.zeros((k + nx, k + nx))
+        H[ik, ik] = qp.P[nx + ks, nx + ks]
+        H[k:, k:] = qp.P[:nx, :nx]
+        f = np.concatenate([qp.q[nx + ks], qp.q[:nx]])
+        A = np.zeros((d0 + k, k + nx))
+        A[:d0, k:] = qp.A[:d0, :nx]
         A[d0 + ik, ik] = 1.0
-        A[d0:, k:] = b.Ad[ks]
-        bu = np.concatenate([np.full(k, _BIG), b.ug, np.full(k, _BIG)])
-        bl = np.concatenate([np.zeros(k), b.lg, b.ld[ks]])
-        rows = None if b.rows_g is None else np.concatenate([b.rows_s[ks], b.rows_g, b.rows_d[ks]])
+        A[d0:, k:] = qp.A[d0 + ks, :nx]
+        bu = np.concatenate([np.full(k, _BIG), np.minimum(qp.u[:d0], _BIG), np.full(k, _BIG)])
+        bl = np.concatenate([np.zeros(k), np.maximum(qp.l[:d0], -_BIG), qp.l[d0 + ks]])
+        rows = np.concatenate([qp.rows[d0 + r + ks], qp.rows[:d0], qp.rows[d0 + ks]])
         sense = np.zeros(bu.size, np.int32)
-        if start is not None and rows is not None:
+        if start is not None:
             inside = rows < start.size
             sense[inside] = start[rows[inside]]
+        return H, f, A, bu, bl, sense, rows
+
+    def solve_subset(self, qp: Qp, keep: np.ndarray | None = None, start: np.ndarray | None = None) -> QpSolution:
+        """Solve ``qp`` with only the damper rows ``keep`` ((r,) bool; None: all) and their slacks;
+        the answer is in ``qp``'s columns, the dropped slacks 0."""
+        nz, r = qp.P.shape[0], qp.n_damper
+        if r and not (qp.slack_cols[0] == nz - r and qp.slack_cols[-1] == nz - 1):
+            raise ValueError('DaqpBackend: the damper slacks must be the last columns (qp.assemble)')
+        if qp.rows is None:
+            raise ValueError('DaqpBackend: the QP needs its full-layout rows (qp.assemble)')
+        nx = nz - r
+        ks = np.arange(r) if keep is None else np.flatnonzero(keep)
+        k = ks.size
+        if self.compiled:
+            H, f, A, bu, bl, sense, rows = kernels.daqp_problem(qp, ks, start, _BIG)
+        else:
+            H, f, A, bu, bl, sense, rows = self.problem(qp, ks, start)
         t0 = time.perf_counter()
         x, _, flag, info = self._daqp.solve(H, f, A, bu, bl, sense, primal_tol=self.primal_tol,
                                             iter_limit=self.iter_limit)
@@ -378,11 +366,11 @@ class DaqpBackend:
         z = act_rows = act_lower = None
         if status == 'solved':
             x = np.asarray(x)
-            z = np.zeros(nx + r)
+            z = np.zeros(nz)
             z[:nx] = x[k:]
             z[nx + ks] = x[:k]
             lam = np.asarray(info['lam'])
-            if rows is not None and lam.size == bu.size:
+            if lam.size == bu.size:
                 on = np.flatnonzero(lam)
                 act_rows, act_lower = rows[on], lam[on] < 0
         return QpSolution(z, status, int(info['iterations']), dt, flag, self.name, act_rows, act_lower)
@@ -406,24 +394,26 @@ def solve_generating_rows(backend: DaqpBackend, qp: Qp, seed: np.ndarray, start:
     neighbouring horizon steps (issue 13: |cos| 0.9994-1) reach DAQP only when they bind. The
     ``max_solves``-th solve takes every row. ``iterations``, ``solve_time_s`` summed over the
     solves, ``solves`` their number."""
-    b = backend.blocks(qp)
-    r = b.sq.size
+    r = qp.n_damper
     if not r:
-        return backend.solve_subset(b, None, start)
-    keep = np.asarray(seed, bool).copy()
-    if start is not None and b.rows_d is not None:
-        inside = b.rows_d < start.size
-        keep[inside] |= start[b.rows_d[inside]] != 0
-    size = int(qp.rows.max()) + 1 if qp.rows is not None and qp.rows.size else 0
-    nx = b.Pxx.shape[0]
+        return backend.solve_subset(qp, None, start)
+    nz, m = qp.P.shape[0], qp.A.shape[0]
+    nx, d0 = nz - r, m - 2 * r
+    rows_d = qp.rows[d0:d0 + r]
+    keep = np.array(seed, bool)
+    if start is not None:
+        inside = rows_d < start.size
+        keep[inside] |= start[rows_d[inside]] != 0
+    Ad, ld = qp.A[d0:d0 + r, :nx], qp.l[d0:d0 + r]
+    size = int(qp.rows[-1]) + 1               # the s >= 0 rows come last in the layout
     its, dt, solves = 0, 0.0, 0
     while True:
         full = bool(keep.all()) or solves + 1 >= max_solves
-        sol = backend.solve_subset(b, None if full else keep, start)
+        sol = backend.solve_subset(qp, None if full else keep, start)
         its, dt, solves = its + sol.iterations, dt + sol.solve_time_s, solves + 1
         if sol.z is None or full:
             return sol._replace(iterations=its, solve_time_s=dt, solves=solves)
-        viol = ~keep & (b.Ad @ sol.z[:nx] - b.ld < -tol)
+        viol = ~keep & (Ad @ sol.z[:nx] - ld < -tol)
         if not viol.any():
             return sol._replace(iterations=its, solve_time_s=dt, solves=solves)
         keep |= viol
