@@ -257,3 +257,122 @@ def test_stopping_distance_from_the_torque_box():
         out[tmax] = D
     moving = out[10.0] > 0
     assert moving.any() and np.all(out[3.0][moving] > out[10.0][moving])
+
+
+# ------------------------------------------------------------------ row generation and warm start
+
+def _damper_rows(qp):
+    r = qp.n_damper
+    m = qp.A.shape[0]
+    return qp.rows[m - 2 * r:m - r]
+
+
+def test_row_generation_gives_the_full_qps_answer(qps):
+    """Constraint generation (qp.solve_generating_rows) from the layout's seed, from a single row and
+    from a working set that marks every row: the answer of one solve of every row (objective,
+    violation against the reference), and it solves on fewer rows than the QP has."""
+    L = NmpcController(MODEL, QP_CFG).L
+    daqp = qpm.DaqpBackend()
+    fewer = 0
+    for qp in qps:
+        r = qp.n_damper
+        if not r:
+            continue
+        ref = qpm.reference_solution(qp)
+        rows_d = _damper_rows(qp)
+        seed = L.seed_damper_rows(rows_d)
+        one = np.zeros(r, bool)
+        one[0] = True
+        every = qpm.working_set(qp.rows, np.ones(qp.rows.size, bool), int(qp.rows[-1]) + 1)
+        for sd, start in ((seed, None), (one, None), (seed, every)):
+            sol = qpm.solve_generating_rows(daqp, qp, sd, start)
+            assert sol.status == 'solved'
+            _check(qp, sol, ref, 1e-8, 1e-8)
+        used = []
+        real = daqp.solve_subset
+        daqp.solve_subset = lambda q, keep=None, start=None: (used.append(r if keep is None else int(keep.sum())),
+                                                            real(q, keep, start))[1]
+        qpm.solve_generating_rows(daqp, qp, seed)
+        daqp.solve_subset = real
+        fewer += used[-1] < r
+    assert fewer >= 3
+
+
+def test_row_generation_never_leaves_a_violated_row(qps):
+    """After the last solve every damper row holds with its slack (the answer is feasible for the
+    whole QP): checked on the full QP's rows, not on the subset's."""
+    L = NmpcController(MODEL, QP_CFG).L
+    for qp in qps:
+        if qp.n_damper:
+            sol = qpm.solve_generating_rows(qpm.DaqpBackend(), qp, L.seed_damper_rows(_damper_rows(qp)))
+            assert qpm.violation(qp, sol.z) <= 1e-8
+
+
+def test_warm_start_from_the_final_working_set_takes_one_iteration(qps):
+    """The working set DAQP reports, passed back with the lower-bound bit (a damper row is active
+    at its lower bound), restarts at the optimum; without that bit (rows marked as upper-bound
+    active, the former warm start) DAQP needs more iterations."""
+    daqp = qpm.DaqpBackend()
+    more = 0
+    for qp in qps:
+        cold = daqp.solve(qp)
+        size = int(qp.rows[-1]) + 1
+        warm = daqp.solve(qp, start=qpm.working_set(cold.active_rows, cold.active_lower, size))
+        assert warm.iterations <= 2 and np.max(np.abs(warm.z - cold.z)) <= 1e-8 * (1 + np.max(np.abs(cold.z)))
+        upper = daqp.solve(qp, start=qpm.working_set(cold.active_rows, np.zeros(cold.active_rows.size, bool), size))
+        assert upper.status == 'solved'
+        more += upper.iterations > warm.iterations
+    assert more >= 3
+
+
+def test_daqp_problem_numpy_and_compiled_are_the_same_arrays(qps):
+    from ffsm_nmpc_node import kernels
+    if not kernels.AVAILABLE:
+        pytest.skip('numba not installed')
+    for qp in qps:
+        r = qp.n_damper
+        ks = np.arange(0, r, 2)
+        start = np.zeros(int(qp.rows[-1]) + 1, np.int32)
+        start[::3] = 3
+        a = qpm.DaqpBackend.problem(qp, ks, start)
+        b = kernels.daqp_problem(qp, ks, start, qpm._BIG)
+        for x, y in zip(a, b):
+            assert x.shape == y.shape and np.array_equal(x, y)
+
+
+def test_shifted_rows_are_the_next_steps_rows():
+    """One control step later a damper row of horizon step j is the same pair's row of step j - 1,
+    the first step's rows are gone; free-input torque rows move by one step, held ones stay."""
+    L = NmpcController(MODEL, QP_CFG).L
+    nd, n = len(L.damp_steps), MODEL.n
+    for o, b, k in ((0, 0, 1), (1, 2, 5), (0, 1, nd - 1)):
+        assert L._shift_table[L.damper_row(o, b, k)] == L.damper_row(o, b, k - 1)
+        assert L._shift_table[L.rows_slack.start + L.damper_row(o, b, k) - L.rows_damp.start] == \
+            L.rows_slack.start + L.damper_row(o, b, k - 1) - L.rows_damp.start
+    assert L._shift_table[L.damper_row(1, 0, 0)] == -1
+    assert np.all(L._shift_table[:n] == -1)                           # torque rows of step 0
+    assert L._shift_table[n + 1] == 1                                 # step 1 -> step 0
+    assert np.all(L._shift_table[L.held_rows] == L.held_rows)
+
+
+def test_row_generation_and_warm_start_keep_the_closed_loop():
+    """The same closed loop (obstacles near the arm, active and conflicting rows) with one cold
+    solve of every row and with row generation + warm start: the same torques to DAQP's
+    tolerance (measured: 1e-7 N m over the bench loop)."""
+    from ffsm_bench import bench
+    cfg = {'h': 0.01, 'Np': 20, 'Nc': 10, 'max_obstacles': 5}
+    loop = bench._Loop(MODEL, cfg, 0.01, 10)
+    a, b = NmpcController(MODEL, loop.config), NmpcController(MODEL, loop.config)
+    a.generate_rows = a.warm_start = False
+    obs = bench.obstacles_near_arm(5)
+    rows = worst = 0
+    for k in range(120):
+        t = k * 0.01
+        q, qd = loop.plant.state
+        r = bench.reference(t + 0.01 * np.arange(1, 21))
+        ra, rb = a.step(t, q, qd, r, obs), b.step(t, q, qd, r, obs)
+        assert ra.fallback == rb.fallback == 0
+        rows += ra.active_dampers
+        worst = max(worst, float(np.max(np.abs(ra.tau - rb.tau))))
+        loop.plant.step(ra.tau)
+    assert rows > 500 and worst <= 1e-5

@@ -320,6 +320,8 @@ class NmpcController:
         self._no_dampers = _Dampers(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, L.n_u)), np.zeros(0),
                                     np.zeros(0), math.inf, None)
         self.solver = make_backend(c.qp_solver, c)
+        if c.qp_solver == 'daqp':
+            self.solver.compiled = self.kernels == 'numba'     # the numpy path stays numpy throughout
         self.backstop = PiqpBackend() if c.qp_solver == 'daqp' else None
         # daqp: solve on the binding damper rows only (qp.solve_generating_rows, the full QP's answer)
         # and warm-start from the previous step's active set shifted by one horizon step; False: one
