@@ -362,17 +362,18 @@ def test_row_generation_and_warm_start_keep_the_closed_loop():
     from ffsm_bench import bench
     cfg = {'h': 0.01, 'Np': 20, 'Nc': 10, 'max_obstacles': 5}
     loop = bench._Loop(MODEL, cfg, 0.01, 10)
-    a, b = NmpcController(MODEL, loop.config), NmpcController(MODEL, loop.config)
+    a, b, g = (NmpcController(MODEL, loop.config) for _ in range(3))
     a.generate_rows = a.warm_start = False
+    g.generate_rows_above = 0                   # row generation on every QP with a damper row
     obs = bench.obstacles_near_arm(5)
     rows = worst = 0
     for k in range(120):
         t = k * 0.01
         q, qd = loop.plant.state
         r = bench.reference(t + 0.01 * np.arange(1, 21))
-        ra, rb = a.step(t, q, qd, r, obs), b.step(t, q, qd, r, obs)
-        assert ra.fallback == rb.fallback == 0
+        ra, rb, rg = (c.step(t, q, qd, r, obs) for c in (a, b, g))
+        assert ra.fallback == rb.fallback == rg.fallback == 0
         rows += ra.active_dampers
-        worst = max(worst, float(np.max(np.abs(ra.tau - rb.tau))))
+        worst = max(worst, float(np.max(np.abs(ra.tau - rb.tau))), float(np.max(np.abs(ra.tau - rg.tau))))
         loop.plant.step(ra.tau)
     assert rows > 500 and worst <= 1e-5

@@ -323,10 +323,14 @@ class NmpcController:
         if c.qp_solver == 'daqp':
             self.solver.compiled = self.kernels == 'numba'     # the numpy path stays numpy throughout
         self.backstop = PiqpBackend() if c.qp_solver == 'daqp' else None
-        # daqp: solve on the binding damper rows only (qp.solve_generating_rows, the full QP's answer)
-        # and warm-start from the previous step's active set shifted by one horizon step; False: one
-        # cold solve of every active row (the former solve, same answers to DAQP's tolerance)
+        # daqp: warm-start from the previous step's active set shifted by one horizon step, and with
+        # more than generate_rows_above damper rows solve on the binding ones only
+        # (qp.solve_generating_rows: the full QP's answer). Below 2 n_u rows one warm solve of every
+        # row was faster (measured on the bench's QPs, Np 20 / Nc 10: 10-60 rows 0.11-0.41 vs
+        # 0.17-0.51 ms mean; 80-200 rows 1.06-2.11 vs 0.60-0.91 ms; docs/controller.md). False /
+        # False: one cold solve of every row (the former solve; the same answers to DAQP's tolerance)
         self.generate_rows = self.warm_start = c.qp_solver == 'daqp'
+        self.generate_rows_above = 2 * L.n_u
         self.reset()
 
     def _apply_live(self, c: NmpcConfig) -> None:
@@ -534,10 +538,10 @@ class NmpcController:
             z0[:self.L.n_u] = (nom.u_prev[None, :] + np.cumsum(nom.dU_nom.reshape(c.Nc, n), axis=0)).ravel()
         if self.solver.name == 'daqp':
             start = self._working_set if self.warm_start else None
-            if self.generate_rows:
-                sol = solve_generating_rows(self.solver, qp, self.L.seed_damper_rows(qp.rows[qp.A.shape[0] - 2 * qp.n_damper:
-                                                                                            qp.A.shape[0] - qp.n_damper]),
-                                            start)
+            r, m = qp.n_damper, qp.A.shape[0]
+            if self.generate_rows and r > self.generate_rows_above:
+                seed = self.L.seed_damper_rows(qp.rows[m - 2 * r:m - r])
+                sol = solve_generating_rows(self.solver, qp, seed, start)
             else:
                 sol = self.solver.solve(qp, start=start)
             self._working_set = None
