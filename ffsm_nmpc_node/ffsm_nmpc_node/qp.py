@@ -37,9 +37,17 @@ compact QP is dense and small (Nc n + n_e + active pairs columns), which is what
 solver wants.
 
 Backends (``qp_solver``): ``daqp`` (default) -- DAQP, a dual active-set solver that solves these
-QPs exactly (``primal_tol`` 1e-9, cold start: measured faster than a warm start from the previous
-active set, docs/controller.md), with PIQP (interior point, bounded iteration count) as the backstop
-when DAQP reports anything but optimal; ``osqp`` -- OSQP (ADMM), the former solver, kept selectable.
+QPs exactly (``primal_tol`` 1e-9), warm-started from the previous step's active set shifted by one
+horizon step (``QpLayout.shift_working_set``), with PIQP (interior point, bounded iteration count)
+as the backstop when DAQP reports anything but optimal; ``osqp`` -- OSQP (ADMM), the former solver,
+kept selectable.
+
+**Row generation** (:func:`solve_generating_rows`, the controller uses it above ``2 n_u`` damper
+rows): the damper rows of neighbouring horizon steps are near-duplicates (|cos| 0.9994-1), and most
+never bind. DAQP gets a seed (``QpLayout.seed_damper_rows``: each pair's first two rows, every
+sixth, its last, and the rows of the previous working set); every row the answer violates is added
+and the QP solved again, warm, until none is. Each solve is a relaxation of the QP, so the answer is
+exactly the full QP's (docs/controller.md has the measurements).
 """
 from __future__ import annotations
 
