@@ -43,7 +43,7 @@ from ffsm_nmpc_node.config import LIVE_PARAMS, NmpcConfig
 from ffsm_nmpc_node import kernels
 from ffsm_nmpc_node.dampers import BodyClearance, clearances, rotate
 from ffsm_nmpc_node.qp import (PiqpBackend, Qp, QpLayout, QpSolution, assemble, is_finite_qp, make_backend,
-                               violation)
+                               solve_generating_rows, violation)
 from ffsm_nmpc_node.safety import filter_input
 
 __all__ = ['NmpcController', 'StepResult', 'warm_up_steps', 'STATUS_CODES', 'FALLBACK_CODES', 'PREDICTOR_CODES',
@@ -320,7 +320,17 @@ class NmpcController:
         self._no_dampers = _Dampers(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, L.n_u)), np.zeros(0),
                                     np.zeros(0), math.inf, None)
         self.solver = make_backend(c.qp_solver, c)
+        if c.qp_solver == 'daqp':
+            self.solver.compiled = self.kernels == 'numba'     # the numpy path stays numpy throughout
         self.backstop = PiqpBackend() if c.qp_solver == 'daqp' else None
+        # daqp: warm-start from the previous step's active set shifted by one horizon step, and with
+        # more than generate_rows_above damper rows solve on the binding ones only
+        # (qp.solve_generating_rows: the full QP's answer). Below 2 n_u rows one warm solve of every
+        # row was faster (measured on the bench's QPs, Np 20 / Nc 10: 10-60 rows 0.11-0.41 vs
+        # 0.17-0.51 ms mean; 80-200 rows 1.06-2.11 vs 0.60-0.91 ms; docs/controller.md). False /
+        # False: one cold solve of every row (the former solve; the same answers to DAQP's tolerance)
+        self.generate_rows = self.warm_start = c.qp_solver == 'daqp'
+        self.generate_rows_above = 2 * L.n_u
         self.reset()
 
     def _apply_live(self, c: NmpcConfig) -> None:
@@ -361,6 +371,7 @@ class NmpcController:
         self.counters = {'steps': 0, 'fallback_shifted_plan': 0, 'fallback_zero_accel': 0,
                          'fallback_brake': 0, 'clamped': 0, 'qp_failed': 0, 'non_finite_input': 0,
                          'max_iter_accepted': 0, 'fallback_qp_iterate': 0, 'backstop_used': 0}
+        self._working_set: np.ndarray | None = None   # DAQP's last, shifted to this step (qp.working_set)
         self.last_qp: dict[str, Any] | None = None
         self.record_qp = False     # keep the QP data of the last step in last_qp (tests, debugging)
 
@@ -525,7 +536,19 @@ class NmpcController:
         if self.solver.name == 'osqp':
             z0 = np.zeros(qp.P.shape[0])
             z0[:self.L.n_u] = (nom.u_prev[None, :] + np.cumsum(nom.dU_nom.reshape(c.Nc, n), axis=0)).ravel()
-        sol = self.solver.solve(qp, z0)
+        if self.solver.name == 'daqp':
+            start = self._working_set if self.warm_start else None
+            r, m = qp.n_damper, qp.A.shape[0]
+            if self.generate_rows and r > self.generate_rows_above:
+                seed = self.L.seed_damper_rows(qp.rows[m - 2 * r:m - r])
+                sol = solve_generating_rows(self.solver, qp, seed, start)
+            else:
+                sol = self.solver.solve(qp, start=start)
+            self._working_set = None
+            if sol.active_rows is not None:
+                self._working_set = self.L.shift_working_set(sol.active_rows, sol.active_lower)
+        else:
+            sol = self.solver.solve(qp, z0)
         if sol.status != 'solved' and self.backstop is not None:
             self.counters['backstop_used'] += 1
             b = self.backstop.solve(qp, z0)
