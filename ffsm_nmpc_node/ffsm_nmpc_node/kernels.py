@@ -617,7 +617,7 @@ def assemble_arrays(layout, P_u, q_u, A_tau, l_tau, u_tau, held_weight, A_bnd, l
     return P, q, A, l, u, cols, rows
 
 
-@_jit
+@jit
 def _daqp_kernel(P, q, A, l, u, rows, nx, d0, r, ks, start, big, H, f, Ad, bu, bl, sense, rows_out):
     k = ks.size
     nv = k + nx
