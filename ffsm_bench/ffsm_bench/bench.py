@@ -791,6 +791,15 @@ TARGETS: tuple[tuple[str, str], ...] = (
     ('lockstep', 'lockstep graph >= 10x faster than real time'),
     ('realtime_missed', 'realtime 100 Hz for 60 s: 0 missed periods'),
     ('realtime_latency', 'realtime 100 Hz: p99 latency state stamp -> command at the sim <= 3 ms'),
+    # issue 13 (avoidance everywhere: the step with obstacles)
+    ('step_p99_1', 'issue 13: Np = 20, one obstacle, step p99 <= 1 ms'),
+    ('step_p50_5', 'issue 13: Np = 20, 5 obstacles, step p50 <= 1 ms'),
+    ('step_p99_5', 'issue 13: Np = 20, 5 obstacles, step p99 <= 2 ms'),
+    ('step_p99_20', 'issue 13: Np = 20, 20 obstacles, step p99 <= 5 ms'),
+    # issue 16 (real time that holds)
+    ('lockstep_4x', 'issue 16: lockstep >= 4x real time (paper scenario)'),
+    ('realtime_max', 'issue 16: realtime 100 Hz, latency max at the sim <= 10 ms'),
+    ('realtime_zero_torque', 'issue 16: realtime 100 Hz, 0 zero-torque timeouts at the sim'),
 )
 
 
@@ -866,6 +875,18 @@ def evaluate_targets(res: dict[str, Any]) -> list[dict[str, Any]]:
     note = (f"at the simulator: arrival minus state stamp; recorder view p99 "
             f"{_f((rt.get('latency_ms') or {}).get('p99'))} ms" if 'cmd_latency_p99_ms' in at_sim else 'recorder view')
     put('realtime_latency', v, 3.0, 'ms', None if v is None else v <= 3.0, note if v is not None else reason)
+    by_obst = {r['obstacles']: r for r in _main_rows(ctrl) if r['Np'] == 20}
+    for tid, n, key, limit in (('step_p99_1', 1, 'p99', 1.0), ('step_p50_5', 5, 'median', 1.0),
+                               ('step_p99_5', 5, 'p99', 2.0), ('step_p99_20', 20, 'p99', 5.0)):
+        r = by_obst.get(n)
+        v = r['step_ms'][key] if r else None
+        put(tid, v, limit, 'ms', None if v is None else v <= limit, '' if r else ctrl.get('reason', 'not measured'))
+    v = lock.get('sim_s_per_wall_s')
+    put('lockstep_4x', v, 4.0, 'x', None if v is None else v >= 4.0, '' if v is not None else reason)
+    v = at_sim.get('cmd_latency_max_ms')
+    put('realtime_max', v, 10.0, 'ms', None if v is None else v <= 10.0, 'at the simulator' if v is not None else reason)
+    v = at_sim.get('zero_torque_timeouts')
+    put('realtime_zero_torque', v, 0, '', None if v is None else v == 0, 'at the simulator' if v is not None else reason)
     return out
 
 
@@ -1078,7 +1099,7 @@ def _sections(res: dict[str, Any]) -> list[tuple[str, list[str], list[list[Any]]
         secs.append(('Node graph', [], [], [graph.get('reason', 'not run')]))
     rows = [[t['target'], _f(t['value'], '.3g') + (f" {t['unit']}" if t['value'] is not None and t['unit'] else ''),
              t['status'].upper() if t['status'] != 'n/a' else 'n/a', t['note']] for t in res.get('targets', [])]
-    secs.append(('Targets (issue 7)', ['target', 'measured', 'status', 'note'], rows, []))
+    secs.append(('Targets (issues 7, 13, 16)', ['target', 'measured', 'status', 'note'], rows, []))
     prof = res.get('profile', {})
     if prof.get('top_self'):
         tot = sum(r['self_ms_per_step'] for r in prof['top_self']) or 1.0
