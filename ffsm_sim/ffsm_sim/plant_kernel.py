@@ -131,6 +131,13 @@ def _deriv(a, L, mount, C, mrow, x, tau, J, acc, M, rhs, out):
 
 
 @jit
+def _stage(x, c, k, out):
+    """An RK4 stage's state ``out = x + c k`` (numpy's ``x + c * k``, element by element)."""
+    for i in range(x.shape[0]):
+        out[i] = x[i] + c * k[i]
+
+
+@jit
 def _rk4_kernel(a, L, mount, C, mrow, x0, h, steps, tau, out):
     n = a.shape[0]
     dof = 3 + n
@@ -150,16 +157,13 @@ def _rk4_kernel(a, L, mount, C, mrow, x0, h, steps, tau, out):
     for _ in range(steps):
         if not _deriv(a, L, mount, C, mrow, out, tau, J, acc, M, rhs, k1):
             return False
-        for i in range(nx):
-            xs[i] = out[i] + half * k1[i]
+        _stage(out, half, k1, xs)
         if not _deriv(a, L, mount, C, mrow, xs, tau, J, acc, M, rhs, k2):
             return False
-        for i in range(nx):
-            xs[i] = out[i] + half * k2[i]
+        _stage(out, half, k2, xs)
         if not _deriv(a, L, mount, C, mrow, xs, tau, J, acc, M, rhs, k3):
             return False
-        for i in range(nx):
-            xs[i] = out[i] + h * k3[i]
+        _stage(out, h, k3, xs)
         if not _deriv(a, L, mount, C, mrow, xs, tau, J, acc, M, rhs, k4):
             return False
         for i in range(nx):
