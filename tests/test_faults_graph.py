@@ -81,7 +81,9 @@ def graph_spec(scn, restart: dict[str, RestartPolicy], wait_for: list[str] | Non
     params = node_parameters(scn)
     if wait_for is not None:            # after node_parameters: it drops 'obstacles' when there are none
         params['ffsm_sim']['lockstep_wait_for'] = list(wait_for)
-    params['ffsm_sim'].update({'markers_every': 0, 'diagnostics_period_s': 0.5})
+    # paced at real time: the kill / restart cases are written for wall-clock restarts (seconds)
+    # against simulated outages of the same length; unpaced, the graph runs 2x and more
+    params['ffsm_sim'].update({'markers_every': 0, 'diagnostics_period_s': 0.5, 'lockstep_max_speed': 1.0})
     params['ffsm_nmpc'].update({'diagnostics_period_s': 0.25, 'publish_predicted_path': False})
     nodes = tuple(NodeSpec(name, executable=exe, parameters=params[name],
                            restart=restart.get(name, RestartPolicy()))

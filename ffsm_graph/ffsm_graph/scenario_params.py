@@ -29,6 +29,7 @@ __all__ = ['node_parameters', 'sim_scenario_specs', 'initial_theta', 'initial_th
 
 #: simulator parameters a scenario's ``sim:`` section may set (the rest comes from other sections)
 SIM_SCENARIO_KEYS = ('substeps', 'plant_kernel', 'tau_max', 'command_timeout_s', 'lockstep_wait_for', 'lockstep_resend_s',
+                     'lockstep_max_speed',
                      'diagnostics_period_s', 'markers_every')
 
 

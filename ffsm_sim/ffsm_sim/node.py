@@ -111,6 +111,7 @@ class SimNode(Node):
             from ffsm_sim import plant_kernel
             plant_kernel.warm_up(self.model)
         self.applied = np.zeros(cfg.n)                 # torque applied over the last period [N m]
+        self._pace_origin: float | None = None         # lockstep_max_speed: wall time of t = 0
         self.counters: dict[str, int] = {'commands_accepted': 0, 'clamped_beyond_limits': 0,
                                          'zero_torque_timeouts': 0, 'lockstep_resends': 0}
         for r in REJECT_REASONS:
@@ -311,11 +312,26 @@ class SimNode(Node):
         # only after the integration. The controller cannot see t_{k+1} inputs early either: it has
         # already answered tick k.
         tau = np.array(tau, dtype=float)
+        self._pace()
         self.counters[self.lockstep.advance(time.monotonic())] += 1
         self.pub_clock.publish(clock_cdr(self.t_k_ns))
         self.plant.step(tau)
         self.applied = tau
         self._maybe_publish_state()
+
+    def _pace(self) -> None:
+        """``lockstep_max_speed``: hold tick k+1 until the wall clock has caught up with
+        t_{k+1} / speed, counted from the wall instant of the first tick answered."""
+        speed = self.cfg.lockstep_max_speed
+        if speed <= 0:
+            return
+        now = time.monotonic()
+        t_next = (self.lockstep.k + 1) * self.cfg.control_period_s
+        if self._pace_origin is None:
+            self._pace_origin = now - self.lockstep.k * self.cfg.control_period_s / speed
+        wait = self._pace_origin + t_next / speed - now
+        if wait > 0:
+            time.sleep(wait)
 
     # ----------------------------------------------------------------------------- realtime
     def _on_command_realtime(self, msg: JointState) -> None:

@@ -27,6 +27,7 @@ node with exit code 2 and a message naming the parameter)::
     lockstep_start_topic        str         lockstep: hold tick 0 until std_msgs/Empty arrives here ('' = go)
     realtime_start_topic        str         realtime: start at the instant (std_msgs/Header stamp) received here ('' = go)
     lockstep_stop_at_s          float       lockstep: stop advancing at the first tick >= this time (0 = never)
+    lockstep_max_speed          float       lockstep: at most this many times real time (0 = unpaced)
     lockstep_resend_s           float       lockstep: wall time without progress before tick k is
                                             re-published [s]
     diagnostics_period_s        float       wall period of /diagnostics [s]
@@ -81,6 +82,9 @@ SIM_SPECS: tuple[ParamSpec, ...] = MODEL_SPECS + (   # model part shared with th
     ParamSpec('realtime_start_topic', 'str', '', "realtime: hold the first tick until the common start instant arrives on this topic (std_msgs/Header, stamp = the instant, latched; ffsm_interfaces.startgate) and start at it; '' = start at once"),
     ParamSpec('lockstep_stop_at_s', 'float', 0.0, 'lockstep: do not advance beyond the first tick at or after this '
               'time (the run is over; 0 = never) [s]', min=0.0),
+    ParamSpec('lockstep_max_speed', 'float', 0.0, 'lockstep: advance at most this many times faster than real time '
+              '(1.0: the pace of a realtime run, to watch it live; 0 = as fast as the graph answers) [1]',
+              min=0.0, max=1000.0),
     ParamSpec('lockstep_resend_s', 'float', 0.2, 'lockstep: wall time without progress before tick k '
               '(clock and state) is re-published [s]', min=0.0, exclusive_min=True, max=3600.0),
     ParamSpec('diagnostics_period_s', 'float', 1.0, 'wall-clock period of /diagnostics [s]', min=0.0,
@@ -105,6 +109,7 @@ class SimConfig:
     command_timeout_s: float           # [s]
     lockstep_wait_for: tuple[str, ...]
     lockstep_resend_s: float           # [s]
+    lockstep_max_speed: float          # [1], 0 = unpaced
     lockstep_start_topic: str
     realtime_start_topic: str
     lockstep_stop_at_s: float          # [s]
@@ -152,7 +157,7 @@ def sim_config(values: Mapping[str, Any]) -> SimConfig:
         control_period_s=float(v['control_period_s']),
         substeps=int(v['substeps']), plant_kernel=v['plant_kernel'], tau_max=np.broadcast_to(tau, (n,)).copy(), mode=v['mode'],
         command_timeout_s=float(v['command_timeout_s']), lockstep_wait_for=tuple(w for w in v['lockstep_wait_for'] if w != 'none'),
-        lockstep_resend_s=float(v['lockstep_resend_s']),
+        lockstep_resend_s=float(v['lockstep_resend_s']), lockstep_max_speed=float(v['lockstep_max_speed']),
         lockstep_start_topic=v['lockstep_start_topic'], realtime_start_topic=v['realtime_start_topic'], lockstep_stop_at_s=float(v['lockstep_stop_at_s']), diagnostics_period_s=float(v['diagnostics_period_s']),
         markers_every=int(v['markers_every']))
 

@@ -30,6 +30,7 @@ ffsm_sim:
     lockstep_start_topic: ''          # hold tick 0 until std_msgs/Empty arrives here ('' = start at once)
     realtime_start_topic: ''          # realtime: start at the common instant received here (std_msgs/Header; '' = at once)
     lockstep_stop_at_s: 0.0           # [s] stop advancing at the first tick >= this (0 = never)
+    lockstep_max_speed: 0.0           # lockstep: at most this many times real time (0 = as fast as it answers)
     lockstep_resend_s: 0.2           # lockstep: re-publish tick k after this much wall time without progress [s]
     diagnostics_period_s: 1.0
     markers_every: 10

@@ -23,6 +23,7 @@
     link_m:
     - 4.0
     - 3.0
+    lockstep_max_speed: 0.0
     lockstep_resend_s: 0.2
     lockstep_start_topic: /ffsm/start
     lockstep_stop_at_s: 13.0
