@@ -291,7 +291,9 @@ class ReferenceTracker:
         if self._pool is None or (self._model is not None and key == self._model_key) or (
                 self._ahead is not None and self._ahead[0] == key):
             return
-        self._ahead = (key, self._pool.submit(self._fit, *self._fit_data()))
+        c = self.config                  # the settings of now (a live change meanwhile: a new fit)
+        self._ahead = (key, self._pool.submit(fit_model, c.predictor, *self._fit_data(), K=c.predictor_K,
+                                              N=c.predictor_N, holdout=c.predictor_holdout))
 
     def _fitted(self) -> FittedModel:
         """The predictor fitted to the received data. During a CF it is fitted once (no new data
