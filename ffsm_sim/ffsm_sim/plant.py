@@ -24,6 +24,7 @@ import numpy as np
 
 from ffsm_model.errors import ConfigError
 from ffsm_model.model import FfsmModel, forward_dynamics_single
+from ffsm_sim import plant_kernel
 
 __all__ = ['Plant', 'SimResult', 'simulate', 'rk4_step', 'TorqueFunction']
 
@@ -119,10 +120,11 @@ class Plant:
             raise ConfigError('substeps', 'must be an integer >= 1', substeps)
         if kernel not in self.KERNELS:
             raise ConfigError('kernel', f'must be one of {", ".join(self.KERNELS)}', kernel)
-        from ffsm_sim import plant_kernel
         if kernel == 'numba' and not plant_kernel.AVAILABLE:
             raise ConfigError('kernel', 'numba is not installed', kernel)
-        self.kernel = 'numba' if kernel == 'auto' and plant_kernel.AVAILABLE else kernel.replace('auto', 'numpy')
+        if kernel == 'auto':
+            kernel = 'numba' if plant_kernel.AVAILABLE else 'numpy'
+        self.kernel = kernel
         self._consts = plant_kernel.constants(model) if self.kernel == 'numba' else None
         self.model = model
         self.dt_substep = float(dt_substep)
@@ -192,9 +194,8 @@ class Plant:
             for i in range(k):
                 x = rk4_step(self.model, x, t0 + i * h, h, tau)
         elif self._consts is not None:
-            from ffsm_sim.plant_kernel import rk4_period
             out = np.empty_like(x)
-            x = out if rk4_period(self._consts, x, h, k, tau, out) else _rk4_constant(self.model, x, h, k, tau)
+            x = out if plant_kernel.rk4_period(self._consts, x, h, k, tau, out) else _rk4_constant(self.model, x, h, k, tau)
         else:
             x = _rk4_constant(self.model, x, h, k, tau)
         self._x = x
