@@ -47,7 +47,8 @@ from ffsm_nmpc_node.qp import (PiqpBackend, Qp, QpLayout, QpSolution, assemble, 
 from ffsm_nmpc_node.safety import filter_input
 
 __all__ = ['NmpcController', 'StepResult', 'warm_up_steps', 'STATUS_CODES', 'FALLBACK_CODES', 'PREDICTOR_CODES',
-           'MODE_CODES', 'step_info_labels', 'step_info_row', 'shape_reference', 'braking_gain', 'row_weights']
+           'MODE_CODES', 'step_info_labels', 'step_info_row', 'shape_reference', 'braking_gain', 'row_weights',
+           'rigid_approach_speed']
 
 
 # Measured for the parameters held_torque_weight (config): pure loop, at-cap steps on the review
@@ -116,6 +117,33 @@ def braking_gain(gap: np.ndarray, accel: np.ndarray, h: float) -> np.ndarray:
     g = np.asarray(gap, float)
     k = np.sqrt(2.0 * np.asarray(accel, float) / np.maximum(g, 1e-12))
     return np.minimum(k, 0.5 / h)
+
+
+def rigid_approach_speed(normal: np.ndarray, jg: np.ndarray, d: np.ndarray, a: np.ndarray, thd: np.ndarray,
+                         obs: np.ndarray) -> np.ndarray:
+    """(m, B) speed [m/s] at which each obstacle centre moves relative to each body's rigid motion,
+    counting only the part that closes in or can turn into closing: ``sqrt(max(-w.n, 0)^2 + (w.t)^2)``.
+
+    ``w = v_o - v_P - omega_b perp(o - P)`` is the obstacle's velocity seen from the body (the body's
+    velocity field continued to the obstacle centre, ``o - P = (d + r) n``), ``omega_b`` the body's
+    absolute angular rate (base: ``a . theta_dot``; link i: that plus ``theta_dot_1 + .. + theta_dot_i``),
+    ``t = perp(n)``. Its normal part is the closing speed ``-d_dot``; its tangential part is what a
+    rotating body turns into closing speed as it swings towards the obstacle (a link turning at omega
+    towards a disc at distance R0 from its pivot closes in at omega R0 cos(phi), growing as phi -> 0:
+    d_ddot carries ``-omega^2 (d + r)`` whatever the torque). ``normal`` (m, B, 2), ``jg`` (m, B, 2, n),
+    ``d`` (m, B), ``a`` (n,), ``thd`` (n,), ``obs`` (m, 5).
+    """
+    psid = float(a @ thd)
+    n = thd.shape[0]
+    omega = np.empty(n + 1)
+    omega[:n] = psid + np.cumsum(thd)
+    omega[n] = psid
+    rel = obs[:, None, 2:4] - np.einsum('mbxk,k->mbx', jg, thd)          # v_o - v_P, (m, B, 2)
+    vn = rel[..., 0] * normal[..., 0] + rel[..., 1] * normal[..., 1]       # d_dot
+    r = np.maximum(d + obs[:, 4:5], 0.0)                                   # |o - P|
+    vt = -rel[..., 0] * normal[..., 1] + rel[..., 1] * normal[..., 0] - omega[None, :] * r
+    vc = np.maximum(-vn, 0.0)
+    return np.sqrt(vc * vc + vt * vt)
 
 
 def row_weights(d_nom: np.ndarray, braking: np.ndarray, c: NmpcConfig) -> np.ndarray:
@@ -699,14 +727,18 @@ class NmpcController:
         if self.kernels == 'numba':
             stop, cap = kernels.stopping_distance(H, cb, cl.normal[0], cl.jg[0], thd, obs[:, 2:4], self.tau_max,
                                                   self.config.stopping_decel_share, _BRAKE_FLOOR)
-            return (stop, cap) if with_cap else stop
-        nrm = cl.normal[0]
-        nJ = np.einsum('mbx,mbxk->mbk', nrm, cl.jg[0])                   # (m, B, n)
-        g = np.linalg.solve(H, nJ.reshape(-1, self.n).T).T.reshape(nJ.shape)   # nJ H^-1 (H sym.)
-        cap = np.maximum(self.config.stopping_decel_share * (np.abs(g) @ self.tau_max - np.abs(g @ cb)),
-                         _BRAKE_FLOOR)
-        v = np.maximum(nJ @ thd - np.einsum('mbx,mx->mb', nrm, obs[:, 2:4]), 0.0)   # -d_dot
-        return (v * v / cap, cap) if with_cap else v * v / cap
+        else:
+            nrm = cl.normal[0]
+            nJ = np.einsum('mbx,mbxk->mbk', nrm, cl.jg[0])                   # (m, B, n)
+            g = np.linalg.solve(H, nJ.reshape(-1, self.n).T).T.reshape(nJ.shape)   # nJ H^-1 (H sym.)
+            cap = np.maximum(self.config.stopping_decel_share * (np.abs(g) @ self.tau_max - np.abs(g @ cb)),
+                             _BRAKE_FLOOR)
+            v = np.maximum(nJ @ thd - np.einsum('mbx,mx->mb', nrm, obs[:, 2:4]), 0.0)   # -d_dot
+            stop = v * v / cap
+        if self.config.stopping_rigid_speed:
+            v = rigid_approach_speed(cl.normal[0], cl.jg[0], cl.d[0], ev['a'][step], thd, obs)
+            stop = np.maximum(stop, v * v / cap)
+        return (stop, cap) if with_cap else stop
 
     def _active_damper_rows(self, nom: _Nominal, cl: BodyClearance, act, ks, oa, obs, ob, xi_e, D_e, d_u,
                             a_brk=None):
