@@ -85,7 +85,7 @@ _NMPC_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('braking_rows_hard', 'bool', True, 'damper_braking: every active row whose gain is the '
               'braking curve\'s carries the hard exact-penalty weight slack_weight_hard (it is the '
               "body's stopping condition), not only the rows below d_sr (false: the former split at d_sr)"),
-    ParamSpec('stopping_rigid_speed', 'bool', False, 'stopping_activation: the stopping distance also '
+    ParamSpec('stopping_rigid_speed', 'bool', True, 'stopping_activation: the stopping distance also '
               "from the obstacle's speed relative to each body's rigid motion (closing part and the tangential "
               'part, which a rotating body turns into closing speed as it swings towards the obstacle), '
               'not only from the closing speed (false: the closing speed alone)'),
