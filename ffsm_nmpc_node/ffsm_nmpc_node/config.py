@@ -28,7 +28,7 @@ _INF = math.inf
 #: settings are read at start only.
 LIVE_PARAMS = frozenset({
     'Q', 'Q_terminal', 'T', 'tau_max', 'xi', 'd_if', 'd_sr', 'd_uf', 'damper_margin', 'brake_accel',
-    'closing_gain', 'stopping_activation', 'stopping_rigid_speed', 'damper_braking', 'braking_share', 'stopping_decel_share',
+    'closing_gain', 'stopping_activation', 'stopping_swing', 'damper_braking', 'braking_share', 'stopping_decel_share',
     'held_torque_weight', 'slack_weight_soft', 'slack_weight_hard', 'slack_quadratic', 'ref_shaping',
     'ref_clearance', 'ref_slope', 'brake_weight', 'cf_timeout', 'cf_clear_count', 'predictor',
     'max_prediction_horizon', 'prediction_trust_max', 'trusted_prediction_horizon', 'rejoin',
@@ -85,10 +85,11 @@ _NMPC_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('braking_rows_hard', 'bool', True, 'damper_braking: every active row whose gain is the '
               'braking curve\'s carries the hard exact-penalty weight slack_weight_hard (it is the '
               "body's stopping condition), not only the rows below d_sr (false: the former split at d_sr)"),
-    ParamSpec('stopping_rigid_speed', 'bool', True, 'stopping_activation: the stopping distance also '
-              "from the obstacle's speed relative to each body's rigid motion (closing part and the tangential "
-              'part, which a rotating body turns into closing speed as it swings towards the obstacle), '
-              'not only from the closing speed (false: the closing speed alone)'),
+    ParamSpec('stopping_swing', 'bool', True, 'stopping_activation: for a link whose nearest point is '
+              'inside the segment and not moving away, the stopping distance from the closing speed it '
+              'reaches as it swings onto the obstacle, sqrt(v^2 + (omega (d + r))^2) (omega its absolute '
+              'rate, d + r the distance to the obstacle centre), not only from the closing speed v '
+              '(false: v alone)'),
     ParamSpec('stopping_decel_share', 'float', 1.0, 'share of that torque-limited deceleration the '
               'stopping distance assumes [1]', min=0.0, exclusive_min=True, max=1.0),
     ParamSpec('max_obstacles', 'int', 1, 'obstacles handled per step (fixed QP size; the nearest '
@@ -211,7 +212,7 @@ class NmpcConfig:
     damper_braking: bool = _D['damper_braking']
     braking_share: float = _D['braking_share']
     braking_rows_hard: bool = _D['braking_rows_hard']
-    stopping_rigid_speed: bool = _D['stopping_rigid_speed']
+    stopping_swing: bool = _D['stopping_swing']
     stopping_decel_share: float = _D['stopping_decel_share']
     max_obstacles: int = _D['max_obstacles']
     damper_stride: int = _D['damper_stride']

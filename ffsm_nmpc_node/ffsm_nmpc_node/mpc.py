@@ -48,7 +48,7 @@ from ffsm_nmpc_node.safety import filter_input
 
 __all__ = ['NmpcController', 'StepResult', 'warm_up_steps', 'STATUS_CODES', 'FALLBACK_CODES', 'PREDICTOR_CODES',
            'MODE_CODES', 'step_info_labels', 'step_info_row', 'shape_reference', 'braking_gain', 'row_weights',
-           'rigid_approach_speed']
+           'swing_approach_speed']
 
 
 # Measured for the parameters held_torque_weight (config): pure loop, at-cap steps on the review
@@ -119,31 +119,44 @@ def braking_gain(gap: np.ndarray, accel: np.ndarray, h: float) -> np.ndarray:
     return np.minimum(k, 0.5 / h)
 
 
-def rigid_approach_speed(normal: np.ndarray, jg: np.ndarray, d: np.ndarray, a: np.ndarray, thd: np.ndarray,
-                         obs: np.ndarray) -> np.ndarray:
-    """(m, B) speed [m/s] at which each obstacle centre moves relative to each body's rigid motion,
-    counting only the part that closes in or can turn into closing: ``sqrt(max(-w.n, 0)^2 + (w.t)^2)``.
+def swing_approach_speed(normal: np.ndarray, jg: np.ndarray, d: np.ndarray, points: np.ndarray, psi: float,
+                         a: np.ndarray, thd: np.ndarray, obs: np.ndarray) -> np.ndarray:
+    """(m, B) the closing speed a swinging link can reach on each obstacle [m/s]:
+    ``sqrt(v^2 + (omega_b (d + r))^2)`` with ``v = max(-d_dot, 0)`` the closing speed, for a link
+    whose nearest point lies inside the segment (the normal perpendicular to it) and that is not
+    moving away (``d_dot <= 0``); ``v`` itself otherwise (segment ends, the base, opening pairs).
 
-    ``w = v_o - v_P - omega_b perp(o - P)`` is the obstacle's velocity seen from the body (the body's
-    velocity field continued to the obstacle centre, ``o - P = (d + r) n``), ``omega_b`` the body's
-    absolute angular rate (base: ``a . theta_dot``; link i: that plus ``theta_dot_1 + .. + theta_dot_i``),
-    ``t = perp(n)``. Its normal part is the closing speed ``-d_dot``; its tangential part is what a
-    rotating body turns into closing speed as it swings towards the obstacle (a link turning at omega
-    towards a disc at distance R0 from its pivot closes in at omega R0 cos(phi), growing as phi -> 0:
-    d_ddot carries ``-omega^2 (d + r)`` whatever the torque). ``normal`` (m, B, 2), ``jg`` (m, B, 2, n),
-    ``d`` (m, B), ``a`` (n,), ``thd`` (n,), ``obs`` (m, 5).
+    In the link's own frame the obstacle centre moves at ``w = v_o - v_P - omega_b perp(o - P)``
+    (``o - P = (d + r) n``, ``omega_b`` the link's absolute rate ``a . theta_dot + theta_dot_1 + ..
+    + theta_dot_i``), and for an inside nearest point the normal is fixed in that frame, so
+    ``d_ddot = n . (a_o - a_P) + 2 omega_b t . (v_o - v_P) - omega_b^2 (d + r)``: whatever the torque,
+    the rotation pulls the clearance down. A link turning at omega about a pivot towards a disc at R0
+    from it closes in at ``omega R0 cos(phi)``, rising to ``omega R0 = sqrt(v^2 + (omega (d + r))^2)``
+    as it swings onto it; that speed, not today's closing speed, is what the torques must be able to
+    stop (docs/avoidance_failures.md, standard-0065). At a segment end the tangential motion opens the
+    gap (the end is a point) and the swing cannot bring the rest of the link closer than the end;
+    such pairs keep the closing speed.
+
+    ``normal`` (m, B, 2), ``jg`` (m, B, 2, n), ``d`` (m, B) at the step, ``points`` (n+2, 2) the
+    model's points at psi0 = 0 (rows 1..n+1: the joints and the EE), ``psi`` the base attitude there,
+    ``a`` (n,), ``thd`` (n,), ``obs`` (m, 5).
     """
-    psid = float(a @ thd)
     n = thd.shape[0]
-    omega = np.empty(n + 1)
-    omega[:n] = psid + np.cumsum(thd)
-    omega[n] = psid
-    rel = obs[:, None, 2:4] - np.einsum('mbxk,k->mbx', jg, thd)          # v_o - v_P, (m, B, 2)
-    vn = rel[..., 0] * normal[..., 0] + rel[..., 1] * normal[..., 1]       # d_dot
-    r = np.maximum(d + obs[:, 4:5], 0.0)                                   # |o - P|
-    vt = -rel[..., 0] * normal[..., 1] + rel[..., 1] * normal[..., 0] - omega[None, :] * r
-    vc = np.maximum(-vn, 0.0)
-    return np.sqrt(vc * vc + vt * vt)
+    omega = float(a @ thd) + np.cumsum(thd)                              # (n,) links' absolute rates
+    vdot = obs[:, None, 2:4] - np.einsum('mbxk,k->mbx', jg[:, :n], thd)    # v_o - v_P, (m, n, 2)
+    ddot = vdot[..., 0] * normal[:, :n, 0] + vdot[..., 1] * normal[:, :n, 1]
+    seg = rotate(np.asarray(psi, float), points[2:n + 2] - points[1:n + 1])   # (n, 2) link directions
+    seg = seg / np.maximum(np.hypot(seg[:, 0], seg[:, 1]), 1e-12)[:, None]
+    along = np.abs(normal[:, :n, 0] * seg[None, :, 0] + normal[:, :n, 1] * seg[None, :, 1])
+    inside = (along < 1e-6) & (ddot <= 0.0)
+    r = np.maximum(d[:, :n] + obs[:, 4:5], 0.0)                          # |o - P|
+    rot = np.where(inside, omega[None, :] * r, 0.0)
+    v = np.maximum(-ddot, 0.0)
+    out = np.empty(d.shape)
+    out[:, :n] = np.sqrt(v * v + rot * rot)
+    vb = obs[:, 2:4] - np.einsum('mxk,k->mx', jg[:, n], thd)
+    out[:, n] = np.maximum(-(vb[:, 0] * normal[:, n, 0] + vb[:, 1] * normal[:, n, 1]), 0.0)
+    return out
 
 
 def row_weights(d_nom: np.ndarray, braking: np.ndarray, c: NmpcConfig) -> np.ndarray:
@@ -680,7 +693,8 @@ class NmpcController:
         D_e = np.maximum(c.d_if - d_u, xi_e ** 2 / c.brake_accel)[:, None]            # (m, 1)
         a_brk = None
         if c.stopping_activation or c.damper_braking:
-            stop, cap = self._stopping_distance(ev, cl, steps[0], obs, Xall[steps[0], n:], with_cap=True)
+            stop, cap = self._stopping_distance(ev, cl, steps[0], obs, Xall[steps[0], n:], with_cap=True,
+                                                psi=psi_all[steps[0]])
             a_brk = c.braking_share * np.minimum(c.brake_accel, cap)  # (m, B) [m/s^2]
         if c.stopping_activation:
             D_e = np.maximum(D_e, stop)
@@ -711,7 +725,7 @@ class NmpcController:
             return float(min(np.min(d_r + Gd @ (dU - dU_nom)), rest))
         return _Dampers(rows_idx, pairs, G, lb, w, dmin, dlin)
 
-    def _stopping_distance(self, ev, cl, step, obs, thd, with_cap: bool = False):
+    def _stopping_distance(self, ev, cl, step, obs, thd, with_cap: bool = False, psi: float = 0.0):
         """(m, B) distance [m] each body needs to stop closing in on each obstacle at horizon ``step``:
         ``v^2 / a`` with ``v`` the closing speed ``-d_dot`` and ``a`` a share ``stopping_decel_share`` of the
         deceleration the torque limits can give its nearest point away from the obstacle.
@@ -735,8 +749,9 @@ class NmpcController:
                              _BRAKE_FLOOR)
             v = np.maximum(nJ @ thd - np.einsum('mbx,mx->mb', nrm, obs[:, 2:4]), 0.0)   # -d_dot
             stop = v * v / cap
-        if self.config.stopping_rigid_speed:
-            v = rigid_approach_speed(cl.normal[0], cl.jg[0], cl.d[0], ev['a'][step], thd, obs)
+        if self.config.stopping_swing:
+            v = swing_approach_speed(cl.normal[0], cl.jg[0], cl.d[0], ev['points'][step], psi, ev['a'][step],
+                                     thd, obs)
             stop = np.maximum(stop, v * v / cap)
         return (stop, cap) if with_cap else stop
 

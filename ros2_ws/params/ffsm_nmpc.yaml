@@ -25,7 +25,7 @@ ffsm_nmpc:
     brake_accel: 2.0                      # relative deceleration the arm can safely achieve along an obstacle normal, sets the activation distance [m/s^2]
     closing_gain: 1.5                     # the damper gain is at least closing_gain times the obstacle speed [1]
     stopping_activation: true             # damper activation at least each body's torque-limited stopping distance (weak arms avoid earlier)
-    stopping_rigid_speed: true            # stopping_activation: the stopping distance also from the obstacle's speed relative to the body's rigid motion (a swinging link)
+    stopping_swing: true                  # stopping_activation: a link swinging onto an obstacle beside it (nearest point inside the segment) stops from the closing speed it reaches, sqrt(v^2 + (omega (d + r))^2)
     stopping_decel_share: 1.0             # share of that torque-limited deceleration the stopping distance assumes [1]
     damper_braking: true                  # damper gain per row at least the chord of the braking curve sqrt(2 a (d - d_u)) (close in as fast as the body can still stop)
     braking_share: 0.5                    # damper_braking: share of min(brake_accel, the torque-limited deceleration) the braking curve assumes [1]

@@ -74,7 +74,7 @@
     slack_weight_soft: 100000.0
     stopping_activation: true
     stopping_decel_share: 1.0
-    stopping_rigid_speed: true
+    stopping_swing: true
     tau_max:
     - 10.0
     theta_dot_max:
