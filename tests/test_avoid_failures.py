@@ -8,7 +8,7 @@ import pytest
 from ffsm_model import model as fm
 from ffsm_model.ik import initial_configuration
 from ffsm_nmpc_node.config import NmpcConfig
-from ffsm_nmpc_node.mpc import NmpcController, rigid_approach_speed, row_weights
+from ffsm_nmpc_node.mpc import NmpcController, row_weights, swing_approach_speed
 
 MODEL = fm.default_model()
 
@@ -82,18 +82,19 @@ def test_campaign_indices_parse_and_range(tmp_path):
         run_campaign(spec, tmp_path / 'c', indices=[0, spec.count], say=lambda s: None)
 
 
-# --- stopping_rigid_speed: the activation's stopping distance from the obstacle's speed relative to the
-# body's rigid motion (docs/avoidance_failures.md, 2026-12-18 afternoon)
+# --- stopping_swing: a link swinging onto an obstacle beside it stops from the closing speed it reaches
+# (docs/avoidance_failures.md, 2026-12-18 afternoon)
 
-def _rotating_arm_and_side_obstacle(w=3.0, side=0.9):
-    """The arm at rest on (1, 0), joint rates (w, -w); a disc (r = 0.1 m) beside and behind the shoulder,
-    ``side`` m off link 1 on the side it turns towards: link 1's nearest point is the shoulder (the
-    clamped end), which hardly moves, so the closing speed is small while the link sweeps towards the
-    disc at ``omega |o - shoulder|``."""
+def _swinging_arm(w=3.0, side=0.9, at=0.3):
+    """The arm at rest on (1, 0) with joint rates (w, -w); a disc (r = 0.1 m) ``side`` m off link 1
+    beside the point ``at`` of its length (``side`` > 0: the side link 1 turns towards when w > 0; the
+    base's reaction moves the shoulder the other way). With ``at`` 0.3 the nearest point is inside the
+    segment near the shoulder: the closing speed (0.35 m/s) is small while the link swings onto the disc
+    at up to ``omega |o - shoulder|`` (2 m/s)."""
     q0 = initial_configuration(MODEL, (1.0, 0.0))
     jp = fm.joint_positions(MODEL, q0)
     u1 = (jp[1] - jp[0]) / np.linalg.norm(jp[1] - jp[0])
-    o = jp[0] - 0.2 * u1 + side * np.array([-u1[1], u1[0]])
+    o = jp[0] + at * (jp[1] - jp[0]) + side * np.array([-u1[1], u1[0]])
     obs = np.array([[o[0], o[1], 0.0, 0.0, 0.1]])
     qd = np.zeros(MODEL.dof)
     qd[3:] = [w, -w]
@@ -101,65 +102,70 @@ def _rotating_arm_and_side_obstacle(w=3.0, side=0.9):
     return q0, qd, obs
 
 
-def _body_frame_speed(q, qd, obs, body):
-    """Independent answer: the obstacle centre seen from link ``body`` (1-based) in that link's own frame
-    (origin at its joint, axis along it), differentiated by central differences, back in world axes;
-    then its closing part along the nearest-point normal and its tangential part."""
+def _independent(q, qd, obs, body):
+    """From ffsm_model alone: the closing speed by central differences of the clearance along the
+    motion, the link's absolute rate, and the distance to the obstacle centre."""
+    from ffsm_model.clearance import body_clearances
     eps = 1e-6
-    o, vo = obs[0, 0:2], obs[0, 2:4]
-
-    def local(s):
-        qs = q + s * qd
-        jp = fm.joint_positions(MODEL, qs)
-        phi = qs[2] + np.cumsum(qs[3:])[body - 1]
-        c, sn = np.cos(phi), np.sin(phi)
-        rel = o + s * vo - jp[body - 1]
-        return np.array([c * rel[0] + sn * rel[1], -sn * rel[0] + c * rel[1]]), phi
-    (lp, _), (lm, _), (_, phi) = local(eps), local(-eps), local(0.0)
-    wl = (lp - lm) / (2 * eps)
-    c, sn = np.cos(phi), np.sin(phi)
-    w = np.array([c * wl[0] - sn * wl[1], sn * wl[0] + c * wl[1]])
-    jp = fm.joint_positions(MODEL, q)
-    a, b = jp[body - 1], jp[body]
-    t = np.clip((o - a) @ (b - a) / ((b - a) @ (b - a)), 0.0, 1.0)
-    nv = (o - (a + t * (b - a)))
-    nv /= np.linalg.norm(nv)
-    tv = np.array([-nv[1], nv[0]])
-    return float(np.hypot(max(-(w @ nv), 0.0), w @ tv))
+    cl = lambda s: body_clearances(MODEL, (q + s * qd)[None], (obs + s * np.c_[obs[:, 2:4], 0 * obs[:, 2:]])[None])[0, 0, body]
+    d_dot = (cl(eps) - cl(-eps)) / (2 * eps)
+    omega = qd[2] + np.sum(qd[3:3 + body])
+    return d_dot, omega, cl(0.0) + obs[0, 4]
 
 
-@pytest.mark.parametrize('w, side', [(3.0, 0.9), (-2.0, 0.6), (1.5, -0.7)])
-def test_rigid_approach_speed_known_answer(w, side):
-    """rigid_approach_speed against the obstacle's velocity in each link's own frame (finite
-    differences of ffsm_model's kinematics), closing and tangential parts, to 1e-6 m/s."""
+def _swing_speed(q, qd, obs):
     from ffsm_nmpc_node.dampers import clearances, rotate
-    q, qd, obs = _rotating_arm_and_side_obstacle(w, side)
-    obs[0, 2:4] = [0.15, -0.25]                                    # a moving disc too
     ctrl = NmpcController(MODEL, NmpcConfig(), kernels='numpy')
     th, thd = q[3:], qd[3:]
     ev = ctrl.bm.evaluate(th[None], thd[None], np.zeros(1), dynamics=True)
     offset = q[0:2] - rotate(q[2], ev['points'][0, 0])
     ob = np.concatenate([obs[:, 0:2] - offset, obs[:, 4:5]], axis=1)[None]
     cl = clearances({k: ev[k] for k in ('points', 'dpoints', 'corners', 'a')}, np.array([q[2]]), ob)
-    v = rigid_approach_speed(cl.normal[0], cl.jg[0], cl.d[0], ev['a'][0], thd, obs)
-    for body in (1, 2):
-        assert v[0, body - 1] == pytest.approx(_body_frame_speed(q, qd, obs, body), abs=1e-6)
+    return swing_approach_speed(cl.normal[0], cl.jg[0], cl.d[0], ev['points'][0], q[2], ev['a'][0], thd, obs)
 
 
-def test_rigid_speed_switches_the_rows_of_a_swinging_link_on():
-    """Link 1 turns at 3 rad/s towards a disc 0.82 m from it beside the shoulder (its nearest point):
-    the closing speed alone gives a stopping distance far below the gap (no row of link 1), the
-    rigid-motion speed (~2.8 m/s) one beyond it, so link 1's rows are on; the other pairs' rows are on
-    in both (link 2's own closing speed)."""
-    q, qd, obs = _rotating_arm_and_side_obstacle()
+@pytest.mark.parametrize('w, side, at', [(3.0, 0.9, 0.3), (3.0, 0.6, 0.3), (1.5, 0.4, 0.6), (-2.0, -0.6, 0.3)])
+def test_swing_speed_known_answer_inside_the_segment(w, side, at):
+    """Link 1's nearest point inside the segment, closing in: sqrt(v^2 + (omega (d + r))^2) with v,
+    omega and d + r from ffsm_model's kinematics and clearance (finite differences), to 1e-6 m/s."""
+    q, qd, obs = _swinging_arm(w, side, at)
+    d_dot, omega, dist = _independent(q, qd, obs, 1)
+    assert d_dot < 0
+    v = _swing_speed(q, qd, obs)
+    assert v[0, 0] == pytest.approx(np.hypot(-d_dot, omega * dist), abs=1e-6)
+
+
+@pytest.mark.parametrize('case', ['opening', 'segment_end', 'base'])
+def test_swing_speed_is_the_closing_speed_elsewhere(case):
+    """Moving away (the same disc, the arm turning the other way: 0), a nearest point at a segment end
+    (a disc behind the shoulder, closing in at 0.40 m/s) and the base (turning at 0.77 rad/s by
+    reaction): the closing speed max(-d_dot, 0) alone."""
+    if case == 'opening':
+        q, qd, obs = _swinging_arm(-3.0, 0.9, 0.3)
+        body, b = 1, 0
+    elif case == 'segment_end':
+        q, qd, obs = _swinging_arm(-3.0, 0.9, -0.3)
+        body, b = 1, 0
+    else:
+        q, qd, obs = _swinging_arm(3.0, 0.9, -0.3)
+        body, b = 0, MODEL.n
+    d_dot, _, _ = _independent(q, qd, obs, body)
+    v = _swing_speed(q, qd, obs)
+    assert v[0, b] == pytest.approx(max(-d_dot, 0.0), abs=1e-6)
+
+
+def test_swing_switches_the_rows_of_a_swinging_link_on():
+    """Link 1 turns at 2.2 rad/s towards a disc 0.8 m beside it near the shoulder: its closing speed
+    (0.35 m/s) gives a stopping distance far below the gap, no row of link 1; the speed it reaches as
+    it swings onto the disc (2.0 m/s) one beyond it: link 1's rows are on at every damper step."""
+    q, qd, obs = _swinging_arm()
     damp = {}
     for on in (False, True):
-        ctrl = NmpcController(MODEL, NmpcConfig(stopping_rigid_speed=on))
+        ctrl = NmpcController(MODEL, NmpcConfig(stopping_swing=on))
         ctrl.record_qp = True
         ee = fm.end_effector_position(MODEL, q)
         ctrl.step(0.0, q, qd, np.tile(ee, (ctrl.config.Np, 1)), obs)
         damp[on] = ctrl.last_qp['damp']
     link1 = 0                                                      # pair index o * B + b, o = 0, b = link 1
     assert not np.any(damp[False].pairs == link1)
-    assert np.sum(damp[True].pairs == link1) == NmpcConfig().Np    # every damper step
-    assert set(damp[False].pairs.tolist()) < set(damp[True].pairs.tolist())
+    assert np.sum(damp[True].pairs == link1) == NmpcConfig().Np
