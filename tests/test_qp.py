@@ -227,7 +227,8 @@ def test_held_input_torque_rows_cannot_make_the_qp_infeasible():
 def test_stopping_distance_from_the_torque_box():
     """The activation's stopping distance is v^2 / a with v the closing speed and a the worst-case
     normal deceleration the torque box gives (checked against the box corners), and a weaker arm
-    (smaller tau_max) needs a longer distance."""
+    (smaller tau_max) needs a longer distance. (stopping_swing off: its swing term has its own tests in
+    test_avoid_failures.py.)"""
     from itertools import product
 
     from ffsm_nmpc_node.dampers import clearances
@@ -236,7 +237,7 @@ def test_stopping_distance_from_the_torque_box():
     th, thd = q0[3:], qd0[3:]
     out = {}
     for tmax in (10.0, 3.0):
-        ctrl = NmpcController(MODEL, NmpcConfig(tau_max=(tmax,), stopping_decel_share=0.7))
+        ctrl = NmpcController(MODEL, NmpcConfig(tau_max=(tmax,), stopping_decel_share=0.7, stopping_swing=False))
         ev = ctrl.bm.evaluate(th[None], thd[None], np.zeros(1), dynamics=True, with_a=True)
         ee = fm.end_effector_position(MODEL, q0) - q0[0:2] + ev['points'][0, 0]   # CoM frame
         obs = np.array([[ee[0] + 0.3, ee[1] + 0.2, -0.3, 0.1, 0.1]])
