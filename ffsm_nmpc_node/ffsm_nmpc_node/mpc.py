@@ -728,7 +728,11 @@ class NmpcController:
     def _stopping_distance(self, ev, cl, step, obs, thd, with_cap: bool = False, psi: float = 0.0):
         """(m, B) distance [m] each body needs to stop closing in on each obstacle at horizon ``step``:
         ``v^2 / a`` with ``v`` the closing speed ``-d_dot`` and ``a`` a share ``stopping_decel_share`` of the
-        deceleration the torque limits can give its nearest point away from the obstacle.
+        deceleration the torque limits can give its nearest point away from the obstacle. With
+        ``stopping_swing`` ``v`` is, for a link whose nearest point is inside the segment and not
+        moving away, the closing speed it reaches as it swings onto the obstacle
+        (:func:`swing_approach_speed`; ``psi`` the base attitude at ``step``, which that test of the
+        segment direction needs).
 
         With ``theta_ddot = H^-1 (tau - c)`` the normal acceleration of the point is ``-g (tau - c)``,
         ``g = nv^T J_g H^-1``; over the torque box its worst-case reach is ``sum |g_i| tau_max_i -
