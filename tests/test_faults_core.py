@@ -118,7 +118,7 @@ def test_no_reference_yet_holds_the_arm_without_entering_cf():
     times = 1.0 + 0.01 * np.arange(1, 21)
     R, lam, info = tr.horizon(1.0, times)
     assert info.degraded and not info.cf and not tr.cf and tr.cf_events == 0
-    assert lam == 1.0 and np.all(R == 0.0)
+    assert lam == 0.0 and info.lambda_cf == 0.0 and np.all(R == 0.0)    # no outage: no CF in step_info
     tr.on_pose(1.0, [0.5, 0.2])
     R, lam, info = tr.horizon(1.01, times + 0.01)
     assert not info.degraded and not info.cf and lam == 0.0

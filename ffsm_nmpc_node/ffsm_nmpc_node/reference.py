@@ -371,9 +371,11 @@ class ReferenceTracker:
         if not self._t:
             # nothing received yet (start, restart): hold the arm (degraded: brake) without entering
             # the CF state, whose hysteresis would delay tracking by cf_clear_count messages once
-            # the leader is heard
-            return (np.zeros((len(times), 2)), 1.0,
-                    ReferenceInfo(False, 1.0, PREDICTOR_CODES['none'], math.nan, math.inf, True, self.cf_events))
+            # the leader is heard. lambda stays 0: no outage was detected and nothing is predicted
+            # (a 1 here made the evaluation count a 0 s "CF" at the start of realtime runs, whose
+            # first state comes before the leader's first pose)
+            return (np.zeros((len(times), 2)), 0.0,
+                    ReferenceInfo(False, 0.0, PREDICTOR_CODES['none'], math.nan, math.inf, True, self.cf_events))
         age = self._update_state(t_now)
         c = self.config
         if self.cf:
