@@ -89,6 +89,38 @@ def test_spec_validation_names_the_parameter():
         RestartPolicy('always')
     with pytest.raises(ConfigError, match='node.name'):
         NodeSpec('bad-name', module='x')
+    for bad in (-1, 20, 2.5, True):
+        with pytest.raises(ConfigError, match='c.nice'):
+            NodeSpec('c', module='x', nice=bad)
+
+
+def _niceness(tid: int) -> int:
+    return int(Path(f'/proc/{tid}/stat').read_text().rsplit(')', 1)[1].split()[16])
+
+
+def test_nice_reaches_every_thread_of_the_process(ros_domain, talker):
+    """``NodeSpec.nice`` is applied before exec: the node's main thread and the threads its
+    middleware starts later run at it; a node without it keeps the launcher's niceness."""
+    base = os.nice(0)
+    spec = GraphSpec((NodeSpec('bg', command=talker, nice=7), NodeSpec('fg', command=talker)))
+    with Launcher(spec, domain=ros_domain, echo=False) as graph:
+        bg, fg = graph.pid('bg'), graph.pid('fg')
+        tids = sorted(int(t.name) for t in Path(f'/proc/{bg}/task').iterdir())
+        assert len(tids) > 1                                   # DDS threads exist
+        assert {_niceness(t) for t in tids} == {min(base + 7, 19)}
+        assert _niceness(fg) == base
+
+
+def test_run_graph_puts_only_the_off_path_nodes_in_the_background(tmp_path):
+    from ffsm_graph.cmd_run import build_graph
+    from ffsm_graph.scenario import load_scenario, resolve_scenario
+    scn = load_scenario(resolve_scenario('paper'))
+    assert scn.run['background_nice'] == 10
+    graph, recorder = build_graph(scn, tmp_path / 'bag')
+    nice = {n.name: n.nice for n in graph.nodes} | {recorder.name: recorder.nice}
+    assert nice == {'ffsm_sim': 0, 'ffsm_nmpc': 0, 'virtual_leader': 10, 'obstacle_node': 10, 'ffsm_recorder': 10}
+    graph, recorder = build_graph(scn.with_overrides(background_nice=0), tmp_path / 'bag')
+    assert {n.nice for n in graph.nodes} | {recorder.nice} == {0}
 
 
 def test_graph_from_dict():

@@ -129,13 +129,17 @@ def build_graph(scn: Scenario, bag_dir: Path):
             params[name]['realtime_start_topic'] = T.TOPIC_START_AT
         for name in (NODE_LEADER, NODE_OBSTACLES):
             params[name]['realtime_phase_s'] = REALTIME_PHASE * float(scn.run['period_s'])
+    # off the control path (the leader's and the obstacles' ticks are made ahead or between the
+    # states, the recorder only listens): at a higher niceness they never delay the simulator or
+    # the controller on a busy machine (docs/performance.md)
+    bg = int(scn.run['background_nice'])
     nodes = [
         NodeSpec(NODE_SIM, executable='ffsm_sim_node', parameters=params[NODE_SIM]),
-        NodeSpec(NODE_LEADER, executable='virtual_leader_node', parameters=params[NODE_LEADER]),
-        NodeSpec(NODE_OBSTACLES, executable='obstacle_node', parameters=params[NODE_OBSTACLES]),
+        NodeSpec(NODE_LEADER, executable='virtual_leader_node', parameters=params[NODE_LEADER], nice=bg),
+        NodeSpec(NODE_OBSTACLES, executable='obstacle_node', parameters=params[NODE_OBSTACLES], nice=bg),
         NodeSpec(NODE_NMPC, executable='ffsm_nmpc_node', parameters=params[NODE_NMPC]),
     ]
-    recorder = NodeSpec(NODE_RECORDER, executable='ffsm_recorder', parameters=rec)
+    recorder = NodeSpec(NODE_RECORDER, executable='ffsm_recorder', parameters=rec, nice=bg)
     return GraphSpec(tuple(nodes), name=scn.name), recorder
 
 

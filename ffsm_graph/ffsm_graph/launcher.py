@@ -108,6 +108,9 @@ class NodeSpec:
     restart : RestartPolicy.
     required : if its death (after restarts) ends the run; False: reported only.
     ros : a ROS node (gets --ros-args, waited for in discovery). False for a plain process.
+    nice : niceness added to the process before it starts (0..19; every thread it makes inherits
+        it). Raising it needs no privilege: processes off the control path yield the CPU to the
+        simulator and the controller (``run.background_nice``).
     """
     name: str
     executable: str | None = None
@@ -121,6 +124,7 @@ class NodeSpec:
     restart: RestartPolicy = RestartPolicy()
     required: bool = True
     ros: bool = True
+    nice: int = 0
 
     def __post_init__(self) -> None:
         if not self.name or not all(c.isalnum() or c == '_' for c in self.name) or self.name[0].isdigit():
@@ -129,6 +133,8 @@ class NodeSpec:
         if len(given) != 1:
             raise ConfigError(f'{self.name}.executable', 'give exactly one of executable, module, command',
                               (self.executable, self.module, self.command))
+        if isinstance(self.nice, bool) or not isinstance(self.nice, int) or not 0 <= self.nice <= 19:
+            raise ConfigError(f'{self.name}.nice', 'must be an integer 0..19', self.nice)
         object.__setattr__(self, 'command', tuple(self.command))
         object.__setattr__(self, 'ros_args', tuple(self.ros_args))
         object.__setattr__(self, 'args', tuple(self.args))
@@ -566,8 +572,8 @@ class Launcher:
         env['FFSM_NODE_NAME'] = spec.name
         p.popen = subprocess.Popen(argv, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                    stderr=subprocess.PIPE, start_new_session=True,
-                                   preexec_fn=(procs.node_preexec if spec.executable in procs.STOP_AWARE
-                                               else procs.set_parent_death_signal))
+                                   preexec_fn=procs.preexec(stop_aware=spec.executable in procs.STOP_AWARE,
+                                                            nice=spec.nice))
         p.done = False
         p.restart_at = None
         self._lines.setdefault(spec.name, collections.deque(maxlen=5000))

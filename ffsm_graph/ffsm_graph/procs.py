@@ -170,6 +170,19 @@ def node_preexec() -> None:
     block_stop_signals()
 
 
+def preexec(stop_aware: bool, nice: int = 0):
+    """The preexec_fn of a graph process: :func:`node_preexec` for the project's stop-aware nodes,
+    else :func:`set_parent_death_signal`; then ``os.nice(nice)`` (before exec, so every thread of
+    the process inherits it)."""
+    base = node_preexec if stop_aware else set_parent_death_signal
+
+    def run() -> None:
+        base()
+        if nice:
+            os.nice(int(nice))
+    return run
+
+
 def set_parent_death_signal(sig: int = signal.SIGTERM) -> None:
     """preexec_fn for Popen: the child receives ``sig`` when the thread that started it dies, so a
     launcher killed with SIGKILL still takes its nodes down. Linux only; a no-op elsewhere."""

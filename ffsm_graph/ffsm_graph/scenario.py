@@ -32,6 +32,7 @@ dotted key, e.g. ``controller.Np`` or ``leader.dropouts.windows[1]``)::
       period_s: 0.01                # [s] control period: the simulator's step, the controller's h,
                                     #     the leader's preview spacing unless they say otherwise
       discovery_timeout_s: 20.0     # [s] wall time for every node to appear on the graph
+      background_nice: 10           # niceness of the leader, the obstacle node and the recorder (0..19)
     recording:
       topics: []                    # [] = every topic of the graph
       compression: zstd | none
@@ -74,6 +75,9 @@ RUN_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec('period_s', 'float', 0.01, 'control period [s]', min=1e-4, max=1.0),
     ParamSpec('discovery_timeout_s', 'float', 20.0, 'wall time for every node to be discovered [s]',
               min=0.0, exclusive_min=True),
+    ParamSpec('background_nice', 'int', 10, 'niceness of the processes off the control path (leader, '
+              'obstacle node, recorder): they yield the CPU to the simulator and the controller; 0 = '
+              'all equal', min=0, max=19),
 )
 INITIAL_STATE_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec('theta', 'float_list', [], 'joint angles at rest [rad]; empty: inverse kinematics onto r(0)'),
