@@ -153,7 +153,6 @@ class _Progress:
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
         from geometry_msgs.msg import PoseStamped
-        from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64MultiArray
         self._rclpy = rclpy
         self.ctx = Context()
@@ -164,7 +163,7 @@ class _Progress:
         self.sim_report: dict[str, str] = {}     # the simulator's newest /diagnostics values
         self.refused = 0                         # messages of other publishers, dropped
         self.t_sim = -1.0                 # elapsed simulated time since the first state [s]
-        self.states = 0                   # joint states received (one per simulator tick)
+        self.states = 0                   # states received (EE poses: one per simulator tick)
         self._t_first: float | None = None  # stamp of the first state (0 in lockstep, epoch in realtime)
         self.ee: dict[int, tuple[float, float]] = {}
         # the EE and the ground truth are paired by period index k = round((stamp - t0) / T): t0 = 0
@@ -177,7 +176,8 @@ class _Progress:
         self._lock = threading.Lock()
         # raw (ffsm_interfaces.cdr reads the stamps and positions): the monitor runs beside the graph, at
         # 100 Hz the Python messages cost it ~1 ms of CPU per tick
-        self.node.create_subscription(JointState, T.TOPIC_JOINT_STATES, self._on_js, T.qos(T.QOS_STATE), raw=True)
+        # the simulator's EE pose (one per state, the state's stamp) gives the ticks and the error;
+        # not /ffsm/joint_states too: one reader less on the control path's first message
         self.node.create_subscription(PoseStamped, T.TOPIC_EE_POSE, self._on_ee, T.qos(T.QOS_STATE), raw=True)
         self.node.create_subscription(Float64MultiArray, T.TOPIC_LEADER_TRUTH, self._on_truth, T.qos(T.QOS_LOG),
                                       raw=True)
@@ -228,19 +228,6 @@ class _Progress:
         except (KeyError, ValueError):
             return None, None
 
-    def _on_js(self, msg) -> None:
-        from ffsm_interfaces.cdr import header_stamp_ns
-        try:
-            t = header_stamp_ns(bytes(msg)) * 1e-9
-        except (ValueError, struct.error):
-            return
-        with self._lock:
-            self.states += 1
-            if self._t_first is None:
-                # lockstep stamps start at 0; realtime stamps are wall (epoch) time
-                self._t_first = 0.0 if t < 1e6 else t
-            self.t_sim = max(self.t_sim, t - self._t_first)
-
     def _index(self, stamp_ns: int) -> int:
         return int(round((stamp_ns - self._t0_ns) / self._period_ns))
 
@@ -251,7 +238,13 @@ class _Progress:
         except (ValueError, struct.error):
             return
         k = self._index(stamp)
+        t = stamp * 1e-9
         with self._lock:
+            self.states += 1
+            if self._t_first is None:
+                # lockstep stamps start at 0; realtime stamps are wall (epoch) time
+                self._t_first = 0.0 if t < 1e6 else t
+            self.t_sim = max(self.t_sim, t - self._t_first)
             self.ee[k] = (x, y)
             if len(self.ee) > 2000:
                 for key in sorted(self.ee)[:1000]:
