@@ -75,6 +75,7 @@ from std_msgs.msg import Float64MultiArray
 
 from ffsm_interfaces import topics as tp
 from ffsm_interfaces.cdr import decode_path_cdr, joint_state_cdr, labelled_row_cdr, path_cdr  # noqa: F401 (decode_path_cdr: re-exported)
+from ffsm_interfaces.deferred import DeferredReport
 from ffsm_interfaces.convert import (InvalidMessage, cloud_to_obstacles, diagnostic_array, joint_state_arrays,
                                      odometry_to_base, stamp_to_ns)
 from ffsm_interfaces.rosparams import declare_and_get, reject_unknown_overrides
@@ -94,6 +95,7 @@ from ffsm_nmpc_node.reference import ReferenceTracker, end_effector_state
 __all__ = ['NmpcNode', 'main', 'NODE_NAME', 'decode_path_cdr']
 
 NODE_NAME = 'ffsm_nmpc'
+DIAG_MAX_DEFER_S = 0.1       # [s] the longest /diagnostics waits for a quiet point (a stalled graph)
 PREVIEW_QOS = tp.QosSpec(tp.QOS_LATEST.reliability, tp.QOS_LATEST.durability, 100)
 _ERROR_COUNTERS = ('step_exceptions', 'torque_non_finite')
 
@@ -138,6 +140,10 @@ class NmpcNode(Node):
         # make_labelled_row / joint_state_msg, without the Python messages)
         self._info_label = ','.join(self.labels)
         self._next_diag = time.monotonic() + cfg.diagnostics_period_s
+        # /diagnostics (~0.4 ms) goes out right after a step's command, not at a random phase of the
+        # period (ffsm_interfaces.deferred); at the latest 0.1 s after it is due (no states coming)
+        self._diag = DeferredReport(DIAG_MAX_DEFER_S)
+        self._last_step_mono = -math.inf
 
         self.pub_cmd = self.create_publisher(JointState, tp.TOPIC_TORQUE_CMD, tp.qos(tp.QOS_STATE))
         self.pub_path = self.create_publisher(Path, tp.TOPIC_PREDICTED_PATH, tp.qos(tp.QOS_LATEST))
@@ -455,6 +461,7 @@ class NmpcNode(Node):
                 self.get_logger().error(f'control step failed ({type(exc).__name__}: {exc}); zero torque sent')
             self._publish_command(stamp_ns, np.zeros(self.n))
         self._timing['step_ms'].append(1e3 * (time.perf_counter() - t1))
+        self._last_step_mono = time.monotonic()
         return True
 
     def _step(self, stamp_ns: int, theta: np.ndarray, theta_dot: np.ndarray, odom) -> None:
@@ -508,14 +515,19 @@ class NmpcNode(Node):
         return tau
 
     # ------------------------------------------------------------------------------ diagnostics
-    def diagnostics_tick(self, now: float) -> float:
-        """Publish ``/diagnostics`` if the period is due (monotonic ``now`` [s]); returns the seconds
-        to the next report (for the spin loop's wait timeout)."""
+    def diagnostics_tick(self, now: float, quiet: bool = False) -> float:
+        """``/diagnostics`` at its period (monotonic ``now`` [s]): published at once while no states
+        come, else at the next quiet point (``quiet``: a step's command just went out) or
+        ``DIAG_MAX_DEFER_S`` after it was due. Returns the seconds to the next report or deadline
+        (for the spin loop's wait timeout)."""
         if now >= self._next_diag:
-            self._publish_diagnostics()
             period = self.cfg.diagnostics_period_s
             self._next_diag = max(self._next_diag + period, now + 0.5 * period)
-        return max(0.0, self._next_diag - now)
+            if self._diag.request(now, busy=now - self._last_step_mono < DIAG_MAX_DEFER_S):
+                self._publish_diagnostics()
+        if self._diag.quiet() if quiet else self._diag.overdue(now):
+            self._publish_diagnostics()
+        return max(0.0, min(self._next_diag - now, self._diag.time_to_overdue(now)))
 
     def _publish_diagnostics(self) -> None:
         bad = any(self.counters.get(k, 0) != self._reported.get(k, 0) for k in self.counters
@@ -578,7 +590,8 @@ def main(args: list[str] | None = None) -> int:
                 timeout = min(0.05, node.diagnostics_tick(now), loop.time_to_housekeeping(now))
                 if loop.wait(timeout):       # (a state waiting for its odometry waits here too)
                     loop.take_pending(node.cfg.drain_max)
-                node.service(loop)
+                if node.service(loop):
+                    node.diagnostics_tick(time.monotonic(), quiet=True)
             except (ValueError, TypeError, OverflowError) as exc:
                 # a callback failed, e.g. rclpy's TimeSource on a /clock with a negative time: the
                 # message is dropped, counted, and the node keeps running

@@ -67,6 +67,7 @@ from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import Empty, Float64MultiArray
 from visualization_msgs.msg import MarkerArray
 
+from ffsm_interfaces.deferred import DeferredReport
 from ffsm_interfaces import startgate
 from ffsm_interfaces import topics as tp
 from ffsm_interfaces.cdr import (clock_cdr, decode_labelled_row, header_stamp_ns, joint_state_cdr, odometry_cdr,
@@ -128,7 +129,11 @@ class SimNode(Node):
         self.pub_markers = self.create_publisher(MarkerArray, tp.TOPIC_SIM_MARKERS, tp.qos(tp.QOS_LATEST))
         self.pub_diag = self.create_publisher(DiagnosticArray, tp.TOPIC_DIAGNOSTICS, tp.qos(tp.QOS_STATE))
         self.create_subscription(JointState, tp.TOPIC_TORQUE_CMD, self._on_command, tp.qos(tp.QOS_STATE))
-        self.create_timer(cfg.diagnostics_period_s, self._publish_diagnostics, clock=self._steady)
+        # /diagnostics (~1.1 ms to build) waits for the quiet part of the period (ffsm_interfaces.deferred):
+        # realtime, once the tick's command is handled (at the latest two periods on); lockstep, once
+        # the state is out and the controller computes (at the latest 0.1 s on)
+        self._diag = DeferredReport(2.0 * cfg.control_period_s if cfg.mode == 'realtime' else 0.1)
+        self.create_timer(cfg.diagnostics_period_s, self._diagnostics_due, clock=self._steady)
 
         if cfg.mode == 'lockstep':
             self.pub_clock = self.create_publisher(ClockMsg, tp.TOPIC_CLOCK, tp.qos(tp.QOS_LATEST))
@@ -230,6 +235,8 @@ class SimNode(Node):
     def _maybe_publish_state(self) -> None:
         if self.lockstep.take_state(time.monotonic()):
             self._publish_state(self.t_k_ns)
+            if self._diag.quiet():                       # the controller computes now
+                self._publish_diagnostics()
 
     def _on_leader_truth(self, msg: Float64MultiArray | bytes) -> None:
         try:
@@ -270,6 +277,8 @@ class SimNode(Node):
             self._start_tick()
 
     def _resend_check(self) -> None:
+        if self._diag.overdue(time.monotonic()):
+            self._publish_diagnostics()
         if not self.lockstep.resend_due(time.monotonic()):
             return
         self._count('lockstep_resends')
@@ -352,6 +361,8 @@ class SimNode(Node):
             self.plant.step(chk.tau)
             self.applied = np.array(chk.tau, dtype=float)
             self._count('integrated_early')
+            if self._diag.quiet():                       # the rest of the period is idle
+                self._publish_diagnostics()
 
     def _on_realtime_start(self, start_ns: int) -> None:
         self.start_instant_ns = start_ns
@@ -368,8 +379,20 @@ class SimNode(Node):
             self.plant.step(plan.tau)
             self.applied = np.array(plan.tau, dtype=float)
         self._publish_state(now_ns)
+        if self._diag.overdue(time.monotonic()):          # the controller has not answered for two periods
+            self._publish_diagnostics()
 
     # -------------------------------------------------------------------------- diagnostics
+    def _diagnostics_due(self) -> None:
+        """The diagnostics period came: publish now, unless a tick is in its critical part (realtime:
+        the command of the newest state is awaited; lockstep: the run is going)."""
+        if self.cfg.mode == 'realtime':
+            busy = self.realtime.awaiting_command
+        else:
+            busy = self.lockstep.started and not self.lockstep.stopped
+        if self._diag.request(time.monotonic(), busy):
+            self._publish_diagnostics()
+
     def _publish_diagnostics(self) -> None:
         q, qd = self.plant.state
         p = fm.momentum(self.model, q, qd)

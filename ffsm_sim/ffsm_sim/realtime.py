@@ -55,6 +55,12 @@ class Realtime:
         self._lat_stamp_ns = -1
         self._integrated_for = -1            # stamp of the state whose period is integrated already
 
+    @property
+    def awaiting_command(self) -> bool:
+        """The newest state is out and its command has not come yet (once a controller answers):
+        the part of the period the command's latency is measured over."""
+        return self.last_cmd is not None and self.last_state_ns >= 0 and self._integrated_for != self.last_state_ns
+
     def command(self, stamp_ns: int, tau: np.ndarray, now_ns: int) -> CommandVerdict:
         """A command that passed the value checks, stamped ``stamp_ns``, received at ``now_ns``."""
         late = False
