@@ -143,7 +143,7 @@ class NmpcNode(Node):
         # /diagnostics (~0.4 ms) goes out right after a step's command, not at a random phase of the
         # period (ffsm_interfaces.deferred); at the latest 0.1 s after it is due (no states coming)
         self._diag = DeferredReport(DIAG_MAX_DEFER_S)
-        self._last_step_mono = -math.inf
+        self.last_step_mono = -math.inf      # monotonic end of the last step [s]
 
         self.pub_cmd = self.create_publisher(JointState, tp.TOPIC_TORQUE_CMD, tp.qos(tp.QOS_STATE))
         self.pub_path = self.create_publisher(Path, tp.TOPIC_PREDICTED_PATH, tp.qos(tp.QOS_LATEST))
@@ -461,7 +461,7 @@ class NmpcNode(Node):
                 self.get_logger().error(f'control step failed ({type(exc).__name__}: {exc}); zero torque sent')
             self._publish_command(stamp_ns, np.zeros(self.n))
         self._timing['step_ms'].append(1e3 * (time.perf_counter() - t1))
-        self._last_step_mono = time.monotonic()
+        self.last_step_mono = time.monotonic()
         return True
 
     def _step(self, stamp_ns: int, theta: np.ndarray, theta_dot: np.ndarray, odom) -> None:
@@ -523,7 +523,7 @@ class NmpcNode(Node):
         if now >= self._next_diag:
             period = self.cfg.diagnostics_period_s
             self._next_diag = max(self._next_diag + period, now + 0.5 * period)
-            if self._diag.request(now, busy=now - self._last_step_mono < DIAG_MAX_DEFER_S):
+            if self._diag.request(now, busy=now - self.last_step_mono < DIAG_MAX_DEFER_S):
                 self._publish_diagnostics()
         if self._diag.quiet() if quiet else self._diag.overdue(now):
             self._publish_diagnostics()
@@ -586,12 +586,19 @@ def main(args: list[str] | None = None) -> int:
         while rclpy.ok() and not stopsignal.requested():
             try:
                 now = time.monotonic()
-                loop.housekeeping(now)
-                timeout = min(0.05, node.diagnostics_tick(now), loop.time_to_housekeeping(now))
+                idle = now - node.last_step_mono >= DIAG_MAX_DEFER_S
+                if idle:                     # no states coming: housekeeping at its own period
+                    loop.housekeeping(now)
+                timeout = min(0.05, node.diagnostics_tick(now),
+                              loop.time_to_housekeeping(now) if idle else DIAG_MAX_DEFER_S)
                 if loop.wait(timeout):       # (a state waiting for its odometry waits here too)
                     loop.take_pending(node.cfg.drain_max)
                 if node.service(loop):
-                    node.diagnostics_tick(time.monotonic(), quiet=True)
+                    # the command is out: the quiet part of the period, for the periodic work
+                    # (services, timers, 0.25 ms; the report, 0.4 ms) that would delay a state
+                    now = time.monotonic()
+                    loop.housekeeping(now)
+                    node.diagnostics_tick(now, quiet=True)
             except (ValueError, TypeError, OverflowError) as exc:
                 # a callback failed, e.g. rclpy's TimeSource on a /clock with a negative time: the
                 # message is dropped, counted, and the node keeps running
