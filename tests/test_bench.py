@@ -246,3 +246,22 @@ def test_sim_realtime_diagnostics_takes_the_newest_simulator_status(tmp_path):
             w.write(c, i * 10**9, bytes(store.serialize_cdr(m, 'diagnostic_msgs/msg/DiagnosticArray')))
     got = sim_realtime_diagnostics(bag)
     assert got == {'missed_periods': 12.0, 'cmd_latency_p99_ms': 4.25}
+
+
+def test_rt_target_is_judged_only_where_rt_was_permitted():
+    """issue 16: the --rt latency target passes / misses on the --rt run's own figure, and is n/a
+    with the refusal named where real-time scheduling was not permitted."""
+    from ffsm_bench.bench import evaluate_targets
+
+    def target(graph):
+        return next(t for t in evaluate_targets({'graph': graph}) if t['id'] == 'realtime_rt_max')
+
+    base = {'available': True, 'realtime': {'at_sim': {'cmd_latency_max_ms': 9.0}}}
+    ok = target(dict(base, realtime_rt={'rt_permitted': True, 'at_sim': {'cmd_latency_max_ms': 4.2}}))
+    assert (ok['status'], ok['value']) == ('pass', 4.2)
+    miss = target(dict(base, realtime_rt={'rt_permitted': True, 'at_sim': {'cmd_latency_max_ms': 5.5}}))
+    assert miss['status'] == 'miss'
+    refused = target(dict(base, realtime_rt={'rt_permitted': False, 'rt_report': ['ffsm_sim: SCHED_FIFO refused'],
+                                             'at_sim': {'cmd_latency_max_ms': 4.0}}))
+    assert refused['status'] == 'n/a' and 'SCHED_FIFO refused' in refused['note']
+    assert target(base)['status'] == 'n/a'

@@ -56,6 +56,8 @@ class BenchOptions:
         lockstep_s: simulated duration of the lockstep graph run [s] (None: the paper scenario's).
         profile_steps: controller steps replayed under the profiler.
         realtime_s: wall duration of the realtime graph run [s].
+        realtime_rt: also a realtime run with ``./ffsm run --rt``'s scheduling (SCHED_FIFO, one CPU
+            each for the simulator and the controller), reported as not permitted where it is not.
         substeps: plant RK4 substeps per control period (1 ms at h = 0.01 s).
     """
     quick: bool = False
@@ -72,6 +74,7 @@ class BenchOptions:
     track_T: float = 1.0e-4
     track_eps: float = 1.0e-7
     realtime_s: float = 60.0
+    realtime_rt: bool = True
     peer_obstacle_steps: int = 300
     lockstep_s: float | None = None
     profile_steps: int = 300
@@ -88,7 +91,7 @@ class BenchOptions:
             # and the graph start-up (5-8 s per run, not shortened here); the figures of the quick
             # run only show that every part works (the grid measures the start transient)
             base = dict(quick=True, grid_steps=20, warmup=5, track_t_end=0.3, realtime_s=2.0,
-                        peer_obstacle_steps=10, lockstep_s=1.0, profile_steps=30)
+                        peer_obstacle_steps=10, lockstep_s=1.0, profile_steps=30, realtime_rt=False)
             base.update(kw)
             return BenchOptions(**base)
         return BenchOptions(**kw)
@@ -580,8 +583,9 @@ def bag_timing(bag_dir: Any, period_s: float) -> dict[str, Any]:
     return out
 
 
-def _run_realtime(scn: Any, out: Any, wall_s: float) -> dict[str, Any]:
-    """Run the graph in realtime for ``wall_s`` wall seconds with the recorder (launcher directly).
+def _run_realtime(scn: Any, out: Any, wall_s: float, rt: bool = False) -> dict[str, Any]:
+    """Run the graph in realtime for ``wall_s`` wall seconds with the recorder (launcher directly);
+    ``rt``: the simulator and the controller under ``ffsm_graph.rt_sched`` (as ``./ffsm run --rt``).
 
     ``cmd_run.run_scenario`` compares the realtime state stamps (wall clock, epoch) with the
     duration and stops at once, so the realtime run starts the same graph through the launcher.
@@ -592,6 +596,7 @@ def _run_realtime(scn: Any, out: Any, wall_s: float) -> dict[str, Any]:
     from ffsm_graph.cpu_budget import CpuBudget
     from ffsm_graph.launcher import Launcher
     cpu: dict[str, float] = {}
+    rt_ok, rt_report = None, []
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     bag_dir = out / 'bag'
@@ -604,6 +609,10 @@ def _run_realtime(scn: Any, out: Any, wall_s: float) -> dict[str, Any]:
     progress = None
     try:
         launcher.start()
+        if rt:
+            from ffsm_graph import rt_sched
+            from ffsm_graph.cmd_run import NODE_NMPC, NODE_SIM
+            rt_ok, rt_report = rt_sched.apply({NODE_SIM: launcher.pid(NODE_SIM), NODE_NMPC: launcher.pid(NODE_NMPC)})
         # the common start (ffsm_interfaces.startgate): the nodes hold their first tick until it is given
         progress = _Progress(launcher.env, scn.period_s)
         start_ns = open_run(progress, scn, lambda _s: None) or time.time_ns()
@@ -622,7 +631,8 @@ def _run_realtime(scn: Any, out: Any, wall_s: float) -> dict[str, Any]:
         if progress is not None:
             progress.close()
         launcher.stop()
-    return {'code': code, 'bag_dir': str(bag_dir), 'sim_time_s': wall_s, 'cpu_ms_per_tick': cpu}
+    return {'code': code, 'bag_dir': str(bag_dir), 'sim_time_s': wall_s, 'cpu_ms_per_tick': cpu,
+            'rt_permitted': rt_ok, 'rt_report': rt_report}
 
 
 def bench_graph(opts: BenchOptions, log: Log) -> dict[str, Any]:
@@ -647,14 +657,17 @@ def bench_graph(opts: BenchOptions, log: Log) -> dict[str, Any]:
         lock_s = float(scn.run['duration_s']) if opts.lockstep_s is None else float(opts.lockstep_s)
         runs = [('lockstep', scn.with_overrides(mode='lockstep', duration_s=lock_s)),
                 ('realtime', scn.with_overrides(mode='realtime', duration_s=float(opts.realtime_s)))]
+        if opts.realtime_rt:
+            runs.append(('realtime_rt', runs[-1][1]))
         for name, sc in runs:
-            log(f'  graph {name}: {sc.run["duration_s"]:g} s simulated (paper scenario, recorder on)')
+            log(f'  graph {name}: {sc.run["duration_s"]:g} s simulated (paper scenario, recorder on'
+                + (', --rt scheduling' if name == 'realtime_rt' else '') + ')')
             buf = io.StringIO()
             t0 = time.perf_counter()
             if name == 'lockstep':
                 rr = run_scenario(sc, tmp / name, evaluate=False, echo=False, progress_stream=buf)
             else:
-                rr = _run_realtime(sc, tmp / name, float(opts.realtime_s))
+                rr = _run_realtime(sc, tmp / name, float(opts.realtime_s), rt=name == 'realtime_rt')
             wall = time.perf_counter() - t0
             fig: dict[str, Any] = {'code': int(rr['code']), 'duration_s': float(sc.run['duration_s']),
                                    'sim_time_s': float(rr['sim_time_s']), 'wall_incl_startup_s': wall,
@@ -666,7 +679,12 @@ def bench_graph(opts: BenchOptions, log: Log) -> dict[str, Any]:
                 fig['reason'] = 'no complete bag'
             if rr['code'] != 0:
                 fig['runner_log_tail'] = buf.getvalue().splitlines()[-8:]
-            if name == 'realtime':
+            if name == 'realtime_rt':
+                fig['rt_permitted'], fig['rt_report'] = rr.get('rt_permitted'), list(rr.get('rt_report') or [])
+                if not fig['rt_permitted']:
+                    log('  graph realtime_rt: real-time scheduling not (fully) permitted here: '
+                        + '; '.join(fig['rt_report']))
+            if name.startswith('realtime'):
                 fig['missed_periods'] = (fig.get('unanswered_states', 0) + fig.get('late_commands', 0)
                                          if 'states' in fig and fig.get('states', 0) >= 2 else None)
                 if (bag / 'metadata.yaml').exists():
@@ -800,6 +818,7 @@ TARGETS: tuple[tuple[str, str], ...] = (
     ('lockstep_4x', 'issue 16: lockstep >= 4x real time (paper scenario)'),
     ('realtime_max', 'issue 16: realtime 100 Hz, latency max at the sim <= 10 ms'),
     ('realtime_zero_torque', 'issue 16: realtime 100 Hz, 0 zero-torque timeouts at the sim'),
+    ('realtime_rt_max', 'issue 16: realtime 100 Hz with --rt (where permitted), latency max at the sim <= 5 ms'),
 )
 
 
@@ -887,6 +906,12 @@ def evaluate_targets(res: dict[str, Any]) -> list[dict[str, Any]]:
     put('realtime_max', v, 10.0, 'ms', None if v is None else v <= 10.0, 'at the simulator' if v is not None else reason)
     v = at_sim.get('zero_torque_timeouts')
     put('realtime_zero_torque', v, 0, '', None if v is None else v == 0, 'at the simulator' if v is not None else reason)
+    rrt = graph.get('realtime_rt') or {}
+    v = (rrt.get('at_sim') or {}).get('cmd_latency_max_ms') if rrt.get('rt_permitted') else None
+    note = ('at the simulator, SCHED_FIFO + one CPU each for the simulator and the controller' if v is not None
+            else 'not permitted on this machine: ' + '; '.join(rrt.get('rt_report') or []) if rrt
+            else 'not run' if graph.get('available') else reason)
+    put('realtime_rt_max', v, 5.0, 'ms', None if v is None else v <= 5.0, note)
     return out
 
 
@@ -1090,6 +1115,13 @@ def _sections(res: dict[str, Any]) -> list[tuple[str, list[str], list[list[Any]]
                 ['realtime, recorder view: missed periods', _f(rt.get('missed_periods'), 'd')],
                 ['realtime, recorder view: latency p50 / p99 / max ms',
                  f"{_f(lat.get('p50'))} / {_f(lat.get('p99'))} / {_f(lat.get('max'))}"]]
+        rrt = graph.get('realtime_rt')
+        if rrt:
+            a = rrt.get('at_sim') or {}
+            rows.append(['realtime with --rt scheduling, at the simulator: missed periods, latency p50 / p99 / max ms',
+                         (f"{_f(a.get('missed_periods'), '.0f')}, {_f(a.get('cmd_latency_p50_ms'))} / "
+                          f"{_f(a.get('cmd_latency_p99_ms'))} / {_f(a.get('cmd_latency_max_ms'))}")
+                         if rrt.get('rt_permitted') else 'not permitted: ' + '; '.join(rrt.get('rt_report') or [])])
         lc, rc = lock.get('cpu_ms_per_tick') or {}, rt.get('cpu_ms_per_tick') or {}
         for name in sorted(set(lc) | set(rc), key=lambda n: (n == 'total', n)):
             rows.append([f'CPU budget per tick, {name}: lockstep / realtime ms',
