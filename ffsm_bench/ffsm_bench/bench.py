@@ -517,7 +517,8 @@ def sim_realtime_diagnostics(bag_dir: Any) -> dict[str, Any]:
             for st in msg.status:
                 if st.hardware_id == 'ffsm_sim':
                     newest = {kv.key: kv.value for kv in st.values}
-    keys = ('cmd_latency_p50_ms', 'cmd_latency_p99_ms', 'cmd_latency_max_ms', 'cmd_latency_n', 'missed_periods',
+    keys = ('start_instant_ns', 'cmd_latency_p50_ms', 'cmd_latency_p99_ms', 'cmd_latency_max_ms', 'cmd_latency_n',
+            'missed_periods',
             'commands_late', 'late_ticks', 'zero_torque_timeouts', 'tick_p50_ms', 'tick_p99_ms', 'tick_max_ms')
     out: dict[str, Any] = {}
     for k in keys:
@@ -635,6 +636,24 @@ def _run_realtime(scn: Any, out: Any, wall_s: float, rt: bool = False) -> dict[s
             'rt_permitted': rt_ok, 'rt_report': rt_report}
 
 
+def _alignment(tmp: Any, out: dict[str, Any], period_s: float) -> dict[str, Any]:
+    """issue 16: the realtime and the lockstep run of the paper scenario on one time axis
+    (``ffsm_eval.alignment``; the realtime run's origin is its common start instant S, from the
+    simulator's diagnostics)."""
+    from ffsm_eval.alignment import alignment
+    from ffsm_eval.evaluation import analyse, load_run
+    lock_bag, real_bag = tmp / 'lockstep' / 'bag', tmp / 'realtime' / 'bag'
+    if not ((lock_bag / 'metadata.yaml').exists() and (real_bag / 'metadata.yaml').exists()):
+        return {'reason': 'a run left no complete bag'}
+    s_ns = ((out.get('realtime') or {}).get('at_sim') or {}).get('start_instant_ns')
+    try:
+        lock_run, real_run = load_run(lock_bag), load_run(real_bag)
+        return alignment(analyse(lock_run).metrics, analyse(real_run).metrics, lock_run, real_run, period_s,
+                         origin_s=None if s_ns is None else s_ns * 1e-9)
+    except Exception as exc:  # noqa: BLE001 - a figure of the bench, never its failure
+        return {'reason': f'{type(exc).__name__}: {exc}'}
+
+
 def bench_graph(opts: BenchOptions, log: Log) -> dict[str, Any]:
     """Lockstep and realtime figures of the node graph on the paper scenario (``ffsm_graph.cmd_run``)."""
     import io
@@ -693,6 +712,7 @@ def bench_graph(opts: BenchOptions, log: Log) -> dict[str, Any]:
                 fig.pop('latency_ms', None)
                 fig.pop('late_commands', None)
             out[name] = fig
+        out['alignment'] = _alignment(tmp, out, scn.period_s)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     out['notes'].append('lockstep: sim s / wall s between the first and the last state in the bag (startup and '
@@ -819,6 +839,7 @@ TARGETS: tuple[tuple[str, str], ...] = (
     ('realtime_max', 'issue 16: realtime 100 Hz, latency max at the sim <= 10 ms'),
     ('realtime_zero_torque', 'issue 16: realtime 100 Hz, 0 zero-torque timeouts at the sim'),
     ('realtime_rt_max', 'issue 16: realtime 100 Hz with --rt (where permitted), latency max at the sim <= 5 ms'),
+    ('realtime_alignment', 'issue 16: realtime and lockstep paper runs: CF windows and obstacle motion within one period'),
 )
 
 
@@ -912,6 +933,14 @@ def evaluate_targets(res: dict[str, Any]) -> list[dict[str, Any]]:
             else 'not permitted on this machine: ' + '; '.join(rrt.get('rt_report') or []) if rrt
             else 'not run' if graph.get('available') else reason)
     put('realtime_rt_max', v, 5.0, 'ms', None if v is None else v <= 5.0, note)
+    al = graph.get('alignment') or {}
+    if 'within_one_period' in al:
+        cw = al['cf_windows']
+        put('realtime_alignment', al['max_abs_periods'], 1.0, 'periods', al['within_one_period'],
+            f"largest |realtime - lockstep| over {cw['lockstep']} / {cw['realtime']} CF windows (start, end, "
+            f"detection) and {len(al['obstacle_shift_periods'])} obstacle(s), first {al['span_s']:g} s")
+    else:
+        put('realtime_alignment', None, 1.0, 'periods', None, al.get('reason', reason))
     return out
 
 
@@ -1115,6 +1144,15 @@ def _sections(res: dict[str, Any]) -> list[tuple[str, list[str], list[list[Any]]
                 ['realtime, recorder view: missed periods', _f(rt.get('missed_periods'), 'd')],
                 ['realtime, recorder view: latency p50 / p99 / max ms',
                  f"{_f(lat.get('p50'))} / {_f(lat.get('p99'))} / {_f(lat.get('max'))}"]]
+        al = graph.get('alignment') or {}
+        if 'cf' in al:
+            rows.append(['realtime vs lockstep (time from the common start): CF windows start / end / detection, '
+                         'periods', '; '.join(f"{c['start_periods']:+.2f} / {c['end_periods']:+.2f} / "
+                                              f"{c['detected_periods']:+.2f}" for c in al['cf']) or 'none'])
+            rows.append(['realtime vs lockstep: obstacle time shift, periods',
+                         ', '.join(f"{k}: {_f(v, '+.3f')}" for k, v in al['obstacle_shift_periods'].items()) or 'none'])
+            rows.append(['realtime vs lockstep: avoidance starts (closed loop, not judged), periods',
+                         ', '.join(f'{v:+.1f}' for v in al['avoidance_start_periods']) or 'none'])
         rrt = graph.get('realtime_rt')
         if rrt:
             a = rrt.get('at_sim') or {}
