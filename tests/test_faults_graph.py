@@ -273,9 +273,14 @@ def test_leader_killed_cf_predictor_brake_then_tracking_resumes(ros_domain):
                 'no pose from the restarted leader\n' + '\n'.join(graph.output('virtual_leader')[-10:])
             wall_back = time.monotonic()
             t_last, t_back = _pose_gap(w)
-            # how long to watch: the pure closed loop recovers in 1.2-1.6 x the outage (1.5-4.5 s,
-            # omega 0.5); it is not run here: the watcher must keep spinning (keep_last queues)
-            end_ns = int(round((t_back + 1.8 * (t_back - t_last) + 1.5) * 1e9))
+            # how long to watch: the pure closed loop recovers 3.4-3.7 s after short and long
+            # outages alike (the arm, braked to rest, catches up with the circle at omega 0.5), and
+            # the graph may take EE_RECOVERY_FACTOR x that + EE_RECOVERY_SLACK_S after the controller
+            # hears the leader (up to ~0.3 s after this test does): the window covers all of it.
+            # 1.8 x the outage + 1.5 s did not after short outages, and a graph recovering within
+            # the bound failed as "not recovered by the end of the data" ((inf, 3.62)). The pure
+            # loop is not run here: the watcher must keep spinning (keep_last queues)
+            end_ns = int(round((t_back + max(2.2 * (t_back - t_last), 4.0) + 2.0) * 1e9))
             assert w.spin_until(lambda: w.newest('state') >= end_ns and w.newest('ee') >= end_ns, 60.0)
             w.spin_for(0.6)                              # a diagnostics report after the end
             graph.check()
@@ -341,7 +346,10 @@ def test_leader_killed_cf_predictor_brake_then_tracking_resumes(ros_domain):
           f'{rec_s:.2f} s after the leader is back (pure closed loop, same window: peak '
           f'{ref_log.err[ref_log.t >= t_last].max():.3f} m, {ref_rec:.2f} s); max |tau| {tau_peak:.3f} N m')
     assert periods <= CF_CLEAR_PERIODS, periods
-    assert math.isfinite(ref_rec) and rec_s <= EE_RECOVERY_FACTOR * ref_rec + EE_RECOVERY_SLACK_S, (rec_s, ref_rec)
+    allowed = EE_RECOVERY_FACTOR * ref_rec + EE_RECOVERY_SLACK_S
+    assert math.isfinite(rec_s) or t[-1] >= t_heard + allowed, \
+        f'inconclusive: the watch ended {t[-1] - t_heard:.2f} s after the leader was heard, before the allowed {allowed:.2f} s'
+    assert math.isfinite(ref_rec) and rec_s <= allowed, (rec_s, ref_rec)
     assert diag['step_exceptions'] == '0' and diag['torque_non_finite'] == '0'
 
 
