@@ -226,3 +226,26 @@ def test_invalid_parameter_exits_2_naming_it(ros_domain, param, name):
     assert proc.returncode == 2, out
     assert f'invalid parameter {name}:' in out
     assert 'Traceback' not in out
+
+
+def test_markers_cdr_is_the_serialized_markers_msg():
+    """The simulator publishes /ffsm/markers pre-serialized (ffsm_sim.markers.markers_cdr): the same
+    message as markers_msg, DELETEALL for a state that is not finite. Compared decoded (rclpy leaves
+    its padding bytes uninitialised) and by length."""
+    import numpy as np
+    from rclpy.serialization import deserialize_message, serialize_message
+    from visualization_msgs.msg import MarkerArray
+
+    from ffsm_model.model import default_model
+    from ffsm_sim.markers import markers_cdr, markers_msg
+    model = default_model()
+    rng = np.random.default_rng(7)
+    for i in range(100):
+        q = rng.normal(size=5) * 2.0
+        if i % 10 == 0:
+            q[i % 5] = (np.nan, np.inf, -np.inf)[i % 3]
+        stamp = int(rng.integers(0, 2**62))
+        want = serialize_message(markers_msg(model, q, stamp))
+        got = markers_cdr(model, q, stamp)
+        assert len(got) == len(want)
+        assert deserialize_message(got, MarkerArray) == deserialize_message(want, MarkerArray), (i, q)

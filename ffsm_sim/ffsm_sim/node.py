@@ -80,7 +80,7 @@ from ffsm_interfaces.spin import input_key, install_gate, spin
 from ffsm_model import model as fm
 from ffsm_model.errors import ConfigError
 from ffsm_sim.lockstep import Lockstep
-from ffsm_sim.markers import MARKER_IDS, MARKER_NS, markers_delete_all, markers_msg  # noqa: F401 (re-exported)
+from ffsm_sim.markers import MARKER_IDS, MARKER_NS, markers_cdr, markers_delete_all, markers_msg  # noqa: F401 (re-exported)
 from ffsm_sim.params import REJECT_REASONS, SIM_SPECS, SimConfig, check_torque_command, sim_config
 from ffsm_sim.plant import Plant
 from ffsm_sim.realtime import Realtime
@@ -202,7 +202,7 @@ class SimNode(Node):
                                              yaw_to_quaternion(float(q[2] + np.sum(q[3:3 + n])))))
         every = self.cfg.markers_every
         if every and self._states_published % every == 0:
-            self.pub_markers.publish(markers_msg(self.model, q, stamp_ns))
+            self.pub_markers.publish(markers_cdr(self.model, q, stamp_ns))    # serialized: ~0.14 ms, not ~1 ms
         self._states_published += 1
 
     def clear_markers(self) -> None:
