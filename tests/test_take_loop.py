@@ -69,3 +69,18 @@ def test_after_a_wait_only_ready_subscriptions_are_taken_and_nothing_is_lost(ros
     finally:
         loop.shutdown()
         side.close()
+
+
+def test_freeze_heap_moves_the_start_up_objects_out_of_the_collections():
+    """ffsm_interfaces.spin.freeze_heap (every node's start, before its loop): the objects alive at
+    that moment are in the permanent generation, so a full collection no longer walks them (in a
+    subprocess: this test process is left as it was)."""
+    import subprocess
+    import sys
+    code = ("import gc, json; import numpy; from ffsm_interfaces.spin import freeze_heap\n"
+            "before = len(gc.get_objects()); freeze_heap()\n"
+            "print(json.dumps([before, gc.get_freeze_count(), len(gc.get_objects())]))")
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, check=True).stdout
+    import json
+    before, frozen, after = json.loads(out)
+    assert frozen >= 0.9 * before and after < 0.05 * before, (before, frozen, after)

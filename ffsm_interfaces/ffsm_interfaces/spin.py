@@ -211,6 +211,16 @@ def spin_guarded(node: Any, timeout_sec: float = 0.1) -> None:
         executor.shutdown()
 
 
+def freeze_heap() -> None:
+    """After a node's start-up: collect once, then move every object alive (the imports - rclpy,
+    numpy, numba - the node, its controller) to the garbage collector's permanent generation. A full
+    collection of a simulator process walked ~130 000 objects in 30-65 ms: a stall of several
+    periods whenever one came due; frozen, the control loop's collections walk only what it made."""
+    import gc
+    gc.collect()
+    gc.freeze()
+
+
 def run_node(node_factory: Any, name: str, args: list[str] | None = None, spin_fn: Any = None) -> int:
     """The console-script body shared by the nodes (ros2/demos idiom): init, build the node, spin,
     clean up. Returns 0 on a clean stop (Ctrl-C, SIGTERM, external shutdown) and 2 when the node's
@@ -228,6 +238,7 @@ def run_node(node_factory: Any, name: str, args: list[str] | None = None, spin_f
     node = None
     try:
         node = node_factory()
+        freeze_heap()
         (spin_fn or spin_guarded)(node)
     except ConfigError as exc:
         rclpy.logging.get_logger(name).error(f'invalid parameter: {exc}')

@@ -50,7 +50,6 @@ plan, references and obstacles and starts over (``time_resets``).
 """
 from __future__ import annotations
 
-import gc
 import math
 import struct
 import sys
@@ -80,7 +79,7 @@ from ffsm_interfaces.convert import (InvalidMessage, cloud_to_obstacles, diagnos
                                      odometry_to_base, stamp_to_ns)
 from ffsm_interfaces.rosparams import declare_and_get, reject_unknown_overrides
 from ffsm_interfaces.admission import PUBLISHER_REASONS, PUBLISHER_SPECS
-from ffsm_interfaces.spin import TakeLoop, input_key, install_gate
+from ffsm_interfaces.spin import TakeLoop, freeze_heap, input_key, install_gate
 from ffsm_interfaces.step_info import step_info_labels
 from ffsm_model import model as fm
 from ffsm_model.errors import ConfigError
@@ -580,8 +579,7 @@ def main(args: list[str] | None = None) -> int:
         loop = TakeLoop(node)
         # the objects of the start-up (imports, node, controller) move to the permanent generation:
         # the garbage collector no longer walks them in the control loop's collections
-        gc.collect()
-        gc.freeze()
+        freeze_heap()
         last_log = -math.inf
         while rclpy.ok() and not stopsignal.requested():
             try:

@@ -678,6 +678,8 @@ def run(cfg: RecorderConfig | None = None, ros_args: Sequence[str] | None = None
     try:
         if cfg.executor == 'take':
             take_loop = TakeLoop(node, timers=True)
+        from ffsm_interfaces.spin import freeze_heap
+        freeze_heap()
         while not stopsignal.requested() and sink.error is None:
             if t_end is not None and time.monotonic() >= t_end:
                 break

@@ -76,7 +76,7 @@ from ffsm_interfaces.convert import (InvalidMessage, diagnostic_array, labelled_
                                      odometry_values, stamp_to_ns, yaw_to_quaternion)
 from ffsm_interfaces.rosparams import declare_and_get, reject_unknown_overrides
 from ffsm_interfaces.admission import PUBLISHER_REASONS, PUBLISHER_SPECS
-from ffsm_interfaces.spin import input_key, install_gate, spin
+from ffsm_interfaces.spin import freeze_heap, input_key, install_gate, spin
 from ffsm_model import model as fm
 from ffsm_model.errors import ConfigError
 from ffsm_sim.lockstep import Lockstep
@@ -436,6 +436,7 @@ def main(args: list[str] | None = None) -> int:
             get_logger(NODE_NAME).error(f'invalid parameter {exc}')
             return 2
         try:
+            freeze_heap()
             spin(node)
         finally:
             node.clear_markers()
