@@ -727,7 +727,8 @@ def bench_graph(opts: BenchOptions, log: Log) -> dict[str, Any]:
                         'periods = ticks at which the command for the previous state had not arrived')
     out['notes'].append('realtime, recorder view: recorder receive time of /ffsm/torque_cmd minus its header stamp '
                         '(the state stamp, wall clock); missed periods = states never answered + commands later '
-                        'than one period')
+                        'than one period; the recorder runs at run.background_nice (10: behind the simulator and the '
+                        'controller), so its receive times lag whenever they compute: the simulator\'s view decides')
     return out
 
 
