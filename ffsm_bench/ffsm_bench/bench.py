@@ -938,7 +938,7 @@ def evaluate_targets(res: dict[str, Any]) -> list[dict[str, Any]]:
     if 'within_one_period' in al:
         cw = al['cf_windows']
         put('realtime_alignment', al['max_abs_periods'], 1.0, 'periods', al['within_one_period'],
-            f"largest |realtime - lockstep| over {cw['lockstep']} / {cw['realtime']} CF windows (start, end, "
+            f"largest abs(realtime - lockstep) over {cw['lockstep']} / {cw['realtime']} CF windows (start, end, "
             f"detection) and {len(al['obstacle_shift_periods'])} obstacle(s), first {al['span_s']:g} s")
     else:
         put('realtime_alignment', None, 1.0, 'periods', None, al.get('reason', reason))
