@@ -189,3 +189,85 @@ def test_compiled_assemble_gives_the_same_qp():
     got = ctrl._constraints(nom, P_du, q_du, damp)
     for f in ('P', 'q', 'A', 'l', 'u', 'cols', 'rows', 'slack_cols'):
         assert np.array_equal(getattr(ref, f), getattr(got, f)), f
+
+
+@pytest.mark.parametrize('cfg', [
+    {'max_obstacles': 5},
+    {'max_obstacles': 3},                                              # the nearest 3 of 5: the ordering
+    {'max_obstacles': 5, 'damper_braking': False},
+    {'max_obstacles': 5, 'stopping_activation': False},
+    {'max_obstacles': 5, 'stopping_activation': False, 'damper_braking': False},
+    {'max_obstacles': 5, 'relinearize': False},
+    {'max_obstacles': 1},
+])
+def test_compiled_dampers_match_the_numpy_path(cfg):
+    """``NmpcController._dampers`` by the two compiled calls (``kernels.damper_prepare`` /
+    ``damper_select``) against the numpy path: the same rows and pairs, G, lb, weights, the smallest
+    clearance and the linearised clearance of a step to 1e-12, at random states near the bench's
+    obstacles (moving, some on the arm), one obstacle or several."""
+    from ffsm_bench import bench
+    from ffsm_nmpc_node.config import config_from_dict
+    model = default_model()
+    conf = config_from_dict({'h': 0.01, 'Np': 20, 'Nc': 10, **cfg})
+    ref_ctrl, fast = NmpcController(model, conf, kernels='numpy'), NmpcController(model, conf, kernels='numba')
+    rng = np.random.default_rng(5)
+    n = model.n
+    rows_seen = 0
+    for trial in range(8):
+        q = np.concatenate([rng.normal(0, 0.1, 2), rng.uniform(-np.pi, np.pi, 1 + n)])
+        qd = np.concatenate([rng.normal(0, 0.05, 3), rng.normal(0, 1.5, n)])
+        m = 1 if trial == 0 else 5
+        obs = bench.obstacles_near_arm(m)
+        obs[:, 0:2] = obs[:, 0:2] * rng.uniform(0.3, 1.0, (m, 1)) + q[0:2]
+        obs[:, 2:4] = rng.normal(0, 0.3, (m, 2))
+        obs[:, 4] = rng.uniform(0.05, 0.3, m)
+        damps = []
+        for ctrl in (ref_ctrl, fast):
+            ctrl._u_prev = np.full(n, 0.3)
+            nom = ctrl._nominal_rollout(q, qd)
+            ctrl._linearise(nom, q)
+            damps.append((ctrl._dampers(nom, obs), nom))
+        (a, nom), (b, _) = damps
+        assert np.array_equal(a.rows, b.rows) and np.array_equal(a.pairs, b.pairs)
+        for f in ('G', 'lb', 'weight'):
+            assert _close(getattr(a, f), getattr(b, f)) <= TOL, f
+        assert _close(a.min_clearance, b.min_clearance) <= TOL
+        assert (a.dlin is None) == (b.dlin is None)
+        if a.dlin is not None:
+            dU = nom.dU_nom + rng.normal(0, 0.5, nom.dU_nom.size)
+            assert _close(a.dlin(dU), b.dlin(dU)) <= TOL
+        rows_seen += a.rows.size
+    assert rows_seen > 0, 'the states exercise the damper rows'
+
+
+def test_no_kernel_compiles_during_control_steps():
+    """``kernels.warm_up`` (the controller's constructor) compiles every kernel with the argument types
+    of a real step: a closed loop with one and five moving obstacles (damper rows active, the
+    ordering) adds no signature to any compiled kernel."""
+    from ffsm_bench import bench
+    from ffsm_model import model as fm
+    from ffsm_nmpc_node.config import config_from_dict
+    from ffsm_sim.plant import Plant
+    model = default_model()
+    ctrls = {m: NmpcController(model, config_from_dict({'h': 0.01, 'Np': 20, 'Nc': 10, 'max_obstacles': m}),
+                               kernels='numba') for m in (1, 5)}
+    disp = {k: v for k, v in vars(kernels).items() if hasattr(v, 'signatures') and hasattr(v, 'py_func')}
+    assert 'damper_select' not in disp and '_damper_select_kernel' in disp
+    before = {k: len(v.signatures) for k, v in disp.items()}
+    active = 0
+    for m, ctrl in ctrls.items():
+        q0 = fm.configuration_at_rest(model, bench.initial_theta_on_circle(model))
+        plant = Plant(model, 0.001, 10, q0=q0, qd0=np.zeros_like(q0))
+        obs = bench.obstacles_near_arm(m)
+        obs[:, 0:2] *= 0.9
+        obs[:, 2:4] = -0.2 * obs[:, 0:2] / np.hypot(obs[:, 0], obs[:, 1])[:, None]
+        for k in range(60):
+            t = 0.01 * k
+            q, qd = plant.state
+            o = obs.copy()
+            o[:, 0:2] += t * obs[:, 2:4]
+            res = ctrl.step(t, q, qd, bench.reference(t + 0.01 * np.arange(1, 21)), o)
+            active += res.active_dampers
+            plant.step(res.tau)
+    assert active > 0
+    assert {k: len(v.signatures) for k, v in disp.items()} == before

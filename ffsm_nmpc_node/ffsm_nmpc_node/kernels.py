@@ -27,7 +27,8 @@ import numpy as np
 from ffsm_model.jit import AVAILABLE, jit
 from ffsm_nmpc_node.dampers import BodyClearance
 
-__all__ = ['AVAILABLE', 'evaluate', 'clearances', 'damper_rows', 'linearise', 'stopping_distance', 'assemble_arrays', 'daqp_problem', 'warm_up']
+__all__ = ['AVAILABLE', 'evaluate', 'clearances', 'damper_rows', 'damper_prepare', 'damper_select', 'linearise',
+           'stopping_distance', 'assemble_arrays', 'daqp_problem', 'warm_up']
 
 @jit
 def _evaluate_kernel(W, S, G, Idiag, alpha, bl, theta, theta_dot, psi0, dyn, want_a, want_da,
@@ -422,6 +423,281 @@ def damper_rows(jk, om, bb, s1, thd, vo, cl: BodyClearance, clb: BodyClearance, 
 
 
 @jit
+def _nan_max(x, y):
+    """np.maximum of two floats (a NaN wins)."""
+    if x != x or y != y:
+        return np.nan
+    return x if x >= y else y
+
+
+@jit
+def _nan_min(x, y):
+    """np.minimum of two floats (a NaN wins)."""
+    if x != x or y != y:
+        return np.nan
+    return x if x <= y else y
+
+
+@jit
+def _damper_prepare_kernel(pts, dpts, cor, a, H, cc, psi_all, offset, obs, steps, h, n_obs, want_stop, tau_max,
+                           share, floor):
+    P, n = dpts.shape[1], dpts.shape[3]
+    B = n + 1
+    m = obs.shape[0]
+    nd = steps.shape[0]
+    # nearest obstacles first (clearance at the current state), at most n_obs (one needs no ordering)
+    if m > 1:
+        ob0 = np.empty((1, m, 3))
+        for o in range(m):
+            ob0[0, o, 0] = obs[o, 0] - offset[0]
+            ob0[0, o, 1] = obs[o, 1] - offset[1]
+            ob0[0, o, 2] = obs[o, 4]
+        d0 = np.empty((1, m, B))
+        _clearance_kernel(pts[0:1], dpts[0:1], cor[0:1], a[0:1], psi_all[0:1], ob0, d0, np.empty((1, m, B, 2)),
+                          np.empty((1, m, B, 2)), np.empty((1, m, B, n)), np.empty((1, m, B)),
+                          np.empty((1, m, B, 2, n)))
+        key = np.empty(m)
+        for o in range(m):
+            v = d0[0, o, 0]
+            for b in range(1, B):
+                v = _nan_min(v, d0[0, o, b])
+            key[o] = v
+        order = np.argsort(key, kind='mergesort')
+        mm = min(m, n_obs)
+        obs_s = np.empty((mm, 5))
+        for i in range(mm):
+            for f in range(5):
+                obs_s[i, f] = obs[order[i], f]
+    else:
+        mm = m
+        obs_s = obs.copy()
+    # obstacle centres at the damper steps (constant velocity), in the CoM frame; the nominal there
+    ob = np.empty((nd, mm, 3))
+    for k in range(nd):
+        tj = steps[k] * h
+        for o in range(mm):
+            ob[k, o, 0] = (obs_s[o, 0] + tj * obs_s[o, 2]) - offset[0]
+            ob[k, o, 1] = (obs_s[o, 1] + tj * obs_s[o, 3]) - offset[1]
+            ob[k, o, 2] = obs_s[o, 4]
+    d = np.empty((nd, mm, B))
+    nv = np.empty((nd, mm, B, 2))
+    Pt = np.empty((nd, mm, B, 2))
+    dd_dth = np.empty((nd, mm, B, n))
+    dd_dpsi = np.empty((nd, mm, B))
+    jg = np.empty((nd, mm, B, 2, n))
+    _clearance_kernel(pts[steps], dpts[steps], cor[steps], a[steps], psi_all[steps], ob, d, nv, Pt, dd_dth,
+                      dd_dpsi, jg)
+    nJ = np.empty((mm, B, n))
+    cap = np.empty((mm, B))
+    if want_stop:
+        s0 = steps[0]
+        _stopping_kernel(H[s0], cc[s0], nv[0], jg[0], tau_max, share, floor, nJ, cap)
+    return obs_s, ob, d, nv, Pt, dd_dth, dd_dpsi, jg, nJ, cap
+
+
+def damper_prepare(ev: dict, psi_all, offset, obs, steps, h: float, n_obs: int, want_stop: bool, tau_max,
+                   share: float, floor: float):
+    """The first half of ``NmpcController._dampers`` in one compiled call: the nearest ``n_obs`` obstacles
+    first (``obs`` (m, 5); more than one: stable order of their clearance at the current state), their
+    centres ``ob`` (nd, mm, 3) at the damper ``steps`` in the CoM frame, the clearances there
+    (``BodyClearance`` (nd, mm, B, ...)) and, with ``want_stop``, the generalized normal Jacobian ``nJ`` (mm,
+    B, n) and the torque-limited deceleration ``cap`` (mm, B) of ``stopping_distance`` at ``steps[0]``.
+    Returns ``(obs_sorted, ob, cl, nJ, cap)``; the closing speed stays numpy's (``stopping_distance``)."""
+    obs_s, ob, d, nv, Pt, dd_dth, dd_dpsi, jg, nJ, cap = _damper_prepare_kernel(
+        ev['points'], ev['dpoints'], ev['corners'], ev['a'], ev['H'], ev['c'], psi_all, offset, obs, steps,
+        float(h), int(n_obs), bool(want_stop), tau_max, float(share), float(floor))
+    return obs_s, ob, BodyClearance(d, nv, Pt, dd_dth, dd_dpsi, jg), nJ, cap
+
+
+@jit
+def _damper_select_kernel(W, S, G, Idiag, alpha, bl, X, pts, dpts, cor, a, psi_all, steps, Dpsi, obs, ob, d, nv,
+                          dd_dth, dd_dpsi, jg, stop, cap, stop_act, use_brk, xi, closing_gain, d_if, brake_accel,
+                          braking_share, d_u, h, eps, d_sr, brk_hard, w_hard, w_soft, rows_start):
+    nd, m, B = d.shape
+    n = B - 1
+    P = pts.shape[1]
+    # damper gain xi_e / D_e and activation distance D_e of every (obstacle, body) pair
+    xi_e = np.empty(m)
+    D_e = np.empty((m, B))
+    a_brk = np.empty((m, B))
+    for o in range(m):
+        speed = math.sqrt(obs[o, 2] * obs[o, 2] + obs[o, 3] * obs[o, 3])
+        xi_e[o] = _nan_max(xi, closing_gain * speed)
+        de = _nan_max(d_if - d_u, (xi_e[o] * xi_e[o]) / brake_accel)
+        for b in range(B):
+            D_e[o, b] = _nan_max(de, stop[o, b]) if stop_act else de
+            if use_brk:
+                a_brk[o, b] = braking_share * _nan_min(brake_accel, cap[o, b])
+    # the active rows, the smallest clearance of all and of the inactive ones
+    act = np.zeros((nd, m, B), np.bool_)
+    dmin = np.inf
+    rest = np.inf
+    any_rest = False
+    act_o = np.zeros(m, np.bool_)
+    act_k = np.zeros(nd, np.bool_)
+    for k in range(nd):
+        for o in range(m):
+            for b in range(B):
+                v = d[k, o, b]
+                dmin = _nan_min(dmin, v)
+                if v <= d_u + D_e[o, b]:
+                    act[k, o, b] = True
+                    act_o[o] = True
+                    act_k[k] = True
+                else:
+                    rest = _nan_min(rest, v)
+                    any_rest = True
+    ks = np.flatnonzero(act_k)
+    oa = np.flatnonzero(act_o)
+    nk, ma = ks.size, oa.size
+    r = 0
+    for k in range(nd):
+        for o in range(m):
+            for b in range(B):
+                if act[k, o, b]:
+                    r += 1
+    nX = Dpsi.shape[2]
+    Np = Dpsi.shape[0]
+    X2 = np.empty((2 * r, Np * nX))
+    const = np.empty(r)
+    d_r = np.empty(r)
+    brk = np.empty(r, np.bool_)
+    rows = np.empty(r, np.int64)
+    pairs = np.empty(r, np.int64)
+    if r == 0:
+        return X2, const, d_r, brk, rows, pairs, np.empty(r, np.int64), np.empty(r), dmin, rest, any_rest
+    # the model at the n theta-perturbed states of each active step (forward differences of d_dot)
+    Nb = nk * (n + 1)
+    Ne = nk * n
+    thp = np.empty((Ne, n))
+    for kk in range(nk):
+        s = steps[ks[kk]]
+        for p in range(n):
+            for j in range(n):
+                thp[kk * n + p, j] = X[s, j] + eps * (1.0 if p == j else 0.0)
+    zt = np.zeros((Ne, n))
+    ppts = np.empty((Ne, P, 2))
+    pdpts = np.empty((Ne, P, 2, n))
+    pcor = np.empty((Ne, 4, 2))
+    pa = np.empty((Ne, n))
+    _evaluate_kernel(W, S, G, Idiag, alpha, bl, thp, zt, np.zeros(Ne), False, True, False, ppts, pdpts, pcor,
+                     np.empty((Ne, n + 1)), pa, np.empty((0, n, n)), np.empty((0, n)), np.empty((0, n, n)))
+    # batch p = [theta_1..n perturbed, psi perturbed (the nominal point)] of each active step
+    bpts = np.empty((Nb, P, 2))
+    bdpts = np.empty((Nb, P, 2, n))
+    bcor = np.empty((Nb, 4, 2))
+    ba = np.empty((Nb, n))
+    bpsi = np.empty(Nb)
+    bob = np.empty((Nb, ma, 3))
+    for kk in range(nk):
+        k = ks[kk]
+        s = steps[k]
+        for p in range(n + 1):
+            i = kk * (n + 1) + p
+            src = kk * n + p
+            for q in range(P):
+                for x in range(2):
+                    bpts[i, q, x] = ppts[src, q, x] if p < n else pts[s, q, x]
+                    for j in range(n):
+                        bdpts[i, q, x, j] = pdpts[src, q, x, j] if p < n else dpts[s, q, x, j]
+            for q in range(4):
+                for x in range(2):
+                    bcor[i, q, x] = pcor[src, q, x] if p < n else cor[s, q, x]
+            for j in range(n):
+                ba[i, j] = pa[src, j] if p < n else a[s, j]
+            bpsi[i] = psi_all[s] if p < n else psi_all[s] + eps
+            for oo in range(ma):
+                for x in range(3):
+                    bob[i, oo, x] = ob[k, oa[oo], x]
+    cd = np.empty((Nb, ma, B))
+    cnv = np.empty((Nb, ma, B, 2))
+    cjg = np.empty((Nb, ma, B, 2, n))
+    _clearance_kernel(bpts, bdpts, bcor, ba, bpsi, bob, cd, cnv, np.empty((Nb, ma, B, 2)), np.empty((Nb, ma, B, n)),
+                      np.empty((Nb, ma, B)), cjg)
+    pn = cnv.reshape((nk, n + 1, ma, B, 2))
+    pj = cjg.reshape((nk, n + 1, ma, B, 2, n))
+    # the active sub-block (steps ks, obstacles oa) and its rows in np.nonzero's order
+    snrm = np.empty((nk, ma, B, 2))
+    sjg = np.empty((nk, ma, B, 2, n))
+    sd = np.empty((nk, ma, B))
+    sdth = np.empty((nk, ma, B, n))
+    sdpsi = np.empty((nk, ma, B))
+    vo = np.empty((ma, 2))
+    sxi = np.empty(ma)
+    sDe = np.empty((ma, B))
+    sab = np.empty((ma, B))
+    for oo in range(ma):
+        o = oa[oo]
+        vo[oo, 0] = obs[o, 2]
+        vo[oo, 1] = obs[o, 3]
+        sxi[oo] = xi_e[o]
+        for b in range(B):
+            sDe[oo, b] = D_e[o, b]
+            sab[oo, b] = a_brk[o, b]
+    jk = np.empty(r, np.int64)
+    om = np.empty(r, np.int64)
+    bb = np.empty(r, np.int64)
+    s1 = np.empty(r, np.int64)
+    thd = np.empty((r, n))
+    i = 0
+    for kk in range(nk):
+        k = ks[kk]
+        for oo in range(ma):
+            o = oa[oo]
+            for b in range(B):
+                for x in range(2):
+                    snrm[kk, oo, b, x] = nv[k, o, b, x]
+                    for j in range(n):
+                        sjg[kk, oo, b, x, j] = jg[k, o, b, x, j]
+                sd[kk, oo, b] = d[k, o, b]
+                for j in range(n):
+                    sdth[kk, oo, b, j] = dd_dth[k, o, b, j]
+                sdpsi[kk, oo, b] = dd_dpsi[k, o, b]
+                if act[k, o, b]:
+                    jk[i], om[i], bb[i] = kk, oo, b
+                    s1[i] = steps[k] - 1
+                    for j in range(n):
+                        thd[i, j] = X[steps[k], n + j]
+                    rows[i] = rows_start + (o * B + b) * nd + k
+                    pairs[i] = o * B + b
+                    i += 1
+    gain = np.empty(r)
+    ddot = np.empty(r)
+    _damper_row_kernel(jk, om, bb, s1, thd, vo, snrm, sjg, sd, sdth, sdpsi, pn, pj, Dpsi, sxi, sDe, sab, use_brk,
+                       d_u, h, eps, X2, d_r, ddot, gain, brk)
+    for i in range(r):
+        const[i] = ddot[i] + gain[i] * (d_r[i] - d_u)
+    perm = np.argsort(rows)
+    w = np.empty(r)
+    for i in range(r):
+        t = perm[i]
+        hard = d_r[t] <= d_sr
+        if brk_hard:
+            hard = hard or brk[t]
+        w[i] = w_hard if hard else w_soft
+    return X2, const, d_r, brk, rows, pairs, perm, w, dmin, rest, any_rest
+
+
+def damper_select(bm, X, ev: dict, psi_all, steps, Dpsi, obs, ob, cl: BodyClearance, stop, cap, c, d_u: float,
+                  eps: float, rows_start: int):
+    """The second half of ``NmpcController._dampers`` (with ``_active_damper_rows``) in one compiled
+    call, from ``damper_prepare``'s sorted obstacles ``obs``, centres ``ob`` and clearances ``cl`` and the
+    stopping distance ``stop`` / deceleration ``cap`` (mm, B): the activation (``D_e``), the active rows
+    (np.nonzero's order over (step, obstacle, body)), the model and the clearances at the n theta- and
+    the psi-perturbed states of each active step, the rows' gradients (``damper_rows``), ``const``
+    (``d_dot + gain (d - d_u)``), the layout order ``perm`` and the slack weights in that order.
+    Returns ``(X2, const, d, braking, rows, pairs, perm, weight, dmin, rest, any_rest)`` (``rest`` the
+    smallest clearance of the inactive rows, ``any_rest`` whether there is one)."""
+    return _damper_select_kernel(
+        bm.W, bm.S, bm.G, bm.Idiag, float(bm.alpha), bm.base_local, X, ev['points'], ev['dpoints'],
+        ev['corners'], ev['a'], psi_all, steps, Dpsi, obs, ob, cl.d, cl.normal, cl.dd_dtheta, cl.dd_dpsi, cl.jg,
+        stop, cap, bool(c.stopping_activation), bool(c.damper_braking), float(c.xi), float(c.closing_gain),
+        float(c.d_if), float(c.brake_accel), float(c.braking_share), float(d_u), float(c.h), float(eps),
+        float(c.d_sr), bool(c.braking_rows_hard), float(c.slack_weight_hard), float(c.slack_weight_soft),
+        int(rows_start))
+
+
+@jit
 def _linearise_kernel(a, da, thd, pe, dpe, p00, psi, q01, h, wmask, psi_all, Dpsi, offset, ee, Cy):
     Np1, n = a.shape
     Np = Np1 - 1
@@ -676,6 +952,13 @@ def daqp_problem(qp, ks: np.ndarray, start: np.ndarray | None, big: float):
     return H, f, A, bu, bl, sense, rows
 
 
+class _WarmConfig:
+    """The ``NmpcConfig`` fields ``damper_select`` reads (their types; ``warm_up``)."""
+    stopping_activation = damper_braking = braking_rows_hard = True
+    xi, closing_gain, d_if, brake_accel, braking_share, h, d_sr = 0.3, 1.0, 0.3, 1.0, 0.5, 0.01, 0.1
+    slack_weight_hard, slack_weight_soft = 1e4, 10.0
+
+
 def warm_up(bm) -> None:
     """Compile (or load from the cache) every kernel for ``bm``'s arm with the argument types the
     controller passes, so that no control step pays for it (cold, without a cache: tens of seconds
@@ -695,6 +978,15 @@ def warm_up(bm) -> None:
     sub = BodyClearance(*(f[:1] for f in cl))
     damper_rows(idx, idx, idx, idx, z[:1], np.zeros((1, 2)), sub, clb, np.zeros((2, 2, 2 * n)), np.ones(1),
                 np.ones((1, B)), np.ones((1, B)), 0.05, 0.01, 1e-6)
+    # the controller's two damper calls (NmpcController._dampers_compiled), an obstacle on the arm: rows active
+    X = np.zeros((3, 2 * n))
+    Dpsi = np.zeros((2, 2, 2 * n))
+    steps = np.arange(1, 3, dtype=np.int64)
+    two = np.array([[0.0, 0.0, 0.0, 0.0, 0.5], [9.0, 9.0, 0.0, 0.0, 0.1]])
+    obs_s, ob, clp, nJ, cap = damper_prepare(ev, np.zeros(3), np.zeros(2), two, steps, 0.01, 2, True, np.ones(n),
+                                             0.5, 0.05)
+    damper_select(bm, X, ev, np.zeros(3), steps, Dpsi, obs_s, ob, clp, nJ[..., 0] * 0.0, cap, _WarmConfig, 0.06,
+                  1e-6, 0)
     f2, f1, i1 = np.zeros((1, 1)), np.zeros(1), np.zeros(1, np.int64)
     _assemble_kernel(f2, f1, f2, f1, f1, i1, 1.0, f2, f1, f1, f2, f1, f1, 1.0, 1, i1, 0, 0, 0, 0,
                      np.zeros((3, 3)), np.zeros(3), np.zeros((4, 3)), np.zeros(4), np.zeros(4),

@@ -335,7 +335,7 @@ class NmpcController:
 
     def _apply_live(self, c: NmpcConfig) -> None:
         """The arrays derived from live parameters (``config.LIVE_PARAMS``): torque limits, weights."""
-        self.tau_max = np.array(c.per_joint('tau_max', self.n))
+        self.tau_max = np.array(c.per_joint('tau_max', self.n), float)
         self._tmax_rows = np.tile(self.tau_max, len(self.L.tau_steps))
         self._T_eye = c.T * np.eye(self.L.n_u)
         wq = np.full(c.Np, c.Q)
@@ -622,6 +622,8 @@ class NmpcController:
         none = self._no_dampers
         if L.n_pairs == 0 or obs.shape[0] == 0:
             return none
+        if self.kernels == 'numba':
+            return self._dampers_compiled(nom, obs)
         ev, psi_all, Xall, Dpsi, dU_nom = nom.ev, nom.psi_all, nom.X, nom.Dpsi, nom.dU_nom
         steps = L.damp_steps
         nd = len(steps)
@@ -682,6 +684,40 @@ class NmpcController:
             # smallest linearised clearance of the active rows; the nominal one of the others
             return float(min(np.min(d_r + Gd @ (dU - dU_nom)), rest))
         return _Dampers(rows_idx, pairs, G, lb, w, dmin, dlin)
+
+    def _dampers_compiled(self, nom: _Nominal, obs: np.ndarray) -> _Dampers:
+        """``_dampers`` (with ``_stopping_distance`` and ``_active_damper_rows``) by two compiled calls
+        (``kernels.damper_prepare``, ``kernels.damper_select``): the same arithmetic in the same order;
+        the products with BLAS (the closing speed, ``X Theta``, ``row_u dU_nom``) stay numpy's, on arrays of
+        the same shapes and row order as the numpy path, so the two paths agree bit for bit."""
+        c, L, n = self.config, self.L, self.n
+        ev, steps, dU_nom = nom.ev, L.damp_steps, nom.dU_nom
+        d_u = c.d_uf + c.damper_margin
+        want_stop = c.stopping_activation or c.damper_braking
+        obs_s, ob, cl, nJ, cap = kernels.damper_prepare(
+            ev, nom.psi_all, nom.offset, np.ascontiguousarray(obs), steps, c.h, L.n_obs, want_stop, self.tau_max,
+            c.stopping_decel_share, _BRAKE_FLOOR)
+        stop = cap
+        if want_stop:
+            v = np.maximum(nJ @ nom.X[steps[0], n:] - np.einsum('mbx,mx->mb', cl.normal[0], obs_s[:, 2:4]), 0.0)
+            stop = v * v / cap
+        X2, const, d_r, braking, rows, pairs, o, w, dmin, rest, any_rest = kernels.damper_select(
+            self.bm, nom.X, ev, nom.psi_all, steps, nom.Dpsi, obs_s, ob, cl, stop, cap, c, d_u, 1e-6,
+            L.rows_damp.start)
+        if not rows.size:
+            none = self._no_dampers
+            return _Dampers(none.rows, none.pairs, none.G, none.lb, none.weight, dmin, None)
+        r = rows.size
+        both = X2 @ self._Th
+        row_u, Gd = both[:r], both[r:]
+        lb = -const + row_u @ dU_nom
+        d_o, Gd_o = d_r[o], Gd[o]
+        rest = rest if any_rest else math.inf
+
+        def dlin(dU: np.ndarray) -> float:
+            # smallest linearised clearance of the active rows; the nominal one of the others
+            return float(min(np.min(d_o + Gd_o @ (dU - dU_nom)), rest))
+        return _Dampers(rows[o], pairs[o], row_u[o], lb[o], w, dmin, dlin)
 
     def _stopping_distance(self, ev, cl, step, obs, thd, with_cap: bool = False):
         """(m, B) distance [m] each body needs to stop closing in on each obstacle at horizon ``step``:
