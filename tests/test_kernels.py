@@ -271,3 +271,69 @@ def test_no_kernel_compiles_during_control_steps():
             plant.step(res.tau)
     assert active > 0
     assert {k: len(v.signatures) for k, v in disp.items()} == before
+
+
+def test_compiled_assemble_checks_finiteness_like_is_finite_qp():
+    """The compiled assembly's ``finite`` (read by ``qp.is_finite_qp``) against the numpy check of the
+    assembled arrays, with a NaN or an infinity put into each block in turn (an infinite bound is
+    allowed, a NaN one is not)."""
+    from ffsm_nmpc_node import qp as Q
+    from ffsm_nmpc_node.config import config_from_dict
+    model = default_model()
+    ctrl = NmpcController(model, config_from_dict({'h': 0.01, 'Np': 20, 'Nc': 10, 'max_obstacles': 2}),
+                          kernels='numpy')
+    L = ctrl.L
+    rng = np.random.default_rng(3)
+    nt, nb, nr, nu = len(L.tau_steps) * L.n, 3, 4, L.n_u
+    blocks = dict(P_u=rng.normal(size=(nu, nu)), q_u=rng.normal(size=nu), A_tau=rng.normal(size=(nt, nu)),
+                  l_tau=-np.ones(nt), u_tau=np.ones(nt), A_bnd=rng.normal(size=(nb, nu)), l_bnd=-np.ones(nb),
+                  u_bnd=np.ones(nb), G=rng.normal(size=(nr, nu)), lb=rng.normal(size=nr), row_weight=np.full(nr, 10.0))
+    rows = L.rows_damp.start + np.array([0, 3, 7, 9])
+    cases = [(None, None, 0.0)] + [(k, i, v) for k in blocks for i in (0, -1) for v in (np.nan, np.inf)]
+    cases += [('held_weight', None, np.inf), ('slack_quadratic', None, np.nan)]
+    seen = set()
+    for key, i, v in cases:
+        b = {k: a.copy() for k, a in blocks.items()}
+        hw, sq = 1.0, 1e-3
+        if key == 'held_weight':
+            hw = v
+        elif key == 'slack_quadratic':
+            sq = v
+        elif key is not None:
+            b[key].reshape(-1)[i] = v
+        args = (L, b['P_u'], b['q_u'], b['A_tau'], b['l_tau'], b['u_tau'], hw, b['A_bnd'], b['l_bnd'], b['u_bnd'], rows,
+                b['G'], b['lb'], b['row_weight'], sq)
+        ref, got = Q.assemble(*args), Q.assemble(*args, compiled=True)
+        assert ref.finite is None and got.finite is not None
+        assert got.finite == Q.is_finite_qp(ref), (key, i, v)
+        seen.add(got.finite)
+    assert seen == {True, False}
+
+
+@pytest.mark.parametrize('slope', [0.5, 2.0, np.inf])
+def test_reference_hits_is_false_only_where_shaping_moves_nothing(slope):
+    """``kernels.reference_hits`` (the controller skips ``shape_reference`` when False) against
+    ``shape_reference`` itself: random references and moving obstacles, some points inside the
+    regions and some just outside (within 1e-6 of the region's edge): False never where a point is moved,
+    True on most of the cases where one is."""
+    from ffsm_nmpc_node.mpc import shape_reference
+    rng = np.random.default_rng(17)
+    h, clearance = 0.01, 0.07
+    reach = np.sqrt(1.0 + (1.0 / slope) ** 2)
+    moved_cases = hit_cases = 0
+    for trial in range(300):
+        R = np.cumsum(rng.normal(0, 0.01, (20, 2)), axis=0) + rng.uniform(-1, 1, 2)
+        m = int(rng.integers(1, 4))
+        obs = np.concatenate([rng.uniform(-1, 1, (m, 2)), rng.normal(0, 0.3, (m, 2)), rng.uniform(0.05, 0.2, (m, 1))],
+                             axis=1)
+        if trial % 3 == 0:       # put a reference point on the edge of the first region (+- rounding)
+            j = int(rng.integers(0, 20))
+            c = obs[0, 0:2] + h * (j + 1) * obs[0, 2:4]
+            u = rng.normal(size=2)
+            R[j] = c + u / np.linalg.norm(u) * (obs[0, 4] + clearance) * reach * (1 + rng.normal(0, 1e-6))
+        hits = kernels.reference_hits(R, obs, h, clearance, slope)
+        _, moved = shape_reference(R, obs, R[0] + 0.3, np.zeros(2), h, clearance, slope)
+        moved_cases += bool(moved.any())
+        hit_cases += hits
+        assert hits or not moved.any(), trial
+    assert moved_cases > 20 and hit_cases >= moved_cases

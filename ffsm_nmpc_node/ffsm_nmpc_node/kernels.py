@@ -27,7 +27,8 @@ import numpy as np
 from ffsm_model.jit import AVAILABLE, jit
 from ffsm_nmpc_node.dampers import BodyClearance
 
-__all__ = ['AVAILABLE', 'evaluate', 'clearances', 'damper_rows', 'damper_prepare', 'damper_select', 'linearise',
+__all__ = ['AVAILABLE', 'evaluate', 'clearances', 'damper_rows', 'damper_prepare', 'damper_select', 'reference_hits',
+           'linearise',
            'stopping_distance', 'assemble_arrays', 'daqp_problem', 'warm_up']
 
 @jit
@@ -698,6 +699,34 @@ def damper_select(bm, X, ev: dict, psi_all, steps, Dpsi, obs, ob, cl: BodyCleara
 
 
 @jit
+def _reference_hits_kernel(R, obs, h, clearance, reach):
+    Np = R.shape[0]
+    for i in range(obs.shape[0]):
+        L = (obs[i, 4] + clearance) * reach
+        L2 = L * L * (1.0 + 1e-9)
+        for j in range(Np):
+            tj = h * (j + 1)
+            dx = R[j, 0] - (obs[i, 0] + tj * obs[i, 2])
+            dy = R[j, 1] - (obs[i, 1] + tj * obs[i, 3])
+            d2 = dx * dx + dy * dy
+            if not d2 >= L2:                 # also a NaN: let the numpy code decide
+                return True
+    return False
+
+
+def reference_hits(R, obs, h: float, clearance: float, slope: float) -> bool:
+    """Whether ``mpc.shape_reference`` can move any point of ``R`` (Np, 2): True when a point lies inside
+    (or within 1e-9 relative of) an obstacle's region ``|r_j - c_j| < (radius + clearance) sqrt(1 +
+    1 / slope^2)`` (its first test, every obstacle ``obs`` (m, 5) at ``c_j = p + j h v``). Conservative:
+    False only where that test finds nothing, so the controller skips ``shape_reference`` exactly
+    when it would move no point."""
+    S = float(slope)
+    iS = 1.0 / S if math.isfinite(S) else 0.0
+    return bool(_reference_hits_kernel(np.ascontiguousarray(R, float), np.ascontiguousarray(obs, float), float(h),
+                                       float(clearance), math.sqrt(1.0 + iS * iS)))
+
+
+@jit
 def _linearise_kernel(a, da, thd, pe, dpe, p00, psi, q01, h, wmask, psi_all, Dpsi, offset, ee, Cy):
     Np1, n = a.shape
     Np = Np1 - 1
@@ -866,12 +895,35 @@ def _assemble_kernel(P_u, q_u, A_tau, l_tau, u_tau, held_rows, held_weight, A_bn
         cols[n_u + n_e + k] = cols_s_start + di
         rows[r0 + k] = damp_rows[k]
         rows[r0 + nr + k] = slack_start + di
+    # qp.is_finite_qp of the result, from the blocks (the rest is 0, +-1 or +inf): finite P, q, A; no NaN in l, u
+    ok = True
+    for i in range(n_u):
+        ok = ok and math.isfinite(q_u[i])
+        for j in range(n_u):
+            ok = ok and math.isfinite(P_u[i, j])
+    if n_e:
+        ok = ok and math.isfinite(held_weight)
+    if nr:
+        ok = ok and math.isfinite(slack_quadratic)
+    for k in range(nr):
+        ok = ok and math.isfinite(row_weight[k]) and lb[k] == lb[k]
+        for j in range(n_u):
+            ok = ok and math.isfinite(G[k, j])
+    for r in range(nt):
+        ok = ok and l_tau[r] == l_tau[r] and u_tau[r] == u_tau[r]
+        for j in range(n_u):
+            ok = ok and math.isfinite(A_tau[r, j])
+    for r in range(nb):
+        ok = ok and l_bnd[r] == l_bnd[r] and u_bnd[r] == u_bnd[r]
+        for j in range(n_u):
+            ok = ok and math.isfinite(A_bnd[r, j])
+    return ok
 
 
 def assemble_arrays(layout, P_u, q_u, A_tau, l_tau, u_tau, held_weight, A_bnd, l_bnd, u_bnd, damp_rows, G, lb,
                     row_weight, slack_quadratic):
     """``qp.assemble``'s arrays ``(P, q, A, l, u, cols, rows)`` filled by one compiled loop (the same
-    values: it only copies the blocks into place)."""
+    values: it only copies the blocks into place), and ``qp.is_finite_qp`` of the result (from the blocks)."""
     L = layout
     n_u, n_e = L.n_u, L.cols_e.stop - L.cols_e.start
     nr = G.shape[0]
@@ -886,11 +938,11 @@ def assemble_arrays(layout, P_u, q_u, A_tau, l_tau, u_tau, held_weight, A_bnd, l
     cols = np.empty(nz, np.int64)
     rows = np.empty(m, np.int64)
     c = np.ascontiguousarray
-    _assemble_kernel(c(P_u), c(q_u), c(A_tau), c(l_tau), c(u_tau), c(L.held_rows, np.int64), float(held_weight),
+    finite = _assemble_kernel(c(P_u), c(q_u), c(A_tau), c(l_tau), c(u_tau), c(L.held_rows, np.int64), float(held_weight),
                      c(A_bnd, float), c(l_bnd, float), c(u_bnd, float), c(G), c(lb), c(row_weight, float),
                      float(slack_quadratic), n_e, c(damp_rows, np.int64), L.rows_damp.start, L.cols_s.start,
                      L.rows_bounds.start, L.rows_slack.start, P, q, A, l, u, cols, rows)
-    return P, q, A, l, u, cols, rows
+    return P, q, A, l, u, cols, rows, bool(finite)
 
 
 @jit
@@ -987,6 +1039,7 @@ def warm_up(bm) -> None:
                                              0.5, 0.05)
     damper_select(bm, X, ev, np.zeros(3), steps, Dpsi, obs_s, ob, clp, nJ[..., 0] * 0.0, cap, _WarmConfig, 0.06,
                   1e-6, 0)
+    reference_hits(np.zeros((2, 2)), two, 0.01, 0.07, 0.5)
     f2, f1, i1 = np.zeros((1, 1)), np.zeros(1), np.zeros(1, np.int64)
     _assemble_kernel(f2, f1, f2, f1, f1, i1, 1.0, f2, f1, f1, f2, f1, f1, 1.0, 1, i1, 0, 0, 0, 0,
                      np.zeros((3, 3)), np.zeros(3), np.zeros((4, 3)), np.zeros(4), np.zeros(4),

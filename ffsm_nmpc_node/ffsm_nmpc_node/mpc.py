@@ -402,7 +402,8 @@ class NmpcController:
         nom = self._nominal_rollout(q, qd)                     # Eq. 12
         self._linearise(nom, q)                                # Eq. 13-14 along the nominal
         shaped = np.zeros(c.Np, bool)
-        if R is not None and c.ref_shaping and obs.shape[0]:
+        if R is not None and c.ref_shaping and obs.shape[0] and (
+                self.kernels != 'numba' or kernels.reference_hits(R, obs, c.h, c.ref_clearance, c.ref_slope)):
             shoulder = rotate(nom.psi, nom.ev['points'][0, 1]) + nom.offset
             R, shaped = shape_reference(R, obs, nom.ee[0], shoulder, c.h, c.ref_clearance, c.ref_slope)
         P_du, q_du = self._cost(nom, R)                        # Eq. 15-16

@@ -198,6 +198,7 @@ class Qp:
     cols: np.ndarray | None = None
     rows: np.ndarray | None = None
     slack_cols: np.ndarray | None = None   # compact columns that are damper slacks
+    finite: bool | None = None             # is_finite_qp, when the assembly knows it (None: not checked)
 
     @property
     def n_damper(self) -> int:
@@ -244,10 +245,10 @@ def assemble(layout: QpLayout, P_u: np.ndarray, q_u: np.ndarray, A_tau: np.ndarr
     nr = G.shape[0]
     nz = n_u + n_e + nr
     if compiled:
-        P, q, A, l, u, cols, rows = kernels.assemble_arrays(L, P_u, q_u, A_tau, l_tau, u_tau, held_weight, A_bnd,
-                                                            l_bnd, u_bnd, damp_rows, G, lb, row_weight,
-                                                            slack_quadratic)
-        return Qp(P, q, A, l, u, cols, rows, np.arange(n_u + n_e, nz))
+        P, q, A, l, u, cols, rows, finite = kernels.assemble_arrays(L, P_u, q_u, A_tau, l_tau, u_tau, held_weight,
+                                                                    A_bnd, l_bnd, u_bnd, damp_rows, G, lb, row_weight,
+                                                                    slack_quadratic)
+        return Qp(P, q, A, l, u, cols, rows, np.arange(n_u + n_e, nz), finite)
     nt, nb = A_tau.shape[0], A_bnd.shape[0]
     m = nt + nb + 2 * nr
     P = np.zeros((nz, nz))
@@ -560,5 +561,8 @@ def reference_solution(qp: Qp, tol: float = 1e-7) -> np.ndarray:
 
 
 def is_finite_qp(qp: Qp) -> bool:
+    """Finite P, q, A and no NaN in l, u (``qp.finite`` when the compiled assembly checked it)."""
+    if qp.finite is not None:
+        return qp.finite
     return bool(np.isfinite(qp.P).all() and np.isfinite(qp.q).all() and np.isfinite(qp.A).all()
                 and not np.isnan(qp.l).any() and not np.isnan(qp.u).any())
