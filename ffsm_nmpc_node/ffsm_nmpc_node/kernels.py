@@ -28,7 +28,7 @@ from ffsm_model.jit import AVAILABLE, jit
 from ffsm_nmpc_node.dampers import BodyClearance
 
 __all__ = ['AVAILABLE', 'evaluate', 'clearances', 'damper_rows', 'damper_prepare', 'damper_select', 'reference_hits',
-           'linearise',
+           'torque_rows', 'linearise',
            'stopping_distance', 'assemble_arrays', 'daqp_problem', 'warm_up']
 
 @jit
@@ -727,6 +727,38 @@ def reference_hits(R, obs, h: float, clearance: float, slope: float) -> bool:
 
 
 @jit
+def _torque_rows_kernel(Hall, call, ts, Psi_t, u_prev, A_tau, base):
+    nt, n, n_u = Psi_t.shape
+    Hj = np.empty((n, n))
+    for t in range(nt):
+        j = ts[t]
+        for a_ in range(n):
+            for b in range(n):
+                Hj[a_, b] = 0.5 * (Hall[j, a_, b] + Hall[j + 1, a_, b])
+        for a_ in range(n):
+            for k in range(n_u):
+                s = 0.0
+                for b in range(n):
+                    s += Hj[a_, b] * Psi_t[t, b, k]
+                A_tau[t * n + a_, k] = s
+            s = 0.0
+            for b in range(n):
+                s += Hj[a_, b] * u_prev[b]
+            base[t * n + a_] = s + 0.5 * (call[j, a_] + call[j + 1, a_])
+
+
+def torque_rows(H, c, ts, Psi_t, u_prev):
+    """The torque rows of ``NmpcController._constraints`` (relinearised): ``A_tau`` (nt n, n_u) =
+    ``Hbar_j Psi_j`` and ``base`` (nt n,) = ``Hbar_j u_prev + cbar_j`` with ``Hbar_j``, ``cbar_j`` the means
+    of H, c (Np+1, ...) at the ends of the torque steps ``ts`` (nt,); the sums in numpy's einsum order."""
+    nt, n, n_u = Psi_t.shape
+    A_tau = np.empty((nt * n, n_u))
+    base = np.empty(nt * n)
+    _torque_rows_kernel(H, c, ts, Psi_t, np.ascontiguousarray(u_prev, float), A_tau, base)
+    return A_tau, base
+
+
+@jit
 def _linearise_kernel(a, da, thd, pe, dpe, p00, psi, q01, h, wmask, psi_all, Dpsi, offset, ee, Cy):
     Np1, n = a.shape
     Np = Np1 - 1
@@ -1040,6 +1072,7 @@ def warm_up(bm) -> None:
     damper_select(bm, X, ev, np.zeros(3), steps, Dpsi, obs_s, ob, clp, nJ[..., 0] * 0.0, cap, _WarmConfig, 0.06,
                   1e-6, 0)
     reference_hits(np.zeros((2, 2)), two, 0.01, 0.07, 0.5)
+    torque_rows(ev['H'], ev['c'], np.zeros(1, np.int64), np.zeros((1, n, 2 * n)), np.zeros(n))
     f2, f1, i1 = np.zeros((1, 1)), np.zeros(1), np.zeros(1, np.int64)
     _assemble_kernel(f2, f1, f2, f1, f1, i1, 1.0, f2, f1, f1, f2, f1, f1, 1.0, 1, i1, 0, 0, 0, 0,
                      np.zeros((3, 3)), np.zeros(3), np.zeros((4, 3)), np.zeros(4), np.zeros(4),

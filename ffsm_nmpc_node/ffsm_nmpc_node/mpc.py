@@ -500,7 +500,9 @@ class NmpcController:
         c, L, n = self.config, self.L, self.n
         nt = len(L.tau_steps)
         ev = nom.ev
-        if c.relinearize:
+        if c.relinearize and self.kernels == 'numba':
+            H = cc = None                              # kernels.torque_rows (below) takes the means
+        elif c.relinearize:
             ts = L.tau_steps
             H = 0.5 * (ev['H'][ts] + ev['H'][ts + 1])
             cc = 0.5 * (ev['c'][ts] + ev['c'][ts + 1])
@@ -511,8 +513,11 @@ class NmpcController:
         Dm, u_prev = self._D, nom.u_prev
         wv = np.zeros(L.n_u)
         wv[:n] = u_prev
-        A_tau = np.einsum('jab,jbk->jak', H, self._Psi_t).reshape(nt * n, L.n_u)
-        base = (np.einsum('jab,b->ja', H, u_prev) + cc).ravel()
+        if c.relinearize and self.kernels == 'numba':
+            A_tau, base = kernels.torque_rows(ev['H'], ev['c'], L.tau_steps, self._Psi_t, u_prev)
+        else:
+            A_tau = np.einsum('jab,jbk->jak', H, self._Psi_t).reshape(nt * n, L.n_u)
+            base = (np.einsum('jab,b->ja', H, u_prev) + cc).ravel()
         shift_tau = A_tau @ wv
         A_tau_u = A_tau @ Dm
         tmax = self._tmax_rows
