@@ -337,3 +337,19 @@ def test_reference_hits_is_false_only_where_shaping_moves_nothing(slope):
         hit_cases += hits
         assert hits or not moved.any(), trial
     assert moved_cases > 20 and hit_cases >= moved_cases
+
+
+def test_compiled_seed_rows_match_the_numpy_seed():
+    """``QpLayout.seed_damper_rows(..., compiled=True)`` (``kernels.seed_rows``) against its numpy code on
+    random sets of active damper rows (sorted, unique: the layout order), single rows, whole pairs."""
+    from ffsm_nmpc_node.config import config_from_dict
+    L = NmpcController(default_model(), config_from_dict({'h': 0.01, 'Np': 20, 'Nc': 10, 'max_obstacles': 4}),
+                       kernels='numpy').L
+    rng = np.random.default_rng(23)
+    all_rows = np.arange(L.rows_damp.start, L.rows_damp.stop)
+    for trial in range(200):
+        p = [0.05, 0.3, 0.9, 1.0][trial % 4]
+        rows = all_rows[rng.random(all_rows.size) < p]
+        assert np.array_equal(L.seed_damper_rows(rows), L.seed_damper_rows(rows, compiled=True)), trial
+    one = all_rows[[7]]
+    assert np.array_equal(L.seed_damper_rows(one), L.seed_damper_rows(one, compiled=True))

@@ -28,7 +28,7 @@ from ffsm_model.jit import AVAILABLE, jit
 from ffsm_nmpc_node.dampers import BodyClearance
 
 __all__ = ['AVAILABLE', 'evaluate', 'clearances', 'damper_rows', 'damper_prepare', 'damper_select', 'reference_hits',
-           'torque_rows', 'linearise',
+           'torque_rows', 'seed_rows', 'linearise',
            'stopping_distance', 'assemble_arrays', 'daqp_problem', 'warm_up']
 
 @jit
@@ -759,6 +759,27 @@ def torque_rows(H, c, ts, Psi_t, u_prev):
 
 
 @jit
+def _seed_rows_kernel(rows, start, nd, dense, stride, out):
+    r = rows.size
+    k0 = 0
+    for i in range(r):
+        rel = rows[i] - start
+        pair, k = rel // nd, rel % nd
+        if i == 0 or pair != (rows[i - 1] - start) // nd:
+            k0 = k                                   # the pair's first row
+        end = i == r - 1 or (rows[i + 1] - start) // nd != pair
+        kk = k - k0
+        out[i] = kk < dense or kk % stride == 0 or end
+
+
+def seed_rows(rows, start: int, nd: int, dense: int, stride: int) -> np.ndarray:
+    """``qp.QpLayout.seed_damper_rows`` (its numpy code is the reference) in one compiled loop: (r,) bool."""
+    out = np.empty(rows.size, np.bool_)
+    _seed_rows_kernel(np.ascontiguousarray(rows, np.int64), int(start), int(nd), int(dense), int(stride), out)
+    return out
+
+
+@jit
 def _linearise_kernel(a, da, thd, pe, dpe, p00, psi, q01, h, wmask, psi_all, Dpsi, offset, ee, Cy):
     Np1, n = a.shape
     Np = Np1 - 1
@@ -1072,6 +1093,7 @@ def warm_up(bm) -> None:
     damper_select(bm, X, ev, np.zeros(3), steps, Dpsi, obs_s, ob, clp, nJ[..., 0] * 0.0, cap, _WarmConfig, 0.06,
                   1e-6, 0)
     reference_hits(np.zeros((2, 2)), two, 0.01, 0.07, 0.5)
+    seed_rows(np.arange(3, dtype=np.int64), 0, 2, 2, 6)
     torque_rows(ev['H'], ev['c'], np.zeros(1, np.int64), np.zeros((1, n, 2 * n)), np.zeros(n))
     f2, f1, i1 = np.zeros((1, 1)), np.zeros(1), np.zeros(1, np.int64)
     _assemble_kernel(f2, f1, f2, f1, f1, i1, 1.0, f2, f1, f1, f2, f1, f1, 1.0, 1, i1, 0, 0, 0, 0,

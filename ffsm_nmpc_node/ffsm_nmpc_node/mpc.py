@@ -546,7 +546,7 @@ class NmpcController:
             start = self._working_set if self.warm_start else None
             r, m = qp.n_damper, qp.A.shape[0]
             if self.generate_rows and r > self.generate_rows_above:
-                seed = self.L.seed_damper_rows(qp.rows[m - 2 * r:m - r])
+                seed = self.L.seed_damper_rows(qp.rows[m - 2 * r:m - r], compiled=self.kernels == 'numba')
                 sol = solve_generating_rows(self.solver, qp, seed, start)
             else:
                 sol = self.solver.solve(qp, start=start)

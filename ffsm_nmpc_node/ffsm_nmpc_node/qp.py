@@ -115,15 +115,17 @@ class QpLayout:
         """Row index of the damper of ``obstacle``, ``body`` at damper step index ``k``."""
         return self.rows_damp.start + (obstacle * self.n_bodies + body) * len(self.damp_steps) + k
 
-    def seed_damper_rows(self, rows: np.ndarray) -> np.ndarray:
+    def seed_damper_rows(self, rows: np.ndarray, compiled: bool = False) -> np.ndarray:
         """(r,) bool: the damper rows (full-layout indices, layout order) a row-generation solve
         starts from (:func:`solve_generating_rows`): of each (obstacle, body) pair's rows, its first
         ``SEED_DENSE`` rows, every ``SEED_STRIDE``-th after them and its last one. The choice only sets
         how many solves it takes (the answer is the full QP's); measured on the bench's QPs
-        (docs/controller.md)."""
+        (docs/controller.md). ``compiled``: by ``kernels.seed_rows`` (the same answer)."""
         if not rows.size:
             return np.zeros(0, bool)
         nd = len(self.damp_steps)
+        if compiled:
+            return kernels.seed_rows(rows, self.rows_damp.start, nd, SEED_DENSE, SEED_STRIDE)
         rel = rows - self.rows_damp.start
         pair, k = rel // nd, rel % nd
         start = np.r_[True, pair[1:] != pair[:-1]]
