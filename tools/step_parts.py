@@ -17,8 +17,10 @@ import time
 
 import numpy as np
 
+# the compiled path does the stopping distance and the active rows inside _dampers_compiled (two kernel
+# calls); the numpy path in _stopping_distance and _active_damper_rows
 PARTS = ('_nominal_rollout', '_linearise', '_cost', '_dampers', '_stopping_distance', '_active_damper_rows',
-         '_constraints', '_solve', '_torque')
+         '_dampers_compiled', '_constraints', '_solve', '_torque')
 
 
 def main() -> None:

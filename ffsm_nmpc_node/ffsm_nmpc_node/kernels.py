@@ -1,4 +1,4 @@
-"""Compiled twins of the controller's two hot kernels (numba, pure, no rclpy).
+"""Compiled twins of the controller's hot numpy code (numba, pure, no rclpy).
 
     ev = evaluate(bm, theta, theta_dot, psi0, dynamics=True, da=True)   # = bm.evaluate(...)
     cl = clearances(ev, psi, obstacles)                                # = dampers.clearances(...)
@@ -10,6 +10,16 @@ element (sums in index order), so the two paths agree to rounding (``tests/test_
 1e-12). Why: per control step the controller evaluates the model at the Np+1 nominal points and the
 clearances of every body to every obstacle at the damper steps, small arrays where numpy's per-call
 cost dominated the step (issue 13, "Build cost"; measured in BENCHMARKS.md).
+
+Fused calls (docs/history/2026-12-18-build-cost-issue13-b.md): ``damper_prepare`` and ``damper_select``
+do the whole damper build of ``NmpcController._dampers`` (ordering, clearances, stopping-distance
+deceleration, activation, the perturbed model and clearances, the rows' gradients, layout order,
+slack weights) in two calls by calling the kernels above; ``torque_rows``, ``reference_hits``,
+``seed_rows`` and the assembly's finiteness check replace the numpy glue around them. Rule kept
+throughout: what numpy computes with BLAS (``@``: gemv / gemm, whose rounding depends on the shape
+and on a row's position) stays numpy's, called on arrays of the same shapes and row order, so the
+compiled controller's torques are the same bit for bit as before the fusion (checked on the bench
+loops, 1 / 5 / 20 obstacles, 600 steps).
 
 The JIT is cached on disk (``ffsm_model.jit``: ``cache=True``) in the virtual environment, ``<sys.prefix>/numba_cache``
 unless ``NUMBA_CACHE_DIR`` says otherwise: the first process after an install compiles (a few

@@ -275,8 +275,10 @@ class NmpcController:
     model : FfsmModel     the controller's model (the plant may differ).
     config : NmpcConfig
     kernels : ``'auto'`` (compiled when numba is there, else numpy), ``'numba'`` or ``'numpy'``: who
-        evaluates the model along the nominal and the clearances (``kernels.py``; the numpy path
-        is the reference, the two agree to rounding).
+        evaluates the model along the nominal, the output sensitivity, the damper rows (clearances,
+        stopping distance, activation, gradients), the torque rows, the reference-shaping test, the
+        row-generation seed and the QP's arrays (``kernels.py``; the numpy path is the reference, the
+        two agree to rounding).
     """
 
     def __init__(self, model: FfsmModel, config: NmpcConfig | None = None, kernels: str = 'auto') -> None:
@@ -693,9 +695,12 @@ class NmpcController:
 
     def _dampers_compiled(self, nom: _Nominal, obs: np.ndarray) -> _Dampers:
         """``_dampers`` (with ``_stopping_distance`` and ``_active_damper_rows``) by two compiled calls
-        (``kernels.damper_prepare``, ``kernels.damper_select``): the same arithmetic in the same order;
-        the products with BLAS (the closing speed, ``X Theta``, ``row_u dU_nom``) stay numpy's, on arrays of
-        the same shapes and row order as the numpy path, so the two paths agree bit for bit."""
+        (``kernels.damper_prepare``, ``kernels.damper_select``), which call the kernels the former
+        compiled path called one by one (clearances, stopping distance, model, damper rows) with the
+        same arguments; the products with BLAS (the closing speed, ``X Theta``, ``row_u dU_nom``) stay
+        numpy's, on arrays of the same shapes and row order (BLAS rounds differently by position and
+        shape), so the answer is the former compiled path's bit for bit, and the numpy path's to
+        rounding (``tests/test_kernels.py``)."""
         c, L, n = self.config, self.L, self.n
         ev, steps, dU_nom = nom.ev, L.damp_steps, nom.dU_nom
         d_u = c.d_uf + c.damper_margin
