@@ -452,7 +452,7 @@ def _nan_min(x, y):
 @jit
 def _damper_prepare_kernel(pts, dpts, cor, a, H, cc, psi_all, offset, obs, steps, h, n_obs, want_stop, tau_max,
                            share, floor):
-    P, n = dpts.shape[1], dpts.shape[3]
+    n = dpts.shape[3]
     B = n + 1
     m = obs.shape[0]
     nd = steps.shape[0]
