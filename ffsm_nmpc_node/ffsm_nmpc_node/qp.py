@@ -115,15 +115,17 @@ class QpLayout:
         """Row index of the damper of ``obstacle``, ``body`` at damper step index ``k``."""
         return self.rows_damp.start + (obstacle * self.n_bodies + body) * len(self.damp_steps) + k
 
-    def seed_damper_rows(self, rows: np.ndarray) -> np.ndarray:
+    def seed_damper_rows(self, rows: np.ndarray, compiled: bool = False) -> np.ndarray:
         """(r,) bool: the damper rows (full-layout indices, layout order) a row-generation solve
         starts from (:func:`solve_generating_rows`): of each (obstacle, body) pair's rows, its first
         ``SEED_DENSE`` rows, every ``SEED_STRIDE``-th after them and its last one. The choice only sets
         how many solves it takes (the answer is the full QP's); measured on the bench's QPs
-        (docs/controller.md)."""
+        (docs/controller.md). ``compiled``: by ``kernels.seed_rows`` (the same answer)."""
         if not rows.size:
             return np.zeros(0, bool)
         nd = len(self.damp_steps)
+        if compiled:
+            return kernels.seed_rows(rows, self.rows_damp.start, nd, SEED_DENSE, SEED_STRIDE)
         rel = rows - self.rows_damp.start
         pair, k = rel // nd, rel % nd
         start = np.r_[True, pair[1:] != pair[:-1]]
@@ -198,6 +200,7 @@ class Qp:
     cols: np.ndarray | None = None
     rows: np.ndarray | None = None
     slack_cols: np.ndarray | None = None   # compact columns that are damper slacks
+    finite: bool | None = None             # is_finite_qp, when the assembly knows it (None: not checked)
 
     @property
     def n_damper(self) -> int:
@@ -244,10 +247,10 @@ def assemble(layout: QpLayout, P_u: np.ndarray, q_u: np.ndarray, A_tau: np.ndarr
     nr = G.shape[0]
     nz = n_u + n_e + nr
     if compiled:
-        P, q, A, l, u, cols, rows = kernels.assemble_arrays(L, P_u, q_u, A_tau, l_tau, u_tau, held_weight, A_bnd,
-                                                            l_bnd, u_bnd, damp_rows, G, lb, row_weight,
-                                                            slack_quadratic)
-        return Qp(P, q, A, l, u, cols, rows, np.arange(n_u + n_e, nz))
+        P, q, A, l, u, cols, rows, finite = kernels.assemble_arrays(L, P_u, q_u, A_tau, l_tau, u_tau, held_weight,
+                                                                    A_bnd, l_bnd, u_bnd, damp_rows, G, lb, row_weight,
+                                                                    slack_quadratic)
+        return Qp(P, q, A, l, u, cols, rows, np.arange(n_u + n_e, nz), finite)
     nt, nb = A_tau.shape[0], A_bnd.shape[0]
     m = nt + nb + 2 * nr
     P = np.zeros((nz, nz))
@@ -560,5 +563,8 @@ def reference_solution(qp: Qp, tol: float = 1e-7) -> np.ndarray:
 
 
 def is_finite_qp(qp: Qp) -> bool:
+    """Finite P, q, A and no NaN in l, u (``qp.finite`` when the compiled assembly checked it)."""
+    if qp.finite is not None:
+        return qp.finite
     return bool(np.isfinite(qp.P).all() and np.isfinite(qp.q).all() and np.isfinite(qp.A).all()
                 and not np.isnan(qp.l).any() and not np.isnan(qp.u).any())
