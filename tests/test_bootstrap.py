@@ -98,6 +98,24 @@ def test_install_only_when_pins_change(tree):
     assert stamp.read_text().strip() == expected_stamp(tree)
 
 
+def test_kernels_recompile_once_when_their_sources_change(tree):
+    """A changed numba kernel source (a pull, a branch) recompiles the venv's cache once, before the
+    CLI runs (a controller compiling for ~30 s at its first start can miss the graph's discovery);
+    no re-install."""
+    r, _ = run(tree, 'topic', 'list')                       # first use: install + compile
+    assert r.returncode == 0 and 'compiling the controller' in r.stderr
+    kernels = tree / 'ffsm_nmpc_node' / 'ffsm_nmpc_node' / 'kernels.py'
+    kernels.parent.mkdir(parents=True)
+    kernels.write_text('# a changed kernel\n')
+    r, calls = run(tree, 'demo')
+    assert r.returncode == 0 and r.stdout.strip() == 'CLI demo'
+    assert 'sources changed' in r.stderr and 'compiling the controller' in r.stderr
+    assert any(c.startswith('bin/python -c ') for c in calls)
+    assert not any(' -m pip ' in c or ' -m venv' in c for c in calls)
+    r, calls = run(tree, 'demo')                            # compiled: straight to the CLI
+    assert calls == ['bin/python -m ffsm_graph.cli demo'] and r.stderr == ''
+
+
 def _script_stamp(tree: Path) -> str:
     """The script's own stamp() function, run on ``tree`` (each install round costs ~5 s)."""
     body = subprocess.run(['sed', '-n', '/^stamp()/,/^}/p', str(tree / 'ffsm')], capture_output=True,
