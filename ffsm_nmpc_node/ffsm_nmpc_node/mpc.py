@@ -316,8 +316,10 @@ class NmpcController:
     model : FfsmModel     the controller's model (the plant may differ).
     config : NmpcConfig
     kernels : ``'auto'`` (compiled when numba is there, else numpy), ``'numba'`` or ``'numpy'``: who
-        evaluates the model along the nominal and the clearances (``kernels.py``; the numpy path
-        is the reference, the two agree to rounding).
+        evaluates the model along the nominal, the output sensitivity, the damper rows (clearances,
+        stopping distance, activation, gradients), the torque rows, the reference-shaping test, the
+        row-generation seed and the QP's arrays (``kernels.py``; the numpy path is the reference, the
+        two agree to rounding).
     """
 
     def __init__(self, model: FfsmModel, config: NmpcConfig | None = None, kernels: str = 'auto') -> None:
@@ -376,7 +378,7 @@ class NmpcController:
 
     def _apply_live(self, c: NmpcConfig) -> None:
         """The arrays derived from live parameters (``config.LIVE_PARAMS``): torque limits, weights."""
-        self.tau_max = np.array(c.per_joint('tau_max', self.n))
+        self.tau_max = np.array(c.per_joint('tau_max', self.n), float)
         self._tmax_rows = np.tile(self.tau_max, len(self.L.tau_steps))
         self._T_eye = c.T * np.eye(self.L.n_u)
         wq = np.full(c.Np, c.Q)
@@ -443,7 +445,8 @@ class NmpcController:
         nom = self._nominal_rollout(q, qd)                     # Eq. 12
         self._linearise(nom, q)                                # Eq. 13-14 along the nominal
         shaped = np.zeros(c.Np, bool)
-        if R is not None and c.ref_shaping and obs.shape[0]:
+        if R is not None and c.ref_shaping and obs.shape[0] and (
+                self.kernels != 'numba' or kernels.reference_hits(R, obs, c.h, c.ref_clearance, c.ref_slope)):
             shoulder = rotate(nom.psi, nom.ev['points'][0, 1]) + nom.offset
             R, shaped = shape_reference(R, obs, nom.ee[0], shoulder, c.h, c.ref_clearance, c.ref_slope)
         P_du, q_du = self._cost(nom, R)                        # Eq. 15-16
@@ -540,7 +543,9 @@ class NmpcController:
         c, L, n = self.config, self.L, self.n
         nt = len(L.tau_steps)
         ev = nom.ev
-        if c.relinearize:
+        if c.relinearize and self.kernels == 'numba':
+            H = cc = None                              # kernels.torque_rows (below) takes the means
+        elif c.relinearize:
             ts = L.tau_steps
             H = 0.5 * (ev['H'][ts] + ev['H'][ts + 1])
             cc = 0.5 * (ev['c'][ts] + ev['c'][ts + 1])
@@ -551,8 +556,11 @@ class NmpcController:
         Dm, u_prev = self._D, nom.u_prev
         wv = np.zeros(L.n_u)
         wv[:n] = u_prev
-        A_tau = np.einsum('jab,jbk->jak', H, self._Psi_t).reshape(nt * n, L.n_u)
-        base = (np.einsum('jab,b->ja', H, u_prev) + cc).ravel()
+        if c.relinearize and self.kernels == 'numba':
+            A_tau, base = kernels.torque_rows(ev['H'], ev['c'], L.tau_steps, self._Psi_t, u_prev)
+        else:
+            A_tau = np.einsum('jab,jbk->jak', H, self._Psi_t).reshape(nt * n, L.n_u)
+            base = (np.einsum('jab,b->ja', H, u_prev) + cc).ravel()
         shift_tau = A_tau @ wv
         A_tau_u = A_tau @ Dm
         tmax = self._tmax_rows
@@ -581,7 +589,7 @@ class NmpcController:
             start = self._working_set if self.warm_start else None
             r, m = qp.n_damper, qp.A.shape[0]
             if self.generate_rows and r > self.generate_rows_above:
-                seed = self.L.seed_damper_rows(qp.rows[m - 2 * r:m - r])
+                seed = self.L.seed_damper_rows(qp.rows[m - 2 * r:m - r], compiled=self.kernels == 'numba')
                 sol = solve_generating_rows(self.solver, qp, seed, start)
             else:
                 sol = self.solver.solve(qp, start=start)
@@ -663,6 +671,8 @@ class NmpcController:
         none = self._no_dampers
         if L.n_pairs == 0 or obs.shape[0] == 0:
             return none
+        if self.kernels == 'numba':
+            return self._dampers_compiled(nom, obs)
         ev, psi_all, Xall, Dpsi, dU_nom = nom.ev, nom.psi_all, nom.X, nom.Dpsi, nom.dU_nom
         steps = L.damp_steps
         nd = len(steps)
@@ -724,6 +734,48 @@ class NmpcController:
             # smallest linearised clearance of the active rows; the nominal one of the others
             return float(min(np.min(d_r + Gd @ (dU - dU_nom)), rest))
         return _Dampers(rows_idx, pairs, G, lb, w, dmin, dlin)
+
+    def _dampers_compiled(self, nom: _Nominal, obs: np.ndarray) -> _Dampers:
+        """``_dampers`` (with ``_stopping_distance`` and ``_active_damper_rows``) by two compiled calls
+        (``kernels.damper_prepare``, ``kernels.damper_select``), which call the kernels the former
+        compiled path called one by one (clearances, stopping distance, model, damper rows) with the
+        same arguments; the products with BLAS (the closing speed, ``X Theta``, ``row_u dU_nom``) stay
+        numpy's, on arrays of the same shapes and row order (BLAS rounds differently by position and
+        shape), so the answer is the former compiled path's bit for bit, and the numpy path's to
+        rounding (``tests/test_kernels.py``)."""
+        c, L, n = self.config, self.L, self.n
+        ev, steps, dU_nom = nom.ev, L.damp_steps, nom.dU_nom
+        d_u = c.d_uf + c.damper_margin
+        want_stop = c.stopping_activation or c.damper_braking
+        obs_s, ob, cl, nJ, cap = kernels.damper_prepare(
+            ev, nom.psi_all, nom.offset, np.ascontiguousarray(obs), steps, c.h, L.n_obs, want_stop, self.tau_max,
+            c.stopping_decel_share, _BRAKE_FLOOR)
+        stop = cap
+        if want_stop:
+            v = np.maximum(nJ @ nom.X[steps[0], n:] - np.einsum('mbx,mx->mb', cl.normal[0], obs_s[:, 2:4]), 0.0)
+            stop = v * v / cap
+            if c.stopping_swing:                  # as _stopping_distance (numpy, like the closing speed)
+                s0 = steps[0]
+                vs = swing_approach_speed(cl.normal[0], cl.jg[0], cl.d[0], ev['points'][s0], nom.psi_all[s0],
+                                          ev['a'][s0], nom.X[s0, n:], obs_s)
+                stop = np.maximum(stop, vs * vs / cap)
+        X2, const, d_r, braking, rows, pairs, o, w, dmin, rest, any_rest = kernels.damper_select(
+            self.bm, nom.X, ev, nom.psi_all, steps, nom.Dpsi, obs_s, ob, cl, stop, cap, c, d_u, 1e-6,
+            L.rows_damp.start)
+        if not rows.size:
+            none = self._no_dampers
+            return _Dampers(none.rows, none.pairs, none.G, none.lb, none.weight, dmin, None)
+        r = rows.size
+        both = X2 @ self._Th
+        row_u, Gd = both[:r], both[r:]
+        lb = -const + row_u @ dU_nom
+        d_o, Gd_o = d_r[o], Gd[o]
+        rest = rest if any_rest else math.inf
+
+        def dlin(dU: np.ndarray) -> float:
+            # smallest linearised clearance of the active rows; the nominal one of the others
+            return float(min(np.min(d_o + Gd_o @ (dU - dU_nom)), rest))
+        return _Dampers(rows[o], pairs[o], row_u[o], lb[o], w, dmin, dlin)
 
     def _stopping_distance(self, ev, cl, step, obs, thd, with_cap: bool = False, psi: float = 0.0):
         """(m, B) distance [m] each body needs to stop closing in on each obstacle at horizon ``step``:
