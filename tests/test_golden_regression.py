@@ -31,7 +31,10 @@ def test_golden_bag_opens_with_the_independent_mcap_reader():
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
     meta = yaml.safe_load((GOLDEN / 'bag' / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
-    expected = {t['topic_metadata']['name']: t['message_count'] for t in meta['topics_with_message_count']}
+    # (a topic recorded without messages, e.g. realtime's /ffsm/start_at in a lockstep run, has no
+    # message for the reader to count)
+    expected = {t['topic_metadata']['name']: t['message_count'] for t in meta['topics_with_message_count']
+                if t['message_count'] > 0}
     assert meta['storage_identifier'] == 'mcap'
     counts: dict[str, int] = {}
     names = set()
@@ -74,7 +77,9 @@ def test_comparison_accepts_the_golden_run_and_rejects_degraded_copies():
     avoid = golden.avoidance_intervals(m)
     assert avoid, 'the golden paper run has avoidance events'
     t = traj['t']
-    free = int(np.flatnonzero(t > avoid[-1][1] + 1.0)[0])       # a tick of free tracking
+    # a tick of free tracking: at least 1 s from every avoidance interval (the last one may end
+    # with the run)
+    free = next(i for i, ti in enumerate(t) if all(ti < a - 1.0 or ti > b + 1.0 for a, b in avoid))
     near = int(np.flatnonzero(t >= avoid[0][0])[0])               # a tick inside an avoidance interval
     bumped = {k: v.copy() for k, v in traj.items()}
     bumped['ee'][free] += [5e-6, 0.0]                              # 5 um off while tracking freely

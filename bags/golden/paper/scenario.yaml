@@ -22,7 +22,7 @@ leader:
     radius: 1.0
     omega: 1.0
     phase: 0.0
-  preview: {n: 40}
+  preview_n: 40
   dropouts:
     windows:
     - [5.0, 7.0]
@@ -59,6 +59,7 @@ controller:
   damper_braking: true
   braking_share: 0.5
   braking_rows_hard: true
+  stopping_swing: true
   stopping_decel_share: 1.0
   max_obstacles: 1
   damper_stride: 1
@@ -99,14 +100,17 @@ controller:
   obstacle_margin_rate: 0.2
 sim:
   substeps: 10
+  plant_kernel: auto
   tau_max: []
   command_timeout_s: 0.05
   lockstep_wait_for: [leader, obstacles]
   lockstep_resend_s: 0.2
+  lockstep_max_speed: 0.0
   diagnostics_period_s: 1.0
   markers_every: 10
   model: {}
-run: {mode: lockstep, duration_s: 13.0, period_s: 0.01, discovery_timeout_s: 20.0}
+run: {mode: lockstep, duration_s: 13.0, period_s: 0.01, discovery_timeout_s: 20.0,
+  background_nice: 10}
 recording:
   topics: []
   compression: zstd
